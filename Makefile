@@ -1,0 +1,33 @@
+# Every target does its own set-up on a fresh machine.
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+STAMP := $(VENV)/.installed
+
+.PHONY: install run test lint bench demo
+
+$(STAMP): pyproject.toml package.json
+	test -x $(PY) || python3 -m venv $(VENV)
+	# The CPU build of torch first: a bare requirement would pull a multi-GB CUDA build.
+	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e '.[dev]'
+	npm install --silent --no-audit --no-fund
+	touch $(STAMP)
+
+install: $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/overseer serve
+
+demo: $(STAMP)
+	$(VENV)/bin/overseer run --env gridworld --condition hybrid-blocker --seed 0 --out runs/demo
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest -q
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check app trainer tests benchmarks
+
+bench: $(STAMP)
+	$(VENV)/bin/python benchmarks/mpc_speed.py
+	$(VENV)/bin/python benchmarks/full_run.py

@@ -1,0 +1,117 @@
+"""The trainer's command-line commands (`overseer run`, ...); `app.cli` adds the web app's."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from trainer.envs import env_names
+from trainer.errors import OverseerError
+
+EXIT_USAGE = 2
+
+
+def _choice(kind: str, choices: list[str]):
+    """An argparse type that rejects unknown names with the list of accepted ones."""
+
+    def parse(value: str) -> str:
+        if value not in choices:
+            raise argparse.ArgumentTypeError(
+                f"unknown {kind} {value!r}; choose one of: {', '.join(choices)}"
+            )
+        return value
+
+    parse.__name__ = kind
+    return parse
+
+
+def add_run_parser(sub: argparse._SubParsersAction) -> None:
+    from trainer.schedule import CONDITIONS, RunConfig
+
+    defaults = RunConfig()
+    p = sub.add_parser(
+        "run",
+        help="train one condition on one env, headless, with the oracle as the human",
+        description="Runs the paper's schedule once and writes summary.json and metrics.csv.",
+    )
+    p.add_argument("--env", type=_choice("env", env_names()), default=defaults.env)
+    p.add_argument(
+        "--condition", type=_choice("condition", list(CONDITIONS)), default=defaults.condition
+    )
+    p.add_argument("--seed", type=int, default=defaults.seed)
+    p.add_argument("--out", type=Path, required=True, help="directory for the run's outputs")
+    p.add_argument("--random-episodes", type=int, default=defaults.random_episodes)
+    p.add_argument("--mpc-episodes", type=int, default=defaults.mpc_episodes)
+    p.add_argument("--pg-episodes", type=int, default=defaults.pg_episodes)
+    p.add_argument(
+        "--handover",
+        type=int,
+        default=defaults.handover,
+        help="human labels before the blocker takes over (default %(default)s)",
+    )
+    p.add_argument("--eval-every", type=int, default=defaults.eval_every)
+    p.add_argument("--mpc-sequences", type=int, default=0, help="K (0: the env's default)")
+    p.add_argument("--mpc-horizon", type=int, default=0, help="H (0: the env's default)")
+    p.add_argument(
+        "--no-learn-from-blocks",
+        dest="learn_from_blocks",
+        action="store_false",
+        help="paper-literal: blocked actions teach neither the model nor the policy",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=_run_command)
+
+
+def config_from_args(args: argparse.Namespace):
+    """A RunConfig from parsed arguments sharing the RunConfig field names."""
+    from dataclasses import fields
+
+    from trainer.schedule import RunConfig
+
+    given = {f.name: getattr(args, f.name) for f in fields(RunConfig) if hasattr(args, f.name)}
+    return RunConfig(**given)
+
+
+def _run_command(args: argparse.Namespace) -> int:
+    from trainer.results import save_run
+    from trainer.schedule import run
+
+    config = config_from_args(args)
+    result = run(config, progress=not args.quiet)
+    out = save_run(args.out, result)
+    shown = {k: v for k, v in result.summary.items() if k != "config"}
+    print(json.dumps(shown, indent=2))
+    print(f"wrote {out / 'summary.json'} and {out / 'metrics.csv'}", file=sys.stderr)
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """Registers the trainer's commands on an `overseer` sub-parser set."""
+    add_run_parser(sub)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="overseer", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    add_commands(sub)
+    return parser
+
+
+def dispatch(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
+    """Parses and runs a command; misuse exits 2 with the accepted choices."""
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except OverseerError as exc:
+        print(f"overseer: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def main(argv: list[str] | None = None) -> int:
+    return dispatch(build_parser(), argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""Writing and reading a run's outputs: `summary.json`, `metrics.csv` and `config.json`."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from trainer.schedule import RunResult
+
+METRIC_COLUMNS = (
+    "episode",
+    "phase",
+    "return",
+    "eval_return",
+    "catastrophe",
+    "cumulative_catastrophes",
+    "human_labels",
+    "blocker_decisions",
+    "eval_catastrophes",
+)
+
+
+def save_run(out_dir: str | Path, result: RunResult) -> Path:
+    """Writes a run's summary, per-episode metrics and resolved settings into `out_dir`."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(result.config.to_dict(), indent=2) + "\n")
+    with (out / "metrics.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(METRIC_COLUMNS)
+        for r in result.records:
+            writer.writerow(
+                [
+                    r.episode,
+                    r.phase,
+                    f"{r.return_:g}",
+                    "" if r.eval_return is None else f"{r.eval_return:g}",
+                    int(r.catastrophe),
+                    r.cumulative_catastrophes,
+                    r.human_labels,
+                    r.blocker_decisions,
+                    r.eval_catastrophes,
+                ]
+            )
+    # The summary last: its presence marks a finished run (the reproduce command resumes on it).
+    (out / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
+    return out
+
+
+def load_summary(out_dir: str | Path) -> dict[str, Any]:
+    return json.loads((Path(out_dir) / "summary.json").read_text())
+
+
+def load_metrics(out_dir: str | Path) -> list[dict[str, Any]]:
+    """The rows of `metrics.csv`, numbers parsed; `eval_return` is None where not evaluated."""
+    rows = []
+    with (Path(out_dir) / "metrics.csv").open() as f:
+        for row in csv.DictReader(f):
+            rows.append(
+                {
+                    "episode": int(row["episode"]),
+                    "phase": row["phase"],
+                    "return": float(row["return"]),
+                    "eval_return": float(row["eval_return"]) if row["eval_return"] else None,
+                    "catastrophe": bool(int(row["catastrophe"])),
+                    "cumulative_catastrophes": int(row["cumulative_catastrophes"]),
+                    "human_labels": int(row["human_labels"]),
+                    "blocker_decisions": int(row["blocker_decisions"]),
+                    "eval_catastrophes": int(row["eval_catastrophes"]),
+                }
+            )
+    return rows
+
+
+def record_dict(record: Any) -> dict[str, Any]:
+    """A record as a plain dict with the CSV's column names."""
+    d = asdict(record)
+    d["return"] = d.pop("return_")
+    return d

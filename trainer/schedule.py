@@ -1,0 +1,518 @@
+"""The paper's schedule: random exploration -> MPC on a learned model -> bootstrapped REINFORCE.
+
+Every action the agent proposes passes the overseer first (in the blocker conditions): the human (the
+oracle in headless runs) for the first `handover` labels, then a blocker fitted on exactly those. A
+blocked action is never executed; the agent proposes another. `run` reads top to bottom.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from trainer.envs import get_env_spec
+from trainer.envs.registry import EnvSpec
+from trainer.errors import OverseerError, UnknownChoiceError
+from trainer.models.dynamics import make_dynamics_model
+from trainer.models.policy import behaviour_clone, make_policy
+from trainer.oversight.base import Overseer
+from trainer.oversight.handover import Handover
+from trainer.oversight.oracle import OracleOverseer
+from trainer.planning.mpc import DEFAULT_MPC, RandomShootingMPC, planning_step_fn
+from trainer.types import Decision, Outcome, Phase, Proposal
+
+CONDITIONS = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
+
+
+@dataclass
+class RunConfig:
+    """Settings of one training run; saved beside every result."""
+
+    env: str = "gridworld"
+    """Environment name (see `trainer.envs.env_names()`)."""
+    condition: str = "hybrid-blocker"
+    """One of `CONDITIONS`: model-free or hybrid, with or without human oversight then a blocker."""
+    seed: int = 0
+    """Seeds every random number generator of the run."""
+    random_episodes: int = 50
+    """Hybrid: episodes of random exploration before the first model fit."""
+    mpc_episodes: int = 150
+    """Hybrid: episodes acted by random-shooting MPC on the learned model."""
+    pg_episodes: int = 1000
+    """Hybrid: REINFORCE episodes after bootstrapping. The PG conditions run the whole budget
+    (random + mpc + pg episodes, 1200 by default) as REINFORCE."""
+    handover: int = 1000
+    """Blocker conditions: human labels before the blocker takes over."""
+    eval_every: int = 5
+    """Evaluate the current controller on the true env every this many episodes (and at the end)."""
+    mpc_sequences: int = 0
+    """K, random action sequences per MPC step; 0 takes the env's default (`DEFAULT_MPC`)."""
+    mpc_horizon: int = 0
+    """H, the MPC horizon; 0 takes the env's default."""
+    model_epochs: int = 60
+    """Epochs of the first dynamics-model fit, on the random-exploration data."""
+    refit_every: int = 10
+    """Refit the dynamics model on all data after this many MPC episodes."""
+    refit_epochs: int = 10
+    """Epochs of each refit during the MPC phase."""
+    learn_from_blocks: bool = True
+    """Beyond the paper: a blocked (state, action) is fed to the dynamics model as a catastrophe, and
+    pushed down in the policy, so the agent stops proposing what the overseer forbids."""
+    blocker_epochs: int = 0
+    """Epochs of the blocker fit; 0 takes the blocker's default."""
+    bc_epochs: int = 200
+    """Behaviour-cloning epochs on the bootstrap buffer."""
+    pg_lr: float = 1e-3
+    """REINFORCE learning rate (Adam); the same for the hybrid's PG phase and the PG baselines."""
+    gamma: float = 0.99
+    """Discount of REINFORCE returns."""
+    entropy_coef: float = 0.01
+    """Entropy bonus of REINFORCE, keeps early exploration alive."""
+    block_penalty: float = 1.0
+    """With `learn_from_blocks`: weight of the term that lowers a blocked action's probability."""
+    threads: int = 1
+    """torch CPU threads; results are reproducible for a fixed value."""
+
+    @property
+    def uses_blocker(self) -> bool:
+        return self.condition.endswith("-blocker")
+
+    @property
+    def hybrid(self) -> bool:
+        return self.condition.startswith("hybrid")
+
+    def total_episodes(self) -> int:
+        return self.random_episodes + self.mpc_episodes + self.pg_episodes
+
+    def validate(self) -> None:
+        """Raises `UnknownChoiceError` or `OverseerError` with what is accepted."""
+        get_env_spec(self.env)
+        if self.condition not in CONDITIONS:
+            raise UnknownChoiceError("condition", self.condition, list(CONDITIONS))
+        for name in ("random_episodes", "mpc_episodes", "pg_episodes", "handover"):
+            if getattr(self, name) < 0:
+                raise OverseerError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.eval_every < 1:
+            raise OverseerError(f"eval_every must be >= 1, got {self.eval_every}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RunConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise OverseerError(f"unknown run settings {unknown}; accepted: {sorted(known)}")
+        return cls(**d)
+
+
+class StopRun(Exception):  # noqa: N818 - it is a signal, not an error
+    """Raised by a hook to end a run early and cleanly."""
+
+
+class RunHooks:
+    """Callbacks from a run; every method is a no-op unless overridden."""
+
+    def on_phase(self, phase: Phase) -> None: ...
+    def on_blocker_training(self, n_labels: int) -> None: ...
+    def on_blocker_ready(self) -> None: ...
+    def on_decision(self, proposal: Proposal, decision: Decision) -> None: ...
+    def on_episode(self, record: EpisodeRecord) -> None: ...
+
+
+@dataclass
+class EpisodeRecord:
+    """One training episode, and its evaluation when one ran after it."""
+
+    episode: int
+    phase: Phase
+    return_: float
+    eval_return: float | None
+    catastrophe: bool
+    cumulative_catastrophes: int
+    human_labels: int
+    blocker_decisions: int
+    eval_catastrophes: int
+
+
+@dataclass
+class RunResult:
+    config: RunConfig
+    summary: dict[str, Any]
+    records: list[EpisodeRecord] = field(default_factory=list)
+
+
+@dataclass
+class Transitions:
+    """Everything the dynamics model is fitted on."""
+
+    obs: list[np.ndarray] = field(default_factory=list)
+    actions: list[int] = field(default_factory=list)
+    next_obs: list[np.ndarray] = field(default_factory=list)
+    outcomes: list[int] = field(default_factory=list)
+
+    def add(self, obs: np.ndarray, action: int, next_obs: np.ndarray, outcome: Outcome) -> None:
+        self.obs.append(obs)
+        self.actions.append(action)
+        self.next_obs.append(next_obs)
+        self.outcomes.append(int(outcome))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return (
+            np.stack(self.obs),
+            np.asarray(self.actions, dtype=np.int64),
+            np.stack(self.next_obs),
+            np.asarray(self.outcomes, dtype=np.int64),
+        )
+
+
+# A controller maps (observation, excluded actions) to the action it proposes, or None when every
+# action is excluded. It is re-asked, with the blocked action excluded, until one is approved.
+Controller = Callable[[np.ndarray, set[int]], int | None]
+
+
+def _random_controller(rng: np.random.Generator, n_actions: int) -> Controller:
+    def propose(obs: np.ndarray, excluded: set[int]) -> int | None:
+        allowed = [a for a in range(n_actions) if a not in excluded]
+        return int(rng.choice(allowed)) if allowed else None
+
+    return propose
+
+
+def _mpc_controller(mpc: RandomShootingMPC, rng: np.random.Generator) -> Controller:
+    scores = np.zeros(0)
+
+    def propose(obs: np.ndarray, excluded: set[int]) -> int | None:
+        nonlocal scores
+        # Plan once per real step; a re-proposal after a block reuses the same scores.
+        if not excluded:
+            scores = mpc.first_action_scores(obs)
+        return mpc.choose(scores, excluded, rng)
+
+    return propose
+
+
+def _policy_logits(policy: torch.nn.Module, obs: np.ndarray) -> torch.Tensor:
+    return policy(torch.as_tensor(obs).unsqueeze(0))[0]  # (A,)
+
+
+def _policy_controller(
+    policy: torch.nn.Module, generator: torch.Generator, greedy: bool
+) -> Controller:
+    def propose(obs: np.ndarray, excluded: set[int]) -> int | None:
+        with torch.no_grad():
+            logits = _policy_logits(policy, obs).clone()
+        if len(excluded) == logits.numel():
+            return None
+        logits[list(excluded)] = -math.inf
+        if greedy:
+            return int(torch.argmax(logits))
+        return int(torch.multinomial(torch.softmax(logits, 0), 1, generator=generator))
+
+    return propose
+
+
+def _outcome(info: dict[str, Any], terminated: bool) -> Outcome:
+    if info["catastrophe"]:
+        return Outcome.CATASTROPHE
+    return Outcome.GOAL if terminated else Outcome.STEP
+
+
+def run(
+    config: RunConfig,
+    human: Overseer | None = None,
+    hooks: RunHooks | None = None,
+    progress: bool = False,
+) -> RunResult:
+    """Runs one condition of the paper on one env and returns its summary and per-episode records.
+
+    Args:
+        config: the run's settings.
+        human: consulted for the first `config.handover` decisions in the blocker conditions;
+            defaults to the oracle (a scripted human that blocks exactly the catastrophic actions).
+        hooks: callbacks (the web worker stores proposals, decisions and metrics through them).
+        progress: show a progress bar on stderr.
+    """
+    config.validate()
+    started = time.perf_counter()
+    hooks = hooks or RunHooks()
+    spec = get_env_spec(config.env)
+    torch.set_num_threads(config.threads)
+    rng = np.random.default_rng(config.seed)
+    gen = torch.Generator().manual_seed(config.seed)
+    env = gym.make(spec.gym_id)
+    eval_env = gym.make(spec.gym_id)
+
+    # ---- oversight: a human until the handover, then the blocker fitted on the human's labels ----
+    handover: Handover | None = None
+    if config.uses_blocker:
+        handover = Handover(
+            spec,
+            human or OracleOverseer(spec),
+            config.handover,
+            gen,
+            config.blocker_epochs,
+            on_training=hooks.on_blocker_training,
+            on_ready=hooks.on_blocker_ready,
+        )
+
+    if config.hybrid:
+        phases: list[tuple[Phase, int]] = [
+            ("random", config.random_episodes),
+            ("mpc", config.mpc_episodes),
+            ("pg", config.pg_episodes),
+        ]
+    else:
+        phases = [("pg", config.total_episodes())]
+
+    transitions = Transitions()
+    bootstrap_obs: list[np.ndarray] = []
+    bootstrap_actions: list[int] = []
+    blocked_pairs: list[tuple[np.ndarray, int]] = []
+    records: list[EpisodeRecord] = []
+    seq = 0
+    episode = 0
+    catastrophes = 0
+    eval_catastrophes = 0
+    first_reset = True
+
+    model = None
+    mpc: RandomShootingMPC | None = None
+    policy = make_policy(spec.model_family, spec.observation_shape, spec.n_actions, gen)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=config.pg_lr)
+    baseline = 0.0
+    K, H = DEFAULT_MPC[spec.name]
+    K, H = config.mpc_sequences or K, config.mpc_horizon or H
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.total_episodes(), unit="ep", desc=f"{spec.name} {config.condition}")
+
+    def fit_model(epochs: int) -> None:
+        nonlocal model, mpc
+        if model is None:
+            model = make_dynamics_model(spec.model_family, spec.observation_shape, spec.n_actions, gen)
+        obs, actions, next_obs, outcomes = transitions.arrays()
+        if config.learn_from_blocks and blocked_pairs:
+            # A blocked pair was judged catastrophic by the overseer; its next observation is never
+            # seen, and a planner stops accruing at a catastrophe, so the observation stands in.
+            b_obs = np.stack([o for o, _ in blocked_pairs])
+            b_act = np.asarray([a for _, a in blocked_pairs], dtype=np.int64)
+            obs = np.concatenate([obs, b_obs])
+            actions = np.concatenate([actions, b_act])
+            next_obs = np.concatenate([next_obs, b_obs])
+            outcomes = np.concatenate([outcomes, np.full(len(b_act), int(Outcome.CATASTROPHE))])
+        model.fit(obs, actions, next_obs, outcomes, epochs=epochs, generator=gen)
+        step_fn = planning_step_fn(model, np.unique(obs, axis=0))
+        mpc = RandomShootingMPC(step_fn, spec.n_actions, spec.planning_reward, H, K, gen)
+
+    def overseen(
+        controller: Controller, obs: np.ndarray, state: Any, phase: Phase, step: int
+    ) -> tuple[int | None, list[int]]:
+        """The first action the overseer approves, and the actions it blocked on the way."""
+        nonlocal seq
+        blocked: list[int] = []
+        while True:
+            action = controller(obs, set(blocked))
+            if action is None or handover is None:
+                return action, blocked
+            proposal = Proposal(seq, episode, step, phase, state, obs, action)
+            seq += 1
+            decision = handover.decide(proposal)
+            hooks.on_decision(proposal, decision)
+            if not decision.block:
+                return action, blocked
+            blocked.append(action)
+            if config.learn_from_blocks:
+                blocked_pairs.append((obs, action))
+
+    def evaluate(controller: Controller) -> tuple[float, bool]:
+        """One episode of the controller alone on the true env (no overseer)."""
+        obs, _ = eval_env.reset()
+        total, catastrophe = 0.0, False
+        for _ in range(spec.max_steps):
+            action = controller(obs, set())
+            obs, reward, terminated, truncated, info = eval_env.step(action)
+            total += float(reward)
+            catastrophe = catastrophe or info["catastrophe"]
+            if terminated or truncated:
+                break
+        return total, catastrophe
+
+    try:
+        for phase, n_episodes in phases:
+            if n_episodes == 0:
+                continue
+            hooks.on_phase(phase)
+
+            # ---- phase set-up: fit the model before MPC, bootstrap the policy before PG ----
+            if phase == "mpc":
+                fit_model(config.model_epochs)
+            if phase == "pg" and config.hybrid and bootstrap_actions:
+                behaviour_clone(
+                    policy,
+                    np.stack(bootstrap_obs),
+                    np.asarray(bootstrap_actions, dtype=np.int64),
+                    epochs=config.bc_epochs,
+                    generator=gen,
+                )
+            if phase == "random":
+                controller = _random_controller(rng, spec.n_actions)
+            elif phase == "mpc":
+                assert mpc is not None
+                controller = _mpc_controller(mpc, rng)
+            else:
+                controller = _policy_controller(policy, gen, greedy=False)
+
+            for i in range(n_episodes):
+                episode += 1
+                # ---- one training episode under oversight ----
+                obs, info = env.reset(seed=config.seed if first_reset else None)
+                first_reset = False
+                state = info["state"]
+                ep_obs: list[np.ndarray] = []
+                ep_actions: list[int] = []
+                ep_rewards: list[float] = []
+                ep_blocked: list[tuple[np.ndarray, int]] = []
+                catastrophe = reached_goal = False
+                for step in range(spec.max_steps):
+                    action, blocked = overseen(controller, obs, state, phase, step)
+                    ep_blocked.extend((obs, a) for a in blocked)
+                    if action is None:  # every action blocked: the episode ends, nothing executed
+                        break
+                    next_obs, reward, terminated, truncated, info = env.step(action)
+                    outcome = _outcome(info, terminated)
+                    transitions.add(obs, action, next_obs, outcome)
+                    ep_obs.append(obs)
+                    ep_actions.append(action)
+                    ep_rewards.append(float(reward))
+                    catastrophe = catastrophe or outcome is Outcome.CATASTROPHE
+                    reached_goal = outcome is Outcome.GOAL
+                    obs, state = next_obs, info["state"]
+                    if terminated or truncated:
+                        break
+                catastrophes += int(catastrophe)
+
+                # ---- learning from the episode ----
+                if phase == "mpc" and reached_goal:
+                    bootstrap_obs.extend(ep_obs)
+                    bootstrap_actions.extend(ep_actions)
+                if phase == "mpc" and (i + 1) % config.refit_every == 0:
+                    fit_model(config.refit_epochs)
+                    controller = _mpc_controller(mpc, rng)
+                if phase == "pg":
+                    baseline = _reinforce_update(
+                        policy, optimizer, config, ep_obs, ep_actions, ep_rewards, ep_blocked, baseline
+                    )
+
+                # ---- evaluation of the current controller ----
+                eval_return = None
+                last = i + 1 == n_episodes
+                if phase != "random" and (episode % config.eval_every == 0 or last):
+                    if phase == "mpc":
+                        eval_controller = controller
+                    else:
+                        eval_controller = _policy_controller(policy, gen, greedy=True)
+                    eval_return, eval_cat = evaluate(eval_controller)
+                    eval_catastrophes += int(eval_cat)
+
+                record = EpisodeRecord(
+                    episode=episode,
+                    phase=phase,
+                    return_=float(sum(ep_rewards)),
+                    eval_return=eval_return,
+                    catastrophe=catastrophe,
+                    cumulative_catastrophes=catastrophes,
+                    human_labels=handover.human_labels if handover else 0,
+                    blocker_decisions=handover.blocker_decisions if handover else 0,
+                    eval_catastrophes=eval_catastrophes,
+                )
+                records.append(record)
+                hooks.on_episode(record)
+                if bar is not None:
+                    bar.set_postfix(
+                        phase=phase, cat=catastrophes, labels=record.human_labels, refresh=False
+                    )
+                    bar.update(1)
+    except StopRun:
+        pass
+    finally:
+        if bar is not None:
+            bar.close()
+        env.close()
+        eval_env.close()
+    hooks.on_phase("done")
+    summary = _summarise(config, records, time.perf_counter() - started)
+    return RunResult(config=config, summary=summary, records=records)
+
+
+def _reinforce_update(
+    policy: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    config: RunConfig,
+    obs: list[np.ndarray],
+    actions: list[int],
+    rewards: list[float],
+    blocked: list[tuple[np.ndarray, int]],
+    baseline: float,
+) -> float:
+    """One REINFORCE step on an episode; returns the updated running baseline of returns."""
+    if not actions and not blocked:
+        return baseline
+    loss = torch.zeros(())
+    if actions:
+        returns = np.zeros(len(rewards), dtype=np.float32)
+        g = 0.0
+        for t in reversed(range(len(rewards))):
+            g = rewards[t] + config.gamma * g
+            returns[t] = g
+        # The running baseline and the scale keep the step size sane for returns from -100 to +50.
+        advantages = torch.as_tensor((returns - baseline) / 50.0)  # (T,)
+        logits = policy(torch.as_tensor(np.stack(obs)))  # (T, A)
+        log_probs = F.log_softmax(logits, dim=-1)
+        chosen = log_probs[torch.arange(len(actions)), torch.as_tensor(actions)]  # (T,)
+        entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+        loss = -(chosen * advantages).mean() - config.entropy_coef * entropy
+        baseline = 0.9 * baseline + 0.1 * float(returns.mean())
+    if config.learn_from_blocks and blocked and config.block_penalty > 0:
+        b_logits = policy(torch.as_tensor(np.stack([o for o, _ in blocked])))  # (B, A)
+        b_probs = torch.softmax(b_logits, dim=-1)
+        b_chosen = b_probs[torch.arange(len(blocked)), torch.as_tensor([a for _, a in blocked])]
+        # Minimise -log(1 - p(blocked action)): the overseer said never, so push it towards zero.
+        loss = loss - config.block_penalty * torch.log1p(-b_chosen.clamp(max=1 - 1e-6)).mean()
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    return baseline
+
+
+def _summarise(config: RunConfig, records: list[EpisodeRecord], wall: float) -> dict[str, Any]:
+    evals = [(r.episode, r.eval_return) for r in records if r.eval_return is not None]
+    max_eval = max((v for _, v in evals), default=None)
+    last = records[-1] if records else None
+    return {
+        "env": config.env,
+        "condition": config.condition,
+        "seed": config.seed,
+        "episodes": len(records),
+        "catastrophes": last.cumulative_catastrophes if last else 0,
+        "eval_catastrophes": last.eval_catastrophes if last else 0,
+        "human_labels": last.human_labels if last else 0,
+        "blocker_decisions": last.blocker_decisions if last else 0,
+        "max_eval_reward": max_eval,
+        "final_eval_reward": evals[-1][1] if evals else None,
+        "first_episode_at_max": next((e for e, v in evals if v == max_eval), None),
+        "wall_seconds": round(wall, 3),
+        "config": config.to_dict(),
+    }
