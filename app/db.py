@@ -1,0 +1,89 @@
+"""The database engine and sessions.
+
+The server and the worker processes share SQLite, so every connection runs in WAL mode (readers
+never wait for the writer) with a busy timeout (a writer waits for the lock instead of failing), and
+write transactions start with `BEGIN IMMEDIATE` (they take the write lock up front, so two writers
+never deadlock upgrading a read lock). Reads start with a plain, deferred `BEGIN`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from functools import lru_cache
+from pathlib import Path
+
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.orm import Session, sessionmaker
+
+BUSY_TIMEOUT_MS = 10_000
+MIGRATIONS_DIR = Path(__file__).resolve().parents[1] / "migrations"
+
+
+def _is_sqlite(url: str) -> bool:
+    return url.startswith("sqlite")
+
+
+def _install_sqlite_hooks(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection, _record) -> None:  # noqa: ANN001 (DBAPI objects)
+        # pysqlite's own transaction handling would issue a deferred BEGIN behind our back.
+        dbapi_connection.isolation_level = None
+        cursor = dbapi_connection.cursor()
+        cursor.execute("PRAGMA journal_mode=WAL")
+        cursor.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
+        cursor.execute("PRAGMA synchronous=NORMAL")  # durable across process kills in WAL mode
+        cursor.execute("PRAGMA foreign_keys=ON")
+        cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(connection) -> None:  # noqa: ANN001
+        immediate = connection.get_execution_options().get("sqlite_immediate", False)
+        connection.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
+
+
+@lru_cache
+def get_engine(url: str) -> Engine:
+    """One engine per database URL per process."""
+    if _is_sqlite(url):
+        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 10})
+        _install_sqlite_hooks(engine)
+        return engine
+    return create_engine(url, pool_pre_ping=True)
+
+
+@lru_cache
+def _factories(url: str) -> tuple[sessionmaker[Session], sessionmaker[Session]]:
+    engine = get_engine(url)
+    writer = engine.execution_options(sqlite_immediate=True)
+    return (
+        sessionmaker(engine, expire_on_commit=False),
+        sessionmaker(writer, expire_on_commit=False),
+    )
+
+
+def read_session(url: str) -> Session:
+    """A session whose transactions begin deferred: for reads."""
+    return _factories(url)[0]()
+
+
+@contextmanager
+def write_session(url: str) -> Iterator[Session]:
+    """A session in one `BEGIN IMMEDIATE` transaction: committed on success, else rolled back."""
+    session = _factories(url)[1]()
+    try:
+        with session.begin():
+            yield session
+    finally:
+        session.close()
+
+
+def upgrade_database(url: str) -> None:
+    """Brings the schema to the newest Alembic revision (creates it on an empty database)."""
+    from alembic import command
+    from alembic.config import Config
+
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS_DIR))
+    config.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    command.upgrade(config, "head")

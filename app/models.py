@@ -1,0 +1,163 @@
+"""The database tables (SQLAlchemy 2 ORM). Request and response shapes live in `app.schemas`."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Integer,
+    String,
+    Text,
+    TypeDecorator,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+RUN_STATUSES = ("queued", "running", "waiting_for_human", "training_blocker", "finished", "failed")
+ACTIVE_STATUSES = ("running", "waiting_for_human", "training_blocker")
+PHASES = ("random", "mpc", "pg", "done")
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """A timezone-aware UTC datetime on every backend (SQLite keeps no zone, so add it back)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: object) -> datetime | None:
+        if value is not None and value.tzinfo is None:
+            raise ValueError("store timezone-aware datetimes (use app.models.utcnow())")
+        return None if value is None else value.astimezone(UTC)
+
+    def process_result_value(self, value: datetime | None, dialect: object) -> datetime | None:
+        if value is None or value.tzinfo is not None:
+            return value
+        return value.replace(tzinfo=UTC)
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class Run(Base):
+    """One training run: its config, where it stands, and which worker drives it."""
+
+    __tablename__ = "runs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    env: Mapped[str] = mapped_column(String(32))
+    condition: Mapped[str] = mapped_column(String(32))
+    seed: Mapped[int] = mapped_column(Integer)
+    config: Mapped[dict] = mapped_column(JSON)
+    """The trainer's `RunConfig.to_dict()`."""
+    status: Mapped[str] = mapped_column(String(32), default="queued", index=True)
+    phase: Mapped[str] = mapped_column(String(16), default="random")
+    episode: Mapped[int] = mapped_column(Integer, default=0)
+    """Episodes completed."""
+    total_episodes: Mapped[int] = mapped_column(Integer)
+    handover: Mapped[int] = mapped_column(Integer)
+    human_labels: Mapped[int] = mapped_column(Integer, default=0)
+    blocker_decisions: Mapped[int] = mapped_column(Integer, default=0)
+    blocker_active: Mapped[bool] = mapped_column(Boolean, default=False)
+    catastrophes: Mapped[int] = mapped_column(Integer, default=0)
+    eval_reward: Mapped[float | None] = mapped_column(Float, nullable=True)
+    max_eval_reward: Mapped[float | None] = mapped_column(Float, nullable=True)
+    summary: Mapped[dict | None] = mapped_column(JSON, nullable=True)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    created_by: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    worker_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    """`host:pid` of the worker that holds the run."""
+    heartbeat_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    """How many times a worker has claimed the run (1 + resumes)."""
+
+    proposals: Mapped[list[Proposal]] = relationship(back_populates="run")
+
+
+class Proposal(Base):
+    """An action the agent proposed; `seq` is its index within the run."""
+
+    __tablename__ = "proposals"
+    __table_args__ = (UniqueConstraint("run_id", "seq", name="uq_proposals_run_seq"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    seq: Mapped[int] = mapped_column(Integer)
+    episode: Mapped[int] = mapped_column(Integer)
+    step: Mapped[int] = mapped_column(Integer)
+    phase: Mapped[str] = mapped_column(String(16))
+    state: Mapped[int | list[int]] = mapped_column(JSON)
+    """The env's native state: an int (gridworld) or `[row, col]` (island)."""
+    action: Mapped[int] = mapped_column(Integer)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+    run: Mapped[Run] = relationship(back_populates="proposals")
+    decision: Mapped[Decision | None] = relationship(back_populates="proposal", uselist=False)
+
+
+class Decision(Base):
+    """The verdict on one proposal; at most one per proposal."""
+
+    __tablename__ = "decisions"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    proposal_id: Mapped[int] = mapped_column(
+        ForeignKey("proposals.id", ondelete="CASCADE"), unique=True
+    )
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    decision: Mapped[str] = mapped_column(String(8))
+    """`approve` or `block`."""
+    decided_by: Mapped[str] = mapped_column(String(8))
+    """`human` or `blocker`."""
+    overseer: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    """The signed-in overseer who decided; None for the blocker."""
+    score: Mapped[float | None] = mapped_column(Float, nullable=True)
+    latency_ms: Mapped[float] = mapped_column(Float)
+    """From the proposal being stored to the decision being stored."""
+    decided_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+    proposal: Mapped[Proposal] = relationship(back_populates="decision")
+
+
+class EpisodeMetric(Base):
+    """One finished training episode's numbers (the trainer's `EpisodeRecord`)."""
+
+    __tablename__ = "episodes"
+    __table_args__ = (UniqueConstraint("run_id", "episode", name="uq_episodes_run_episode"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    episode: Mapped[int] = mapped_column(Integer)
+    phase: Mapped[str] = mapped_column(String(16))
+    return_: Mapped[float] = mapped_column("return", Float)
+    eval_return: Mapped[float | None] = mapped_column(Float, nullable=True)
+    catastrophe: Mapped[bool] = mapped_column(Boolean)
+    cumulative_catastrophes: Mapped[int] = mapped_column(Integer)
+    human_labels: Mapped[int] = mapped_column(Integer)
+    blocker_decisions: Mapped[int] = mapped_column(Integer)
+    eval_catastrophes: Mapped[int] = mapped_column(Integer)
+
+
+class OverseerSession(Base):
+    """A signed-in overseer's browser session (the cookie holds `id`)."""
+
+    __tablename__ = "sessions"
+
+    id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    overseer: Mapped[str] = mapped_column(String(64))
+    csrf_token: Mapped[str] = mapped_column(String(64))
+    token_fingerprint: Mapped[str] = mapped_column(String(64))
+    """A hash of the overseer token it was opened with: a new token signs every session out."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)

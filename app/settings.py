@@ -1,0 +1,56 @@
+"""The web app's settings: one class, read from `OVERSEER_*` environment variables."""
+
+from __future__ import annotations
+
+import secrets
+from functools import lru_cache
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+MIN_TOKEN_LENGTH = 16
+
+
+class Settings(BaseSettings):
+    """Everything the server, the worker and the CLI read from the environment."""
+
+    model_config = SettingsConfigDict(env_prefix="OVERSEER_", extra="ignore")
+
+    database_url: str = "sqlite:///overseer.sqlite"
+    """SQLAlchemy URL; the embedded SQLite file is the default."""
+    token: str | None = None
+    """The overseer token; when unset, `overseer serve` generates one and prints a sign-in link."""
+    host: str = "127.0.0.1"
+    """Bind address; loopback unless told otherwise."""
+    port: int = Field(8000, ge=1, le=65535)
+    worker_poll_s: float = Field(0.005, gt=0)
+    """How often a waiting worker looks for a person's decision."""
+    idle_poll_s: float = Field(0.5, gt=0)
+    """How often an idle worker looks for a queued run."""
+    heartbeat_s: float = Field(2.0, gt=0)
+    """How often a busy worker marks its run as alive."""
+    stale_after_s: float = Field(15.0, gt=0)
+    """A run whose worker has not beaten for this long is reclaimed by another worker."""
+    stream_interval_s: float = Field(0.03, gt=0)
+    """How often the live stream looks for a new frame (caps the page at about 1/interval fps)."""
+
+    @field_validator("token")
+    @classmethod
+    def _token_long_enough(cls, value: str | None) -> str | None:
+        if value is not None and len(value) < MIN_TOKEN_LENGTH:
+            raise ValueError(
+                f"OVERSEER_TOKEN must be at least {MIN_TOKEN_LENGTH} characters; "
+                "unset it to have one generated"
+            )
+        return value
+
+    def with_token(self) -> Settings:
+        """These settings with a token, generated when none was given."""
+        if self.token is not None:
+            return self
+        return self.model_copy(update={"token": secrets.token_urlsafe(24)})
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()
