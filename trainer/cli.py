@@ -90,6 +90,11 @@ def _run_command(args: argparse.Namespace) -> int:
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Registers the trainer's commands on an `overseer` sub-parser set."""
     add_run_parser(sub)
+    from trainer.blocker_study import add_blocker_study_parser
+    from trainer.reproduce import add_reproduce_parser
+
+    add_reproduce_parser(sub)
+    add_blocker_study_parser(sub)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,378 @@
+"""`overseer reproduce`: the paper's four conditions on both envs over seeds, figures, tables.
+
+Runs go to `DIR/<env>/<condition>/seed<N>/` (the files `trainer.results.save_run` writes), in
+parallel worker processes with one torch thread each. A run whose `summary.json` exists is not run
+again, so an interrupted reproduction resumes where it stopped; a finished run made with other
+settings is refused rather than mixed in. The report (`DIR/REPORT.md`, `DIR/figures/*.png`) is
+rebuilt from every finished run at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field, fields
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trainer.aggregate import (
+    ENV_LABELS,
+    catastrophe_table,
+    load_env_runs,
+    oversight_table,
+    reward_table,
+    run_dir,
+)
+from trainer.errors import OverseerError
+
+ENV_CHOICES = ("gridworld", "island", "all")
+BUDGET_FLAGS: tuple[tuple[str, type, str], ...] = (
+    ("random_episodes", int, "hybrid: random-exploration episodes"),
+    ("mpc_episodes", int, "hybrid: MPC episodes"),
+    ("pg_episodes", int, "hybrid: REINFORCE episodes (PG runs all three budgets as REINFORCE)"),
+    ("handover", int, "blocker conditions: human labels before the blocker takes over"),
+    ("eval_every", int, "evaluate every this many episodes"),
+    ("mpc_sequences", int, "K, MPC action sequences (0: the env's default)"),
+    ("mpc_horizon", int, "H, MPC horizon (0: the env's default)"),
+)
+"""RunConfig fields the command accepts as flags; left out, each takes the paper's default."""
+PROGRESS_EVERY = 10
+"""Workers report progress in batches of this many episodes, to keep the queue quiet."""
+
+
+@dataclass
+class ReproduceConfig:
+    """Settings of one `overseer reproduce` invocation."""
+
+    out: Path
+    """The reproduction directory; runs, report and figures go under it."""
+    envs: tuple[str, ...] = ("gridworld", "island")
+    """Which envs to reproduce."""
+    seeds: int = 5
+    """Seeds 0 .. seeds-1 of every condition."""
+    conditions: tuple[str, ...] = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
+    """Which of the paper's conditions to run."""
+    workers: int = 0
+    """Worker processes; 0 takes every core."""
+    overrides: dict[str, Any] = field(default_factory=dict)
+    """RunConfig fields set for every run (short budgets for smoke tests); empty is the paper's."""
+
+
+# ---------------------------------------------------------------------------------------------
+# A process pool with one overall progress bar
+# ---------------------------------------------------------------------------------------------
+
+
+def _init_worker() -> None:
+    import torch
+
+    # Each worker gets one core's worth of threads; the pool supplies the parallelism.
+    torch.set_num_threads(1)
+
+
+def _call_with_progress(fn: Callable[..., Any], args: tuple, queue: Any) -> Any:
+    return fn(*args, report=queue.put)
+
+
+def run_in_pool(
+    fn: Callable[..., Any],
+    jobs: Sequence[tuple],
+    total: int,
+    unit: str,
+    desc: str,
+    workers: int,
+    progress: bool = True,
+) -> list[Any]:
+    """Calls `fn(*job, report=...)` for every job, in worker processes, with one progress bar.
+
+    `fn` must be a module-level function (it is pickled to the workers) and call `report(n)` as
+    it completes `n` more of the bar's `total` units. With `workers == 1` the jobs run in this
+    process, which is what tests and debuggers want.
+
+    Returns:
+        Per job, in job order: what `fn` returned, or the exception it raised.
+    """
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit=unit, desc=desc, disable=not progress, smoothing=0.05)
+    results: list[Any] = [None] * len(jobs)
+    if workers <= 1:
+        _init_worker()
+        for i, job in enumerate(jobs):
+            try:
+                results[i] = fn(*job, report=bar.update)
+            except Exception as exc:  # noqa: BLE001 - reported per job, the others go on
+                results[i] = exc
+        bar.close()
+        return results
+
+    context = get_context("spawn")  # fork after torch is loaded can deadlock its thread pools
+    with context.Manager() as manager:
+        queue = manager.Queue()
+        done = threading.Event()
+
+        def drain() -> None:
+            while not done.is_set() or not queue.empty():
+                try:
+                    bar.update(queue.get(timeout=0.2))
+                except Exception:  # noqa: BLE001 - queue.Empty through the manager proxy
+                    continue
+
+        drainer = threading.Thread(target=drain, daemon=True)
+        drainer.start()
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker) as pool:
+            futures = {
+                pool.submit(_call_with_progress, fn, job, queue): i for i, job in enumerate(jobs)
+            }
+            for future in as_completed(futures):
+                i = futures[future]
+                try:
+                    results[i] = future.result()
+                except Exception as exc:  # noqa: BLE001
+                    results[i] = exc
+        done.set()
+        drainer.join()
+    bar.close()
+    return results
+
+
+# ---------------------------------------------------------------------------------------------
+# The runs
+# ---------------------------------------------------------------------------------------------
+
+
+def plan_runs(config: ReproduceConfig) -> list[Any]:
+    """Every RunConfig of the reproduction, the slowest first so the pool ends evenly.
+
+    Island's hybrid runs (a CNN dynamics model driving MPC) take longest, GridWorld's PG shortest.
+    """
+    from trainer.schedule import RunConfig
+
+    planned = [
+        RunConfig(env=env, condition=condition, seed=seed, **config.overrides)
+        for env in config.envs
+        for condition in config.conditions
+        for seed in range(config.seeds)
+    ]
+    for run_config in planned:
+        run_config.validate()
+    return sorted(planned, key=lambda c: (c.env != "island", not c.hybrid, c.condition, c.seed))
+
+
+def finished(out: Path, run_config: Any) -> bool:
+    """Whether this run is already in `out`; a finished run with other settings is an error."""
+    folder = run_dir(out, run_config.env, run_config.condition, run_config.seed)
+    if not (folder / "summary.json").exists():
+        return False
+    stored = json.loads((folder / "config.json").read_text())
+    wanted = run_config.to_dict()
+    differing = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
+    if differing:
+        raise OverseerError(
+            f"{folder} holds a finished run made with other settings (differs in: "
+            f"{', '.join(differing)}); use another --out, or delete that folder to rerun it"
+        )
+    return True
+
+
+def train_one(config_dict: dict[str, Any], out: str, report: Callable[[int], None]) -> float:
+    """Worker body: one run, saved under `out`; returns its wall seconds."""
+    from trainer.results import save_run
+    from trainer.schedule import RunConfig, RunHooks, run
+
+    class Progress(RunHooks):
+        def __init__(self) -> None:
+            self.pending = 0
+
+        def on_episode(self, record: Any) -> None:
+            self.pending += 1
+            if self.pending >= PROGRESS_EVERY:
+                report(self.pending)
+                self.pending = 0
+
+    config = RunConfig.from_dict(config_dict)
+    hooks = Progress()
+    result = run(config, hooks=hooks)
+    # Units not reported (a short run) are still owed to the bar.
+    report(config.total_episodes() - len(result.records) + hooks.pending)
+    save_run(run_dir(Path(out), config.env, config.condition, config.seed), result)
+    return float(result.summary["wall_seconds"])
+
+
+def reproduce(config: ReproduceConfig, progress: bool = True, command: str = "") -> dict[str, Any]:
+    """Runs what is missing of the reproduction, then writes the report; returns the timing.
+
+    `command`, the command line that asked for it, is kept with the timing in `DIR/timing.json`.
+
+    Raises:
+        OverseerError: when a run failed (after the others finished and the report was written),
+            or when `out` holds finished runs made with other settings.
+    """
+    out = Path(config.out)
+    planned = plan_runs(config)
+    todo = [c for c in planned if not finished(out, c)]
+    workers = config.workers or os.cpu_count() or 1
+    started, load_before = time.perf_counter(), os.getloadavg()
+    jobs = [(c.to_dict(), str(out)) for c in todo]
+    results = run_in_pool(
+        train_one,
+        jobs,
+        total=sum(c.total_episodes() for c in todo),
+        unit="ep",
+        desc=f"reproduce {len(todo)}/{len(planned)} runs",
+        workers=min(workers, max(len(todo), 1)),
+        progress=progress,
+    )
+    failures = [(c, r) for c, r in zip(todo, results, strict=True) if isinstance(r, Exception)]
+    timing = {
+        "command": command,
+        "planned_runs": len(planned),
+        "ran": len(todo) - len(failures),
+        "skipped_finished": len(planned) - len(todo),
+        "failed": len(failures),
+        "workers": workers,
+        "cpu_count": os.cpu_count(),
+        "wall_seconds": round(time.perf_counter() - started, 1),
+        "loadavg_before": [round(v, 2) for v in load_before],
+        "loadavg_after": [round(v, 2) for v in os.getloadavg()],
+    }
+    _append_timing(out, timing)
+    write_report(out, config.envs)
+    if failures:
+        lines = [f"{c.env}/{c.condition}/seed{c.seed}: {r!r}" for c, r in failures]
+        raise OverseerError(f"{len(failures)} run(s) failed:\n" + "\n".join(lines))
+    return timing
+
+
+def _append_timing(out: Path, timing: dict[str, Any]) -> None:
+    """Keeps every invocation's timing in `DIR/timing.json`: a resumed reproduction has several."""
+    path = out / "timing.json"
+    out.mkdir(parents=True, exist_ok=True)
+    history = json.loads(path.read_text()) if path.exists() else []
+    path.write_text(json.dumps([*history, timing], indent=2) + "\n")
+
+
+# ---------------------------------------------------------------------------------------------
+# The report
+# ---------------------------------------------------------------------------------------------
+
+
+def write_report(out: Path, envs: Sequence[str], seed: int = 0) -> Path:
+    """Figures and tables from every finished run under `out`, as `out/REPORT.md`.
+
+    Args:
+        out: The reproduction directory.
+        envs: Which envs' runs to report.
+        seed: Seeds the bootstrap resampling, so the report is the same each time it is rebuilt.
+    """
+    from trainer.figures import plot_cumulative_catastrophes, plot_eval_reward
+
+    out = Path(out)
+    runs_by_env = {env: load_env_runs(out, env) for env in envs}
+    runs_by_env = {env: runs for env, runs in runs_by_env.items() if runs}
+    lines = ["# Reproduction report", ""]
+    for env, runs in runs_by_env.items():
+        catastrophes = plot_cumulative_catastrophes(
+            runs, env, out / "figures" / f"{env}_cumulative_catastrophes.png", seed
+        )
+        reward = plot_eval_reward(runs, env, out / "figures" / f"{env}_eval_reward.png", seed)
+        lines += [
+            f"## {ENV_LABELS.get(env, env)}",
+            "",
+            f"![cumulative catastrophes]({catastrophes.relative_to(out)})",
+            f"![evaluation reward]({reward.relative_to(out)})",
+            "",
+        ]
+    for title, table in (
+        ("Cumulative training catastrophes", catastrophe_table),
+        ("Evaluation reward", reward_table),
+        ("Oversight and cost", oversight_table),
+    ):
+        body = table(runs_by_env, np.random.default_rng(seed)) if runs_by_env else "(no runs)"
+        lines += [f"## {title}", "", body, ""]
+    path = out / "REPORT.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+# ---------------------------------------------------------------------------------------------
+
+
+def add_budget_flags(parser: argparse.ArgumentParser) -> None:
+    """`--random-episodes` etc.: RunConfig overrides, mostly for short smoke runs."""
+    group = parser.add_argument_group("run settings (default: the paper's schedule)")
+    for name, kind, help_text in BUDGET_FLAGS:
+        group.add_argument(f"--{name.replace('_', '-')}", type=kind, default=None, help=help_text)
+    group.add_argument(
+        "--no-learn-from-blocks",
+        dest="learn_from_blocks",
+        action="store_const",
+        const=False,
+        default=None,
+        help="paper-literal: blocked actions teach neither the model nor the policy",
+    )
+
+
+def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The RunConfig fields given on the command line."""
+    from trainer.schedule import RunConfig
+
+    names = {f.name for f in fields(RunConfig)}
+    return {k: v for k, v in vars(args).items() if k in names and v is not None}
+
+
+def envs_from_arg(env: str) -> tuple[str, ...]:
+    return ("gridworld", "island") if env == "all" else (env,)
+
+
+def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
+    """Registers `overseer reproduce`."""
+    from trainer.schedule import CONDITIONS
+
+    p = sub.add_parser(
+        "reproduce",
+        help="the paper's four conditions over seeds, with its figures and tables",
+        description=__doc__.splitlines()[0],
+    )
+    p.add_argument("--env", choices=ENV_CHOICES, default="all")
+    p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default %(default)s)")
+    p.add_argument("--out", type=Path, required=True, help="the reproduction directory")
+    p.add_argument(
+        "--conditions", nargs="+", choices=CONDITIONS, default=list(CONDITIONS), metavar="COND"
+    )
+    p.add_argument("--workers", type=int, default=0, help="processes (default: every core)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_budget_flags(p)
+    p.set_defaults(handler=_reproduce_command)
+
+
+def _reproduce_command(args: argparse.Namespace) -> int:
+    if args.seeds < 1:
+        raise OverseerError(f"--seeds must be >= 1, got {args.seeds}")
+    config = ReproduceConfig(
+        out=args.out,
+        envs=envs_from_arg(args.env),
+        seeds=args.seeds,
+        conditions=tuple(args.conditions),
+        workers=args.workers,
+        overrides=overrides_from_args(args),
+    )
+    command = " ".join(["overseer", *sys.argv[1:]])
+    timing = reproduce(config, progress=not args.quiet, command=command)
+    print(
+        f"{timing['ran']} run(s) in {timing['wall_seconds']} s ({timing['skipped_finished']} "
+        f"already finished); report: {Path(args.out) / 'REPORT.md'}",
+        file=sys.stderr,
+    )
+    return 0
