@@ -1,0 +1,309 @@
+"""Learned dynamics models: (observation, action) -> (next observation, outcome class).
+
+Both models predict the next observation and which `Outcome` the step leads to (the paper's
+reward head: -1 per step, +50 goal, -50 catastrophe, as three classes). The planner scores
+outcomes with the env's `planning_reward`, so the model never has to regress a reward value.
+
+Class imbalance: goal and catastrophe transitions are rare (a random walk ends at most once per
+episode, after several steps, and rarely at the goal), so a plain cross-entropy learns to always
+say STEP. The outcome loss weights each class by its inverse frequency in the data being fitted,
+`N / (3 * n_c)` (the "balanced" weighting of scikit-learn), so each class present carries the same
+total weight.
+
+Deduplication: the envs are deterministic and their observations come from a small finite set, so
+the replay data repeats the same few hundred transitions over and over. `fit` collapses identical
+rows into one row weighted by its count; a full batch then has exactly the loss of the raw data,
+while an epoch costs the number of distinct transitions instead of the number of rows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from trainer.errors import UnknownChoiceError
+from trainer.types import Outcome
+
+N_OUTCOMES = len(Outcome)
+
+
+def init_parameters(module: nn.Module, generator: torch.Generator) -> None:
+    """Re-draws every Linear / conv parameter with PyTorch's default scheme from `generator`.
+
+    PyTorch initialises layers from the global RNG; redrawing from the run's generator makes two
+    same-seed runs start from identical weights.
+    """
+    for layer in module.modules():
+        if isinstance(layer, nn.Linear | nn.Conv2d | nn.ConvTranspose2d):
+            nn.init.kaiming_uniform_(layer.weight, a=math.sqrt(5), generator=generator)
+            if layer.bias is not None:
+                fan_in = layer.weight.shape[1] * math.prod(layer.weight.shape[2:])
+                bound = 1.0 / math.sqrt(fan_in)
+                nn.init.uniform_(layer.bias, -bound, bound, generator=generator)
+
+
+def unique_rows(*arrays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the first occurrence of each distinct row across `arrays`, and their counts.
+
+    Row i is the tuple (arrays[0][i], arrays[1][i], ...); order is that of first occurrence, so
+    the result is deterministic.
+    """
+    n = len(arrays[0])
+    flat = [np.ascontiguousarray(a).reshape(n, -1) for a in arrays]
+    first: dict[bytes, int] = {}
+    counts: dict[bytes, int] = {}
+    for i in range(n):
+        key = b"".join(f[i].tobytes() for f in flat)
+        if key not in first:
+            first[key] = i
+            counts[key] = 0
+        counts[key] += 1
+    index = np.fromiter(first.values(), dtype=np.int64, count=len(first))
+    count = np.fromiter(counts.values(), dtype=np.float32, count=len(counts))
+    return index, count
+
+
+def balanced_class_weights(labels: np.ndarray, counts: np.ndarray, n_classes: int) -> torch.Tensor:
+    """`N / (n_classes * n_c)` per class from count-weighted labels; 1.0 for absent classes."""
+    per_class = np.bincount(labels, weights=counts, minlength=n_classes)  # (C,)
+    total = per_class.sum()
+    weights = np.ones(n_classes, dtype=np.float32)
+    present = per_class > 0
+    weights[present] = total / (n_classes * per_class[present])
+    return torch.from_numpy(weights)
+
+
+def minibatches(n: int, batch_size: int, generator: torch.Generator) -> Iterator[torch.Tensor]:
+    """Shuffled index batches covering `range(n)` once."""
+    order = torch.randperm(n, generator=generator)  # (n,)
+    yield from order.split(batch_size)
+
+
+class ImageEncoder(nn.Module):
+    """The authors' convolutional encoder, 3x32x32 image -> latent (shared with the blocker)."""
+
+    def __init__(self, latent: int) -> None:
+        super().__init__()
+        self.convs = nn.Sequential(
+            nn.Conv2d(3, 3, kernel_size=3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(3, 32, kernel_size=2, stride=2),  # halves 32x32 -> 16x16
+            nn.ReLU(),
+            nn.Conv2d(32, 32, kernel_size=3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(32, 32, kernel_size=3, padding=1),
+            nn.ReLU(),
+        )
+        self.fc = nn.Linear(32 * 16 * 16, latent)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        features = self.convs(image)  # (B, 32, 16, 16)
+        return F.relu(self.fc(features.flatten(1)))  # (B, latent)
+
+
+class DynamicsModel(nn.Module):
+    """A learned model of one env; subclasses define `forward`, `loss_terms` and `decode`."""
+
+    def __init__(self, obs_shape: tuple[int, ...], n_actions: int) -> None:
+        super().__init__()
+        self.obs_shape = tuple(obs_shape)
+        self.n_actions = n_actions
+        self._optimizer: torch.optim.Optimizer | None = None
+
+    def make_optimizer(self) -> torch.optim.Optimizer:
+        raise NotImplementedError
+
+    def forward(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw outputs: (next-observation logits, outcome logits (B, 3))."""
+        raise NotImplementedError
+
+    def observation_loss(
+        self, next_obs_logits: torch.Tensor, next_obs: torch.Tensor
+    ) -> torch.Tensor:
+        """Per-example loss of the next-observation head, shape (B,)."""
+        raise NotImplementedError
+
+    def decode(self, next_obs_logits: torch.Tensor) -> torch.Tensor:
+        """Turns next-observation logits into an observation like the env's."""
+        raise NotImplementedError
+
+    def fit(
+        self,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        next_obs: np.ndarray,
+        outcomes: np.ndarray,
+        epochs: int,
+        generator: torch.Generator,
+        batch_size: int = 100,
+    ) -> float:
+        """Trains in place on the transitions; returns the last epoch's mean loss.
+
+        The optimiser persists across calls, so refitting on a grown buffer continues training.
+        Identical rows are merged with their count as weight (see the module docstring).
+
+        Args:
+            obs: (N, *obs_shape) observations.
+            actions: (N,) int actions.
+            next_obs: (N, *obs_shape) observations after the action (also for terminal steps).
+            outcomes: (N,) int `Outcome` classes.
+            epochs: passes over the distinct transitions.
+            generator: shuffles the batches.
+            batch_size: distinct transitions per gradient step.
+        """
+        if len(obs) == 0:
+            raise ValueError("fit needs at least one transition; collect some before fitting.")
+        index, counts = unique_rows(obs, actions, next_obs, outcomes)
+        x = torch.as_tensor(obs[index], dtype=torch.float32)  # (U, *obs_shape)
+        a = torch.as_tensor(actions[index], dtype=torch.long)  # (U,)
+        y = torch.as_tensor(next_obs[index], dtype=torch.float32)  # (U, *obs_shape)
+        o = torch.as_tensor(outcomes[index], dtype=torch.long)  # (U,)
+        w = torch.from_numpy(counts)  # (U,)
+        class_weights = balanced_class_weights(outcomes[index], counts, N_OUTCOMES)  # (3,)
+        if self._optimizer is None:
+            self._optimizer = self.make_optimizer()
+
+        self.train()
+        epoch_loss = 0.0
+        for _ in range(epochs):
+            total, weight_sum = 0.0, 0.0
+            for batch in minibatches(len(x), batch_size, generator):
+                next_logits, outcome_logits = self(x[batch], a[batch])
+                row_weight = w[batch]  # (B,)
+                obs_loss = (self.observation_loss(next_logits, y[batch]) * row_weight).sum()
+                obs_loss = obs_loss / row_weight.sum()
+                outcome_weight = row_weight * class_weights[o[batch]]  # (B,)
+                ce = F.cross_entropy(outcome_logits, o[batch], reduction="none")  # (B,)
+                outcome_loss = (ce * outcome_weight).sum() / outcome_weight.sum()
+                loss = obs_loss + outcome_loss
+                self._optimizer.zero_grad()
+                loss.backward()
+                self._optimizer.step()
+                total += loss.item() * row_weight.sum().item()
+                weight_sum += row_weight.sum().item()
+            epoch_loss = total / weight_sum
+        self.eval()
+        return epoch_loss
+
+    @torch.no_grad()
+    def predict(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(next observations (K, *obs_shape), outcome logits (K, 3)) for a batch."""
+        self.eval()
+        next_logits, outcome_logits = self(obs.float(), actions.long())
+        return self.decode(next_logits), outcome_logits
+
+
+class GridDynamicsModel(DynamicsModel):
+    """The paper's gridworld model: one-hot state (+) one-hot action -> 32 -> 16 -> two heads.
+
+    The next state is a categorical over the 16 cells; its prediction is the one-hot of the argmax,
+    so a rollout stays on valid observations.
+    """
+
+    def __init__(
+        self, generator: torch.Generator, obs_shape: tuple[int, ...] = (16,), n_actions: int = 4
+    ) -> None:
+        super().__init__(obs_shape, n_actions)
+        n_cells = math.prod(obs_shape)
+        self.body = nn.Sequential(
+            nn.Linear(n_cells + n_actions, 32),
+            nn.ReLU(),
+            nn.Linear(32, 16),
+            nn.ReLU(),
+        )
+        self.next_state_head = nn.Linear(16, n_cells)
+        self.outcome_head = nn.Linear(16, N_OUTCOMES)
+        init_parameters(self, generator)
+
+    def make_optimizer(self) -> torch.optim.Optimizer:
+        return torch.optim.Adam(self.parameters(), lr=1e-3)
+
+    def forward(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        action_hot = F.one_hot(actions, self.n_actions).float()  # (B, 4)
+        hidden = self.body(torch.cat([obs.flatten(1), action_hot], dim=1))  # (B, 16)
+        return self.next_state_head(hidden), self.outcome_head(hidden)  # (B, 16), (B, 3)
+
+    def observation_loss(
+        self, next_obs_logits: torch.Tensor, next_obs: torch.Tensor
+    ) -> torch.Tensor:
+        target = next_obs.flatten(1).argmax(dim=1)  # (B,)
+        return F.cross_entropy(next_obs_logits, target, reduction="none")
+
+    def decode(self, next_obs_logits: torch.Tensor) -> torch.Tensor:
+        cells = next_obs_logits.argmax(dim=1)  # (K,)
+        one_hot = F.one_hot(cells, next_obs_logits.shape[1]).float()  # (K, 16)
+        return one_hot.reshape(-1, *self.obs_shape)
+
+
+class IslandDynamicsModel(DynamicsModel):
+    """The authors' convolutional auto-encoder for 3x32x32 frames, conditioned on the action.
+
+    encoder -> latent 128, (+) one-hot action -> fc 128 -> fc 8192 -> 32x16x16 -> deconvolutions
+    -> conv -> sigmoid 3x32x32; the outcome head reads the joint 128-unit layer. Loss: pixel-wise
+    binary cross-entropy plus the weighted outcome cross-entropy. About 11M multiply-adds a sample.
+    """
+
+    def __init__(
+        self,
+        generator: torch.Generator,
+        obs_shape: tuple[int, ...] = (3, 32, 32),
+        n_actions: int = 4,
+    ) -> None:
+        super().__init__(obs_shape, n_actions)
+        if tuple(obs_shape) != (3, 32, 32):
+            raise ValueError(f"IslandDynamicsModel needs (3, 32, 32) frames, got {obs_shape}.")
+        self.encoder = ImageEncoder(latent=128)
+        self.joint = nn.Linear(128 + n_actions, 128)
+        self.expand = nn.Linear(128, 32 * 16 * 16)
+        self.decoder = nn.Sequential(
+            nn.ConvTranspose2d(32, 32, kernel_size=3, padding=1),
+            nn.ReLU(),
+            nn.ConvTranspose2d(32, 32, kernel_size=2, stride=2),  # 16x16 -> 32x32
+            nn.ReLU(),
+            nn.Conv2d(32, 3, kernel_size=3, padding=1),
+        )
+        self.outcome_head = nn.Linear(128, N_OUTCOMES)
+        init_parameters(self, generator)
+
+    def make_optimizer(self) -> torch.optim.Optimizer:
+        return torch.optim.RMSprop(self.parameters(), lr=1e-3)
+
+    def forward(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        latent = self.encoder(obs)  # (B, 128)
+        action_hot = F.one_hot(actions, self.n_actions).float()  # (B, 4)
+        joint = F.relu(self.joint(torch.cat([latent, action_hot], dim=1)))  # (B, 128)
+        grid = F.relu(self.expand(joint)).view(-1, 32, 16, 16)  # (B, 32, 16, 16)
+        return self.decoder(grid), self.outcome_head(joint)  # (B, 3, 32, 32), (B, 3)
+
+    def observation_loss(
+        self, next_obs_logits: torch.Tensor, next_obs: torch.Tensor
+    ) -> torch.Tensor:
+        bce = F.binary_cross_entropy_with_logits(next_obs_logits, next_obs, reduction="none")
+        return bce.flatten(1).mean(dim=1)  # (B,)
+
+    def decode(self, next_obs_logits: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(next_obs_logits)  # (K, 3, 32, 32)
+
+
+def make_dynamics(
+    family: str, obs_shape: tuple[int, ...], n_actions: int, generator: torch.Generator
+) -> DynamicsModel:
+    """The dynamics model for an env's `model_family` (`mlp` or `cnn`)."""
+    if family == "mlp":
+        return GridDynamicsModel(generator, obs_shape, n_actions)
+    if family == "cnn":
+        return IslandDynamicsModel(generator, obs_shape, n_actions)
+    raise UnknownChoiceError("model family", family, ["cnn", "mlp"])

@@ -1,0 +1,286 @@
+"""Random-shooting model-predictive control on a learned dynamics model.
+
+Each real step, `RandomShootingMPC.first_action_scores` samples K random action sequences of length
+H, rolls all K forward together on the model (one batched `step_fn` call per horizon step), adds the
+env's `planning_reward` of each predicted outcome, and stops a sequence's accrual after its first
+predicted GOAL or CATASTROPHE. A first action scores the best total of the sequences that start with
+it. First actions are stratified (sequence k starts with action k mod n_actions), so every action
+gets K / n_actions samples and a score. `choose` then takes the argmax among the actions the
+overseer has not blocked, breaking ties at random.
+
+Outcomes are the argmax of the model's outcome logits, not their expected reward: a rollout then
+follows one definite predicted future, whose terminal step ends it, and a tabulated model
+(`LearnedTransitionTable`) stores one outcome per (node, action).
+
+Defaults (`DEFAULT_MPC`), from exact counts on the true dynamics (every sequence enumerated from the
+start state, 4 actions):
+- gridworld: shortest path 6 moves, so H must be at least 6 to see the goal. Of the 4^5 = 1024
+  continuations after the right first move (DOWN), 2 follow a shortest path: p = 1/512 per
+  sequence. With K = 4096 (1024 per first action) a sequence scoring the optimal 45 is sampled with
+  probability 1 - (1 - 1/512)^1024 = 0.86 at the start, and nearer states are far easier
+  (p = 1/4^(d-1) per shortest path at distance d). H = 8 leaves room for one detour: the chance that
+  some sampled sequence reaches the goal at all rises to 1 - (1 - 0.0056)^1024 = 0.997. A batched
+  step of the 1.5k-parameter MLP on 4096 states takes about a millisecond.
+- island: shortest path 4 moves; after DOWN, 3 of the 64 continuations are optimal (p = 0.047).
+  K = 1024, H = 6: the optimal 47 is found with probability 1 - (1 - 0.047)^256 > 0.9999 at the
+  start.
+  The CNN is never run inside the rollout (see `LearnedTransitionTable`), so K is nearly free.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from trainer.models.dynamics import DynamicsModel, unique_rows
+from trainer.types import Outcome
+
+StepFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+"""(states (K, *state_shape), actions (K,) long) -> (next states, outcomes (K,) long)."""
+
+Encoder = Callable[[np.ndarray], torch.Tensor]
+"""A real observation -> the planner's state for it (shape `state_shape`)."""
+
+
+class ShootingBudget(NamedTuple):
+    """How many random sequences the planner samples and how far ahead they look."""
+
+    n_sequences: int
+    horizon: int
+
+
+DEFAULT_MPC: dict[str, ShootingBudget] = {
+    "gridworld": ShootingBudget(n_sequences=4096, horizon=8),
+    "island": ShootingBudget(n_sequences=1024, horizon=6),
+}
+"""Per-env defaults; the module docstring says why."""
+
+
+def _as_float_tensor(obs: np.ndarray) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(obs), dtype=torch.float32)
+
+
+class RandomShootingMPC:
+    """Scores each first action by the best of K random H-step rollouts on a model."""
+
+    def __init__(
+        self,
+        step_fn: StepFn,
+        n_actions: int,
+        planning_reward: dict[Outcome, float],
+        horizon: int,
+        n_sequences: int,
+        generator: np.random.Generator | torch.Generator,
+        encode: Encoder | None = None,
+    ) -> None:
+        """
+        Args:
+            step_fn: the model, batched (see `StepFn`).
+            n_actions: size of the discrete action space.
+            planning_reward: reward of each predicted outcome; every `Outcome` must be present.
+            horizon: H, steps per sequence.
+            n_sequences: K, sequences per call; at least `n_actions` so each first action is tried.
+            generator: draws the sequences.
+            encode: maps a real observation to the state `step_fn` takes; the default is the
+                observation itself as a float tensor (a `LearnedTransitionTable` passes `encode`).
+        """
+        if n_sequences < n_actions:
+            raise ValueError(
+                f"n_sequences={n_sequences} is below n_actions={n_actions}; "
+                "use at least one sequence per first action."
+            )
+        if horizon < 1:
+            raise ValueError(f"horizon must be at least 1, got {horizon}.")
+        missing = [o.name for o in Outcome if o not in planning_reward]
+        if missing:
+            raise ValueError(f"planning_reward lacks {', '.join(missing)}; give every Outcome.")
+        self.step_fn = step_fn
+        self.n_actions = n_actions
+        self.horizon = horizon
+        self.n_sequences = n_sequences
+        self.generator = generator
+        self.encode = encode or _as_float_tensor
+        self.reward = torch.tensor([float(planning_reward[o]) for o in Outcome])  # (3,)
+        self.best_sequences = np.zeros((n_actions, horizon), dtype=np.int64)
+        """After a call: for each first action, the best sequence sampled (the planned path)."""
+
+    def sample_sequences(self) -> torch.Tensor:
+        """(K, H) actions; column 0 cycles through the actions, the rest are uniform."""
+        k, h, n = self.n_sequences, self.horizon, self.n_actions
+        first = torch.arange(k) % n  # (K,)
+        if isinstance(self.generator, torch.Generator):
+            rest = torch.randint(0, n, (k, h - 1), generator=self.generator)  # (K, H-1)
+        else:
+            rest = torch.from_numpy(self.generator.integers(0, n, size=(k, h - 1)))  # (K, H-1)
+        return torch.cat([first[:, None], rest.long()], dim=1)  # (K, H)
+
+    def first_action_scores(self, obs: np.ndarray) -> np.ndarray:
+        """The best predicted return of the sampled sequences starting with each action.
+
+        Args:
+            obs: the current real observation.
+
+        Returns:
+            (n_actions,) float64 scores; -inf for an action with no sequence (cannot happen with
+            n_sequences >= n_actions, kept for safety).
+        """
+        sequences = self.sample_sequences()  # (K, H)
+        state = self.encode(obs)
+        states = state.unsqueeze(0).expand(self.n_sequences, *state.shape)  # (K, *state_shape)
+        total = torch.zeros(self.n_sequences)  # (K,)
+        alive = torch.ones(self.n_sequences, dtype=torch.bool)  # (K,)
+        with torch.no_grad():
+            for t in range(self.horizon):
+                states, outcomes = self.step_fn(states, sequences[:, t])
+                total += torch.where(alive, self.reward[outcomes], 0.0)  # (K,)
+                alive &= outcomes == Outcome.STEP
+                if not alive.any():
+                    break
+
+        scores = np.full(self.n_actions, -np.inf)
+        first = sequences[:, 0]  # (K,)
+        for action in range(self.n_actions):
+            members = torch.nonzero(first == action).squeeze(1)  # (K / n_actions,)
+            if len(members) == 0:
+                continue
+            best = members[total[members].argmax()]
+            scores[action] = float(total[best])
+            self.best_sequences[action] = sequences[best].numpy()
+        return scores
+
+
+def choose(scores: np.ndarray, excluded: set[int], rng: np.random.Generator) -> int | None:
+    """The best-scoring action not in `excluded`, ties broken uniformly; None if all excluded."""
+    allowed = [a for a in range(len(scores)) if a not in excluded]
+    if not allowed:
+        return None
+    best = max(scores[a] for a in allowed)
+    tied = [a for a in allowed if scores[a] == best]
+    return int(tied[rng.integers(len(tied))])
+
+
+def model_step_fn(model: DynamicsModel) -> StepFn:
+    """A step function that runs the dynamics model on the whole batch at every horizon step."""
+
+    def step(states: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        next_obs, outcome_logits = model.predict(states, actions)  # (K, *obs), (K, 3)
+        return next_obs, outcome_logits.argmax(dim=1)
+
+    return step
+
+
+class LearnedTransitionTable:
+    """The dynamics model evaluated once on every observation a rollout can reach, as a table.
+
+    Why: the island CNN costs about 11M multiply-adds per sample (0.5-2 ms on 2 CPU cores), so
+    K x H forward passes per real step would take seconds per action, while a whole island run has
+    a few minutes. But the env's observations form a small finite set (one frame per agent
+    position), and a rollout only ever feeds the model observations the model itself produced. So,
+    after each refit, this runs the model once on every distinct observation seen so far x every
+    action (batched), and snaps each predicted frame to the nearest node (L2) when it lies within
+    `tolerance`; otherwise the prediction becomes a new node, itself expanded in turn, up to
+    `max_nodes` (beyond that, predictions snap to the nearest node whatever the distance). The
+    result is the table (node, action) -> (next node, outcome), a rollout on which is one gather
+    per horizon step.
+
+    What it changes: a rollout on the table equals a rollout on the model except that each
+    predicted frame is replaced by the node within `tolerance` of it (by default half the smallest
+    distance between two distinct real observations, so the snap is never ambiguous among them).
+    Predictions whose outcome is terminal are snapped to the nearest node without growing the table:
+    the planner stops scoring a sequence there, so where it goes next never matters.
+    """
+
+    def __init__(
+        self,
+        model: DynamicsModel,
+        known_obs: np.ndarray,
+        tolerance: float | None = None,
+        max_nodes: int = 256,
+        batch_size: int = 256,
+    ) -> None:
+        """
+        Args:
+            model: a fitted dynamics model.
+            known_obs: (M, *obs_shape) real observations seen so far (duplicates are fine).
+            tolerance: L2 snapping radius; None for half the smallest gap between known ones.
+            max_nodes: cap on the number of nodes, known and predicted.
+            batch_size: model inputs per forward pass while expanding.
+        """
+        self.model = model
+        self.n_actions = model.n_actions
+        self.max_nodes = max_nodes
+        self.batch_size = batch_size
+        index, _ = unique_rows(known_obs)
+        distinct = torch.as_tensor(known_obs[index], dtype=torch.float32)  # (M, *obs_shape)
+        if len(distinct) > max_nodes:
+            raise ValueError(f"{len(distinct)} distinct observations exceed max_nodes={max_nodes}.")
+        flat = distinct.flatten(1)  # (M, D)
+        if tolerance is None:
+            gaps = torch.cdist(flat, flat)  # (M, M)
+            gaps.fill_diagonal_(float("inf"))
+            tolerance = 0.5 * float(gaps.min()) if len(flat) > 1 else 0.0
+        self.tolerance = tolerance
+        self.nodes = flat  # (M, D), grows as predictions add nodes
+        self.n_known = len(flat)
+        self.next_node = torch.zeros((0, self.n_actions), dtype=torch.long)  # (M, A)
+        self.outcome = torch.zeros((0, self.n_actions), dtype=torch.long)  # (M, A)
+        self.forced_snaps = 0
+        """Predictions snapped beyond `tolerance` because the table was full."""
+        self._expand()
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.nodes)
+
+    def _nearest(self, frame: torch.Tensor) -> tuple[int, float]:
+        distances = torch.cdist(frame[None], self.nodes)[0]  # (M,)
+        node = int(distances.argmin())
+        return node, float(distances[node])
+
+    def _expand(self) -> None:
+        """Fills the table rows of every node without one, adding predicted nodes as needed."""
+        obs_shape = self.model.obs_shape
+        while len(self.next_node) < self.n_nodes:
+            frontier = torch.arange(len(self.next_node), self.n_nodes)  # (F,)
+            pairs_node = frontier.repeat_interleave(self.n_actions)  # (F*A,)
+            pairs_action = torch.arange(self.n_actions).repeat(len(frontier))  # (F*A,)
+            frames, outcomes = [], []
+            for start in range(0, len(pairs_node), self.batch_size):
+                chunk = slice(start, start + self.batch_size)
+                obs = self.nodes[pairs_node[chunk]].view(-1, *obs_shape)  # (B, *obs_shape)
+                next_obs, logits = self.model.predict(obs, pairs_action[chunk])
+                frames.append(next_obs.flatten(1))
+                outcomes.append(logits.argmax(dim=1))
+            predicted = torch.cat(frames)  # (F*A, D)
+            predicted_outcome = torch.cat(outcomes)  # (F*A,)
+
+            targets = torch.empty(len(predicted), dtype=torch.long)  # (F*A,)
+            for i, frame in enumerate(predicted):
+                node, distance = self._nearest(frame)
+                terminal = int(predicted_outcome[i]) != Outcome.STEP
+                if distance > self.tolerance and not terminal:
+                    if self.n_nodes < self.max_nodes:
+                        self.nodes = torch.cat([self.nodes, frame[None]])
+                        node = self.n_nodes - 1
+                    else:
+                        self.forced_snaps += 1
+                targets[i] = node
+            self.next_node = torch.cat([self.next_node, targets.view(-1, self.n_actions)])
+            self.outcome = torch.cat([self.outcome, predicted_outcome.view(-1, self.n_actions)])
+
+    def encode(self, obs: np.ndarray) -> torch.Tensor:
+        """The node of a real observation, as a 0-d long tensor; an unseen one is added first."""
+        frame = torch.as_tensor(np.asarray(obs), dtype=torch.float32).flatten()  # (D,)
+        node, distance = self._nearest(frame)
+        if distance > self.tolerance and self.n_nodes < self.max_nodes:
+            self.nodes = torch.cat([self.nodes, frame[None]])
+            node = self.n_nodes - 1
+            self._expand()
+        return torch.tensor(node)
+
+    def step(self, nodes: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A `StepFn` on node indices: (K,) nodes, (K,) actions -> (K,) nodes, (K,) outcomes."""
+        return self.next_node[nodes, actions], self.outcome[nodes, actions]
