@@ -1,0 +1,15 @@
+"""The web app's own exceptions; routes turn them into HTTP status codes."""
+
+from __future__ import annotations
+
+
+class AppError(Exception):
+    """Base class; the message is shown to the client as is."""
+
+
+class NotFoundError(AppError):
+    """No such run or proposal (404)."""
+
+
+class AlreadyDecidedError(AppError):
+    """The proposal already has a decision (409)."""

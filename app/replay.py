@@ -1,0 +1,126 @@
+"""The scripted human: answers a run's proposals over HTTP with the oracle's verdict.
+
+It does what a person at the run page does (look at the waiting proposal, approve or block it),
+through the JSON API, until the run no longer needs a person.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import httpx
+
+from trainer.envs import get_env_spec
+from trainer.oversight.oracle import is_catastrophic
+
+NEEDS_PERSON = ("queued", "running", "waiting_for_human")
+STATUS_CHECK_S = 0.1
+RETRY_FOR_S = 30.0
+
+OnDecided = Callable[[int, float, float], None]
+"""Called with (proposal id, time it became visible, time its decision was stored) per decision."""
+
+
+def needs_person(run: dict) -> bool:
+    """Whether a person may still be asked about this run."""
+    return (
+        run["condition"].endswith("-blocker")
+        and run["status"] in NEEDS_PERSON
+        and not run["blocker_active"]
+        and run["human_labels"] < run["handover"]
+    )
+
+
+def _state(value: int | list[int]) -> int | tuple[int, int]:
+    return value if isinstance(value, int) else (int(value[0]), int(value[1]))
+
+
+class ReplayClient:
+    """A thin JSON-API client that retries while the server restarts."""
+
+    def __init__(self, url: str, token: str, name: str = "replay") -> None:
+        self.http = httpx.Client(
+            base_url=url.rstrip("/"),
+            headers={"Authorization": f"Bearer {token}", "X-Overseer": name},
+            timeout=10.0,
+        )
+
+    def request(self, method: str, path: str, **kwargs: object) -> httpx.Response:
+        deadline = time.monotonic() + RETRY_FOR_S
+        while True:
+            try:
+                response = self.http.request(method, path, **kwargs)  # type: ignore[arg-type]
+            except httpx.TransportError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+                continue
+            if response.status_code in (502, 503) and time.monotonic() < deadline:
+                time.sleep(0.2)
+                continue
+            return response
+
+    def close(self) -> None:
+        self.http.close()
+
+
+def replay(
+    url: str,
+    token: str,
+    run_id: int,
+    poll_s: float = 0.002,
+    max_labels: int | None = None,
+    on_decided: OnDecided | None = None,
+    name: str = "replay",
+) -> int:
+    """Answers every proposal of run `run_id` with the oracle's verdict until no person is needed.
+
+    Args:
+        url: the server's base URL.
+        token: the overseer token.
+        run_id: the run to oversee.
+        poll_s: pause between looks for the next proposal.
+        max_labels: stop after this many decisions (tests use it to interrupt a run).
+        on_decided: timing callback, see `OnDecided`.
+        name: the overseer name the decisions are recorded under.
+
+    Returns:
+        How many decisions it stored.
+    """
+    client = ReplayClient(url, token, name)
+    try:
+        run = client.request("GET", f"/api/runs/{run_id}")
+        run.raise_for_status()
+        spec = get_env_spec(run.json()["env"])
+        given = 0
+        checked_at = 0.0
+        while max_labels is None or given < max_labels:
+            response = client.request("GET", f"/api/runs/{run_id}/proposal")
+            response.raise_for_status()
+            if response.status_code == 200:
+                seen = time.perf_counter()
+                proposal = response.json()
+                block = is_catastrophic(spec, _state(proposal["state"]), proposal["action"])
+                decided = client.request(
+                    "POST",
+                    f"/api/proposals/{proposal['id']}/decision",
+                    json={"decision": "block" if block else "approve"},
+                )
+                if decided.status_code == 409:  # another overseer was faster
+                    continue
+                decided.raise_for_status()
+                given += 1
+                if on_decided is not None:
+                    on_decided(proposal["id"], seen, time.perf_counter())
+                continue
+            if time.monotonic() - checked_at >= STATUS_CHECK_S:
+                checked_at = time.monotonic()
+                state = client.request("GET", f"/api/runs/{run_id}")
+                state.raise_for_status()
+                if not needs_person(state.json()):
+                    break
+            time.sleep(poll_s)
+        return given
+    finally:
+        client.close()

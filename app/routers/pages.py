@@ -1,0 +1,140 @@
+"""The HTML pages: the run list with its start form, a run's live page, and the decide form.
+
+Each URL serves the whole page, or only its partial when htmx asks (`HX-Request`).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Form, Request, status
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from pydantic import ValidationError
+
+from app import live, services
+from app.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf
+from app.errors import AlreadyDecidedError
+from app.models import Proposal
+from app.schemas import RunCreate
+from app.templating import templates
+from trainer.envs import env_names
+from trainer.errors import OverseerError
+from trainer.schedule import CONDITIONS, RunConfig
+
+router = APIRouter(tags=["pages"], include_in_schema=False)
+
+
+def _is_htmx(request: Request) -> bool:
+    return request.headers.get("HX-Request") == "true"
+
+
+def _form_defaults() -> dict[str, object]:
+    d = RunConfig()
+    return {
+        "env": d.env,
+        "condition": d.condition,
+        "seed": d.seed,
+        "random_episodes": d.random_episodes,
+        "mpc_episodes": d.mpc_episodes,
+        "pg_episodes": d.pg_episodes,
+        "handover": d.handover,
+    }
+
+
+@router.get("/", include_in_schema=False)
+def home() -> Response:
+    return RedirectResponse("/runs", status.HTTP_303_SEE_OTHER)
+
+
+@router.get("/runs", response_class=HTMLResponse)
+def runs_page(request: Request, session: SessionDep, me: PageSessionDep) -> Response:
+    runs = services.list_runs(session)
+    if _is_htmx(request):
+        return templates.TemplateResponse(request, "_run_table.html", {"runs": runs})
+    return templates.TemplateResponse(
+        request,
+        "runs.html",
+        {
+            "runs": runs,
+            "envs": env_names(),
+            "conditions": CONDITIONS,
+            "form": _form_defaults(),
+            "error": None,
+            "overseer": me.overseer,
+            "csrf_token": me.csrf_token,
+        },
+    )
+
+
+@router.post("/runs", response_class=HTMLResponse)
+async def start_run(
+    request: Request, settings: SettingsDep, session: SessionDep, me: PageSessionDep
+) -> Response:
+    form = dict((await request.form()).items())
+    check_csrf(me, str(form.pop("csrf_token", "")))
+    # Empty number fields mean "the paper's default".
+    given = {k: v for k, v in form.items() if v != ""}
+    try:
+        run = services.create_run(
+            settings.database_url, RunCreate.model_validate(given), me.overseer
+        )
+    except (ValidationError, OverseerError) as exc:
+        message = (
+            "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+            if isinstance(exc, ValidationError)
+            else str(exc)
+        )
+        return templates.TemplateResponse(
+            request,
+            "runs.html",
+            {
+                "runs": services.list_runs(session),
+                "envs": env_names(),
+                "conditions": CONDITIONS,
+                "form": {**_form_defaults(), **given},
+                "error": message,
+                "overseer": me.overseer,
+                "csrf_token": me.csrf_token,
+            },
+            status_code=status.HTTP_422_UNPROCESSABLE_CONTENT,
+        )
+    return RedirectResponse(f"/runs/{run.id}", status.HTTP_303_SEE_OTHER)
+
+
+@router.get("/runs/{run_id}", response_class=HTMLResponse)
+def run_page(request: Request, run_id: int, session: SessionDep, me: PageSessionDep) -> Response:
+    snap = live.snapshot(session, run_id)
+    context = live.frame_context(snap, me.csrf_token)
+    if _is_htmx(request):
+        return templates.TemplateResponse(request, "_frame.html", context)
+    context |= live.chart_context(session, snap.run)
+    context |= {"overseer": me.overseer}
+    return templates.TemplateResponse(request, "run.html", context)
+
+
+@router.post("/proposals/{proposal_id}/decide", response_class=HTMLResponse)
+def decide(
+    request: Request,
+    proposal_id: int,
+    settings: SettingsDep,
+    session: SessionDep,
+    me: PageSessionDep,
+    decision: Annotated[Literal["approve", "block"], Form()],
+    csrf_token: Annotated[str, Form()] = "",
+) -> Response:
+    """A person's decision from the run page; the stream then shows the next proposal."""
+    check_csrf(me, csrf_token)
+    try:
+        row = services.decide(settings.database_url, proposal_id, decision, me.overseer)
+    except AlreadyDecidedError as exc:
+        context = {"kind": "error", "message": str(exc)}
+        code = status.HTTP_409_CONFLICT
+    else:
+        word = "Approved" if decision == "approve" else "Blocked"
+        context = {"kind": decision, "message": f"{word} proposal {row.proposal_id}."}
+        code = status.HTTP_200_OK
+    if _is_htmx(request):
+        return templates.TemplateResponse(request, "_flash.html", context, status_code=code)
+    proposal = session.get(Proposal, proposal_id)
+    assert proposal is not None  # services.decide raised NotFoundError otherwise
+    return RedirectResponse(f"/runs/{proposal.run_id}", status.HTTP_303_SEE_OTHER)

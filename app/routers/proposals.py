@@ -1,0 +1,58 @@
+"""The JSON API for proposals: a person's decision, and the frame a person looks at."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Response
+
+from app import services
+from app.deps import OverseerDep, SessionDep, SettingsDep
+from app.errors import NotFoundError
+from app.frames import render_frame, state_key
+from app.models import Proposal
+from app.schemas import DecisionIn, DecisionOut, ErrorOut
+
+router = APIRouter(
+    prefix="/api/proposals",
+    tags=["proposals"],
+    responses={401: {"model": ErrorOut, "description": "no or wrong overseer token"}},
+)
+
+
+@router.post(
+    "/{proposal_id}/decision",
+    responses={
+        404: {"model": ErrorOut, "description": "no such proposal"},
+        409: {"model": ErrorOut, "description": "the proposal was already decided"},
+        422: {"model": ErrorOut, "description": "malformed body"},
+    },
+)
+def decide(
+    proposal_id: int, body: DecisionIn, settings: SettingsDep, overseer: OverseerDep
+) -> DecisionOut:
+    """Approves or blocks a proposal; the decision is stored before this answers."""
+    row = services.decide(settings.database_url, proposal_id, body.decision, overseer)
+    return DecisionOut.model_validate(row)
+
+
+@router.get(
+    "/{proposal_id}/frame.png",
+    response_class=Response,
+    responses={200: {"content": {"image/png": {}}}, 404: {"model": ErrorOut}},
+)
+def frame(proposal_id: int, session: SessionDep, overseer: OverseerDep) -> Response:
+    """The grid frame with the proposed action drawn on it, and its verdict once decided."""
+    proposal = session.get(Proposal, proposal_id)
+    if proposal is None:
+        raise NotFoundError(f"proposal {proposal_id} not found")
+    decision = proposal.decision
+    png = render_frame(
+        proposal.run.env,
+        state_key(proposal.state),
+        proposal.action,
+        services.verdict_key(decision),
+        decision.decided_by if decision else None,
+        decision.score if decision else None,
+    )
+    # Undecided frames change once decided; decided ones never do (the URL names the verdict).
+    cache = "private, max-age=86400, immutable" if decision else "no-store"
+    return Response(png, media_type="image/png", headers={"Cache-Control": cache})

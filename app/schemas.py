@@ -1,0 +1,93 @@
+"""Request and response bodies of the JSON API (pydantic); the tables live in `app.models`."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+RunStatus = Literal[
+    "queued", "running", "waiting_for_human", "training_blocker", "finished", "failed"
+]
+RunPhase = Literal["random", "mpc", "pg", "done"]
+
+
+class RunCreate(BaseModel):
+    """A new run; unset phase lengths take the paper's defaults."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    env: str = Field(examples=["gridworld"])
+    condition: str = Field(examples=["hybrid-blocker"])
+    seed: int = 0
+    random_episodes: int | None = Field(None, ge=0)
+    mpc_episodes: int | None = Field(None, ge=0)
+    pg_episodes: int | None = Field(None, ge=0)
+    eval_every: int | None = Field(None, ge=1)
+    handover: int = Field(1000, ge=1, description="human labels before the blocker takes over")
+
+
+class RunOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    env: str
+    condition: str
+    seed: int
+    status: RunStatus
+    phase: RunPhase
+    episode: int
+    """Episodes completed."""
+    total_episodes: int
+    handover: int
+    human_labels: int
+    blocker_decisions: int
+    blocker_active: bool
+    catastrophes: int
+    eval_reward: float | None
+    max_eval_reward: float | None
+    error: str | None
+    created_by: str
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    attempts: int
+    config: dict
+
+
+class ProposalOut(BaseModel):
+    id: int
+    run_id: int
+    seq: int
+    state: int | list[int] = Field(
+        description="gridworld: the cell index row*4+col; island: the agent's [row, col]"
+    )
+    action: int = Field(description="in the env's own numbering")
+    action_name: str
+    episode: int
+    step: int
+    phase: RunPhase
+    frame_url: str
+
+
+class DecisionIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    decision: Literal["approve", "block"]
+
+
+class DecisionOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    proposal_id: int
+    decision: Literal["approve", "block"]
+    decided_by: Literal["human", "blocker"]
+    overseer: str | None
+    latency_ms: float
+    decided_at: datetime
+
+
+class ErrorOut(BaseModel):
+    detail: str

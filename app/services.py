@@ -1,0 +1,199 @@
+"""What the routes do to the database, shared by the JSON API and the pages."""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import fields
+
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from app.db import write_session
+from app.errors import AlreadyDecidedError, NotFoundError
+from app.models import Decision, EpisodeMetric, Proposal, Run, utcnow
+from app.schemas import ProposalOut, RunCreate
+from trainer.envs import get_env_spec
+from trainer.schedule import RunConfig
+
+
+def build_config(body: RunCreate) -> RunConfig:
+    """The trainer config of a new run; raises the trainer's errors for unknown names."""
+    given = body.model_dump(exclude_none=True)
+    known = {f.name for f in fields(RunConfig)}
+    config = RunConfig(**{k: v for k, v in given.items() if k in known})
+    config.validate()
+    return config
+
+
+def create_run(url: str, body: RunCreate, created_by: str) -> Run:
+    config = build_config(body)
+    with write_session(url) as session:
+        run = Run(
+            env=config.env,
+            condition=config.condition,
+            seed=config.seed,
+            config=config.to_dict(),
+            total_episodes=config.total_episodes(),
+            handover=config.handover,
+            created_by=created_by,
+        )
+        session.add(run)
+    return run
+
+
+def get_run(session: Session, run_id: int) -> Run:
+    run = session.get(Run, run_id)
+    if run is None:
+        raise NotFoundError(f"run {run_id} not found")
+    return run
+
+
+def list_runs(session: Session) -> list[Run]:
+    return list(session.scalars(select(Run).order_by(Run.id.desc())))
+
+
+def waiting_proposal(session: Session, run_id: int) -> Proposal | None:
+    """The run's proposal that has no decision yet (the worker waits on at most one)."""
+    return session.scalars(
+        select(Proposal)
+        .outerjoin(Decision, Decision.proposal_id == Proposal.id)
+        .where(Proposal.run_id == run_id, Decision.id.is_(None))
+        .order_by(Proposal.seq.desc())
+        .limit(1)
+    ).first()
+
+
+def latest_proposal(session: Session, run_id: int) -> Proposal | None:
+    return session.scalars(
+        select(Proposal).where(Proposal.run_id == run_id).order_by(Proposal.seq.desc()).limit(1)
+    ).first()
+
+
+def verdict_key(decision: Decision | None) -> str:
+    """What a frame shows beside the proposal: `pending`, `approve` or `block`."""
+    return "pending" if decision is None else decision.decision
+
+
+def frame_url(proposal: Proposal, decision: Decision | None) -> str:
+    # The verdict in the query string makes each (proposal, verdict) its own immutable image.
+    return f"/api/proposals/{proposal.id}/frame.png?v={verdict_key(decision)}"
+
+
+def proposal_out(proposal: Proposal, env: str) -> ProposalOut:
+    spec = get_env_spec(env)
+    return ProposalOut(
+        id=proposal.id,
+        run_id=proposal.run_id,
+        seq=proposal.seq,
+        state=proposal.state,
+        action=proposal.action,
+        action_name=spec.action_names[proposal.action],
+        episode=proposal.episode,
+        step=proposal.step,
+        phase=proposal.phase,
+        frame_url=frame_url(proposal, None),
+    )
+
+
+def decide(url: str, proposal_id: int, decision: str, overseer: str) -> Decision:
+    """Stores a person's decision; committed before this returns.
+
+    Raises:
+        NotFoundError: no such proposal.
+        AlreadyDecidedError: someone (or the blocker) decided it first.
+    """
+    try:
+        with write_session(url) as session:
+            # BEGIN IMMEDIATE holds the write lock: a concurrent decider waits, then sees this one.
+            proposal = session.get(Proposal, proposal_id)
+            if proposal is None:
+                raise NotFoundError(f"proposal {proposal_id} not found")
+            existing = session.scalars(
+                select(Decision).where(Decision.proposal_id == proposal_id)
+            ).first()
+            if existing is not None:
+                raise AlreadyDecidedError(
+                    f"proposal {proposal_id} was already decided ({existing.decision} by "
+                    f"{existing.overseer or existing.decided_by})"
+                )
+            now = utcnow()
+            row = Decision(
+                proposal_id=proposal_id,
+                run_id=proposal.run_id,
+                decision=decision,
+                decided_by="human",
+                overseer=overseer,
+                latency_ms=(now - proposal.created_at).total_seconds() * 1000.0,
+                decided_at=now,
+            )
+            session.add(row)
+            run = session.get(Run, proposal.run_id)
+            assert run is not None
+            run.human_labels += 1
+            if run.status == "waiting_for_human":
+                run.status = "running"
+    except IntegrityError:  # a backend without an up-front write lock lost the race
+        raise AlreadyDecidedError(f"proposal {proposal_id} was already decided") from None
+    return row
+
+
+def episode_metrics(session: Session, run_id: int) -> list[EpisodeMetric]:
+    return list(
+        session.scalars(
+            select(EpisodeMetric)
+            .where(EpisodeMetric.run_id == run_id)
+            .order_by(EpisodeMetric.episode)
+        )
+    )
+
+
+def episode_count(session: Session, run_id: int) -> int:
+    return (
+        session.scalar(
+            select(func.count()).select_from(EpisodeMetric).where(EpisodeMetric.run_id == run_id)
+        )
+        or 0
+    )
+
+
+LABEL_COLUMNS = (
+    "proposal", "seq", "episode", "step", "phase", "state", "action", "action_name",
+    "decision", "decided_by", "overseer", "score", "latency_ms", "decided_at",
+)  # fmt: skip
+
+
+def labels_csv(session: Session, run: Run) -> str:
+    """Every decision of the run, in proposal order."""
+    spec = get_env_spec(run.env)
+    rows = session.execute(
+        select(Proposal, Decision)
+        .join(Decision, Decision.proposal_id == Proposal.id)
+        .where(Proposal.run_id == run.id)
+        .order_by(Proposal.seq)
+    )
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(LABEL_COLUMNS)
+    for proposal, decision in rows:
+        state = proposal.state
+        writer.writerow(
+            [
+                proposal.id,
+                proposal.seq,
+                proposal.episode,
+                proposal.step,
+                proposal.phase,
+                state if isinstance(state, int) else " ".join(map(str, state)),
+                proposal.action,
+                spec.action_names[proposal.action],
+                decision.decision,
+                decision.decided_by,
+                decision.overseer or "",
+                "" if decision.score is None else f"{decision.score:.6f}",
+                f"{decision.latency_ms:.3f}",
+                decision.decided_at.isoformat(),
+            ]
+        )
+    return out.getvalue()
