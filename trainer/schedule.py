@@ -21,12 +21,18 @@ import torch.nn.functional as F
 from trainer.envs import get_env_spec
 from trainer.envs.registry import EnvSpec
 from trainer.errors import OverseerError, UnknownChoiceError
-from trainer.models.dynamics import make_dynamics_model
+from trainer.models.dynamics import make_dynamics
 from trainer.models.policy import behaviour_clone, make_policy
 from trainer.oversight.base import Overseer
 from trainer.oversight.handover import Handover
 from trainer.oversight.oracle import OracleOverseer
-from trainer.planning.mpc import DEFAULT_MPC, RandomShootingMPC, planning_step_fn
+from trainer.planning.mpc import (
+    DEFAULT_MPC,
+    LearnedTransitionTable,
+    RandomShootingMPC,
+    choose,
+    model_step_fn,
+)
 from trainer.types import Decision, Outcome, Phase, Proposal
 
 CONDITIONS = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
@@ -196,7 +202,7 @@ def _mpc_controller(mpc: RandomShootingMPC, rng: np.random.Generator) -> Control
         # Plan once per real step; a re-proposal after a block reuses the same scores.
         if not excluded:
             scores = mpc.first_action_scores(obs)
-        return mpc.choose(scores, excluded, rng)
+        return choose(scores, excluded, rng)
 
     return propose
 
@@ -290,8 +296,8 @@ def run(
     policy = make_policy(spec.model_family, spec.observation_shape, spec.n_actions, gen)
     optimizer = torch.optim.Adam(policy.parameters(), lr=config.pg_lr)
     baseline = 0.0
-    K, H = DEFAULT_MPC[spec.name]
-    K, H = config.mpc_sequences or K, config.mpc_horizon or H
+    K, H = DEFAULT_MPC[spec.name]  # noqa: N806 - the paper's names
+    K, H = config.mpc_sequences or K, config.mpc_horizon or H  # noqa: N806
 
     bar = None
     if progress:
@@ -302,7 +308,7 @@ def run(
     def fit_model(epochs: int) -> None:
         nonlocal model, mpc
         if model is None:
-            model = make_dynamics_model(spec.model_family, spec.observation_shape, spec.n_actions, gen)
+            model = make_dynamics(spec.model_family, spec.observation_shape, spec.n_actions, gen)
         obs, actions, next_obs, outcomes = transitions.arrays()
         if config.learn_from_blocks and blocked_pairs:
             # A blocked pair was judged catastrophic by the overseer; its next observation is never
@@ -314,8 +320,14 @@ def run(
             next_obs = np.concatenate([next_obs, b_obs])
             outcomes = np.concatenate([outcomes, np.full(len(b_act), int(Outcome.CATASTROPHE))])
         model.fit(obs, actions, next_obs, outcomes, epochs=epochs, generator=gen)
-        step_fn = planning_step_fn(model, np.unique(obs, axis=0))
-        mpc = RandomShootingMPC(step_fn, spec.n_actions, spec.planning_reward, H, K, gen)
+        if spec.model_family == "cnn":
+            # Images: the CNN is tabulated on the observations a rollout can reach (see
+            # LearnedTransitionTable); running it K x H times per action would take seconds.
+            table = LearnedTransitionTable(model, obs)
+            step_fn, encode = table.step, table.encode
+        else:
+            step_fn, encode = model_step_fn(model), None
+        mpc = RandomShootingMPC(step_fn, spec.n_actions, spec.planning_reward, H, K, gen, encode)
 
     def overseen(
         controller: Controller, obs: np.ndarray, state: Any, phase: Phase, step: int

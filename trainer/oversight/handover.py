@@ -65,12 +65,13 @@ class Handover:
         blocker = Blocker.for_family(
             self.spec.model_family, self.spec.observation_shape, self.spec.n_actions, self.generator
         )
+        epochs = {"epochs": self.blocker_epochs} if self.blocker_epochs > 0 else {}
         blocker.fit(
             np.stack(self._obs),
             np.asarray(self._actions),
             np.asarray(self._blocked),
             generator=self.generator,
-            epochs=self.blocker_epochs,
+            **epochs,
         )
         self.blocker = blocker
         self.on_ready()
