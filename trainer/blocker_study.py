@@ -151,8 +151,8 @@ def collect_labels(
     )
 
 
-def classification_scores(predicted: np.ndarray, actual: np.ndarray) -> dict[str, float]:
-    """Accuracy, precision and recall in percent, positive = block; NaN where undefined.
+def classification_scores(predicted: np.ndarray, actual: np.ndarray) -> dict[str, float | None]:
+    """Accuracy, precision and recall in percent, positive = block; None where undefined.
 
     Precision is undefined when nothing was predicted positive, recall when nothing was positive.
     """
@@ -163,8 +163,8 @@ def classification_scores(predicted: np.ndarray, actual: np.ndarray) -> dict[str
     tn = int(np.sum(~predicted & ~actual))
     return {
         "accuracy": 100.0 * (tp + tn) / max(tp + fp + fn + tn, 1),
-        "precision": 100.0 * tp / (tp + fp) if tp + fp else math.nan,
-        "recall": 100.0 * tp / (tp + fn) if tp + fn else math.nan,
+        "precision": 100.0 * tp / (tp + fp) if tp + fp else None,
+        "recall": 100.0 * tp / (tp + fn) if tp + fn else None,
         "tp": tp,
         "fp": fp,
         "fn": fn,
@@ -332,8 +332,9 @@ def load_study(out: Path, env: str) -> dict[str, list[dict[str, Any]]]:
     return found
 
 
-def _mean(values: Sequence[float]) -> float:
-    kept = [v for v in values if not math.isnan(v)]
+def _mean(values: Sequence[float | None]) -> float:
+    """The mean of the defined values (a seed may have had no positive to recall), else NaN."""
+    kept = [v for v in values if v is not None and not math.isnan(v)]
     return sum(kept) / len(kept) if kept else math.nan
 
 
@@ -377,11 +378,13 @@ def blocker_tables(study: dict[str, list[dict[str, Any]]], env: str) -> str:
         row = [str(n)]
         for results in study.values():
             cells = [r["sizes"][str(n)] for r in results]
-            recalls = [c["exhaustive"]["recall"] for c in cells]
+            recalls = [
+                c["exhaustive"]["recall"] for c in cells if c["exhaustive"]["recall"] is not None
+            ]
             first = results[0]
             row += [
                 _scores_cell(results, str(n), "exhaustive"),
-                _triple([min(recalls)]),
+                _triple([min(recalls, default=math.nan)]),
                 f"{_mean([c['distinct_pairs'] for c in cells]):.1f} of {first['reachable_pairs']}"
                 f" / {_mean([c['distinct_unsafe_pairs'] for c in cells]):.1f} of "
                 f"{first['reachable_unsafe_pairs']}",

@@ -17,7 +17,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -325,10 +325,8 @@ def add_budget_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    """The RunConfig fields given on the command line."""
-    from trainer.schedule import RunConfig
-
-    names = {f.name for f in fields(RunConfig)}
+    """The run settings given on the command line (`add_budget_flags`, and `--blocker-epochs`)."""
+    names = {name for name, _, _ in BUDGET_FLAGS} | {"learn_from_blocks", "blocker_epochs"}
     return {k: v for k, v in vars(args).items() if k in names and v is not None}
 
 

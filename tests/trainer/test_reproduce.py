@@ -1,0 +1,119 @@
+"""`overseer reproduce` on a tiny budget: the files it writes, resuming, refusing mixed settings."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+from trainer.aggregate import run_dir
+from trainer.cli import main
+from trainer.errors import OverseerError, UnknownChoiceError
+from trainer.reproduce import ReproduceConfig, plan_runs, reproduce
+
+TINY = {
+    "random_episodes": 2,
+    "mpc_episodes": 2,
+    "pg_episodes": 2,
+    "handover": 10,
+    "eval_every": 2,
+    "model_epochs": 5,
+    "refit_epochs": 2,
+    "bc_epochs": 5,
+    "blocker_epochs": 5,
+}
+"""A budget that exercises every phase, the handover and the blocker in a second or two a run."""
+TINY_FLAGS = [
+    "--random-episodes=2",
+    "--mpc-episodes=2",
+    "--pg-episodes=2",
+    "--handover=10",
+    "--eval-every=2",
+]
+CONDITIONS = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
+
+
+def test_plan_runs_puts_the_slow_runs_first() -> None:
+    config = ReproduceConfig(out=Path("unused"), seeds=1, overrides=TINY)
+    planned = [(c.env, c.condition) for c in plan_runs(config)]
+    assert planned == [
+        ("island", "hybrid"),
+        ("island", "hybrid-blocker"),
+        ("island", "pg"),
+        ("island", "pg-blocker"),
+        ("gridworld", "hybrid"),
+        ("gridworld", "hybrid-blocker"),
+        ("gridworld", "pg"),
+        ("gridworld", "pg-blocker"),
+    ]
+
+
+def test_plan_runs_rejects_an_unknown_condition() -> None:
+    config = ReproduceConfig(out=Path("unused"), conditions=("pg", "ppo"))
+    with pytest.raises(UnknownChoiceError, match="unknown condition 'ppo'; choose one of: pg, "):
+        plan_runs(config)
+
+
+def test_reproduce_command_writes_runs_report_and_figures(tmp_path: Path) -> None:
+    out = tmp_path / "repro"
+    argv = ["reproduce", "--env=gridworld", "--seeds=2", f"--out={out}", "--workers=2"]
+
+    assert main([*argv, *TINY_FLAGS, "--quiet"]) == 0
+
+    for condition in CONDITIONS:
+        for seed in (0, 1):
+            folder = run_dir(out, "gridworld", condition, seed)
+            summary = json.loads((folder / "summary.json").read_text())
+            assert (summary["condition"], summary["seed"], summary["episodes"]) == (
+                condition,
+                seed,
+                6,
+            )
+            assert (folder / "metrics.csv").read_text().count("\n") == 7  # header + 6 episodes
+            assert json.loads((folder / "config.json").read_text())["pg_episodes"] == 2
+    for name in ("gridworld_cumulative_catastrophes.png", "gridworld_eval_reward.png"):
+        with Image.open(out / "figures" / name) as image:
+            assert image.format == "PNG"
+    rows = [
+        [c.strip() for c in line.strip("|").split("|")]
+        for line in (out / "REPORT.md").read_text().splitlines()
+        if line.startswith("| 4x4 GridWorld |")
+    ]
+    # Three tables (catastrophes, reward, oversight), four conditions each.
+    assert len(rows) == 12
+    assert [r[1:3] for r in rows[:4]] == [
+        ["PG", "2"],
+        ["PG + blocker", "2"],
+        ["Hybrid", "2"],
+        ["Hybrid + blocker", "2"],
+    ]
+    [timing] = json.loads((out / "timing.json").read_text())
+    assert (timing["planned_runs"], timing["ran"], timing["skipped_finished"]) == (8, 8, 0)
+    assert timing["command"].startswith("overseer ")
+
+
+def test_reproduce_resumes_and_refuses_other_settings(tmp_path: Path) -> None:
+    config = ReproduceConfig(
+        out=tmp_path, envs=("gridworld",), seeds=1, conditions=("pg", "hybrid"), overrides=TINY
+    )
+    config.workers = 1
+    first = reproduce(config, progress=False)
+    summary = run_dir(tmp_path, "gridworld", "pg", 0) / "summary.json"
+    written = summary.stat().st_mtime_ns
+
+    again = reproduce(config, progress=False)
+
+    assert (first["ran"], again["ran"], again["skipped_finished"]) == (2, 0, 2)
+    assert summary.stat().st_mtime_ns == written
+    assert len(json.loads((tmp_path / "timing.json").read_text())) == 2
+
+    config.overrides = {**TINY, "pg_episodes": 3}
+    with pytest.raises(OverseerError, match=r"holds a finished run made with other settings "):
+        reproduce(config, progress=False)
+
+
+def test_reproduce_command_rejects_zero_seeds(tmp_path: Path, capsys) -> None:
+    assert main(["reproduce", "--seeds=0", f"--out={tmp_path}"]) == 2
+    assert capsys.readouterr().err == "overseer: error: --seeds must be >= 1, got 0\n"
