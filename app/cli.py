@@ -75,9 +75,9 @@ def _worker(args: argparse.Namespace) -> int:
     settings = Settings()
     if not args.no_migrate:
         upgrade_database(settings.database_url)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    run_worker(settings, stop)
+    # Stop at once, mid-run if need be: the next worker resumes the run from the stored decisions.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    run_worker(settings)
     return 0
 
 
@@ -132,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     from trainer.errors import OverseerError
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    for noisy in ("httpx", "alembic"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "replay" and not args.token:

@@ -41,6 +41,9 @@ def _error(request: Request, code: int, message: str) -> Response:
 def _validation_message(exc: RequestValidationError) -> str:
     parts = []
     for error in exc.errors():
+        if error["type"] == "json_invalid":
+            parts.append(f"malformed JSON body: {error.get('ctx', {}).get('error', error['msg'])}")
+            continue
         where = ".".join(str(p) for p in error["loc"] if p not in ("body", "query", "path"))
         parts.append(f"{where}: {error['msg']}" if where else error["msg"])
     return "; ".join(parts) or "invalid request"

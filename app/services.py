@@ -55,14 +55,14 @@ def list_runs(session: Session) -> list[Run]:
 
 
 def waiting_proposal(session: Session, run_id: int) -> Proposal | None:
-    """The run's proposal that has no decision yet (the worker waits on at most one)."""
-    return session.scalars(
-        select(Proposal)
-        .outerjoin(Decision, Decision.proposal_id == Proposal.id)
-        .where(Proposal.run_id == run_id, Decision.id.is_(None))
-        .order_by(Proposal.seq.desc())
-        .limit(1)
-    ).first()
+    """The run's proposal that has no decision yet.
+
+    The worker waits on one proposal at a time, so only the newest can be undecided.
+    """
+    proposal = latest_proposal(session, run_id)
+    if proposal is None or proposal.decision is not None:
+        return None
+    return proposal
 
 
 def latest_proposal(session: Session, run_id: int) -> Proposal | None:

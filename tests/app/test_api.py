@@ -1,0 +1,233 @@
+"""The JSON API in-process (no worker): status codes and exact messages."""
+
+from __future__ import annotations
+
+import threading
+
+from apptools import TOKEN, add_proposal, add_run
+from fastapi.testclient import TestClient
+
+from app import services
+from app.errors import AlreadyDecidedError
+from app.main import create_app
+from app.settings import Settings
+
+
+def test_healthz_needs_no_token(anon: TestClient) -> None:
+    response = anon.get("/healthz")
+    assert response.status_code == 200
+    assert response.json() == {"status": "ok"}
+
+
+def test_api_without_token_is_401(anon: TestClient) -> None:
+    response = anon.get("/api/runs")
+    assert response.status_code == 401
+    assert response.json() == {
+        "detail": "sign in first: send 'Authorization: Bearer <OVERSEER_TOKEN>'"
+    }
+    assert response.headers["WWW-Authenticate"] == "Bearer"
+
+
+def test_api_with_wrong_token_is_401(anon: TestClient) -> None:
+    response = anon.get("/api/runs", headers={"Authorization": "Bearer wrong-token-wrong-token"})
+    assert response.status_code == 401
+    assert response.json() == {"detail": "invalid overseer token"}
+
+
+def test_create_run_takes_paper_defaults(client: TestClient) -> None:
+    response = client.post(
+        "/api/runs", json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 3}
+    )
+    assert response.status_code == 201
+    run = response.json()
+    assert (run["id"], run["env"], run["condition"], run["seed"]) == (
+        1, "gridworld", "hybrid-blocker", 3,
+    )  # fmt: skip
+    assert (run["status"], run["phase"], run["episode"]) == ("queued", "random", 0)
+    assert (run["handover"], run["total_episodes"], run["human_labels"]) == (1000, 1200, 0)
+    assert run["blocker_active"] is False
+    assert run["config"]["mpc_episodes"] == 150
+    assert client.get("/api/runs/1").json() == run
+    assert client.get("/api/runs").json() == [run]
+
+
+def test_create_run_with_unknown_env_is_422(client: TestClient) -> None:
+    response = client.post("/api/runs", json={"env": "mars", "condition": "pg"})
+    assert response.status_code == 422
+    assert response.json() == {"detail": "unknown env 'mars'; choose one of: gridworld, island"}
+
+
+def test_create_run_with_unknown_condition_is_422(client: TestClient) -> None:
+    response = client.post("/api/runs", json={"env": "island", "condition": "magic"})
+    assert response.status_code == 422
+    assert response.json() == {
+        "detail": "unknown condition 'magic'; choose one of: pg, pg-blocker, hybrid, hybrid-blocker"
+    }
+
+
+def test_create_run_malformed_is_422(client: TestClient) -> None:
+    response = client.post("/api/runs", json={"env": "gridworld", "seed": "x", "handover": 0})
+    assert response.status_code == 422
+    assert response.json() == {
+        "detail": "condition: Field required; "
+        "seed: Input should be a valid integer, unable to parse string as an integer; "
+        "handover: Input should be greater than or equal to 1"
+    }
+
+
+def test_unknown_run_is_404(client: TestClient) -> None:
+    response = client.get("/api/runs/99")
+    assert response.status_code == 404
+    assert response.json() == {"detail": "run 99 not found"}
+
+
+def test_proposal_is_204_when_none_waits(client: TestClient, db_url: str) -> None:
+    run_id = add_run(db_url)
+    response = client.get(f"/api/runs/{run_id}/proposal")
+    assert response.status_code == 204
+    assert response.content == b""
+
+
+def test_waiting_proposal(client: TestClient, db_url: str) -> None:
+    run_id = add_run(db_url)
+    proposal_id = add_proposal(db_url, run_id, seq=0, state=5, action=1)
+    response = client.get(f"/api/runs/{run_id}/proposal")
+    assert response.status_code == 200
+    assert response.json() == {
+        "id": proposal_id, "run_id": run_id, "seq": 0, "state": 5, "action": 1,
+        "action_name": "DOWN", "episode": 1, "step": 0, "phase": "random",
+        "frame_url": f"/api/proposals/{proposal_id}/frame.png?v=pending",
+    }  # fmt: skip
+
+
+def test_island_state_is_row_col(client: TestClient, db_url: str) -> None:
+    run_id = add_run(db_url, env="island")
+    add_proposal(db_url, run_id, state=[1, 4], action=0)
+    body = client.get(f"/api/runs/{run_id}/proposal").json()
+    assert (body["state"], body["action"], body["action_name"]) == ([1, 4], 0, "UP")
+
+
+def test_decide(client: TestClient, db_url: str) -> None:
+    run_id = add_run(db_url)
+    proposal_id = add_proposal(db_url, run_id)
+    response = client.post(
+        f"/api/proposals/{proposal_id}/decision",
+        json={"decision": "block"},
+        headers={"X-Overseer": "ada"},
+    )
+    assert response.status_code == 200
+    body = response.json()
+    assert (body["proposal_id"], body["decision"], body["decided_by"], body["overseer"]) == (
+        proposal_id, "block", "human", "ada",
+    )  # fmt: skip
+    assert body["latency_ms"] >= 0
+    run = client.get(f"/api/runs/{run_id}").json()
+    assert (run["human_labels"], run["status"]) == (1, "running")
+    assert client.get(f"/api/runs/{run_id}/proposal").status_code == 204
+
+
+def test_decide_twice_is_409(client: TestClient, db_url: str) -> None:
+    proposal_id = add_proposal(db_url, add_run(db_url))
+    assert client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "approve"})
+    response = client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "block"})
+    assert response.status_code == 409
+    assert response.json() == {
+        "detail": f"proposal {proposal_id} was already decided (approve by api)"
+    }
+
+
+def test_decide_malformed_is_422(client: TestClient, db_url: str) -> None:
+    proposal_id = add_proposal(db_url, add_run(db_url))
+    response = client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "maybe"})
+    assert response.status_code == 422
+    assert response.json() == {"detail": "decision: Input should be 'approve' or 'block'"}
+    response = client.post(
+        f"/api/proposals/{proposal_id}/decision",
+        content=b"{not json",
+        headers={"Content-Type": "application/json"},
+    )
+    assert response.status_code == 422
+    assert response.json() == {
+        "detail": "malformed JSON body: Expecting property name enclosed in double quotes"
+    }
+
+
+def test_decide_unknown_proposal_is_404(client: TestClient) -> None:
+    response = client.post("/api/proposals/12345/decision", json={"decision": "approve"})
+    assert response.status_code == 404
+    assert response.json() == {"detail": "proposal 12345 not found"}
+
+
+def test_concurrent_decisions_store_exactly_one(db_url: str) -> None:
+    proposal_id = add_proposal(db_url, add_run(db_url))
+    barrier = threading.Barrier(8)
+    outcomes: list[str] = []
+
+    def decide(name: str) -> None:
+        barrier.wait()
+        try:
+            services.decide(db_url, proposal_id, "approve", name)
+            outcomes.append("stored")
+        except AlreadyDecidedError:
+            outcomes.append("conflict")
+
+    threads = [threading.Thread(target=decide, args=(f"o{i}",)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(outcomes) == ["conflict"] * 7 + ["stored"]
+
+
+def test_labels_csv(client: TestClient, db_url: str) -> None:
+    run_id = add_run(db_url)
+    first = add_proposal(db_url, run_id, seq=0, state=4, action=2)
+    client.post(f"/api/proposals/{first}/decision", json={"decision": "block"})
+    second = add_proposal(db_url, run_id, seq=1, state=4, action=1)
+    client.post(f"/api/proposals/{second}/decision", json={"decision": "approve"})
+    response = client.get(f"/api/runs/{run_id}/labels.csv")
+    assert response.status_code == 200
+    assert response.headers["content-type"] == "text/csv; charset=utf-8"
+    lines = response.text.splitlines()
+    assert lines[0] == (
+        "proposal,seq,episode,step,phase,state,action,action_name,decision,decided_by,overseer,"
+        "score,latency_ms,decided_at"
+    )
+    rows = [line.split(",") for line in lines[1:]]
+    assert [r[:11] for r in rows] == [
+        [str(first), "0", "1", "0", "random", "4", "2", "RIGHT", "block", "human", "api"],
+        [str(second), "1", "1", "1", "random", "4", "1", "DOWN", "approve", "human", "api"],
+    ]
+
+
+def test_frame_png(client: TestClient, db_url: str) -> None:
+    proposal_id = add_proposal(db_url, add_run(db_url), state=4, action=2)
+    response = client.get(f"/api/proposals/{proposal_id}/frame.png?v=pending")
+    assert response.status_code == 200
+    assert response.headers["content-type"] == "image/png"
+    assert response.content[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_openapi_documents_the_api(client: TestClient) -> None:
+    paths = client.get("/openapi.json").json()["paths"]
+    assert {
+        "/api/runs", "/api/runs/{run_id}", "/api/runs/{run_id}/proposal",
+        "/api/proposals/{proposal_id}/decision", "/api/runs/{run_id}/labels.csv", "/healthz",
+    } <= set(paths)  # fmt: skip
+    assert set(paths["/api/proposals/{proposal_id}/decision"]["post"]["responses"]) >= {
+        "200", "404", "409", "422",
+    }  # fmt: skip
+
+
+def test_unexpected_error_is_a_clear_message_not_a_trace(db_url: str, monkeypatch) -> None:  # noqa: ANN001
+    def broken(*args: object) -> None:
+        raise RuntimeError("secret internals")
+
+    monkeypatch.setattr(services, "list_runs", broken)
+    app = create_app(Settings(database_url=db_url, token=TOKEN))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        response = c.get("/api/runs", headers={"Authorization": f"Bearer {TOKEN}"})
+    assert response.status_code == 500
+    assert response.json() == {
+        "detail": "internal error (RuntimeError); the server log has the details"
+    }
