@@ -1,0 +1,53 @@
+"""The database layer: SQLite pragmas, immediate write transactions, and the migrations."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from alembic.autogenerate import compare_metadata
+from alembic.migration import MigrationContext
+from sqlalchemy import event, text
+
+from app.db import get_engine, read_session, upgrade_database, write_session
+from app.models import Base
+
+
+def test_sqlite_runs_in_wal_mode_with_a_busy_timeout(db_url: str) -> None:
+    with get_engine(db_url).connect() as conn:
+        assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+        assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == 10_000
+        assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+
+
+def test_writes_begin_immediate_and_reads_deferred(db_url: str) -> None:
+    statements: list[str] = []
+    engine = get_engine(db_url)
+
+    def record(conn, cursor, statement, *args) -> None:  # noqa: ANN001
+        statements.append(statement)
+
+    event.listen(engine, "before_cursor_execute", record)
+    try:
+        with write_session(db_url) as session:
+            session.execute(text("SELECT 1"))
+        with read_session(db_url) as session:
+            session.execute(text("SELECT 2"))
+    finally:
+        event.remove(engine, "before_cursor_execute", record)
+    assert statements == ["BEGIN IMMEDIATE", "SELECT 1", "BEGIN", "SELECT 2"]
+
+
+def test_migrations_give_the_schema_the_models_describe(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'empty.sqlite'}"
+    upgrade_database(url)
+    with get_engine(url).connect() as conn:
+        diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+        tables = {row[0] for row in conn.exec_driver_sql("SELECT name FROM sqlite_master")}
+    assert diff == []
+    assert {"runs", "proposals", "decisions", "episodes", "sessions", "alembic_version"} <= tables
+
+
+def test_upgrade_twice_is_a_no_op(db_url: str) -> None:
+    upgrade_database(db_url)
+    with get_engine(db_url).connect() as conn:
+        assert conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar() == "0001"

@@ -1,0 +1,146 @@
+"""The pages in-process: sign-in, CSRF, the run list and a run's page, parsed with BeautifulSoup."""
+
+from __future__ import annotations
+
+from apptools import TOKEN, add_proposal, add_run
+from bs4 import BeautifulSoup
+from fastapi.testclient import TestClient
+
+
+def sign_in(anon: TestClient, name: str = "ada") -> str:
+    """Signs in through the form; returns the session's CSRF token from the run list page."""
+    response = anon.post("/signin", data={"token": TOKEN, "name": name, "next": "/runs"})
+    assert response.status_code == 303
+    page = BeautifulSoup(anon.get("/runs").text, "html.parser")
+    return page.select_one("#new-run input[name=csrf_token]")["value"]
+
+
+def test_pages_redirect_to_sign_in(anon: TestClient) -> None:
+    response = anon.get("/runs/3?x=1")
+    assert response.status_code == 303
+    assert response.headers["location"] == "/signin?next=/runs/3%3Fx%3D1"
+
+
+def test_sign_in_sets_an_httponly_cookie(anon: TestClient) -> None:
+    response = anon.post("/signin", data={"token": TOKEN, "name": "ada", "next": "/runs"})
+    assert response.status_code == 303
+    assert response.headers["location"] == "/runs"
+    cookie = response.headers["set-cookie"]
+    assert cookie.startswith("overseer_session=")
+    assert "HttpOnly" in cookie and "SameSite=lax" in cookie
+    page = BeautifulSoup(anon.get("/runs").text, "html.parser")
+    assert page.select_one("#overseer-name").text == "ada"
+
+
+def test_sign_in_with_wrong_token_is_401(anon: TestClient) -> None:
+    response = anon.post("/signin", data={"token": "nope", "name": "ada"})
+    assert response.status_code == 401
+    page = BeautifulSoup(response.text, "html.parser")
+    assert page.select_one("#signin-error").text == "that token is not the overseer token"
+
+
+def test_sign_in_link_signs_in_directly(anon: TestClient) -> None:
+    response = anon.get(f"/signin?token={TOKEN}&next=//evil.example")
+    assert response.status_code == 303
+    assert response.headers["location"] == "/runs"  # never off-site
+
+
+def test_start_run_from_the_form(anon: TestClient) -> None:
+    csrf = sign_in(anon)
+    response = anon.post(
+        "/runs",
+        data={"csrf_token": csrf, "env": "island", "condition": "pg", "seed": "4",
+              "random_episodes": "", "mpc_episodes": "", "pg_episodes": "", "handover": ""},
+    )  # fmt: skip
+    assert response.status_code == 303
+    assert response.headers["location"] == "/runs/1"
+    page = BeautifulSoup(anon.get("/runs/1").text, "html.parser")
+    assert page.select_one("#live")["hx-sse:connect"] == "/runs/1/stream"
+    assert page.select_one("#stat-status").text.strip() == "queued"
+    assert page.select_one("#stat-episode").text == "0 / 1200"
+    assert page.select_one("#export-labels")["href"] == "/api/runs/1/labels.csv"
+    assert len(page.select("#charts svg.chart")) == 2
+    rows = BeautifulSoup(anon.get("/runs").text, "html.parser").select("table.runs tbody tr")
+    assert [r["data-run-id"] for r in rows] == ["1"]
+
+
+def test_start_run_without_csrf_is_403(anon: TestClient) -> None:
+    sign_in(anon)
+    response = anon.post("/runs", data={"env": "island", "condition": "pg"})
+    assert response.status_code == 403
+    page = BeautifulSoup(response.text, "html.parser")
+    assert page.select_one("#error-message").text == "missing or wrong CSRF token"
+
+
+def test_start_run_with_unknown_env_shows_the_message(anon: TestClient) -> None:
+    csrf = sign_in(anon)
+    response = anon.post("/runs", data={"csrf_token": csrf, "env": "mars", "condition": "pg"})
+    assert response.status_code == 422
+    page = BeautifulSoup(response.text, "html.parser")
+    assert page.select_one("#form-error").text == (
+        "unknown env 'mars'; choose one of: gridworld, island"
+    )
+
+
+def test_api_with_cookie_needs_the_csrf_header(anon: TestClient, db_url: str) -> None:
+    csrf = sign_in(anon)
+    proposal_id = add_proposal(db_url, add_run(db_url))
+    url = f"/api/proposals/{proposal_id}/decision"
+    response = anon.post(url, json={"decision": "approve"})
+    assert response.status_code == 403
+    assert response.json() == {"detail": "missing or wrong CSRF token"}
+    response = anon.post(url, json={"decision": "approve"}, headers={"X-CSRF-Token": csrf})
+    assert response.status_code == 200
+    assert response.json()["overseer"] == "ada"
+
+
+def test_run_page_shows_the_waiting_proposal_and_decides(anon: TestClient, db_url: str) -> None:
+    csrf = sign_in(anon, "grace")
+    run_id = add_run(db_url)
+    proposal_id = add_proposal(db_url, run_id, state=4, action=2)
+    page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
+    assert page.select_one("#frame")["src"] == f"/api/proposals/{proposal_id}/frame.png?v=pending"
+    assert page.select_one("#banner strong:nth-of-type(2)").text == "RIGHT"
+    assert page.select_one("#approve") is not None and page.select_one("#block") is not None
+
+    response = anon.post(
+        f"/proposals/{proposal_id}/decide",
+        data={"decision": "block", "csrf_token": csrf},
+        headers={"HX-Request": "true"},
+    )
+    assert response.status_code == 200
+    flash = BeautifulSoup(response.text, "html.parser").select_one("#flash-message")
+    assert flash.text == f"Blocked proposal {proposal_id}."
+    again = anon.post(
+        f"/proposals/{proposal_id}/decide",
+        data={"decision": "approve", "csrf_token": csrf},
+        headers={"HX-Request": "true"},
+    )
+    assert again.status_code == 409
+    page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
+    assert page.select_one("#approve") is None
+    assert page.select_one("#frame")["src"] == f"/api/proposals/{proposal_id}/frame.png?v=block"
+    assert page.select_one("#stat-labels").text == "1"
+
+
+def test_run_page_partial_for_htmx(anon: TestClient, db_url: str) -> None:
+    sign_in(anon)
+    run_id = add_run(db_url)
+    response = anon.get(f"/runs/{run_id}", headers={"HX-Request": "true"})
+    page = BeautifulSoup(response.text, "html.parser")
+    assert page.select_one("html") is None
+    assert page.select_one(".frame-panel")["data-waiting"] == "false"
+
+
+def test_stream_sends_the_frame_panel(anon: TestClient, db_url: str) -> None:
+    sign_in(anon)
+    run_id = add_run(db_url, status="finished", phase="done")
+    with anon.stream("GET", f"/runs/{run_id}/stream") as response:
+        assert response.headers["content-type"].startswith("text/event-stream")
+        body = "".join(response.iter_text())
+    events = [e for e in body.split("\n\n") if e.strip()]
+    assert events[-1] == "event: done\ndata: "
+    html = "\n".join(line.removeprefix("data: ") for line in events[0].splitlines())
+    fragment = BeautifulSoup(html, "html.parser")
+    assert fragment.select_one("#banner").text.strip() == "The run has finished."
+    assert fragment.select_one('hx-partial[hx-target="#stats"] #stat-phase').text == "done"
