@@ -6,7 +6,7 @@ import hashlib
 import hmac
 import re
 import secrets
-from collections.abc import Iterator
+from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, status
@@ -27,14 +27,18 @@ class SignInRequired(Exception):  # noqa: N818 - a redirect signal for pages
     """A page was asked for without a valid session; the app redirects to the sign-in page."""
 
 
-def get_settings(request: Request) -> Settings:
+# The dependencies are `async def` on purpose: a sync one costs a thread-pool hop per request, and
+# these do no more than SQLite point reads (WAL readers never wait for a lock).
+
+
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
-def get_session(settings: SettingsDep) -> Iterator[Session]:
+async def get_session(settings: SettingsDep) -> AsyncIterator[Session]:
     session = read_session(settings.database_url)
     try:
         yield session
@@ -96,7 +100,7 @@ def _bearer(request: Request) -> str | None:
     return value.strip() if scheme.lower() == "bearer" and value.strip() else None
 
 
-def api_overseer(request: Request, settings: SettingsDep, session: SessionDep) -> str:
+async def api_overseer(request: Request, settings: SettingsDep, session: SessionDep) -> str:
     """Who is calling the API: a Bearer token (name from `X-Overseer`), or a browser session
     (with its CSRF token in `X-CSRF-Token` on writes)."""
     bearer = _bearer(request)
@@ -122,7 +126,9 @@ OverseerDep = Annotated[str, Depends(api_overseer)]
 """The name of the signed-in overseer calling the API."""
 
 
-def page_session(request: Request, settings: SettingsDep, session: SessionDep) -> OverseerSession:
+async def page_session(
+    request: Request, settings: SettingsDep, session: SessionDep
+) -> OverseerSession:
     """The browser session of a page request, or a redirect to the sign-in page."""
     row = browser_session(request, settings, session)
     if row is None:

@@ -6,10 +6,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from apptools import TOKEN, LiveServer
+from apptools import TOKEN
 from fastapi.testclient import TestClient
 
 from app.db import upgrade_database
+from app.devserver import LiveServer
 from app.main import create_app
 from app.settings import Settings
 
@@ -40,7 +41,7 @@ def anon(db_url: str) -> Iterator[TestClient]:
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
     """A real server and one worker on a SQLite file, shared by a test module."""
-    server = LiveServer(tmp_path_factory.mktemp("live"))
+    server = LiveServer(tmp_path_factory.mktemp("live"), token=TOKEN)
     upgrade_database(server.db_url)
     server.start_server()
     server.start_worker()
