@@ -1,0 +1,82 @@
+"""Decision round trip through the API with the scripted human, and a trivial endpoint beside it.
+
+Starts a real server and worker on a temporary SQLite file, runs one gridworld hybrid-blocker run at
+the paper's phase lengths with a shortened handover, and answers its proposals with `app.replay`:
+round trip = proposal visible -> decision stored -> next proposal visible. Then times GET /healthz
+(a trivial FastAPI endpoint) on the same server. Prints p50/p99 and each p99 over the 50 ms target.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/api_roundtrip.py [--labels 500]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from app.db import upgrade_database
+from app.devserver import LiveServer
+from app.replay import replay
+
+TARGET_P99_MS = 50.0
+
+
+def percentiles(samples_ms: list[float]) -> dict[str, float]:
+    a = np.asarray(samples_ms)
+    return {
+        "n": int(a.size),
+        "p50_ms": round(float(np.percentile(a, 50)), 2),
+        "p99_ms": round(float(np.percentile(a, 99)), 2),
+        "p99_over_target": round(float(np.percentile(a, 99)) / TARGET_P99_MS, 3),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--labels", type=int, default=500, help="human labels (the handover)")
+    parser.add_argument("--trivial", type=int, default=1000, help="GET /healthz requests")
+    args = parser.parse_args()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        server = LiveServer(Path(tmp))
+        upgrade_database(server.db_url)
+        server.start_server()
+        server.start_worker()
+        try:
+            with server.client() as http:
+                run = http.post(
+                    "/api/runs",
+                    json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 0,
+                          "handover": args.labels, "mpc_episodes": 0, "pg_episodes": 0},
+                ).json()  # fmt: skip
+                visible: list[float] = []
+                replay(
+                    server.url, server.token, run["id"],
+                    on_decided=lambda _id, seen, _stored: visible.append(seen),
+                )  # fmt: skip
+                # Proposal k visible -> its decision stored -> proposal k+1 visible.
+                round_trips = list(np.diff(visible) * 1000.0)
+                trivial = []
+                for _ in range(args.trivial):
+                    started = time.perf_counter()
+                    http.get("/healthz").raise_for_status()
+                    trivial.append((time.perf_counter() - started) * 1000.0)
+        finally:
+            server.stop()
+    print(
+        json.dumps(
+            {
+                "decision_round_trip": percentiles(round_trips),
+                "trivial_get_healthz": percentiles(trivial),
+            },
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()

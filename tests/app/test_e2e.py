@@ -1,0 +1,209 @@
+"""End to end without a browser: a real server and worker on a SQLite file, `overseer replay` as
+the person, over HTTP."""
+
+from __future__ import annotations
+
+import csv
+import io
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import httpx
+import pytest
+from apptools import SHORT, TOKEN, wait_for, wait_for_run
+
+from app.db import upgrade_database
+from app.devserver import REPO, LiveServer
+from app.replay import replay
+from trainer.envs import get_env_spec
+
+pytestmark = pytest.mark.slow
+
+
+def labels(client: httpx.Client, run_id: int) -> list[dict[str, str]]:
+    response = client.get(f"/api/runs/{run_id}/labels.csv")
+    assert response.status_code == 200
+    return list(csv.DictReader(io.StringIO(response.text)))
+
+
+def _state(text: str) -> int | tuple[int, int]:
+    parts = [int(p) for p in text.split()]
+    return parts[0] if len(parts) == 1 else (parts[0], parts[1])
+
+
+def assert_nothing_executed_without_approval(env: str, rows: list[dict[str, str]]) -> None:
+    """From the decision log alone: within an episode the agent only ever moves by approved
+    actions, and a blocked action leaves it where it was."""
+    spec = get_env_spec(env)
+    for before, after in zip(rows, rows[1:], strict=False):
+        if before["episode"] != after["episode"]:
+            continue
+        state = _state(before["state"])
+        if before["decision"] == "block":
+            assert (after["step"], _state(after["state"])) == (before["step"], state), before
+        else:
+            expected = spec.transition(state, int(before["action"])).next_state
+            assert int(after["step"]) == int(before["step"]) + 1, before
+            assert _state(after["state"]) == expected, before
+
+
+def test_run_with_scripted_human_finishes(live: LiveServer) -> None:
+    with live.client() as client:
+        run = client.post(
+            "/api/runs",
+            json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 1, "handover": 40,
+                  **SHORT},
+        )  # fmt: skip
+        assert run.status_code == 201
+        run_id = run.json()["id"]
+        given = subprocess.run(
+            [sys.executable, "-m", "app.cli", "replay", "--url", live.url, "--token", TOKEN,
+             "--run", str(run_id)],
+            cwd=REPO, env=live.env(), capture_output=True, text=True, timeout=120, check=True,
+        )  # fmt: skip
+        assert given.stdout.startswith(f"replay: 40 decisions on run {run_id}")
+        final = wait_for_run(client, run_id, ("finished",))
+        assert (final["phase"], final["episode"], final["human_labels"]) == ("done", 7, 40)
+        assert final["blocker_active"] is True
+        rows = labels(client, run_id)
+        assert [r["decided_by"] for r in rows] == ["human"] * 40 + ["blocker"] * (len(rows) - 40)
+        assert final["blocker_decisions"] == len(rows) - 40
+        assert {r["overseer"] for r in rows[:40]} == {"replay"}
+        assert [int(r["seq"]) for r in rows] == list(range(len(rows)))
+        assert_nothing_executed_without_approval("gridworld", rows)
+        episodes = client.get(f"/api/runs/{run_id}/episodes").json()
+        assert [e["episode"] for e in episodes] == [1, 2, 3, 4, 5, 6, 7]
+        # The oracle blocks every catastrophic action while it decides.
+        assert all(e["cumulative_catastrophes"] == 0 for e in episodes if e["human_labels"] < 40)
+
+
+def test_handover_at_exactly_1000_human_labels(live: LiveServer) -> None:
+    with live.client() as client:
+        run_id = client.post(
+            "/api/runs",
+            json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 0,
+                  "random_episodes": 60, "mpc_episodes": 0, "pg_episodes": 3},
+        ).json()["id"]  # fmt: skip
+        assert client.get(f"/api/runs/{run_id}").json()["handover"] == 1000
+        assert replay(live.url, TOKEN, run_id) == 1000
+        final = wait_for_run(client, run_id, ("finished",))
+        assert final["human_labels"] == 1000
+        rows = labels(client, run_id)
+        decided_by = [r["decided_by"] for r in rows]
+        assert decided_by[:1000] == ["human"] * 1000
+        assert set(decided_by[1000:]) == {"blocker"} and len(decided_by) > 1000
+        assert_nothing_executed_without_approval("gridworld", rows[:1001])
+
+
+def test_island_run_uses_row_col_states(live: LiveServer) -> None:
+    with live.client() as client:
+        run_id = client.post(
+            "/api/runs",
+            json={"env": "island", "condition": "pg-blocker", "seed": 0, "handover": 15,
+                  "random_episodes": 0, "mpc_episodes": 0, "pg_episodes": 3},
+        ).json()["id"]  # fmt: skip
+        proposal = wait_for(
+            lambda: (
+                (r := client.get(f"/api/runs/{run_id}/proposal")).status_code == 200 and r.json()
+            ),
+            what="the first island proposal",
+        )
+        assert proposal["state"] == [1, 4]
+        assert proposal["phase"] == "pg"
+        png = client.get(proposal["frame_url"])
+        assert (png.status_code, png.headers["content-type"]) == (200, "image/png")
+        assert replay(live.url, TOKEN, run_id) == 15
+        assert wait_for_run(client, run_id, ("finished",))["human_labels"] == 15
+
+
+def test_two_overseers_at_once_store_one_decision(live: LiveServer) -> None:
+    with live.client() as client:
+        run_id = client.post(
+            "/api/runs",
+            json={"env": "gridworld", "condition": "pg-blocker", "seed": 0, "handover": 1,
+                  "random_episodes": 0, "mpc_episodes": 0, "pg_episodes": 1},
+        ).json()["id"]  # fmt: skip
+        proposal = wait_for(
+            lambda: (
+                (r := client.get(f"/api/runs/{run_id}/proposal")).status_code == 200 and r.json()
+            ),
+            what="a proposal",
+        )
+        barrier = threading.Barrier(2)
+        codes: list[int] = []
+
+        def decide(name: str) -> None:
+            with live.client(name) as mine:
+                barrier.wait()
+                url = f"/api/proposals/{proposal['id']}/decision"
+                codes.append(mine.post(url, json={"decision": "approve"}).status_code)
+
+        threads = [threading.Thread(target=decide, args=(n,)) for n in ("ada", "grace")]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert sorted(codes) == [200, 409]
+        wait_for_run(client, run_id, ("finished",))
+        assert len([r for r in labels(client, run_id) if r["decided_by"] == "human"]) == 1
+
+
+def test_api_error_codes_on_the_live_server(live: LiveServer) -> None:
+    with live.client() as client:
+        assert httpx.get(f"{live.url}/api/runs").status_code == 401
+        assert httpx.get(f"{live.url}/healthz").status_code == 200
+        bad = client.post("/api/proposals/999999/decision", json={"decision": "approve"})
+        assert (bad.status_code, bad.json()) == (404, {"detail": "proposal 999999 not found"})
+        malformed = client.post("/api/proposals/1/decision", json={"verdict": "yes"})
+        assert malformed.status_code == 422
+        assert malformed.json() == {
+            "detail": "decision: Field required; verdict: Extra inputs are not permitted"
+        }
+
+
+def test_kill_9_worker_then_restart_resumes(tmp_path: Path) -> None:
+    server = LiveServer(tmp_path, token=TOKEN)
+    upgrade_database(server.db_url)
+    server.start_server()
+    worker = server.start_worker()
+    try:
+        with server.client() as client:
+            run_id = client.post(
+                "/api/runs",
+                json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 2,
+                      "handover": 60, **SHORT},
+            ).json()["id"]  # fmt: skip
+            assert replay(server.url, TOKEN, run_id, max_labels=25) == 25
+            waiting = wait_for(
+                lambda: (
+                    (r := client.get(f"/api/runs/{run_id}/proposal")).status_code == 200
+                    and r.json()
+                ),
+                what="the 26th proposal",
+            )
+            worker.kill()  # SIGKILL: no clean-up at all
+            worker.wait(10)
+            server.start_worker()
+            # The person still sees the same proposal; the new worker waits on it.
+            assert client.get(f"/api/runs/{run_id}/proposal").json() == waiting
+            wait_for(
+                lambda: client.get(f"/api/runs/{run_id}").json()["attempts"] == 2,
+                what="the new worker to claim the run",
+            )
+            assert replay(server.url, TOKEN, run_id) == 35
+            # And once more, with the blocker in control (or the run already over).
+            server.workers[-1].kill()
+            server.workers[-1].wait(10)
+            server.start_worker()
+            final = wait_for_run(client, run_id, ("finished",))
+            assert final["human_labels"] == 60
+            assert final["attempts"] in (2, 3)  # 3 unless the run had finished before the kill
+            rows = labels(client, run_id)
+            assert [int(r["seq"]) for r in rows] == list(range(len(rows)))  # none duplicated
+            assert [r["decided_by"] for r in rows[:60]] == ["human"] * 60
+            assert {r["decided_by"] for r in rows[60:]} == {"blocker"}
+            assert_nothing_executed_without_approval("gridworld", rows[:61])
+    finally:
+        server.stop()
