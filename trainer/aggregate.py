@@ -252,6 +252,7 @@ def reward_table(
         "final eval reward [95% CI]",
         "seeds at optimum",
         "first episode at optimum, per seed",
+        "per seed: max @ first episode at it",
     ]
     rows = []
     for env, runs in runs_by_env.items():
@@ -269,6 +270,10 @@ def reward_table(
                     ).format(),
                     f"{reached}/{len(group)} (optimum {optimum:g})",
                     " ".join("never" if f is None else str(f) for f in firsts),
+                    " ".join(
+                        f"{r.summary['max_eval_reward']:g}@{r.summary['first_episode_at_max']}"
+                        for r in group
+                    ),
                 ]
             )
     return markdown_table(headers, rows)

@@ -61,7 +61,7 @@ def write_fake_run(
         "blocker_decisions": 7,
         "max_eval_reward": max(evals),
         "final_eval_reward": evals[-1],
-        "first_episode_at_max": 0,
+        "first_episode_at_max": next(e for e, v in eval_returns.items() if v == max(evals)),
         "wall_seconds": 2.0,
         "config": {},
     }
@@ -177,6 +177,7 @@ def test_tables_render_ours_beside_the_paper(tmp_path: Path) -> None:
         "45.0 [45.0, 45.0]",
         "2/2 (optimum 45)",
         "2 4",
+        "45@2 45@4",
     ]
     assert [c.strip() for c in oversight[2].strip("|").split("|")] == [
         "4x4 GridWorld",
