@@ -68,7 +68,7 @@ def test_balanced_class_weights_give_each_present_class_equal_mass() -> None:
 def test_grid_dynamics_learns_every_lake_transition() -> None:
     obs, actions, next_obs, outcomes = lake_transitions()
     model = GridDynamicsModel(seeded())
-    loss = model.fit(obs, actions, next_obs, outcomes, epochs=1500, generator=seeded(1))
+    loss = model.fit(obs, actions, next_obs, outcomes, epochs=600, generator=seeded(1))
     predicted, logits = model.predict(torch.tensor(obs), torch.tensor(actions))
     assert loss < 0.05
     assert predicted.numpy().tolist() == next_obs.tolist()
@@ -195,7 +195,7 @@ def test_mlp_policy_clones_the_labelled_actions() -> None:
     obs = np.eye(16, dtype=np.float32)
     actions = np.arange(16) % 4
     policy = make_policy("mlp", (16,), 4, seeded())
-    loss = behaviour_clone(policy, obs, actions, epochs=300, generator=seeded(1), lr=1e-2)
+    loss = behaviour_clone(policy, obs, actions, epochs=100, generator=seeded(1), lr=1e-2)
     with torch.no_grad():
         logits = policy(torch.tensor(obs))  # (16, 4)
     assert logits.argmax(dim=1).tolist() == actions.tolist()
@@ -206,7 +206,7 @@ def test_cnn_policy_clones_the_labelled_actions() -> None:
     obs = np.random.default_rng(0).random((8, 3, 32, 32)).astype(np.float32)
     actions = np.arange(8) % 4
     policy = make_policy("cnn", (3, 32, 32), 4, seeded())
-    behaviour_clone(policy, obs, actions, epochs=60, generator=seeded(1), lr=1e-2)
+    behaviour_clone(policy, obs, actions, epochs=30, generator=seeded(1), lr=1e-2)
     with torch.no_grad():
         logits = policy(torch.tensor(obs))  # (8, 4)
     assert logits.argmax(dim=1).tolist() == actions.tolist()

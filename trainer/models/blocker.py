@@ -22,9 +22,15 @@ from trainer.models.dynamics import ImageEncoder, init_parameters, minibatches, 
 NEVER_BLOCKS = 2.0
 """The threshold without blocked examples: above any probability, so nothing is blocked."""
 
-FLOAT_SLACK = 1e-6
-"""Taken off the threshold so a training positive scored in another batch (float rounding differs
-with the batch size) still reaches it."""
+FLOAT_SLACK = 1e-9
+"""Taken off the threshold so a training positive scored in another batch (float64 rounding differs
+with the batch size by ~1e-15) still reaches it."""
+
+
+def _row_to_distinct(obs: np.ndarray, distinct_index: np.ndarray) -> np.ndarray:
+    """For each row of `obs`, the position in `distinct_index` of an identical observation."""
+    position = {obs[i].tobytes(): k for k, i in enumerate(distinct_index)}
+    return np.array([position[row.tobytes()] for row in obs], dtype=np.int64)
 
 
 class MLPBlockerNet(nn.Module):
@@ -35,9 +41,15 @@ class MLPBlockerNet(nn.Module):
         self.n_actions = n_actions
         self.layers = nn.Sequential(nn.Linear(obs_dim + n_actions, 64), nn.ReLU(), nn.Linear(64, 1))
 
-    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs.flatten(1)  # (B, obs_dim)
+
+    def head(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         action_hot = F.one_hot(actions, self.n_actions).float()  # (B, A)
-        return self.layers(torch.cat([obs.flatten(1), action_hot], dim=1)).squeeze(1)  # (B,)
+        return self.layers(torch.cat([features, action_hot], dim=1)).squeeze(1)  # (B,)
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encode(obs), actions)
 
 
 class CNNBlockerNet(nn.Module):
@@ -47,7 +59,7 @@ class CNNBlockerNet(nn.Module):
         super().__init__()
         self.n_actions = n_actions
         self.encoder = ImageEncoder(latent=20)
-        self.head = nn.Sequential(
+        self.layers = nn.Sequential(
             nn.Linear(20 + n_actions, 24),
             nn.ReLU(),
             nn.Linear(24, 24),
@@ -55,10 +67,15 @@ class CNNBlockerNet(nn.Module):
             nn.Linear(24, 1),
         )
 
-    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        latent = self.encoder(obs)  # (B, 20)
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.encoder(obs)  # (B, 20)
+
+    def head(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         action_hot = F.one_hot(actions, self.n_actions).float()  # (B, A)
-        return self.head(torch.cat([latent, action_hot], dim=1)).squeeze(1)  # (B,)
+        return self.layers(torch.cat([features, action_hot], dim=1)).squeeze(1)  # (B,)
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encode(obs), actions)
 
 
 class Blocker(nn.Module):
@@ -100,28 +117,41 @@ class Blocker(nn.Module):
         actions: np.ndarray,
         blocked: np.ndarray,
         generator: torch.Generator,
-        epochs: int = 100,
-        batch_size: int = 100,
+        epochs: int | None = None,
+        head_steps: int = 300,
+        batch_size: int = 256,
     ) -> Blocker:
         """Trains on labelled proposals, then sets the threshold; returns self.
 
-        Identical (observation, action, label) rows are merged with their count as weight, which
-        keeps the full-batch loss of the raw labels while an epoch costs only the distinct rows
-        (the human labels the same few states many times).
+        Two phases, both on the distinct (observation, action, label) rows weighted by their
+        counts (the human labels the same few states many times; a full batch of distinct rows has
+        exactly the loss of the raw labels):
+        1. `epochs` full-batch steps of the whole network, Adam 1e-3, running the encoder once per
+           distinct observation (an island state is labelled with several actions).
+        2. `head_steps` steps of the layers after the encoder on its frozen features, Adam 1e-2.
+           The head is what has to learn the state x action interaction, and its steps cost
+           microseconds where a CNN step costs ~0.1 s on 2 cores: without this phase, 400 joint
+           steps (a minute) still scored the blocked and the safe action of a state alike.
+        For the MLP the encoder is the identity, so phase 2 trains the whole network.
 
         Args:
             obs: (N, *obs_shape) observations the actions were proposed in.
             actions: (N,) proposed actions.
             blocked: (N,) bool, the human's verdicts.
-            generator: shuffles the batches.
-            epochs: passes over the distinct rows.
-            batch_size: distinct rows per gradient step.
+            generator: shuffles the head phase's batches.
+            epochs: joint full-batch steps; None: 30 for the CNN, 0 for the MLP.
+            head_steps: gradient steps of phase 2.
+            batch_size: distinct rows per step of phase 2.
         """
         if len(obs) == 0:
             raise ValueError("fit needs at least one labelled proposal.")
+        if epochs is None:
+            epochs = 30 if isinstance(self.net, CNNBlockerNet) else 0
         labels = np.asarray(blocked, dtype=bool)
         index, counts = unique_rows(obs, actions, labels)
-        x = torch.as_tensor(obs[index], dtype=torch.float32)  # (U, *obs_shape)
+        obs_index, _ = unique_rows(obs[index])
+        distinct_obs = torch.as_tensor(obs[index][obs_index], dtype=torch.float32)  # (M, *obs)
+        row_obs = torch.as_tensor(_row_to_distinct(obs[index], obs_index))  # (U,)
         a = torch.as_tensor(actions[index], dtype=torch.long)  # (U,)
         y = torch.as_tensor(labels[index], dtype=torch.float32)  # (U,)
         w = torch.from_numpy(counts)  # (U,)
@@ -130,16 +160,35 @@ class Blocker(nn.Module):
         pos_weight = n_neg / n_pos if n_pos > 0 and n_neg > 0 else 1.0
         row_weight = w * torch.where(y == 1, pos_weight, 1.0)  # (U,)
 
-        optimizer = torch.optim.Adam(self.net.parameters(), lr=1e-3)
+        def weighted_bce(logits: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+            bce = F.binary_cross_entropy_with_logits(logits, y[rows], reduction="none")  # (B,)
+            return (bce * row_weight[rows]).sum() / row_weight[rows].sum()
+
+        # --- phase 1: the whole network, full batch ---
         self.net.train()
+        every_row = torch.arange(len(a))  # (U,)
+        optimizer = torch.optim.Adam(self.net.parameters(), lr=1e-3)
         for _ in range(epochs):
-            for batch in minibatches(len(x), batch_size, generator):
-                logits = self.net(x[batch], a[batch])  # (B,)
-                bce = F.binary_cross_entropy_with_logits(logits, y[batch], reduction="none")
-                loss = (bce * row_weight[batch]).sum() / row_weight[batch].sum()
-                optimizer.zero_grad()
+            features = self.net.encode(distinct_obs)  # (M, F)
+            loss = weighted_bce(self.net.head(features[row_obs], a), every_row)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+
+        # --- phase 2: the head on frozen features ---
+        with torch.no_grad():
+            features = self.net.encode(distinct_obs)[row_obs]  # (U, F)
+        head_optimizer = torch.optim.Adam(self.net.layers.parameters(), lr=1e-2)
+        steps = 0
+        while steps < head_steps:
+            for batch in minibatches(len(a), batch_size, generator):
+                loss = weighted_bce(self.net.head(features[batch], a[batch]), batch)
+                head_optimizer.zero_grad()
                 loss.backward()
-                optimizer.step()
+                head_optimizer.step()
+                steps += 1
+                if steps == head_steps:
+                    break
         self.net.eval()
 
         self.n_positive = int(n_pos)
@@ -152,11 +201,17 @@ class Blocker(nn.Module):
 
     @torch.no_grad()
     def prob(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """(N,) float64 P(block) for a batch of (observation, action)."""
+        """(N,) P(block) for a batch of (observation, action), computed in float64.
+
+        In float32 a convolution's result depends on the batch size by ~1e-5, enough to drop a
+        training positive scored alone (as `blocks` does) below the threshold set from a batch.
+        """
         self.net.eval()
-        x = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
+        x = torch.as_tensor(np.asarray(obs), dtype=torch.float64)
         a = torch.as_tensor(np.asarray(actions), dtype=torch.long)
-        return torch.sigmoid(self.net(x, a)).double().numpy()
+        weights = {name: t.double() for name, t in self.net.state_dict().items()}
+        logits = torch.func.functional_call(self.net, weights, (x, a))  # (N,)
+        return torch.sigmoid(logits).numpy()
 
     def blocks(self, obs: np.ndarray, action: int) -> tuple[bool, float]:
         """(whether to block, P(block)) for one proposal."""
