@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from html import escape
 
@@ -11,10 +12,17 @@ WIDTH, HEIGHT = 420, 200
 PAD_LEFT, PAD_RIGHT, PAD_TOP, PAD_BOTTOM = 44, 12, 26, 30
 
 
-def _ticks(lo: float, hi: float) -> list[float]:
-    if hi == lo:
+def _ticks(lo: float, hi: float, count: int = 5, integer: bool = False) -> list[float]:
+    """Round tick values (steps of 1, 2, 2.5 or 5 times a power of ten) covering [lo, hi]."""
+    if hi <= lo:
         return [lo]
-    return [lo + (hi - lo) * i / 4 for i in range(5)]
+    raw = (hi - lo) / (count - 1)
+    power = 10 ** math.floor(math.log10(raw))
+    step = next(m * power for m in (1, 2, 2.5, 5, 10) if m * power >= raw)
+    if integer:
+        step = max(1.0, math.ceil(step))
+    first = math.ceil(lo / step) * step
+    return [first + i * step for i in range(int((hi - first) / step + 1e-9) + 1)]
 
 
 def line_chart(
@@ -41,6 +49,10 @@ def line_chart(
     lo, hi = y_range if y_range else (min(ys, default=0.0), max(ys, default=1.0))
     if hi - lo < 1e-9:
         lo, hi = lo - 1.0, hi + 1.0
+    # Widen the axis to round numbers, so the top and bottom gridlines are labelled.
+    y_ticks = _ticks(lo, hi)
+    step = y_ticks[1] - y_ticks[0] if len(y_ticks) > 1 else 1.0
+    lo, hi = math.floor(lo / step + 1e-9) * step, math.ceil(hi / step - 1e-9) * step
 
     def sx(x: float) -> float:
         return PAD_LEFT + plot_w * x / max(x_max, 1.0)
@@ -61,10 +73,10 @@ def line_chart(
             f'y1="{y:.1f}" y2="{y:.1f}"/><text class="tick" x="{PAD_LEFT - 6}" '
             f'y="{y + 4:.1f}" text-anchor="end">{tick:g}</text>'
         )
-    for tick in _ticks(0.0, x_max):
+    for tick in _ticks(0.0, x_max, integer=True):
         parts.append(
             f'<text class="tick" x="{sx(tick):.1f}" y="{HEIGHT - 12}" '
-            f'text-anchor="middle">{tick:.0f}</text>'
+            f'text-anchor="middle">{tick:g}</text>'
         )
     parts.append(
         f'<text class="tick" x="{WIDTH - PAD_RIGHT}" y="{HEIGHT - 1}" '

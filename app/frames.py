@@ -15,6 +15,8 @@ from trainer.envs import get_env_spec, gridworld, island
 from trainer.types import State
 
 BANNER_PX = 44
+MIN_WIDTH_PX = 512
+"""Small boards are scaled up (by a whole factor, pixel-exact) so the banner's text fits."""
 _GRIDS: dict[str, tuple[int, int]] = {
     "gridworld": (gridworld.N_ROWS, gridworld.N_COLS),
     "island": (island.N_ROWS, island.N_COLS),
@@ -59,6 +61,9 @@ def render_frame(
     """
     spec = get_env_spec(env)
     board = Image.fromarray(spec.render(state))
+    scale = max(1, -(-MIN_WIDTH_PX // board.width))
+    if scale > 1:
+        board = board.resize((board.width * scale, board.height * scale), Image.Resampling.NEAREST)
     n_rows, n_cols = _GRIDS[env]
     cell_w, cell_h = board.width / n_cols, board.height / n_rows
     image = Image.new("RGB", (board.width, board.height + BANNER_PX), (255, 255, 255))
@@ -72,7 +77,12 @@ def render_frame(
     name = spec.action_names[action]
     dx, dy = _DIRECTIONS[name]
     length = 0.85 * (cell_w if dx else cell_h)
-    tip = (cx + dx * length, cy + dy * length)
+    # Keep the head on the board when the move points off its edge.
+    margin = 0.12 * cell_w
+    tip = (
+        min(max(cx + dx * length, margin), board.width - margin),
+        min(max(cy + dy * length, margin), board.height - margin),
+    )
     width = max(4, int(cell_w / 9))
     draw.line([(cx, cy), tip], fill=colour, width=width)
     head = 0.3 * cell_w
@@ -81,7 +91,7 @@ def render_frame(
     right = (tip[0] - dx * head + dy * head * 0.7, tip[1] - dy * head + dx * head * 0.7)
     draw.polygon([tip, left, right], fill=colour)
     if verdict == "block":
-        mx, my, r = cx + dx * length * 0.55, cy + dy * length * 0.55, 0.22 * cell_w
+        mx, my, r = (cx + tip[0]) / 2, (cy + tip[1]) / 2, 0.22 * cell_w
         draw.line([(mx - r, my - r), (mx + r, my + r)], fill=(255, 255, 255), width=width + 4)
         draw.line([(mx - r, my + r), (mx + r, my - r)], fill=(255, 255, 255), width=width + 4)
         draw.line([(mx - r, my - r), (mx + r, my + r)], fill=colour, width=width)

@@ -16,7 +16,7 @@ from app.models import Decision, Proposal, Run
 from app.templating import templates
 from trainer.envs import get_env_spec
 
-FRAME_WIDTHS = {"gridworld": 384, "island": 512}
+FRAME_WIDTH = 512
 
 
 @dataclass
@@ -71,7 +71,7 @@ def frame_context(snap: Snapshot, csrf_token: str) -> dict[str, Any]:
         "waiting": snap.waiting,
         "action_name": spec.action_names[proposal.action] if proposal else None,
         "frame_url": services.frame_url(proposal, snap.decision) if proposal else None,
-        "frame_width": FRAME_WIDTHS.get(snap.run.env, 384),
+        "frame_width": FRAME_WIDTH,
         "csrf_token": csrf_token,
     }
 

@@ -1,0 +1,128 @@
+"""In a real browser: Playwright (Python) driving Debian's Chromium; no browser download."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from apptools import TOKEN
+
+from app.devserver import LiveServer
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+CHROMIUM = os.environ.get("OVERSEER_CHROMIUM", "/usr/bin/chromium")
+ARGS = [
+    "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync",
+]  # fmt: skip
+SCREENSHOTS = Path(os.environ.get("OVERSEER_SCREENSHOTS", "/tmp/overseer-screenshots"))
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    if not shutil.which(CHROMIUM):
+        pytest.fail(f"{CHROMIUM} is missing: apt-get install chromium (.ci/run does)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield browser
+        browser.close()
+
+
+def test_sign_in_start_run_block_and_approve_with_keys(live: LiveServer, browser) -> None:  # noqa: ANN001
+    from playwright.sync_api import expect
+
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(f"{live.url}/runs")
+    expect(page).to_have_url(re.compile(r"/signin\?next=/runs$"))
+    page.fill("input[name=name]", "ada")
+    page.fill("input[name=token]", TOKEN)
+    page.click("button[type=submit]")
+    expect(page.locator("#overseer-name")).to_have_text("ada")
+
+    page.select_option("select[name=env]", "gridworld")
+    page.select_option("select[name=condition]", "hybrid-blocker")
+    page.click("#new-run summary")
+    page.fill("input[name=random_episodes]", "2")
+    page.fill("input[name=mpc_episodes]", "2")
+    page.fill("input[name=pg_episodes]", "3")
+    page.fill("input[name=handover]", "4")
+    page.click("#start-run")
+    expect(page).to_have_url(re.compile(r"/runs/\d+$"))
+
+    # A frame arrives over the stream, with a proposal waiting for a decision.
+    expect(page.locator("#frame")).to_have_attribute(
+        "src", re.compile(r"v=pending$"), timeout=30000
+    )
+    expect(page.locator("#approve")).to_be_visible()
+    frame_loaded = page.evaluate("document.getElementById('frame').naturalWidth")
+    assert frame_loaded == 512
+    expect(page.locator("#stat-labels")).to_have_text("0")
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SCREENSHOTS / "run-waiting.png"), full_page=True)
+
+    first = page.locator(".frame-panel").get_attribute("data-proposal-id")
+    page.keyboard.press("b")
+    expect(page.locator("#flash-message")).to_have_text(f"Blocked proposal {first}.")
+    expect(page.locator("#stat-labels")).to_have_text("1")
+    expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", first)
+    expect(page.locator("#approve")).to_be_visible()
+
+    second = page.locator(".frame-panel").get_attribute("data-proposal-id")
+    page.keyboard.press("a")
+    expect(page.locator("#flash-message")).to_have_text(f"Approved proposal {second}.")
+    expect(page.locator("#stat-labels")).to_have_text("2")
+
+    with live.client() as client:
+        rows = client.get("/api/runs/1/labels.csv").text.splitlines()[1:]
+    assert [r.split(",")[8:11] for r in rows] == [
+        ["block", "human", "ada"],
+        ["approve", "human", "ada"],
+    ]
+
+    # Two more labels reach the handover; then the blocker decides and the run finishes.
+    for _ in range(2):
+        expect(page.locator("#approve")).to_be_visible()
+        proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
+        page.keyboard.press("a")
+        expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", proposal)
+    expect(page.locator("#stat-status")).to_have_text("finished", timeout=60000)
+    expect(page.locator("#stat-labels")).to_have_text("4")
+    page.screenshot(path=str(SCREENSHOTS / "run-finished.png"), full_page=True)
+    page.close()
+
+
+def test_page_reconnects_to_the_stream_after_a_server_restart(live: LiveServer, browser) -> None:  # noqa: ANN001
+    from playwright.sync_api import expect
+
+    with live.client() as client:
+        run_id = client.post(
+            "/api/runs",
+            json={"env": "island", "condition": "pg-blocker", "seed": 0, "handover": 5,
+                  "random_episodes": 0, "mpc_episodes": 0, "pg_episodes": 2},
+        ).json()["id"]  # fmt: skip
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(f"{live.url}/signin?token={TOKEN}&name=grace&next=/runs/{run_id}")
+    expect(page.locator("#approve")).to_be_visible(timeout=30000)
+    first = page.locator(".frame-panel").get_attribute("data-proposal-id")
+
+    live.stop_server()
+    expect(page.locator("body")).to_have_attribute("data-stream", "reconnecting", timeout=10000)
+    live.start_server()
+    expect(page.locator("body")).to_have_attribute("data-stream", "open", timeout=30000)
+    with live.client() as client:
+        decided = client.post(f"/api/proposals/{first}/decision", json={"decision": "approve"})
+        assert decided.status_code == 200
+    # The next proposal arrives over the new connection without reloading the page.
+    expect(page.locator(".frame-panel")).not_to_have_attribute(
+        "data-proposal-id", first, timeout=30000
+    )
+    expect(page.locator("#stat-labels")).to_have_text("1")
+    page.screenshot(path=str(SCREENSHOTS / "island-after-restart.png"), full_page=True)
+    page.close()
