@@ -27,6 +27,7 @@ class LiveServer:
 
     tmp: Path
     token: str = "local-token-0123456789abcdef"
+    stream_interval_s: float = 0.03
     port: int = field(default_factory=free_port)
     server: subprocess.Popen | None = None
     workers: list[subprocess.Popen] = field(default_factory=list)
@@ -45,7 +46,7 @@ class LiveServer:
             "PYTHONPATH": str(REPO),
             "OVERSEER_DATABASE_URL": self.db_url,
             "OVERSEER_TOKEN": self.token,
-            "OVERSEER_STREAM_INTERVAL_S": "0.02",
+            "OVERSEER_STREAM_INTERVAL_S": str(self.stream_interval_s),
         }
 
     def _log(self, name: str):  # noqa: ANN202 - a file object
