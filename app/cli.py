@@ -36,19 +36,20 @@ def _serve(args: argparse.Namespace) -> int:
     generated = settings.token is None
     settings = settings.with_token()
     upgrade_database(settings.database_url)
-    worker = _start_worker(settings)
+    worker = None if args.no_worker else _start_worker(settings)
     stopping = threading.Event()
 
     def supervise() -> None:
         # A worker that dies is restarted; its run resumes from the stored decisions.
         nonlocal worker
-        while not stopping.wait(1.0):
+        while worker is not None and not stopping.wait(1.0):
             if worker.poll() is not None and not stopping.is_set():
                 print(f"overseer: worker exited ({worker.returncode}); restarting", file=sys.stderr)
                 worker = _start_worker(settings)
 
     threading.Thread(target=supervise, daemon=True).start()
-    url = f"http://{settings.host}:{settings.port}"
+    shown_host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
+    url = f"http://{shown_host}:{settings.port}"
     print(f"Overseer is running: open {url}/runs", flush=True)
     if generated:
         print(f"    sign in with this link: {url}/signin?token={settings.token}", flush=True)
@@ -60,11 +61,12 @@ def _serve(args: argparse.Namespace) -> int:
         )
     finally:
         stopping.set()
-        worker.send_signal(signal.SIGTERM)
-        try:
-            worker.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            worker.kill()
+        if worker is not None:
+            worker.send_signal(signal.SIGTERM)
+            try:
+                worker.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                worker.kill()
     return 0
 
 
@@ -96,6 +98,9 @@ def add_app_commands(sub: argparse._SubParsersAction) -> None:
     )
     serve.add_argument("--host", help="bind address (default 127.0.0.1, or OVERSEER_HOST)")
     serve.add_argument("--port", type=int, help="port (default 8000, or OVERSEER_PORT)")
+    serve.add_argument(
+        "--no-worker", action="store_true", help="the web app alone (run `overseer worker` apart)"
+    )
     serve.set_defaults(handler=_serve)
 
     worker = sub.add_parser("worker", help="start a worker alone (claims queued runs)")
