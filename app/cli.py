@@ -23,7 +23,27 @@ def _settings(args: argparse.Namespace) -> Settings:
 
 def _start_worker(settings: Settings) -> subprocess.Popen:
     env = {**os.environ, "OVERSEER_DATABASE_URL": settings.database_url}
-    return subprocess.Popen([sys.executable, "-m", "app.cli", "worker", "--no-migrate"], env=env)
+    command = [
+        sys.executable,
+        "-m",
+        "app.cli",
+        "worker",
+        "--no-migrate",
+        "--parent",
+        str(os.getpid()),
+    ]
+    return subprocess.Popen(command, env=env)
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Ends this worker when `overseer serve` is gone, however it went (even kill -9)."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -75,6 +95,8 @@ def _worker(args: argparse.Namespace) -> int:
     from app.worker import run_worker
 
     settings = Settings()
+    if args.parent:
+        _exit_with_parent(args.parent)
     if not args.no_migrate:
         upgrade_database(settings.database_url)
     # Stop at once, mid-run if need be: the next worker resumes the run from the stored decisions.
@@ -105,6 +127,7 @@ def add_app_commands(sub: argparse._SubParsersAction) -> None:
 
     worker = sub.add_parser("worker", help="start a worker alone (claims queued runs)")
     worker.add_argument("--no-migrate", action="store_true", help=argparse.SUPPRESS)
+    worker.add_argument("--parent", type=int, help=argparse.SUPPRESS)
     worker.set_defaults(handler=_worker)
 
     replay = sub.add_parser(
