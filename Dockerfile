@@ -17,6 +17,7 @@ COPY static ./static
 COPY migrations ./migrations
 COPY alembic.ini ./
 COPY --from=frontend /build/node_modules/htmx.org/dist ./node_modules/htmx.org/dist
+COPY --from=frontend /build/node_modules/swagger-ui-dist ./node_modules/swagger-ui-dist
 # Editable, so the app finds its templates, static files and migrations beside the code.
 RUN pip install -e . && useradd --create-home overseer && mkdir /data && chown overseer /data
 USER overseer

@@ -8,12 +8,13 @@ from urllib.parse import quote
 
 from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from app.deps import SignInRequired
+from app.deps import OverseerDep, PageSessionDep, SignInRequired
 from app.errors import AlreadyDecidedError, NotFoundError
 from app.routers import auth, pages, proposals, runs, stream
 from app.settings import Settings, get_settings
@@ -22,6 +23,7 @@ from trainer.errors import OverseerError
 
 ROOT = Path(__file__).resolve().parents[1]
 HTMX_DIST = ROOT / "node_modules" / "htmx.org" / "dist"
+SWAGGER_DIST = ROOT / "node_modules" / "swagger-ui-dist"
 log = logging.getLogger("overseer")
 
 
@@ -101,6 +103,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         title="Overseer",
         summary="Approve or block an RL agent's proposed actions until a blocker takes over.",
         version="0.1.0",
+        # The schema and its docs page need the token too; they are added below.
+        docs_url=None,
+        redoc_url=None,
+        openapi_url=None,
     )
     app.state.settings = settings
     _install_error_handlers(app)
@@ -110,14 +116,29 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         """Liveness; needs no token."""
         return {"status": "ok"}
 
+    @app.get("/openapi.json", include_in_schema=False)
+    def openapi_schema(overseer: OverseerDep) -> dict:
+        return app.openapi()
+
+    @app.get("/docs", include_in_schema=False)
+    def docs(me: PageSessionDep) -> Response:
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title="Overseer API",
+            swagger_js_url="/vendor/swagger-ui/swagger-ui-bundle.js",
+            swagger_css_url="/vendor/swagger-ui/swagger-ui.css",
+            swagger_favicon_url="/vendor/swagger-ui/favicon-32x32.png",
+        )
+
     app.include_router(auth.router)
     app.include_router(runs.router)
     app.include_router(proposals.router)
     app.include_router(stream.router)
     app.include_router(pages.router)
     app.mount("/static", StaticFiles(directory=ROOT / "static"), name="static")
-    if HTMX_DIST.is_dir():
-        app.mount("/vendor/htmx", StaticFiles(directory=HTMX_DIST), name="vendor-htmx")
-    else:
-        log.warning("%s is missing: run `npm install`; pages will not update live", HTMX_DIST)
+    for prefix, folder in (("/vendor/htmx", HTMX_DIST), ("/vendor/swagger-ui", SWAGGER_DIST)):
+        if folder.is_dir():
+            app.mount(prefix, StaticFiles(directory=folder), name=prefix.strip("/"))
+        else:
+            log.warning("%s is missing: run `npm install` (pages need it)", folder)
     return app

@@ -8,6 +8,7 @@ import io
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import httpx
@@ -112,6 +113,11 @@ def test_island_run_uses_row_col_states(live: LiveServer) -> None:
         )
         assert proposal["state"] == [1, 4]
         assert proposal["phase"] == "pg"
+        # Nobody answers: the run waits, and nothing approves by timeout.
+        time.sleep(2.0)
+        assert client.get(f"/api/runs/{run_id}/proposal").json() == proposal
+        run = client.get(f"/api/runs/{run_id}").json()
+        assert (run["status"], run["human_labels"], run["episode"]) == ("waiting_for_human", 0, 0)
         png = client.get(proposal["frame_url"])
         assert (png.status_code, png.headers["content-type"]) == (200, "image/png")
         assert replay(live.url, TOKEN, run_id) == 15

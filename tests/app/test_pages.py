@@ -144,3 +144,13 @@ def test_stream_sends_the_frame_panel(anon: TestClient, db_url: str) -> None:
     fragment = BeautifulSoup(html, "html.parser")
     assert fragment.select_one("#banner").text.strip() == "The run has finished."
     assert fragment.select_one('hx-partial[hx-target="#stats"] #stat-phase').text == "done"
+
+
+def test_api_docs_need_a_session_and_are_served_locally(anon: TestClient) -> None:
+    assert anon.get("/docs").status_code == 303
+    assert anon.get("/openapi.json").status_code == 401
+    sign_in(anon)
+    page = BeautifulSoup(anon.get("/docs").text, "html.parser")
+    assert page.select_one("link[rel=stylesheet]")["href"] == "/vendor/swagger-ui/swagger-ui.css"
+    assert anon.get("/vendor/swagger-ui/swagger-ui-bundle.js").status_code == 200
+    assert anon.get("/openapi.json").json()["info"]["title"] == "Overseer"
