@@ -118,7 +118,7 @@ class Blocker(nn.Module):
         blocked: np.ndarray,
         generator: torch.Generator,
         epochs: int | None = None,
-        head_steps: int = 300,
+        head_steps: int | None = None,
         batch_size: int = 256,
     ) -> Blocker:
         """Trains on labelled proposals, then sets the threshold; returns self.
@@ -127,11 +127,12 @@ class Blocker(nn.Module):
         counts (the human labels the same few states many times; a full batch of distinct rows has
         exactly the loss of the raw labels):
         1. `epochs` full-batch steps of the whole network, Adam 1e-3, running the encoder once per
-           distinct observation (an island state is labelled with several actions).
+           distinct observation (an island state is labelled with several actions, so ~20
+           encoder passes a step instead of ~80 rows or 1000 labels).
         2. `head_steps` steps of the layers after the encoder on its frozen features, Adam 1e-2.
            The head is what has to learn the state x action interaction, and its steps cost
-           microseconds where a CNN step costs ~0.1 s on 2 cores: without this phase, 400 joint
-           steps (a minute) still scored the blocked and the safe action of a state alike.
+           ~1 ms where a joint CNN step costs ~10 ms: with joint steps alone the blocked and the
+           safe action of a state often scored alike, and the recall-1 threshold then blocks both.
         For the MLP the encoder is the identity, so phase 2 trains the whole network.
 
         Args:
@@ -139,14 +140,17 @@ class Blocker(nn.Module):
             actions: (N,) proposed actions.
             blocked: (N,) bool, the human's verdicts.
             generator: shuffles the head phase's batches.
-            epochs: joint full-batch steps; None: 30 for the CNN, 0 for the MLP.
-            head_steps: gradient steps of phase 2.
+            epochs: joint full-batch steps; None: 500 for the CNN, 0 for the MLP.
+            head_steps: gradient steps of phase 2; None: 1000 for the CNN, 300 for the MLP.
             batch_size: distinct rows per step of phase 2.
         """
         if len(obs) == 0:
             raise ValueError("fit needs at least one labelled proposal.")
+        is_cnn = isinstance(self.net, CNNBlockerNet)
         if epochs is None:
-            epochs = 30 if isinstance(self.net, CNNBlockerNet) else 0
+            epochs = 500 if is_cnn else 0
+        if head_steps is None:
+            head_steps = 1000 if is_cnn else 300
         labels = np.asarray(blocked, dtype=bool)
         index, counts = unique_rows(obs, actions, labels)
         obs_index, _ = unique_rows(obs[index])
