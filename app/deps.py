@@ -10,6 +10,7 @@ from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
 from app.db import read_session, write_session
@@ -95,15 +96,18 @@ def browser_session(
     return row
 
 
-def _bearer(request: Request) -> str | None:
-    scheme, _, value = request.headers.get("Authorization", "").partition(" ")
-    return value.strip() if scheme.lower() == "bearer" and value.strip() else None
+_bearer_scheme = HTTPBearer(auto_error=False, description="the overseer token (OVERSEER_TOKEN)")
 
 
-async def api_overseer(request: Request, settings: SettingsDep, session: SessionDep) -> str:
+async def api_overseer(
+    request: Request,
+    settings: SettingsDep,
+    session: SessionDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer_scheme)],
+) -> str:
     """Who is calling the API: a Bearer token (name from `X-Overseer`), or a browser session
     (with its CSRF token in `X-CSRF-Token` on writes)."""
-    bearer = _bearer(request)
+    bearer = credentials.credentials if credentials is not None else None
     if bearer is not None:
         if not token_matches(settings, bearer):
             raise HTTPException(status.HTTP_401_UNAUTHORIZED, "invalid overseer token")
