@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import time
 from collections.abc import AsyncIterator
+from typing import Annotated
 
 import anyio
-from fastapi import APIRouter
+from fastapi import APIRouter, Depends
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from app import live, services
@@ -29,12 +30,17 @@ def _partial(target: str, html: str) -> str:
     return f'<hx-partial hx-target="#{target}" hx-swap="innerHTML">{html}</hx-partial>'
 
 
+async def known_run(run_id: int, session: SessionDep) -> int:
+    """The run id, or 404 before the stream starts (the generator's body runs only once the
+    response has begun, too late for a status code)."""
+    services.get_run(session, run_id)
+    return run_id
+
+
 @router.get("/{run_id}/stream", response_class=EventSourceResponse)
 async def stream(
-    run_id: int, settings: SettingsDep, session: SessionDep, me: PageSessionDep
+    run_id: Annotated[int, Depends(known_run)], settings: SettingsDep, me: PageSessionDep
 ) -> AsyncIterator[ServerSentEvent]:
-    services.get_run(session, run_id)  # 404 before the stream starts
-    session.close()
     url, csrf = settings.database_url, me.csrf_token
     last_frame = last_stats = None
     last_episode, charts_at, sent_at = -1, 0.0, time.monotonic()

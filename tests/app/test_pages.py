@@ -154,3 +154,12 @@ def test_api_docs_need_a_session_and_are_served_locally(anon: TestClient) -> Non
     assert page.select_one("link[rel=stylesheet]")["href"] == "/vendor/swagger-ui/swagger-ui.css"
     assert anon.get("/vendor/swagger-ui/swagger-ui-bundle.js").status_code == 200
     assert anon.get("/openapi.json").json()["info"]["title"] == "Overseer"
+
+
+def test_stream_of_unknown_run_is_404(anon: TestClient) -> None:
+    sign_in(anon)
+    response = anon.get("/runs/999/stream")
+    assert response.status_code == 404
+    assert BeautifulSoup(response.text, "html.parser").select_one("#error-message").text == (
+        "run 999 not found"
+    )
