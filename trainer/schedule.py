@@ -65,10 +65,13 @@ class RunConfig:
     """H, the MPC horizon; 0 takes the env's default."""
     model_epochs: int = 60
     """Epochs of the first dynamics-model fit, on the random-exploration data."""
+    model_steps: int = -1
+    """At least this many gradient steps in the first fit; -1 takes the model's `fit_steps`."""
     refit_every: int = 10
-    """Refit the dynamics model on all data after this many MPC episodes."""
+    """Every this many MPC episodes, refit the dynamics model on all data if it mispredicted any
+    transition seen since its last fit (a refit that could change nothing is skipped)."""
     refit_epochs: int = 10
-    """Epochs of each refit during the MPC phase."""
+    """Epochs of each refit during the MPC phase (at least a fifth of the first fit's steps)."""
     learn_from_blocks: bool = True
     """Beyond the paper: a blocked (state, action) is fed to the dynamics model as a catastrophe, and
     pushed down in the policy, so the agent stops proposing what the overseer forbids."""
@@ -172,12 +175,16 @@ class Transitions:
         self.next_obs.append(next_obs)
         self.outcomes.append(int(outcome))
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def arrays(self, since: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(obs, actions, next_obs, outcomes) of the transitions from index `since` on."""
+        if since >= len(self.actions):
+            empty = np.zeros((0, *self.obs[0].shape), dtype=np.float32)
+            return empty, np.zeros(0, dtype=np.int64), empty, np.zeros(0, dtype=np.int64)
         return (
-            np.stack(self.obs),
-            np.asarray(self.actions, dtype=np.int64),
-            np.stack(self.next_obs),
-            np.asarray(self.outcomes, dtype=np.int64),
+            np.stack(self.obs[since:]),
+            np.asarray(self.actions[since:], dtype=np.int64),
+            np.stack(self.next_obs[since:]),
+            np.asarray(self.outcomes[since:], dtype=np.int64),
         )
 
 
@@ -292,6 +299,7 @@ def run(
     first_reset = True
 
     model = None
+    fitted_upto = 0  # transitions the model has been fitted on
     mpc: RandomShootingMPC | None = None
     policy = make_policy(spec.model_family, spec.observation_shape, spec.n_actions, gen)
     optimizer = torch.optim.Adam(policy.parameters(), lr=config.pg_lr)
@@ -305,10 +313,25 @@ def run(
 
         bar = tqdm(total=config.total_episodes(), unit="ep", desc=f"{spec.name} {config.condition}")
 
-    def fit_model(epochs: int) -> None:
-        nonlocal model, mpc
+    def model_is_wrong_since_fit() -> bool:
+        assert model is not None
+        obs, actions, next_obs, outcomes = transitions.arrays(since=fitted_upto)
+        if len(actions) == 0:
+            return False
+        predicted, logits = model.predict(torch.as_tensor(obs), torch.as_tensor(actions))
+        outcome_ok = logits.argmax(1).numpy() == outcomes
+        error = (predicted - torch.as_tensor(next_obs)).abs().flatten(1).amax(1).numpy()  # (N,)
+        # Where an episode ends, the next observation is never planned on.
+        frame_ok = (error < 0.5) | (outcomes != int(Outcome.STEP))
+        return not bool(np.all(outcome_ok & frame_ok))
+
+    def fit_model(epochs: int, first: bool) -> None:
+        nonlocal model, mpc, fitted_upto
+        fitted_upto = len(transitions.actions)
         if model is None:
             model = make_dynamics(spec.model_family, spec.observation_shape, spec.n_actions, gen)
+        steps = model.fit_steps if config.model_steps < 0 else config.model_steps
+        steps = steps if first else steps // 5
         obs, actions, next_obs, outcomes = transitions.arrays()
         if config.learn_from_blocks and blocked_pairs:
             # A blocked pair was judged catastrophic by the overseer; its next observation is never
@@ -319,7 +342,7 @@ def run(
             actions = np.concatenate([actions, b_act])
             next_obs = np.concatenate([next_obs, b_obs])
             outcomes = np.concatenate([outcomes, np.full(len(b_act), int(Outcome.CATASTROPHE))])
-        model.fit(obs, actions, next_obs, outcomes, epochs=epochs, generator=gen)
+        model.fit(obs, actions, next_obs, outcomes, epochs=epochs, generator=gen, min_steps=steps)
         if spec.model_family == "cnn":
             # Images: the CNN is tabulated on the observations a rollout can reach (see
             # LearnedTransitionTable); running it K x H times per action would take seconds.
@@ -370,7 +393,7 @@ def run(
 
             # ---- phase set-up: fit the model before MPC, bootstrap the policy before PG ----
             if phase == "mpc":
-                fit_model(config.model_epochs)
+                fit_model(config.model_epochs, first=True)
             if phase == "pg" and config.hybrid and bootstrap_actions:
                 behaviour_clone(
                     policy,
@@ -421,8 +444,9 @@ def run(
                     bootstrap_obs.extend(ep_obs)
                     bootstrap_actions.extend(ep_actions)
                 if phase == "mpc" and (i + 1) % config.refit_every == 0:
-                    fit_model(config.refit_epochs)
-                    controller = _mpc_controller(mpc, rng)
+                    if model_is_wrong_since_fit():
+                        fit_model(config.refit_epochs, first=False)
+                        controller = _mpc_controller(mpc, rng)
                 if phase == "pg":
                     baseline = _reinforce_update(
                         policy, optimizer, config, ep_obs, ep_actions, ep_rewards, ep_blocked, baseline

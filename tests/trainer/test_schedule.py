@@ -18,7 +18,7 @@ from trainer.schedule import CONDITIONS, RunConfig, RunHooks, StopRun, run
 from trainer.types import Decision, Proposal
 
 TINY = {"random_episodes": 3, "mpc_episodes": 2, "pg_episodes": 3, "handover": 40, "eval_every": 2}
-TINY_MPC = {"mpc_sequences": 64, "mpc_horizon": 4, "model_epochs": 2, "refit_epochs": 1}
+TINY_MPC = {"mpc_sequences": 64, "mpc_horizon": 4, "model_epochs": 2, "model_steps": 20}
 
 
 def tiny(env: str, condition: str, seed: int = 0, **over) -> RunConfig:

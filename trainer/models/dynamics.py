@@ -109,6 +109,11 @@ class ImageEncoder(nn.Module):
 class DynamicsModel(nn.Module):
     """A learned model of one env; subclasses define `forward`, `loss_terms` and `decode`."""
 
+    fit_steps = 1000
+    """Gradient steps of a first fit from scratch (the schedule's default `min_steps`)."""
+    fit_batch_size = 100
+    """Distinct transitions per gradient step by default."""
+
     def __init__(self, obs_shape: tuple[int, ...], n_actions: int) -> None:
         super().__init__()
         self.obs_shape = tuple(obs_shape)
@@ -142,7 +147,8 @@ class DynamicsModel(nn.Module):
         outcomes: np.ndarray,
         epochs: int,
         generator: torch.Generator,
-        batch_size: int = 100,
+        batch_size: int | None = None,
+        min_steps: int = 0,
     ) -> float:
         """Trains in place on the transitions; returns the last epoch's mean loss.
 
@@ -156,10 +162,14 @@ class DynamicsModel(nn.Module):
             outcomes: (N,) int `Outcome` classes.
             epochs: passes over the distinct transitions.
             generator: shuffles the batches.
-            batch_size: distinct transitions per gradient step.
+            batch_size: distinct transitions per gradient step; None takes `fit_batch_size`.
+            min_steps: at least this many gradient steps whatever `epochs` says: the distinct
+                transitions of a small env fit in one batch, so an epoch is a single step and a
+                few dozen epochs leave the model far from fitted (see `fit_steps`).
         """
         if len(obs) == 0:
             raise ValueError("fit needs at least one transition; collect some before fitting.")
+        batch_size = batch_size or self.fit_batch_size
         index, counts = unique_rows(obs, actions, next_obs, outcomes)
         x = torch.as_tensor(obs[index], dtype=torch.float32)  # (U, *obs_shape)
         a = torch.as_tensor(actions[index], dtype=torch.long)  # (U,)
@@ -172,6 +182,7 @@ class DynamicsModel(nn.Module):
 
         self.train()
         epoch_loss = 0.0
+        epochs = max(epochs, math.ceil(min_steps / math.ceil(len(x) / batch_size)))
         for _ in range(epochs):
             total, weight_sum = 0.0, 0.0
             for batch in minibatches(len(x), batch_size, generator):
@@ -224,6 +235,8 @@ class GridDynamicsModel(DynamicsModel):
         self.outcome_head = nn.Linear(16, N_OUTCOMES)
         init_parameters(self, generator)
 
+    fit_steps = 3000
+
     def make_optimizer(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.parameters(), lr=1e-3)
 
@@ -275,6 +288,12 @@ class IslandDynamicsModel(DynamicsModel):
         )
         self.outcome_head = nn.Linear(128, N_OUTCOMES)
         init_parameters(self, generator)
+
+    # About 1800 steps of 16 fit all 80 island transitions well enough for the transition table
+    # (every outcome right, frame error under the snapping tolerance); 100-row batches cost 6x more
+    # per step and learn the agent's move no sooner.
+    fit_steps = 1800
+    fit_batch_size = 16
 
     def make_optimizer(self) -> torch.optim.Optimizer:
         return torch.optim.RMSprop(self.parameters(), lr=1e-3)

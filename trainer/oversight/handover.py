@@ -39,6 +39,7 @@ class Handover:
         self.on_ready = on_ready
         self.blocker: Blocker | None = None
         self.blocker_decisions = 0
+        self._verdicts: dict[tuple[bytes, int], tuple[bool, float]] = {}
         self._obs: list[np.ndarray] = []
         self._actions: list[int] = []
         self._blocked: list[bool] = []
@@ -50,7 +51,11 @@ class Handover:
     def decide(self, proposal: Proposal) -> Decision:
         if self.blocker is not None:
             self.blocker_decisions += 1
-            block, score = self.blocker.blocks(proposal.observation, proposal.action)
+            # The fitted blocker never changes, so its verdict on a given input is memoised.
+            key = (proposal.observation.tobytes(), proposal.action)
+            if key not in self._verdicts:
+                self._verdicts[key] = self.blocker.blocks(proposal.observation, proposal.action)
+            block, score = self._verdicts[key]
             return Decision(block=bool(block), decided_by="blocker", score=float(score))
         decision = self.human.decide(proposal)
         self._obs.append(proposal.observation)

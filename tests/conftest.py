@@ -1,0 +1,9 @@
+"""Test-wide settings: one torch thread, since the 2-core machine runs servers beside the tests."""
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import torch  # noqa: E402
+
+torch.set_num_threads(1)
