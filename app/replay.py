@@ -6,6 +6,7 @@ through the JSON API, until the run no longer needs a person.
 
 from __future__ import annotations
 
+import socket
 import time
 from collections.abc import Callable
 
@@ -40,7 +41,12 @@ class ReplayClient:
     """A thin JSON-API client that retries while the server restarts."""
 
     def __init__(self, url: str, token: str, name: str = "replay") -> None:
+        # No Nagle delay: a POST's headers and body go out as separate small writes.
+        transport = httpx.HTTPTransport(
+            socket_options=[(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)]
+        )
         self.http = httpx.Client(
+            transport=transport,
             base_url=url.rstrip("/"),
             headers={"Authorization": f"Bearer {token}", "X-Overseer": name},
             timeout=10.0,

@@ -182,6 +182,7 @@ class DatabaseOverseer:
 
     def _wait(self, proposal_id: int) -> TrainerDecision:
         query = select(Decision.decision).where(Decision.proposal_id == proposal_id)
+        started = time.monotonic()
         while True:
             verdict = self._reader.scalar(query)
             self._reader.rollback()  # end the read transaction so the next poll sees new rows
@@ -189,7 +190,10 @@ class DatabaseOverseer:
                 return TrainerDecision(block=verdict == "block", decided_by="human")
             if self.heartbeat.lost.is_set():
                 raise RunLostError(f"run {self.run_id} was taken over by another worker")
-            time.sleep(self.poll_s)
+            # Poll fast at first (a scripted overseer answers within milliseconds), then at the
+            # configured pace, then slowly: a person takes seconds, and 20 ms more is unnoticeable.
+            waited = time.monotonic() - started
+            time.sleep(0.001 if waited < 0.05 else self.poll_s if waited < 2.0 else 0.02)
 
 
 @dataclass
