@@ -163,3 +163,13 @@ def test_stream_of_unknown_run_is_404(anon: TestClient) -> None:
     assert BeautifulSoup(response.text, "html.parser").select_one("#error-message").text == (
         "run 999 not found"
     )
+
+
+def test_run_page_says_training_blocker(anon: TestClient, db_url: str) -> None:
+    sign_in(anon)
+    run_id = add_run(db_url, status="training_blocker", human_labels=1000)
+    page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
+    assert page.select_one("#banner").get_text(" ", strip=True) == (
+        "Training blocker on 1000 human labels…"
+    )
+    assert page.select_one("#stat-status").text.strip() == "training blocker"
