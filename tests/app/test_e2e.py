@@ -85,7 +85,7 @@ def test_handover_at_exactly_1000_human_labels(live: LiveServer) -> None:
         run_id = client.post(
             "/api/runs",
             json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 0,
-                  "random_episodes": 60, "mpc_episodes": 0, "pg_episodes": 3},
+                  "random_episodes": 150, "mpc_episodes": 0, "pg_episodes": 3},
         ).json()["id"]  # fmt: skip
         assert client.get(f"/api/runs/{run_id}").json()["handover"] == 1000
         assert replay(live.url, TOKEN, run_id) == 1000
