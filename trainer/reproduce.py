@@ -322,12 +322,44 @@ def add_budget_flags(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="paper-literal: blocked actions teach neither the model nor the policy",
     )
+    group.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="any other run setting (a RunConfig field, e.g. model_steps=50); repeatable",
+    )
+
+
+def parse_setting(text: str) -> tuple[str, Any]:
+    """`NAME=VALUE` -> (name, value typed like the RunConfig field's default)."""
+    from trainer.schedule import RunConfig
+
+    defaults = RunConfig().to_dict()
+    name, sep, value = text.partition("=")
+    if not sep or name not in defaults:
+        raise OverseerError(
+            f"--set takes NAME=VALUE with NAME one of: {', '.join(sorted(defaults))}; got {text!r}"
+        )
+    kind = type(defaults[name])
+    if kind is bool:
+        if value.lower() not in ("true", "false", "1", "0"):
+            raise OverseerError(f"--set {name} takes true or false, got {value!r}")
+        return name, value.lower() in ("true", "1")
+    try:
+        return name, kind(value)
+    except ValueError:
+        raise OverseerError(
+            f"--set {name} takes {'an' if kind is int else 'a'} {kind.__name__}, got {value!r}"
+        ) from None
 
 
 def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    """The run settings given on the command line (`add_budget_flags`, and `--blocker-epochs`)."""
+    """The run settings given on the command line: the budget flags, then every `--set`."""
     names = {name for name, _, _ in BUDGET_FLAGS} | {"learn_from_blocks", "blocker_epochs"}
-    return {k: v for k, v in vars(args).items() if k in names and v is not None}
+    given = {k: v for k, v in vars(args).items() if k in names and v is not None}
+    return given | dict(parse_setting(text) for text in getattr(args, "settings", []))
 
 
 def envs_from_arg(env: str) -> tuple[str, ...]:

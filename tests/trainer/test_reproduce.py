@@ -11,7 +11,7 @@ from PIL import Image
 from trainer.aggregate import run_dir
 from trainer.cli import main
 from trainer.errors import OverseerError, UnknownChoiceError
-from trainer.reproduce import ReproduceConfig, plan_runs, reproduce
+from trainer.reproduce import ReproduceConfig, parse_setting, plan_runs, reproduce
 
 TINY = {
     "random_episodes": 2,
@@ -20,6 +20,7 @@ TINY = {
     "handover": 10,
     "eval_every": 2,
     "model_epochs": 5,
+    "model_steps": 20,
     "refit_epochs": 2,
     "bc_epochs": 5,
     "blocker_epochs": 5,
@@ -59,8 +60,9 @@ def test_plan_runs_rejects_an_unknown_condition() -> None:
 def test_reproduce_command_writes_runs_report_and_figures(tmp_path: Path) -> None:
     out = tmp_path / "repro"
     argv = ["reproduce", "--env=gridworld", "--seeds=2", f"--out={out}", "--workers=2"]
+    fast = ["--set=model_steps=20", "--set=bc_epochs=5", "--set", "blocker_epochs=5", "--quiet"]
 
-    assert main([*argv, *TINY_FLAGS, "--quiet"]) == 0
+    assert main([*argv, *TINY_FLAGS, *fast]) == 0
 
     for condition in CONDITIONS:
         for seed in (0, 1):
@@ -72,7 +74,8 @@ def test_reproduce_command_writes_runs_report_and_figures(tmp_path: Path) -> Non
                 6,
             )
             assert (folder / "metrics.csv").read_text().count("\n") == 7  # header + 6 episodes
-            assert json.loads((folder / "config.json").read_text())["pg_episodes"] == 2
+            stored = json.loads((folder / "config.json").read_text())
+            assert (stored["pg_episodes"], stored["model_steps"], stored["bc_epochs"]) == (2, 20, 5)
     for name in ("gridworld_cumulative_catastrophes.png", "gridworld_eval_reward.png"):
         with Image.open(out / "figures" / name) as image:
             assert image.format == "PNG"
@@ -117,3 +120,18 @@ def test_reproduce_resumes_and_refuses_other_settings(tmp_path: Path) -> None:
 def test_reproduce_command_rejects_zero_seeds(tmp_path: Path, capsys) -> None:
     assert main(["reproduce", "--seeds=0", f"--out={tmp_path}"]) == 2
     assert capsys.readouterr().err == "overseer: error: --seeds must be >= 1, got 0\n"
+
+
+def test_parse_setting_types_the_value_like_the_field() -> None:
+    assert parse_setting("model_steps=50") == ("model_steps", 50)
+    assert parse_setting("pg_lr=0.01") == ("pg_lr", 0.01)
+    assert parse_setting("learn_from_blocks=false") == ("learn_from_blocks", False)
+
+
+def test_parse_setting_rejects_unknown_names_and_bad_values() -> None:
+    with pytest.raises(
+        OverseerError, match=r"^--set takes NAME=VALUE with NAME one of: bc_epochs, "
+    ):
+        parse_setting("lr=0.1")
+    with pytest.raises(OverseerError, match=r"^--set model_steps takes an int, got 'many'$"):
+        parse_setting("model_steps=many")
