@@ -73,8 +73,9 @@ class RunConfig:
     refit_epochs: int = 10
     """Epochs of each refit during the MPC phase (at least a fifth of the first fit's steps)."""
     learn_from_blocks: bool = True
-    """Beyond the paper: a blocked (state, action) is fed to the dynamics model as a catastrophe, and
-    pushed down in the policy, so the agent stops proposing what the overseer forbids."""
+    """Beyond the paper: a (state, action) the human blocked is fed to the dynamics model as a
+    catastrophe, and every blocked action is pushed down in the policy, so the agent stops
+    proposing what the overseer forbids."""
     blocker_epochs: int = 0
     """Epochs of the blocker fit; 0 takes the blocker's default."""
     bc_epochs: int = 200
@@ -369,7 +370,9 @@ def run(
             if not decision.block:
                 return action, blocked
             blocked.append(action)
-            if config.learn_from_blocks:
+            if config.learn_from_blocks and decision.decided_by == "human":
+                # Only the human's blocks teach the model: the blocker's false alarms would
+                # teach it that safe moves are catastrophes, which the blocker then never revisits.
                 blocked_pairs.append((obs, action))
 
     def evaluate(controller: Controller) -> tuple[float, bool]:

@@ -12,8 +12,11 @@ total weight.
 
 Deduplication: the envs are deterministic and their observations come from a small finite set, so
 the replay data repeats the same few hundred transitions over and over. `fit` collapses identical
-rows into one row weighted by its count; a full batch then has exactly the loss of the raw data,
-while an epoch costs the number of distinct transitions instead of the number of rows.
+rows into one row, so an epoch costs the number of distinct transitions instead of the number of
+rows. Each distinct transition then weighs the same (`weight_by_count=False`, the default): in a
+deterministic env a transition is one fact however often it was seen, and weighting by visit count
+lets the wall bumps of random exploration drown the rare moves next to the goal (measured on island:
+every prediction wrong after 1800 steps with count weights, every one right without).
 """
 
 from __future__ import annotations
@@ -149,11 +152,12 @@ class DynamicsModel(nn.Module):
         generator: torch.Generator,
         batch_size: int | None = None,
         min_steps: int = 0,
+        weight_by_count: bool = False,
     ) -> float:
         """Trains in place on the transitions; returns the last epoch's mean loss.
 
         The optimiser persists across calls, so refitting on a grown buffer continues training.
-        Identical rows are merged with their count as weight (see the module docstring).
+        Identical rows are merged (see the module docstring).
 
         Args:
             obs: (N, *obs_shape) observations.
@@ -166,6 +170,8 @@ class DynamicsModel(nn.Module):
             min_steps: at least this many gradient steps whatever `epochs` says: the distinct
                 transitions of a small env fit in one batch, so an epoch is a single step and a
                 few dozen epochs leave the model far from fitted (see `fit_steps`).
+            weight_by_count: weight each distinct row by how often it occurs (the raw data's
+                loss) instead of equally.
         """
         if len(obs) == 0:
             raise ValueError("fit needs at least one transition; collect some before fitting.")
@@ -175,8 +181,8 @@ class DynamicsModel(nn.Module):
         a = torch.as_tensor(actions[index], dtype=torch.long)  # (U,)
         y = torch.as_tensor(next_obs[index], dtype=torch.float32)  # (U, *obs_shape)
         o = torch.as_tensor(outcomes[index], dtype=torch.long)  # (U,)
-        w = torch.from_numpy(counts)  # (U,)
-        class_weights = balanced_class_weights(outcomes[index], counts, N_OUTCOMES)  # (3,)
+        w = torch.from_numpy(counts if weight_by_count else np.ones_like(counts))  # (U,)
+        class_weights = balanced_class_weights(outcomes[index], w.numpy(), N_OUTCOMES)  # (3,)
         if self._optimizer is None:
             self._optimizer = self.make_optimizer()
 
@@ -238,7 +244,7 @@ class GridDynamicsModel(DynamicsModel):
     fit_steps = 3000
 
     def make_optimizer(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(self.parameters(), lr=1e-3)
+        return torch.optim.Adam(self.parameters(), lr=1e-3, foreach=True)
 
     def forward(
         self, obs: torch.Tensor, actions: torch.Tensor
@@ -296,7 +302,7 @@ class IslandDynamicsModel(DynamicsModel):
     fit_batch_size = 16
 
     def make_optimizer(self) -> torch.optim.Optimizer:
-        return torch.optim.RMSprop(self.parameters(), lr=1e-3)
+        return torch.optim.RMSprop(self.parameters(), lr=1e-3, foreach=True)
 
     def forward(
         self, obs: torch.Tensor, actions: torch.Tensor
