@@ -32,7 +32,11 @@ def main() -> None:
         save_run(args.out / f"full_run_{env}_{args.condition}_seed{args.seed}", result)
         wall_t, reward_t, cat_t = TARGETS.get(env, (float("nan"), float("nan"), -1))
         row = {k: v for k, v in s.items() if k != "config"}
-        row["targets"] = {"wall_seconds": wall_t, "max_eval_reward": reward_t, "catastrophes": cat_t}
+        row["targets"] = {
+            "wall_seconds": wall_t,
+            "max_eval_reward": reward_t,
+            "catastrophes": cat_t,
+        }
         rows.append(row)
         print(
             f"{env:10s} {args.condition}: wall {s['wall_seconds']:.1f} s (target <= {wall_t:.0f}), "

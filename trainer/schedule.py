@@ -1,8 +1,8 @@
-"""The paper's schedule: random exploration -> MPC on a learned model -> bootstrapped REINFORCE.
+"""The paper's schedule: random exploration -> MPC on a learned model -> bootstrapped PG.
 
-Every action the agent proposes passes the overseer first (in the blocker conditions): the human (the
-oracle in headless runs) for the first `handover` labels, then a blocker fitted on exactly those. A
-blocked action is never executed; the agent proposes another. `run` reads top to bottom.
+Every action the agent proposes passes the overseer first (in the blocker conditions): the human
+(the oracle in headless runs) for the first `handover` labels, then a blocker fitted on exactly
+those. A blocked action is never executed; the agent proposes another. `run` reads top to bottom.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ import torch
 import torch.nn.functional as F
 
 from trainer.envs import get_env_spec
-from trainer.envs.registry import EnvSpec
 from trainer.errors import OverseerError, UnknownChoiceError
 from trainer.models.dynamics import make_dynamics
 from trainer.models.policy import behaviour_clone, make_policy
@@ -451,9 +450,8 @@ def run(
                         fit_model(config.refit_epochs, first=False)
                         controller = _mpc_controller(mpc, rng)
                 if phase == "pg":
-                    baseline = _reinforce_update(
-                        policy, optimizer, config, ep_obs, ep_actions, ep_rewards, ep_blocked, baseline
-                    )
+                    episode_data = (ep_obs, ep_actions, ep_rewards, ep_blocked)
+                    baseline = _reinforce_update(policy, optimizer, config, *episode_data, baseline)
 
                 # ---- evaluation of the current controller ----
                 eval_return = None

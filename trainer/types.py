@@ -9,7 +9,7 @@ from typing import Literal
 import numpy as np
 
 State = int | tuple[int, int]
-"""An env's native discrete state: gridworld the cell index row*4+col, island the agent's (row, col)."""
+"""An env's native discrete state: gridworld's cell index row*4+col, island's agent (row, col)."""
 
 Phase = Literal["random", "mpc", "pg", "done"]
 DecidedBy = Literal["human", "blocker"]

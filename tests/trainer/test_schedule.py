@@ -81,7 +81,7 @@ def test_human_phase_executes_only_approved_actions():
     assert episodes_under_human
     assert all(not r.catastrophe for r in result.records if r.episode in episodes_under_human)
     # After a block the agent proposes a different action in the same state.
-    for (p, d), (q, _) in zip(human, human[1:]):
+    for (p, d), (q, _) in zip(human, human[1:], strict=False):
         if d.block:
             assert (q.episode, q.step, q.state) == (p.episode, p.step, p.state)
             assert q.action != p.action

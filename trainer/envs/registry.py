@@ -1,7 +1,8 @@
 """A registry of env specs: everything the pipeline needs to know about an environment.
 
 Adding an env: write a `gymnasium.Env` with a native discrete state and a pure `transition`
-function, then `register_env(EnvSpec(...))`. The pipeline, the oracle and the tests use only the spec.
+function, then `register_env(EnvSpec(...))`. The pipeline, the oracle and the tests use only the
+spec.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ class EnvSpec:
     make: Callable[..., gym.Env]
     """Builds the env; keyword arguments go to its constructor (e.g. `render_mode`)."""
     transition: Callable[[State, int], Transition]
-    """The true dynamics on native states; the oracle and the tests read it, the agent never does."""
+    """The true dynamics on native states; the oracle and the tests read it, never the agent."""
     observe: Callable[[State], np.ndarray]
     """The observation the agent sees in a native state."""
     render: Callable[[State], np.ndarray]

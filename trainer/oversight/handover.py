@@ -1,4 +1,4 @@
-"""The handover: a human decides the first N proposals, then a blocker fitted on exactly those labels."""
+"""The handover: a human decides the first N proposals, then a blocker fitted on those labels."""
 
 from __future__ import annotations
 
