@@ -31,3 +31,5 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/mpc_speed.py
 	$(VENV)/bin/python benchmarks/full_run.py
+	$(VENV)/bin/python benchmarks/api_roundtrip.py
+	$(VENV)/bin/python benchmarks/frames.py
