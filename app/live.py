@@ -5,6 +5,7 @@ The page and its stream share these, so each piece of markup exists once (the `_
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -12,7 +13,7 @@ from sqlalchemy.orm import Session
 
 from app import services
 from app.charts import line_chart
-from app.models import Decision, Proposal, Run
+from app.models import Decision, EpisodeMetric, Proposal, Run
 from app.templating import templates
 from trainer.envs import get_env_spec
 
@@ -76,27 +77,54 @@ def frame_context(snap: Snapshot, csrf_token: str) -> dict[str, Any]:
     }
 
 
+REWARD_TOP = {"gridworld": 45.0, "island": 47.0}
+"""The best evaluation return each env allows, so a chart's reward axis reaches it."""
+
+
+def reward_points(metrics: Sequence[EpisodeMetric]) -> list[tuple[float, float]]:
+    """(episode, evaluation return) of the episodes that were followed by an evaluation."""
+    return [(m.episode, m.eval_return) for m in metrics if m.eval_return is not None]
+
+
+def catastrophe_points(metrics: Sequence[EpisodeMetric]) -> list[tuple[float, float]]:
+    """(episode, training catastrophes so far) of every episode."""
+    return [(m.episode, m.cumulative_catastrophes) for m in metrics]
+
+
+def reward_range(envs: Iterable[str], values: Sequence[float]) -> tuple[float, float] | None:
+    """A reward axis from -100 (or lower data) up to the envs' best return (or higher data).
+
+    Fixed ends keep the curves of one run, or of several, comparable as they grow; None (the
+    data's own range) when there is no evaluation yet.
+    """
+    if not values:
+        return None
+    top = max((REWARD_TOP.get(env, 0.0) for env in envs), default=0.0)
+    return min([*values, -100.0]), max([*values, top])
+
+
+def catastrophe_range(counts: Iterable[int]) -> tuple[float, float]:
+    return 0.0, float(max([5, *counts]))
+
+
 def chart_context(session: Session, run: Run) -> dict[str, Any]:
     metrics = services.episode_metrics(session, run.id)
-    spec_max = {"gridworld": 45.0, "island": 47.0}.get(run.env)
-    evals = [(m.episode, m.eval_return) for m in metrics if m.eval_return is not None]
-    lows = [v for _, v in evals]
-    reward_range = (min([*lows, -100.0]), max([*lows, spec_max or 0.0])) if evals else None
+    evals = reward_points(metrics)
     return {
         "reward_chart": line_chart(
             evals,
             "Evaluation reward",
             run.total_episodes,
             colour="#1f6fb2",
-            y_range=reward_range,
+            y_range=reward_range([run.env], [v for _, v in evals]),
             chart_id="chart-reward",
         ),
         "catastrophe_chart": line_chart(
-            [(m.episode, m.cumulative_catastrophes) for m in metrics],
+            catastrophe_points(metrics),
             "Cumulative catastrophes",
             run.total_episodes,
             colour="#c0392b",
-            y_range=(0.0, max(5.0, float(run.catastrophes))),
+            y_range=catastrophe_range([run.catastrophes]),
             chart_id="chart-catastrophes",
         ),
     }

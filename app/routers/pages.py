@@ -1,4 +1,5 @@
-"""The HTML pages: the run list with its start form, a run's live page, and the decide form.
+"""The HTML pages: the run list with its start form, a run's live page, the decide form, and the
+comparison of several runs.
 
 Each URL serves the whole page, or only its partial when htmx asks (`HX-Request`).
 """
@@ -7,11 +8,11 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Form, Request, status
+from fastapi import APIRouter, Form, HTTPException, Request, status
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import ValidationError
 
-from app import live, services
+from app import compare, live, services
 from app.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf
 from app.errors import AlreadyDecidedError
 from app.models import Proposal
@@ -110,6 +111,18 @@ def run_page(request: Request, run_id: int, session: SessionDep, me: PageSession
     context |= live.chart_context(session, snap.run)
     context |= {"overseer": me.overseer}
     return templates.TemplateResponse(request, "run.html", context)
+
+
+@router.get("/compare", response_class=HTMLResponse)
+def compare_page(request: Request, session: SessionDep, me: PageSessionDep) -> Response:
+    """Runs overlaid: `?runs=1,2,3`, or `runs` repeated as the run list's checkboxes send it."""
+    try:
+        run_ids = compare.parse_run_ids(request.query_params.getlist("runs"))
+    except ValueError as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+    context = compare.compare_context(session, run_ids)
+    context |= {"overseer": me.overseer, "csrf_token": me.csrf_token}
+    return templates.TemplateResponse(request, "compare.html", context)
 
 
 @router.post("/proposals/{proposal_id}/decide", response_class=HTMLResponse)

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 
 import httpx
 
 from app.db import write_session
-from app.models import Proposal, Run
+from app.models import EpisodeMetric, Proposal, Run
 
 TOKEN = "test-token-0123456789abcdef"
 SHORT = {"random_episodes": 2, "mpc_episodes": 2, "pg_episodes": 3}
@@ -60,3 +61,28 @@ def add_proposal(url: str, run_id: int, seq: int = 0, state: object = 1, action:
         session.get(Run, run_id).status = "waiting_for_human"
         session.flush()
         return proposal.id
+
+
+def add_episodes(
+    url: str, run_id: int, episodes: Sequence[tuple[float | None, bool]], phase: str = "mpc"
+) -> None:
+    """Stores finished episodes 1..n as (eval return or None, catastrophe?) and moves the run on."""
+    with write_session(url) as session:
+        run = session.get(Run, run_id)
+        for eval_return, catastrophe in episodes:
+            run.episode += 1
+            run.catastrophes += int(catastrophe)
+            session.add(
+                EpisodeMetric(
+                    run_id=run_id,
+                    episode=run.episode,
+                    phase=phase,
+                    return_=0.0,
+                    eval_return=eval_return,
+                    catastrophe=catastrophe,
+                    cumulative_catastrophes=run.catastrophes,
+                    human_labels=run.human_labels,
+                    blocker_decisions=0,
+                    eval_catastrophes=0,
+                )
+            )
