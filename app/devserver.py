@@ -74,12 +74,21 @@ class LiveServer:
             self.server.wait(10)
             self.server = None
 
-    def start_worker(self) -> subprocess.Popen:
+    def start_worker(self, wait_s: float = 120.0) -> subprocess.Popen:
+        """Starts a worker and returns once it polls the database (imports take a while when the
+        machine is loaded), so a test's timeouts measure the run, not the start-up."""
+        log = self.tmp / "worker.log"
+        seen = log.read_bytes().count(b" polling ") if log.exists() else 0
         worker = subprocess.Popen(
             [sys.executable, "-m", "app.cli", "worker"],
             env=self.env(), cwd=REPO, stdout=self._log("worker"), stderr=subprocess.STDOUT,
         )  # fmt: skip
         self.workers.append(worker)
+        deadline = time.monotonic() + wait_s
+        while log.read_bytes().count(b" polling ") <= seen:
+            if worker.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"worker did not start:\n{log.read_text()[-3000:]}")
+            time.sleep(0.05)
         return worker
 
     def stop(self) -> None:
