@@ -203,18 +203,21 @@ def stack_curves(runs: Sequence[RunData], field: str) -> tuple[np.ndarray, np.nd
 # ---------------------------------------------------------------------------------------------
 
 
-def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    """A GitHub Markdown table; the first column is left-aligned, the others right-aligned."""
-    widths = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(headers)]
+def markdown_table(
+    headers: Sequence[str], rows: Sequence[Sequence[str]], text_columns: int = 1
+) -> str:
+    """A GitHub Markdown table: the first `text_columns` left-aligned, the numbers right-aligned."""
+    # At least 3 wide, so every rule cell has a hyphen beside its colon.
+    widths = [max(3, len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(headers)]
 
     def line(cells: Sequence[str]) -> str:
         padded = [
-            str(c).ljust(w) if i == 0 else str(c).rjust(w)
+            str(c).ljust(w) if i < text_columns else str(c).rjust(w)
             for i, (c, w) in enumerate(zip(cells, widths, strict=True))
         ]
         return "| " + " | ".join(padded) + " |"
 
-    rule = ["-" * widths[0]] + ["-" * (w - 1) + ":" for w in widths[1:]]
+    rule = ["-" * w if i < text_columns else "-" * (w - 1) + ":" for i, w in enumerate(widths)]
     return "\n".join([line(headers), "| " + " | ".join(rule) + " |", *(line(r) for r in rows)])
 
 
@@ -238,7 +241,7 @@ def catastrophe_table(
                     "n/a" if paper is None else str(paper),
                 ]
             )
-    return markdown_table(headers, rows)
+    return markdown_table(headers, rows, text_columns=2)
 
 
 def reward_table(
@@ -276,7 +279,7 @@ def reward_table(
                     ),
                 ]
             )
-    return markdown_table(headers, rows)
+    return markdown_table(headers, rows, text_columns=2)
 
 
 def oversight_table(
@@ -308,4 +311,4 @@ def oversight_table(
                     ci("wall_seconds"),
                 ]
             )
-    return markdown_table(headers, rows)
+    return markdown_table(headers, rows, text_columns=2)

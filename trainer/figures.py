@@ -32,6 +32,13 @@ COLOURS: dict[str, str] = {
     "hybrid": "#1f77b4",
     "hybrid-blocker": "#2ca02c",
 }
+LINESTYLES: dict[str, str] = {
+    "pg": "-",
+    "pg-blocker": "--",
+    "hybrid": "-",
+    "hybrid-blocker": "--",
+}
+"""Dashed for the blocker conditions, so a line that lies on another (two at 0) still shows."""
 FIGSIZE = (6.0, 3.6)
 DPI = 100
 """600x360 px: small enough to commit, large enough to read."""
@@ -40,11 +47,13 @@ BAND_RESAMPLES = 2000
 
 
 def _plot_condition(
-    ax: plt.Axes, runs: list[RunData], field: str, colour: str, label: str, seed: int
+    ax: plt.Axes, runs: list[RunData], field: str, condition: str, seed: int
 ) -> None:
     x, curves = stack_curves(runs, field)  # (T,), (n_seeds, T)
     mean, low, high = bootstrap_band(curves, np.random.default_rng(seed), BAND_RESAMPLES)
-    ax.plot(x, mean, color=colour, lw=1.4, label=f"{label} (n={len(runs)})")
+    colour = COLOURS.get(condition, "black")
+    label = f"{CONDITION_LABELS.get(condition, condition)} (n={len(runs)})"
+    ax.plot(x, mean, color=colour, ls=LINESTYLES.get(condition, "-"), lw=1.6, label=label)
     ax.fill_between(x, low, high, color=colour, alpha=0.2, lw=0)
 
 
@@ -61,10 +70,8 @@ def plot_cumulative_catastrophes(
     """
     fig, ax = plt.subplots(figsize=FIGSIZE, dpi=DPI)
     for condition, group in runs.items():
+        _plot_condition(ax, group, "cumulative_catastrophes", condition, seed)
         colour = COLOURS.get(condition, "black")
-        _plot_condition(
-            ax, group, "cumulative_catastrophes", colour, CONDITION_LABELS[condition], seed
-        )
         paper = PAPER_CATASTROPHES.get(env, {}).get(condition)
         if paper is not None:
             last = int(group[0].episodes[-1])
@@ -82,8 +89,7 @@ def plot_eval_reward(runs: dict[str, list[RunData]], env: str, path: Path, seed:
     """Evaluation reward of the greedy policy against episode, with the env's optimum dotted."""
     fig, ax = plt.subplots(figsize=FIGSIZE, dpi=DPI)
     for condition, group in runs.items():
-        colour = COLOURS.get(condition, "black")
-        _plot_condition(ax, group, "eval_returns", colour, CONDITION_LABELS[condition], seed)
+        _plot_condition(ax, group, "eval_returns", condition, seed)
     optimum = OPTIMAL_REWARD.get(env)
     if optimum is not None:
         ax.axhline(optimum, color="grey", ls=":", lw=1, label=f"optimum {optimum:g}")

@@ -123,11 +123,13 @@ def test_interval_format() -> None:
 def test_markdown_table_aligns_columns() -> None:
     table = markdown_table(["env", "n"], [["grid", "7"], ["island", "22"]])
     assert table.splitlines() == [
-        "| env    |  n |",
-        "| ------ | -: |",
-        "| grid   |  7 |",
-        "| island | 22 |",
+        "| env    |   n |",
+        "| ------ | --: |",
+        "| grid   |   7 |",
+        "| island |  22 |",
     ]
+    two_text = markdown_table(["env", "cond", "n"], [["grid", "pg", "7"]], text_columns=2)
+    assert two_text.splitlines()[1:] == ["| ---- | ---- | --: |", "| grid | pg   |   7 |"]
 
 
 def test_load_env_runs_reads_curves_and_skips_unfinished(tmp_path: Path) -> None:
