@@ -100,13 +100,26 @@ def test_island_dynamics_shapes_and_learning_on_two_frames() -> None:
     actions, outcomes = np.array([3, 1]), np.array([Outcome.STEP, Outcome.CATASTROPHE])
     model = IslandDynamicsModel(seeded())
     first = model.fit(obs, actions, next_obs, outcomes, epochs=1, generator=seeded(1))
-    last = model.fit(obs, actions, next_obs, outcomes, epochs=60, generator=seeded(1))
+    last = model.fit(obs, actions, next_obs, outcomes, epochs=160, generator=seeded(1))
     predicted, logits = model.predict(torch.tensor(obs), torch.tensor(actions))
     assert predicted.shape == (2, 3, 32, 32)
     assert logits.shape == (2, 3)
     assert last < first
     assert logits.argmax(dim=1).tolist() == outcomes.tolist()
     assert float(((predicted > 0.5).float() - torch.tensor(next_obs)).abs().mean()) < 0.05
+
+
+def test_island_dynamics_first_step_is_small() -> None:
+    # Without the warm-up RMSprop's first step moves each weight by 10 x lr = 1e-2, enough to kill
+    # every latent ReLU on some seeds; the ramp makes it lr / 100 x 10 = 1e-4.
+    rng = np.random.default_rng(0)
+    frames = rng.random((2, 3, 32, 32)).round().astype(np.float32)
+    model = IslandDynamicsModel(seeded())
+    before = torch.nn.utils.parameters_to_vector(model.parameters()).detach().clone()
+    model.fit(frames, np.array([3, 1]), frames[[1, 0]], np.array([0, 2]), 1, seeded(1))
+    after = torch.nn.utils.parameters_to_vector(model.parameters()).detach()
+    moved = float((after - before).abs().max())
+    assert moved == pytest.approx(1e-4, rel=1e-2)
 
 
 def test_make_dynamics_unknown_family() -> None:

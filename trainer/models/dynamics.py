@@ -122,9 +122,16 @@ class DynamicsModel(nn.Module):
         self.obs_shape = tuple(obs_shape)
         self.n_actions = n_actions
         self._optimizer: torch.optim.Optimizer | None = None
+        self._scheduler: torch.optim.lr_scheduler.LRScheduler | None = None
 
     def make_optimizer(self) -> torch.optim.Optimizer:
         raise NotImplementedError
+
+    def make_scheduler(
+        self, optimizer: torch.optim.Optimizer
+    ) -> torch.optim.lr_scheduler.LRScheduler | None:
+        """The learning-rate schedule, stepped after each gradient step; None: a constant rate."""
+        return None
 
     def forward(
         self, obs: torch.Tensor, actions: torch.Tensor
@@ -185,6 +192,7 @@ class DynamicsModel(nn.Module):
         class_weights = balanced_class_weights(outcomes[index], w.numpy(), N_OUTCOMES)  # (3,)
         if self._optimizer is None:
             self._optimizer = self.make_optimizer()
+            self._scheduler = self.make_scheduler(self._optimizer)
 
         self.train()
         epoch_loss = 0.0
@@ -203,6 +211,8 @@ class DynamicsModel(nn.Module):
                 self._optimizer.zero_grad()
                 loss.backward()
                 self._optimizer.step()
+                if self._scheduler is not None:
+                    self._scheduler.step()
                 total += loss.item() * row_weight.sum().item()
                 weight_sum += row_weight.sum().item()
             epoch_loss = total / weight_sum
@@ -301,8 +311,25 @@ class IslandDynamicsModel(DynamicsModel):
     fit_steps = 1800
     fit_batch_size = 16
 
+    lr_warmup_steps = 100
+    """Gradient steps over which the learning rate ramps linearly up to RMSprop's 1e-3."""
+
     def make_optimizer(self) -> torch.optim.Optimizer:
         return torch.optim.RMSprop(self.parameters(), lr=1e-3, foreach=True)
+
+    def make_scheduler(
+        self, optimizer: torch.optim.Optimizer
+    ) -> torch.optim.lr_scheduler.LRScheduler | None:
+        # PyTorch's RMSprop has no bias correction: its running mean of squared gradients starts
+        # at zero, so the first step moves every weight by about 10 x lr = 0.01 in the sign of its
+        # gradient, as much as the whole initial range of the 8192-input layers (1/sqrt(8192)).
+        # On some initialisations that one step pushes every latent ReLU negative for good and
+        # the model collapses to one mean frame per action. Ramping the rate up while the mean
+        # fills in (its time constant is 1 / (1 - alpha) = 100 steps) keeps the first steps small.
+        warmup = self.lr_warmup_steps
+        return torch.optim.lr_scheduler.LambdaLR(
+            optimizer, lambda step: min(1.0, (step + 1) / warmup)
+        )
 
     def forward(
         self, obs: torch.Tensor, actions: torch.Tensor
