@@ -32,6 +32,7 @@ from trainer.aggregate import (
     reward_table,
     run_dir,
 )
+from trainer.envs import env_names
 from trainer.errors import OverseerError
 
 ENV_CHOICES = ("gridworld", "island", "all")
@@ -246,7 +247,8 @@ def reproduce(config: ReproduceConfig, progress: bool = True, command: str = "")
         "loadavg_after": [round(v, 2) for v in os.getloadavg()],
     }
     _append_timing(out, timing)
-    write_report(out, config.envs)
+    # Every env in the directory, not just this call's: a reproduction may be made env by env.
+    write_report(out, env_names())
     if failures:
         lines = [f"{c.env}/{c.condition}/seed{c.seed}: {r!r}" for c, r in failures]
         raise OverseerError(f"{len(failures)} run(s) failed:\n" + "\n".join(lines))
