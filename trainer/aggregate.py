@@ -285,7 +285,7 @@ def reward_table(
 def oversight_table(
     runs_by_env: dict[str, dict[str, list[RunData]]], generator: np.random.Generator
 ) -> str:
-    """Human labels used, blocker decisions, evaluation catastrophes and wall time per condition."""
+    """Human labels used, blocker decisions, evaluation catastrophes and where the time went."""
     headers = [
         "env",
         "condition",
@@ -293,6 +293,7 @@ def oversight_table(
         "blocker decisions [95% CI]",
         "eval catastrophes [95% CI]",
         "wall s per run [95% CI]",
+        "wall s, all seeds",
     ]
     rows = []
     for env, runs in runs_by_env.items():
@@ -309,6 +310,7 @@ def oversight_table(
                     ci("blocker_decisions"),
                     ci("eval_catastrophes"),
                     ci("wall_seconds"),
+                    f"{sum(float(r.summary['wall_seconds']) for r in group):.0f}",
                 ]
             )
     return markdown_table(headers, rows, text_columns=2)

@@ -188,6 +188,7 @@ def test_tables_render_ours_beside_the_paper(tmp_path: Path) -> None:
         "7.0 [7.0, 7.0]",
         "0.0 [0.0, 0.0]",
         "2.0 [2.0, 2.0]",
+        "4",
     ]
 
 
