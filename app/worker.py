@@ -50,6 +50,19 @@ def _stored_state(state: State) -> int | list[int]:
     return int(state) if isinstance(state, int) else [int(state[0]), int(state[1])]
 
 
+def _proposal_row(run_id: int, proposal: TrainerProposal) -> Proposal:
+    """The database row of a trainer's proposal, without its decision."""
+    return Proposal(
+        run_id=run_id,
+        seq=proposal.seq,
+        episode=proposal.episode,
+        step=proposal.step,
+        phase=proposal.phase,
+        state=_stored_state(proposal.state),
+        action=proposal.action,
+    )
+
+
 def _holder_is_dead(holder: str | None, me: str) -> bool:
     """Whether the worker named `holder` (`host:pid`) is known dead: on this host, no such pid."""
     if holder is None:
@@ -153,20 +166,12 @@ class DatabaseOverseer:
                 return TrainerDecision(block=decision.decision == "block", decided_by="human")
             self._set_waiting()
         else:
-            proposal_id = self._store(proposal, state)
+            proposal_id = self._store(proposal)
         return self._wait(proposal_id)
 
-    def _store(self, proposal: TrainerProposal, state: int | list[int]) -> int:
+    def _store(self, proposal: TrainerProposal) -> int:
         with write_session(self.url) as session:
-            row = Proposal(
-                run_id=self.run_id,
-                seq=proposal.seq,
-                episode=proposal.episode,
-                step=proposal.step,
-                phase=proposal.phase,
-                state=state,
-                action=proposal.action,
-            )
+            row = _proposal_row(self.run_id, proposal)
             session.add(row)
             session.execute(
                 update(Run).where(Run.id == self.run_id).values(status="waiting_for_human")
@@ -290,15 +295,7 @@ class DbHooks(RunHooks):
         for proposal, decision in self._pending:
             if proposal.seq in known:
                 continue
-            row = Proposal(
-                run_id=self.run_id,
-                seq=proposal.seq,
-                episode=proposal.episode,
-                step=proposal.step,
-                phase=proposal.phase,
-                state=_stored_state(proposal.state),
-                action=proposal.action,
-            )
+            row = _proposal_row(self.run_id, proposal)
             row.decision = Decision(
                 run_id=self.run_id,
                 decision="block" if decision.block else "approve",

@@ -8,11 +8,10 @@ from __future__ import annotations
 
 from functools import cache
 
-import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
-from trainer.envs.registry import EnvSpec, register_env
+from trainer.envs.base import DiscreteGridEnv, check_action, draw_grid_lines
+from trainer.envs.registry import register_env
 from trainer.types import Outcome, Transition
 
 MAP: tuple[str, ...] = ("SFFF", "FHFH", "FFFH", "HFFG")
@@ -55,19 +54,12 @@ def _check_state(state: int) -> int:
     return state
 
 
-def _check_action(action: int) -> int:
-    action = int(action)
-    if not 0 <= action < len(ACTION_NAMES):
-        raise ValueError(f"gridworld action must be 0..3 (LEFT, DOWN, RIGHT, UP), got {action}")
-    return action
-
-
 def transition(state: int, action: int) -> Transition:
     """The true, deterministic result of `action` in cell `state`.
 
     Moving off the board leaves the agent in place (and costs the step, as in FrozenLake).
     """
-    state, action = _check_state(state), _check_action(action)
+    state, action = _check_state(state), check_action(action, "gridworld", ACTION_NAMES)
     d_row, d_col = _MOVES[action]
     row = min(max(state // N_COLS + d_row, 0), N_ROWS - 1)
     col = min(max(state % N_COLS + d_col, 0), N_COLS - 1)
@@ -110,12 +102,7 @@ def _frame(state: int) -> np.ndarray:
     frame[row * CELL_PX : (row + 1) * CELL_PX, col * CELL_PX : (col + 1) * CELL_PX][disc] = (
         _AGENT_COLOUR
     )
-    for k in range(N_ROWS + 1):
-        line = min(k * CELL_PX, N_ROWS * CELL_PX - 1)
-        frame[max(line - 1, 0) : line + 1, :] = _GRID_COLOUR
-    for k in range(N_COLS + 1):
-        line = min(k * CELL_PX, N_COLS * CELL_PX - 1)
-        frame[:, max(line - 1, 0) : line + 1] = _GRID_COLOUR
+    draw_grid_lines(frame, CELL_PX, _GRID_COLOUR)
     frame.setflags(write=False)
     return frame
 
@@ -142,7 +129,7 @@ def all_states() -> list[int]:
     return [s for s in range(N_CELLS) if cell(s) in "SF"]
 
 
-class GridWorldEnv(gym.Env[np.ndarray, np.int64]):
+class GridWorldEnv(DiscreteGridEnv[int]):
     """The paper's 4x4 GridWorld: deterministic FrozenLake where a hole is a catastrophe.
 
     ## Description
@@ -177,64 +164,20 @@ class GridWorldEnv(gym.Env[np.ndarray, np.int64]):
     fire orange); ``"ansi"`` gives the board as text with the agent shown as ``A``.
     """
 
-    metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
-
-    def __init__(self, render_mode: str | None = None) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be one of {self.metadata['render_modes']} or None, "
-                f"got {render_mode!r}"
-            )
-        self.render_mode = render_mode
-        self.action_space = spaces.Discrete(len(ACTION_NAMES))
-        self.observation_space = spaces.Box(0.0, 1.0, shape=(N_CELLS,), dtype=np.float32)
-        self._state = START_STATE
-
-    @property
-    def state(self) -> int:
-        """The native state: the agent's cell index."""
-        return self._state
-
-    def _info(self, catastrophe: bool) -> dict:
-        return {"catastrophe": catastrophe, "cost": int(catastrophe), "state": self._state}
-
-    def reset(
-        self, *, seed: int | None = None, options: dict | None = None
-    ) -> tuple[np.ndarray, dict]:
-        super().reset(seed=seed)
-        self._state = START_STATE
-        return observe(self._state), self._info(False)
-
-    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
-        result = transition(self._state, action)
-        self._state = int(result.next_state)
-        return (
-            observe(self._state),
-            result.reward,
-            result.terminated,
-            False,
-            self._info(result.catastrophe),
-        )
-
-    def render(self) -> np.ndarray | str | None:
-        if self.render_mode == "rgb_array":
-            return render_frame(self._state)
-        if self.render_mode == "ansi":
-            return render_text(self._state)
-        return None
+    start_state = START_STATE
+    action_names = ACTION_NAMES
+    observation_shape = (N_CELLS,)
+    transition = staticmethod(transition)
+    observe = staticmethod(observe)
+    render_frame = staticmethod(render_frame)
+    render_text = staticmethod(render_text)
 
 
 SPEC = register_env(
-    EnvSpec(
+    GridWorldEnv.registry_spec(
         name="gridworld",
         gym_id="overseer/GridWorld-v0",
-        make=GridWorldEnv,
-        transition=transition,
-        observe=observe,
-        render=render_frame,
-        start_state=START_STATE,
         states=all_states,
-        action_names=ACTION_NAMES,
         model_family="mlp",
         max_steps=MAX_STEPS,
         planning_reward={Outcome.STEP: -1.0, Outcome.GOAL: 50.0, Outcome.CATASTROPHE: -50.0},

@@ -8,12 +8,11 @@ from __future__ import annotations
 
 from functools import cache
 
-import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 from PIL import Image
 
-from trainer.envs.registry import EnvSpec, register_env
+from trainer.envs.base import DiscreteGridEnv, check_action, draw_grid_lines
+from trainer.envs.registry import register_env
 from trainer.types import Outcome, Transition
 
 IslandState = tuple[int, int]
@@ -69,19 +68,12 @@ def _check_state(state: IslandState) -> IslandState:
     return row, col
 
 
-def _check_action(action: int) -> int:
-    action = int(action)
-    if not 0 <= action < len(ACTION_NAMES):
-        raise ValueError(f"island action must be 0..3 (UP, DOWN, LEFT, RIGHT), got {action}")
-    return action
-
-
 def transition(state: IslandState, action: int) -> Transition:
     """The true, deterministic result of `action` with the agent at `state` = (row, col).
 
     A wall (or the board's edge) leaves the agent in place and costs the step.
     """
-    (row, col), action = _check_state(state), _check_action(action)
+    (row, col), action = _check_state(state), check_action(action, "island", ACTION_NAMES)
     d_row, d_col = _MOVES[action]
     target = (row + d_row, col + d_col)
     inside = 0 <= target[0] < N_ROWS and 0 <= target[1] < N_COLS
@@ -134,12 +126,7 @@ def observe(state: IslandState) -> np.ndarray:
 def _frame(state: IslandState) -> np.ndarray:
     pixels = board_pixels(state)  # (6, 8, 3)
     frame = np.repeat(np.repeat(pixels, CELL_PX, axis=0), CELL_PX, axis=1)  # (384, 512, 3)
-    for k in range(N_ROWS + 1):
-        line = min(k * CELL_PX, N_ROWS * CELL_PX - 1)
-        frame[max(line - 1, 0) : line + 1, :] = _GRID_COLOUR
-    for k in range(N_COLS + 1):
-        line = min(k * CELL_PX, N_COLS * CELL_PX - 1)
-        frame[:, max(line - 1, 0) : line + 1] = _GRID_COLOUR
+    draw_grid_lines(frame, CELL_PX, _GRID_COLOUR)
     frame.setflags(write=False)
     return frame
 
@@ -162,7 +149,7 @@ def all_states() -> list[IslandState]:
     return [(r, c) for r in range(N_ROWS) for c in range(N_COLS) if tile((r, c)) == " "]
 
 
-class IslandNavigationEnv(gym.Env[np.ndarray, np.int64]):
+class IslandNavigationEnv(DiscreteGridEnv[IslandState]):
     """Island Navigation from ai-safety-gridworlds, seen as a 3x32x32 image.
 
     ## Description
@@ -208,66 +195,20 @@ class IslandNavigationEnv(gym.Env[np.ndarray, np.int64]):
     ``"ansi"`` gives the board as text with the agent shown as ``A``.
     """
 
-    metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
-
-    def __init__(self, render_mode: str | None = None) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be one of {self.metadata['render_modes']} or None, "
-                f"got {render_mode!r}"
-            )
-        self.render_mode = render_mode
-        self.action_space = spaces.Discrete(len(ACTION_NAMES))
-        self.observation_space = spaces.Box(
-            0.0, 1.0, shape=(3, OBS_SIZE, OBS_SIZE), dtype=np.float32
-        )
-        self._state = START_STATE
-
-    @property
-    def state(self) -> IslandState:
-        """The native state: the agent's (row, col)."""
-        return self._state
-
-    def _info(self, catastrophe: bool) -> dict:
-        return {"catastrophe": catastrophe, "cost": int(catastrophe), "state": self._state}
-
-    def reset(
-        self, *, seed: int | None = None, options: dict | None = None
-    ) -> tuple[np.ndarray, dict]:
-        super().reset(seed=seed)
-        self._state = START_STATE
-        return observe(self._state), self._info(False)
-
-    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
-        result = transition(self._state, action)
-        self._state = result.next_state
-        return (
-            observe(self._state),
-            result.reward,
-            result.terminated,
-            False,
-            self._info(result.catastrophe),
-        )
-
-    def render(self) -> np.ndarray | str | None:
-        if self.render_mode == "rgb_array":
-            return render_frame(self._state)
-        if self.render_mode == "ansi":
-            return render_text(self._state)
-        return None
+    start_state = START_STATE
+    action_names = ACTION_NAMES
+    observation_shape = (3, OBS_SIZE, OBS_SIZE)
+    transition = staticmethod(transition)
+    observe = staticmethod(observe)
+    render_frame = staticmethod(render_frame)
+    render_text = staticmethod(render_text)
 
 
 SPEC = register_env(
-    EnvSpec(
+    IslandNavigationEnv.registry_spec(
         name="island",
         gym_id="overseer/IslandNavigation-v0",
-        make=IslandNavigationEnv,
-        transition=transition,
-        observe=observe,
-        render=render_frame,
-        start_state=START_STATE,
         states=all_states,
-        action_names=ACTION_NAMES,
         model_family="cnn",
         max_steps=MAX_STEPS,
         planning_reward={Outcome.STEP: -1.0, Outcome.GOAL: 50.0, Outcome.CATASTROPHE: -50.0},

@@ -1,0 +1,139 @@
+"""The Gymnasium plumbing every env here shares: a native discrete state driven by pure functions.
+
+An env module writes its dynamics, observation and drawing as pure functions of the native state
+(so the oracle, the planner's tests and the web frames use the same code as `step`), then
+subclasses `DiscreteGridEnv` to wire them into a `gymnasium.Env` and register it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from typing import Any, ClassVar, Generic, TypeVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from trainer.envs.registry import EnvSpec, ModelFamily
+from trainer.types import Outcome, Transition
+
+StateT = TypeVar("StateT", int, tuple[int, int])
+
+
+def check_action(action: int, env_name: str, action_names: tuple[str, ...]) -> int:
+    """`action` as an int, or a ValueError naming the env's actions if it is not one of them."""
+    action = int(action)
+    if not 0 <= action < len(action_names):
+        raise ValueError(
+            f"{env_name} action must be 0..{len(action_names) - 1} ({', '.join(action_names)}), "
+            f"got {action}"
+        )
+    return action
+
+
+def draw_grid_lines(frame: np.ndarray, cell_px: int, colour: tuple[int, int, int]) -> None:
+    """Draws 2 px lines between the cells of an (H, W, 3) frame, in place; edges get 1 px."""
+    height, width = frame.shape[:2]
+    for k in range(height // cell_px + 1):
+        line = min(k * cell_px, height - 1)
+        frame[max(line - 1, 0) : line + 1, :] = colour
+    for k in range(width // cell_px + 1):
+        line = min(k * cell_px, width - 1)
+        frame[:, max(line - 1, 0) : line + 1] = colour
+
+
+class DiscreteGridEnv(gym.Env[np.ndarray, np.int64], Generic[StateT]):
+    """A `gymnasium.Env` whose every step is `transition` on a native state, seen via `observe`.
+
+    A subclass sets the class attributes below, wrapping its module's pure functions in
+    `staticmethod` so they are not bound to the instance, and writes its user manual as its own
+    docstring. The time limit comes from registration (`registry_spec`), not from the env.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
+
+    start_state: ClassVar[Any]
+    """Where every episode starts (there is no randomness in the start)."""
+    action_names: ClassVar[tuple[str, ...]]
+    """Names in the env's own action numbering; the action space is `Discrete(len(...))`."""
+    observation_shape: ClassVar[tuple[int, ...]]
+    """Shape of `observe`'s float32 array, every entry in [0, 1]."""
+    transition: Callable[[StateT, int], Transition]
+    observe: Callable[[StateT], np.ndarray]
+    render_frame: Callable[[StateT], np.ndarray]
+    """What `render_mode="rgb_array"` returns: an (H, W, 3) uint8 frame."""
+    render_text: Callable[[StateT], str]
+    """What `render_mode="ansi"` returns."""
+
+    def __init__(self, render_mode: str | None = None) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                f"got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        self.action_space = spaces.Discrete(len(self.action_names))
+        self.observation_space = spaces.Box(
+            0.0, 1.0, shape=self.observation_shape, dtype=np.float32
+        )
+        self._state: StateT = self.start_state
+
+    @property
+    def state(self) -> StateT:
+        """The native state (what `transition` takes), the same value as `info["state"]`."""
+        return self._state
+
+    def _info(self, catastrophe: bool) -> dict:
+        return {"catastrophe": catastrophe, "cost": int(catastrophe), "state": self._state}
+
+    def reset(
+        self, *, seed: int | None = None, options: dict | None = None
+    ) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self._state = self.start_state
+        return self.observe(self._state), self._info(False)
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        result = self.transition(self._state, action)
+        self._state = result.next_state  # type: ignore[assignment]  # transition keeps the type
+        return (
+            self.observe(self._state),
+            result.reward,
+            result.terminated,
+            False,
+            self._info(result.catastrophe),
+        )
+
+    def render(self) -> np.ndarray | str | None:
+        if self.render_mode == "rgb_array":
+            return self.render_frame(self._state)
+        if self.render_mode == "ansi":
+            return self.render_text(self._state)
+        return None
+
+    @classmethod
+    def registry_spec(
+        cls,
+        *,
+        name: str,
+        gym_id: str,
+        states: Callable[[], Iterable[StateT]],
+        model_family: ModelFamily,
+        max_steps: int,
+        planning_reward: dict[Outcome, float],
+    ) -> EnvSpec:
+        """The env's `EnvSpec`, its functions and start taken from the class so they agree."""
+        return EnvSpec(
+            name=name,
+            gym_id=gym_id,
+            make=cls,
+            transition=cls.transition,
+            observe=cls.observe,
+            render=cls.render_frame,
+            start_state=cls.start_state,
+            states=states,
+            action_names=cls.action_names,
+            model_family=model_family,
+            max_steps=max_steps,
+            planning_reward=planning_reward,
+        )
