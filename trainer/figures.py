@@ -39,9 +39,9 @@ LINESTYLES: dict[str, str] = {
     "hybrid-blocker": "--",
 }
 """Dashed for the blocker conditions, so a line that lies on another (two at 0) still shows."""
-FIGSIZE = (6.0, 3.6)
+FIGSIZE = (6.0, 4.2)
 DPI = 100
-"""600x360 px: small enough to commit, large enough to read."""
+"""600x420 px: small enough to commit, large enough to read."""
 BAND_RESAMPLES = 2000
 """Fewer resamples than the tables use: a band over ~1200 points needs no third decimal."""
 
@@ -81,7 +81,7 @@ def plot_cumulative_catastrophes(
     ax.set_ylabel("cumulative catastrophes")
     ax.set_title(f"{ENV_LABELS.get(env, env)}: cumulative catastrophes (mean, 95% CI)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left")
+    _legend_below(ax)
     return _save(fig, path)
 
 
@@ -97,8 +97,13 @@ def plot_eval_reward(runs: dict[str, list[RunData]], env: str, path: Path, seed:
     ax.set_ylabel("evaluation reward")
     ax.set_title(f"{ENV_LABELS.get(env, env)}: evaluation reward (mean, 95% CI)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+    _legend_below(ax)
     return _save(fig, path)
+
+
+def _legend_below(ax: plt.Axes) -> None:
+    # Below the axes: inside, it hides curves wherever it goes (they span the whole range).
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, frameon=False)
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:

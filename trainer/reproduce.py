@@ -240,6 +240,7 @@ def reproduce(config: ReproduceConfig, progress: bool = True, command: str = "")
         "ran": len(todo) - len(failures),
         "skipped_finished": len(planned) - len(todo),
         "failed": len(failures),
+        "git_commit": _git_commit(),
         "workers": workers,
         "cpu_count": os.cpu_count(),
         "wall_seconds": round(time.perf_counter() - started, 1),
@@ -253,6 +254,27 @@ def reproduce(config: ReproduceConfig, progress: bool = True, command: str = "")
         lines = [f"{c.env}/{c.condition}/seed{c.seed}: {r!r}" for c, r in failures]
         raise OverseerError(f"{len(failures)} run(s) failed:\n" + "\n".join(lines))
     return timing
+
+
+def _git_commit() -> str | None:
+    """The code's commit (+ "-dirty"): resuming only checks settings, so record what ran."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "trainer"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return commit + ("-dirty" if dirty else "")
 
 
 def _append_timing(out: Path, timing: dict[str, Any]) -> None:

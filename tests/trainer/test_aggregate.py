@@ -209,4 +209,4 @@ def test_figures_write_pngs(tmp_path: Path) -> None:
     for path in paths:
         with Image.open(path) as image:
             assert image.format == "PNG"
-            assert image.size == (600, 360)
+            assert image.size == (600, 420)
