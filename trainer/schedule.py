@@ -422,12 +422,14 @@ def run(
                 ep_actions: list[int] = []
                 ep_rewards: list[float] = []
                 ep_blocked: list[tuple[np.ndarray, int]] = []
+                ep_step_blocked: list[list[int]] = []  # per executed step, the actions blocked
                 catastrophe = reached_goal = False
                 for step in range(spec.max_steps):
                     action, blocked = overseen(controller, obs, state, phase, step)
                     ep_blocked.extend((obs, a) for a in blocked)
                     if action is None:  # every action blocked: the episode ends, nothing executed
                         break
+                    ep_step_blocked.append(blocked)
                     next_obs, reward, terminated, truncated, info = env.step(action)
                     outcome = _outcome(info, terminated)
                     transitions.add(obs, action, next_obs, outcome)
@@ -450,7 +452,7 @@ def run(
                         fit_model(config.refit_epochs, first=False)
                         controller = _mpc_controller(mpc, rng)
                 if phase == "pg":
-                    episode_data = (ep_obs, ep_actions, ep_rewards, ep_blocked)
+                    episode_data = (ep_obs, ep_actions, ep_step_blocked, ep_rewards, ep_blocked)
                     baseline = _reinforce_update(policy, optimizer, config, *episode_data, baseline)
 
                 # ---- evaluation of the current controller ----
@@ -500,11 +502,18 @@ def _reinforce_update(
     config: RunConfig,
     obs: list[np.ndarray],
     actions: list[int],
+    step_blocked: list[list[int]],
     rewards: list[float],
     blocked: list[tuple[np.ndarray, int]],
     baseline: float,
 ) -> float:
-    """One REINFORCE step on an episode; returns the updated running baseline of returns."""
+    """One REINFORCE step on an episode; returns the updated running baseline of returns.
+
+    An executed action was sampled from the policy renormalised over the actions not blocked at
+    that step, so its log-probability is taken under that masked distribution. Under the unmasked
+    one, a poor episode's negative advantages would push probability into the blocked actions (the
+    only ones never penalised by a return), until the policy proposes nothing but blocked moves.
+    """
     if not actions and not blocked:
         return baseline
     loss = torch.zeros(())
@@ -517,17 +526,24 @@ def _reinforce_update(
         # The running baseline and the scale keep the step size sane for returns from -100 to +50.
         advantages = torch.as_tensor((returns - baseline) / 50.0)  # (T,)
         logits = policy(torch.as_tensor(np.stack(obs)))  # (T, A)
+        mask = torch.zeros_like(logits, dtype=torch.bool)  # (T, A), True where blocked
+        for t, actions_blocked in enumerate(step_blocked):
+            mask[t, actions_blocked] = True
+        masked_log_probs = F.log_softmax(logits.masked_fill(mask, -math.inf), dim=-1)
+        chosen = masked_log_probs[torch.arange(len(actions)), torch.as_tensor(actions)]  # (T,)
         log_probs = F.log_softmax(logits, dim=-1)
-        chosen = log_probs[torch.arange(len(actions)), torch.as_tensor(actions)]  # (T,)
         entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
         loss = -(chosen * advantages).mean() - config.entropy_coef * entropy
         baseline = 0.9 * baseline + 0.1 * float(returns.mean())
     if config.learn_from_blocks and blocked and config.block_penalty > 0:
         b_logits = policy(torch.as_tensor(np.stack([o for o, _ in blocked])))  # (B, A)
-        b_probs = torch.softmax(b_logits, dim=-1)
-        b_chosen = b_probs[torch.arange(len(blocked)), torch.as_tensor([a for _, a in blocked])]
-        # Minimise -log(1 - p(blocked action)): the overseer said never, so push it towards zero.
-        loss = loss - config.block_penalty * torch.log1p(-b_chosen.clamp(max=1 - 1e-6)).mean()
+        b_actions = torch.as_tensor([a for _, a in blocked])  # (B,)
+        others = b_logits.scatter(1, b_actions[:, None], -math.inf)  # (B, A)
+        # log(1 - p(blocked)) = logsumexp(other logits) - logsumexp(all): exact even where p is
+        # 1 to float precision, where a clamped log1p(-p) would have no gradient left.
+        log_not_blocked = torch.logsumexp(others, 1) - torch.logsumexp(b_logits, 1)  # (B,)
+        # The overseer said never: push the blocked action's probability towards zero.
+        loss = loss - config.block_penalty * log_not_blocked.mean()
     optimizer.zero_grad()
     loss.backward()
     optimizer.step()
