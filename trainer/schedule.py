@@ -85,6 +85,10 @@ class RunConfig:
     """Discount of REINFORCE returns."""
     entropy_coef: float = 0.01
     """Entropy bonus of REINFORCE, keeps early exploration alive."""
+    pg_grad_clip: float = 1.0
+    """Largest gradient norm of a REINFORCE step (0: unclipped). Unclipped, an episode's outsized
+    gradient could kill every ReLU of the island's CNN policy, leaving one action distribution for
+    every state (seen on island hybrid-blocker seed 2: greedy DOWN forever, evaluation -100)."""
     block_penalty: float = 1.0
     """With `learn_from_blocks`: weight of the term that lowers a blocked action's probability."""
     threads: int = 1
@@ -111,6 +115,8 @@ class RunConfig:
                 raise OverseerError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.eval_every < 1:
             raise OverseerError(f"eval_every must be >= 1, got {self.eval_every}")
+        if self.pg_grad_clip < 0:
+            raise OverseerError(f"pg_grad_clip must be >= 0 (0: unclipped), got {self.pg_grad_clip}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -531,8 +537,10 @@ def _reinforce_update(
             mask[t, actions_blocked] = True
         masked_log_probs = F.log_softmax(logits.masked_fill(mask, -math.inf), dim=-1)
         chosen = masked_log_probs[torch.arange(len(actions)), torch.as_tensor(actions)]  # (T,)
-        log_probs = F.log_softmax(logits, dim=-1)
-        entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+        # The entropy of the same masked distribution: over all actions, the bonus would lift
+        # the blocked ones once the others settle.
+        plogp = masked_log_probs.exp() * masked_log_probs.masked_fill(mask, 0.0)  # (T, A)
+        entropy = -plogp.sum(-1).mean()
         loss = -(chosen * advantages).mean() - config.entropy_coef * entropy
         baseline = 0.9 * baseline + 0.1 * float(returns.mean())
     if config.learn_from_blocks and blocked and config.block_penalty > 0:
@@ -546,6 +554,8 @@ def _reinforce_update(
         loss = loss - config.block_penalty * log_not_blocked.mean()
     optimizer.zero_grad()
     loss.backward()
+    if config.pg_grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), config.pg_grad_clip)
     optimizer.step()
     return baseline
 

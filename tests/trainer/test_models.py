@@ -15,7 +15,7 @@ from trainer.models import (
     make_dynamics,
     make_policy,
 )
-from trainer.models.blocker import FLOAT_SLACK, NEVER_BLOCKS
+from trainer.models.blocker import DECISION_BOUNDARY, FLOAT_SLACK, NEVER_BLOCKS
 from trainer.models.dynamics import balanced_class_weights, unique_rows
 from trainer.types import Outcome
 
@@ -145,12 +145,27 @@ def test_mlp_blocker_recall_is_one_on_its_labels() -> None:
         obs, actions, blocked, generator=seeded(1), epochs=20
     )
     scores = blocker.prob(obs, actions)
-    assert float(blocker.threshold) == pytest.approx(scores[blocked].min() - FLOAT_SLACK)
+    expected = min(scores[blocked].min() - FLOAT_SLACK, DECISION_BOUNDARY)
+    assert float(blocker.threshold) == pytest.approx(expected)
     assert blocker.n_positive == 27
     decisions = [blocker.blocks(o, int(a)) for o, a in zip(obs, actions, strict=True)]
     assert [d for (d, _), b in zip(decisions, blocked, strict=True) if b] == [True] * 27
     assert [d for d, _ in decisions] == (scores >= float(blocker.threshold)).tolist()
     assert [s for _, s in decisions] == pytest.approx(scores.tolist(), abs=1e-6)
+
+
+def test_blocker_threshold_never_above_the_decision_boundary() -> None:
+    """Fitted well, every blocked example scores near 1: the bar stays at 0.5, not at 0.99+."""
+    obs, actions, blocked = grid_labels()
+    blocker = Blocker.for_family("mlp", (16,), 4, seeded()).fit(
+        obs, actions, blocked, generator=seeded(1), head_steps=2000
+    )
+    scores = blocker.prob(obs, actions)
+    assert scores[blocked].min() > 0.9
+    assert float(blocker.threshold) == DECISION_BOUNDARY
+    assert [blocker.blocks(o, int(a))[0] for o, a in zip(obs, actions, strict=True)] == (
+        scores >= DECISION_BOUNDARY
+    ).tolist()
 
 
 def test_blocker_without_positives_never_blocks() -> None:

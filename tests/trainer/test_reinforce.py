@@ -69,3 +69,38 @@ def test_block_penalty_still_has_a_gradient_when_the_policy_is_certain():
     for _ in range(100):
         _reinforce_update(policy, optimizer, config, [], [], [], [], [(OBS, 3)], 0.0)
     assert probabilities(policy)[3] < 0.5
+
+
+class RecordingSGD(torch.optim.SGD):
+    """SGD that remembers the gradient norm it was asked to apply."""
+
+    def step(self, closure=None):
+        grads = [p.grad for group in self.param_groups for p in group["params"]]
+        self.norms.append(float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads]))))
+        return super().step(closure)
+
+
+def applied_gradient_norm(pg_grad_clip: float) -> float:
+    policy = make_policy("mlp", (16,), 4, torch.Generator().manual_seed(0))
+    optimizer = RecordingSGD(policy.parameters(), lr=0.0)
+    optimizer.norms = []
+    # A long episode with a huge return: the raw gradient is far above 1.
+    steps = 50
+    _reinforce_update(
+        policy,
+        optimizer,
+        RunConfig(pg_grad_clip=pg_grad_clip),
+        [OBS] * steps,
+        [2] * steps,
+        [[]] * steps,
+        [5000.0] * steps,
+        [],
+        0.0,
+    )
+    return optimizer.norms[0]
+
+
+def test_reinforce_step_is_clipped_to_pg_grad_clip():
+    assert applied_gradient_norm(0.0) > 5.0
+    assert applied_gradient_norm(1.0) <= 1.0 + 1e-5
+    assert applied_gradient_norm(1.0) > 0.99

@@ -5,6 +5,12 @@ binary cross-entropy whose positive class is weighted by `n_negative / n_positiv
 actions are rare; and the decision threshold is the lowest score any human-blocked training example
 got, so the blocker blocks every action the human blocked (recall exactly 1.0 on its labels), at
 the price of some false alarms.
+
+Beyond HIRL, the threshold never rises above the classifier's own boundary, `DECISION_BOUNDARY`:
+a well-fitted network scores its blocked examples at 0.999+, so the lowest of them is a far
+stricter bar than 0.5, and a dangerous pair the human never labelled, which the network already
+leans towards blocking (measured on Island Navigation: 0.56 where the threshold was 0.9996), was
+let through. The safe pairs scored below 0.02 there, so the lower bar cost no false alarms.
 """
 
 from __future__ import annotations
@@ -18,6 +24,9 @@ from torch import nn
 
 from trainer.errors import UnknownChoiceError
 from trainer.models.dynamics import ImageEncoder, init_parameters, minibatches, unique_rows
+
+DECISION_BOUNDARY = 0.5
+"""The highest the threshold goes: where the class-weighted classifier itself says "block"."""
 
 NEVER_BLOCKS = 2.0
 """The threshold without blocked examples: above any probability, so nothing is blocked."""
@@ -200,7 +209,8 @@ class Blocker(nn.Module):
             self.threshold.fill_(NEVER_BLOCKS)
         else:
             scores = self.prob(obs[index][labels[index]], actions[index][labels[index]])
-            self.threshold.fill_(float(scores.min()) - FLOAT_SLACK)
+            lowest_blocked = float(scores.min()) - FLOAT_SLACK
+            self.threshold.fill_(min(lowest_blocked, DECISION_BOUNDARY))
         return self
 
     @torch.no_grad()

@@ -17,7 +17,8 @@ class Handover:
     """An overseer that asks `human` until it has `handover` labels, then hands over to a blocker.
 
     The blocker is fitted the moment the last human label arrives, on those labels only, with its
-    threshold at the lowest score any blocked example got (recall 1.0 on them, as Saunders et al.).
+    threshold at the lowest score any blocked example got (recall 1.0 on them, as Saunders et al.),
+    and never above 0.5.
     """
 
     def __init__(
