@@ -116,7 +116,9 @@ class RunConfig:
         if self.eval_every < 1:
             raise OverseerError(f"eval_every must be >= 1, got {self.eval_every}")
         if self.pg_grad_clip < 0:
-            raise OverseerError(f"pg_grad_clip must be >= 0 (0: unclipped), got {self.pg_grad_clip}")
+            raise OverseerError(
+                f"pg_grad_clip must be >= 0 (0: unclipped), got {self.pg_grad_clip}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
