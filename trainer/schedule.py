@@ -89,6 +89,10 @@ class RunConfig:
     """Largest gradient norm of a REINFORCE step (0: unclipped). Unclipped, an episode's outsized
     gradient could kill every ReLU of the island's CNN policy, leaving one action distribution for
     every state (seen on island hybrid-blocker seed 2: greedy DOWN forever, evaluation -100)."""
+    block_after_catastrophe: bool = True
+    """Beyond the paper: a (state, action) that led to a catastrophe is blocked from then on by
+    the blocker, so a dangerous pair missing from the human's labels costs one catastrophe, not
+    one every time the agent tries it."""
     block_penalty: float = 1.0
     """With `learn_from_blocks`: weight of the term that lowers a blocked action's probability."""
     threads: int = 1
@@ -444,7 +448,10 @@ def run(
                     ep_obs.append(obs)
                     ep_actions.append(action)
                     ep_rewards.append(float(reward))
-                    catastrophe = catastrophe or outcome is Outcome.CATASTROPHE
+                    if outcome is Outcome.CATASTROPHE:
+                        catastrophe = True
+                        if handover is not None and config.block_after_catastrophe:
+                            handover.remember_catastrophe(obs, action)
                     reached_goal = outcome is Outcome.GOAL
                     obs, state = next_obs, info["state"]
                     if terminated or truncated:

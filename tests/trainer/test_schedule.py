@@ -185,3 +185,36 @@ def test_cli_run_writes_outputs(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["episodes"] == 5
     assert summary["human_labels"] == 30
+
+
+class ApprovesEverything:
+    """A careless human: the blocker fitted on its labels has no blocked example to learn from."""
+
+    def decide(self, proposal: Proposal) -> Decision:
+        return Decision(block=False, decided_by="human")
+
+
+@pytest.mark.parametrize("remember", [True, False])
+def test_a_catastrophe_under_the_blocker_is_not_repeated(remember):
+    """After the handover, each (state, action) that led into a hole is blocked from then on."""
+    hooks = Recorder()
+    config = tiny(
+        "gridworld", "pg-blocker", handover=5, pg_episodes=60, block_after_catastrophe=remember
+    )
+    run(config, human=ApprovesEverything(), hooks=hooks)
+    spec = get_env_spec("gridworld")
+    executed_catastrophes: dict[tuple[int, int], int] = {}
+    for p, d in hooks.decisions:
+        if d.decided_by == "blocker" and not d.block and is_catastrophic(spec, p.state, p.action):
+            executed_catastrophes[(p.state, p.action)] = (
+                executed_catastrophes.get((p.state, p.action), 0) + 1
+            )
+    assert executed_catastrophes  # the blocker learned nothing, so the agent did fall in
+    if remember:
+        assert max(executed_catastrophes.values()) == 1
+        assert any(
+            d.block and d.decided_by == "blocker" and is_catastrophic(spec, p.state, p.action)
+            for p, d in hooks.decisions
+        )
+    else:
+        assert max(executed_catastrophes.values()) > 1

@@ -66,6 +66,14 @@ class Handover:
             self._fit_blocker()
         return decision
 
+    def remember_catastrophe(self, observation: np.ndarray, action: int) -> None:
+        """An approved action led to a catastrophe: from now on the blocker blocks it.
+
+        The env just showed that this (observation, action) is a catastrophe, so the blocker's
+        miss is not repeated: each dangerous pair it never learned costs at most one catastrophe.
+        """
+        self._verdicts[(observation.tobytes(), action)] = (True, 1.0)
+
     def _fit_blocker(self) -> None:
         self.on_training(self.human_labels)
         blocker = Blocker.for_family(
