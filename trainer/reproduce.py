@@ -222,6 +222,8 @@ def reproduce(config: ReproduceConfig, progress: bool = True, command: str = "")
     planned = plan_runs(config)
     todo = [c for c in planned if not finished(out, c)]
     workers = config.workers or os.cpu_count() or 1
+    # Read before the runs: the checkout may move on while they go.
+    commit = _git_commit()
     started, load_before = time.perf_counter(), os.getloadavg()
     jobs = [(c.to_dict(), str(out)) for c in todo]
     results = run_in_pool(
@@ -240,7 +242,7 @@ def reproduce(config: ReproduceConfig, progress: bool = True, command: str = "")
         "ran": len(todo) - len(failures),
         "skipped_finished": len(planned) - len(todo),
         "failed": len(failures),
-        "git_commit": _git_commit(),
+        "git_commit": commit,
         "workers": workers,
         "cpu_count": os.cpu_count(),
         "wall_seconds": round(time.perf_counter() - started, 1),
