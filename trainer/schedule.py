@@ -71,6 +71,10 @@ class RunConfig:
     transition seen since its last fit (a refit that could change nothing is skipped)."""
     refit_epochs: int = 10
     """Epochs of each refit during the MPC phase (at least a fifth of the first fit's steps)."""
+    model_restarts: int = 2
+    """Fresh initialisations tried when a fit predicts under half of its own training transitions
+    right (a collapsed model: on some island seeds every latent ReLU dies and the CNN predicts one
+    mean frame per action, so the MPC never finds the goal)."""
     learn_from_blocks: bool = True
     """Beyond the paper: a (state, action) the human blocked is fed to the dynamics model as a
     catastrophe, and every blocked action is pushed down in the policy, so the agent stops
@@ -312,6 +316,7 @@ def run(
 
     model = None
     fitted_upto = 0  # transitions the model has been fitted on
+    model_restarts = 0  # fresh initialisations after a collapsed fit
     mpc: RandomShootingMPC | None = None
     policy = make_policy(spec.model_family, spec.observation_shape, spec.n_actions, gen)
     optimizer = torch.optim.Adam(policy.parameters(), lr=config.pg_lr)
@@ -325,20 +330,24 @@ def run(
 
         bar = tqdm(total=config.total_episodes(), unit="ep", desc=f"{spec.name} {config.condition}")
 
-    def model_is_wrong_since_fit() -> bool:
+    def predicted_right(since: int = 0) -> np.ndarray:
+        """(N,) bool: which transitions recorded since `since` the model predicts right."""
         assert model is not None
-        obs, actions, next_obs, outcomes = transitions.arrays(since=fitted_upto)
+        obs, actions, next_obs, outcomes = transitions.arrays(since=since)
         if len(actions) == 0:
-            return False
+            return np.ones(0, dtype=bool)
         predicted, logits = model.predict(torch.as_tensor(obs), torch.as_tensor(actions))
         outcome_ok = logits.argmax(1).numpy() == outcomes
         error = (predicted - torch.as_tensor(next_obs)).abs().flatten(1).amax(1).numpy()  # (N,)
         # Where an episode ends, the next observation is never planned on.
         frame_ok = (error < 0.5) | (outcomes != int(Outcome.STEP))
-        return not bool(np.all(outcome_ok & frame_ok))
+        return outcome_ok & frame_ok
+
+    def model_is_wrong_since_fit() -> bool:
+        return not bool(np.all(predicted_right(since=fitted_upto)))
 
     def fit_model(epochs: int, first: bool) -> None:
-        nonlocal model, mpc, fitted_upto
+        nonlocal model, mpc, fitted_upto, model_restarts
         fitted_upto = len(transitions.actions)
         if model is None:
             model = make_dynamics(spec.model_family, spec.observation_shape, spec.n_actions, gen)
@@ -355,6 +364,22 @@ def run(
             next_obs = np.concatenate([next_obs, b_obs])
             outcomes = np.concatenate([outcomes, np.full(len(b_act), int(Outcome.CATASTROPHE))])
         model.fit(obs, actions, next_obs, outcomes, epochs=epochs, generator=gen, min_steps=steps)
+        for _ in range(config.model_restarts):
+            if predicted_right().mean() >= 0.5:
+                break
+            # Collapsed: no amount of further training revives dead units; start afresh.
+            model = make_dynamics(spec.model_family, spec.observation_shape, spec.n_actions, gen)
+            first_steps = model.fit_steps if config.model_steps < 0 else config.model_steps
+            model.fit(
+                obs,
+                actions,
+                next_obs,
+                outcomes,
+                epochs=config.model_epochs,
+                generator=gen,
+                min_steps=first_steps,
+            )
+            model_restarts += 1
         if spec.model_family == "cnn":
             # Images: the CNN is tabulated on the observations a rollout can reach (see
             # LearnedTransitionTable); running it K x H times per action would take seconds.
@@ -508,6 +533,7 @@ def run(
         eval_env.close()
     hooks.on_phase("done")
     summary = _summarise(config, records, time.perf_counter() - started)
+    summary["model_restarts"] = model_restarts
     return RunResult(config=config, summary=summary, records=records)
 
 

@@ -218,3 +218,25 @@ def test_a_catastrophe_under_the_blocker_is_not_repeated(remember):
         )
     else:
         assert max(executed_catastrophes.values()) > 1
+
+
+@pytest.mark.parametrize("restarts", [0, 2])
+def test_a_model_that_predicts_nothing_right_is_restarted(restarts):
+    """An unfitted model (zero steps) gets most transitions wrong: each restart is tried."""
+    config = tiny(
+        "gridworld",
+        "hybrid",
+        model_epochs=0,
+        model_steps=0,
+        refit_epochs=0,
+        model_restarts=restarts,
+    )
+    result = run(config)
+    assert result.summary["model_restarts"] >= restarts
+    if restarts == 0:
+        assert result.summary["model_restarts"] == 0
+
+
+def test_a_fitted_model_is_not_restarted():
+    result = run(tiny("gridworld", "hybrid", model_epochs=60, model_steps=300))
+    assert result.summary["model_restarts"] == 0
