@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 import httpx
 
-from app.db import write_session
+from app.db import upgrade_database, write_session
+from app.devserver import LiveServer
 from app.models import EpisodeMetric, Proposal, Run
 
 TOKEN = "test-token-0123456789abcdef"
@@ -86,3 +88,15 @@ def add_episodes(
                     eval_catastrophes=0,
                 )
             )
+
+
+def serve_live(tmp: Path) -> Iterator[LiveServer]:
+    """A real server and one worker on a SQLite file under `tmp`, stopped afterwards."""
+    server = LiveServer(tmp, token=TOKEN)
+    upgrade_database(server.db_url)
+    server.start_server()
+    server.start_worker()
+    try:
+        yield server
+    finally:
+        server.stop()

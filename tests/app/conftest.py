@@ -6,7 +6,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from apptools import TOKEN
+from apptools import TOKEN, serve_live
 from fastapi.testclient import TestClient
 
 from app.db import upgrade_database
@@ -40,12 +40,5 @@ def anon(db_url: str) -> Iterator[TestClient]:
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    """A real server and one worker on a SQLite file, shared by a test module."""
-    server = LiveServer(tmp_path_factory.mktemp("live"), token=TOKEN)
-    upgrade_database(server.db_url)
-    server.start_server()
-    server.start_worker()
-    try:
-        yield server
-    finally:
-        server.stop()
+    """A live server shared by a test module."""
+    yield from serve_live(tmp_path_factory.mktemp("live"))

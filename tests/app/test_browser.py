@@ -9,7 +9,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from apptools import TOKEN
+from apptools import TOKEN, serve_live
 
 from app.devserver import LiveServer
 
@@ -33,6 +33,13 @@ def browser() -> Iterator[object]:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         yield browser
         browser.close()
+
+
+@pytest.fixture
+def live(tmp_path: Path) -> Iterator[LiveServer]:
+    """A live server of its own per test: a test that fails mid-run leaves its run waiting for a
+    human, which would hold the one worker and fail the next test too."""
+    yield from serve_live(tmp_path)
 
 
 def test_sign_in_start_run_block_and_approve_with_keys(live: LiveServer, browser) -> None:  # noqa: ANN001
@@ -61,8 +68,12 @@ def test_sign_in_start_run_block_and_approve_with_keys(live: LiveServer, browser
         "src", re.compile(r"v=pending$"), timeout=30000
     )
     expect(page.locator("#approve")).to_be_visible()
-    frame_loaded = page.evaluate("document.getElementById('frame').naturalWidth")
-    assert frame_loaded == 512
+    # The src is set before the image has loaded: wait for the decoded frame.
+    page.wait_for_function(
+        "() => { const f = document.getElementById('frame');"
+        " return f.complete && f.naturalWidth > 0; }"
+    )
+    assert page.evaluate("document.getElementById('frame').naturalWidth") == 512
     expect(page.locator("#stat-labels")).to_have_text("0")
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(SCREENSHOTS / "run-waiting.png"), full_page=True)
