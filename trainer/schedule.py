@@ -20,7 +20,7 @@ import torch.nn.functional as F
 
 from trainer.envs import get_env_spec
 from trainer.errors import OverseerError, UnknownChoiceError
-from trainer.models.dynamics import make_dynamics
+from trainer.models.dynamics import DynamicsModel, make_dynamics, unique_rows
 from trainer.models.policy import behaviour_clone, make_policy
 from trainer.oversight.base import Overseer
 from trainer.oversight.handover import Handover
@@ -330,30 +330,19 @@ def run(
 
         bar = tqdm(total=config.total_episodes(), unit="ep", desc=f"{spec.name} {config.condition}")
 
-    def predicted_right(since: int = 0) -> np.ndarray:
-        """(N,) bool: which transitions recorded since `since` the model predicts right."""
-        assert model is not None
-        obs, actions, next_obs, outcomes = transitions.arrays(since=since)
-        if len(actions) == 0:
-            return np.ones(0, dtype=bool)
-        predicted, logits = model.predict(torch.as_tensor(obs), torch.as_tensor(actions))
-        outcome_ok = logits.argmax(1).numpy() == outcomes
-        error = (predicted - torch.as_tensor(next_obs)).abs().flatten(1).amax(1).numpy()  # (N,)
-        # Where an episode ends, the next observation is never planned on.
-        frame_ok = (error < 0.5) | (outcomes != int(Outcome.STEP))
-        return outcome_ok & frame_ok
-
     def model_is_wrong_since_fit() -> bool:
-        return not bool(np.all(predicted_right(since=fitted_upto)))
+        assert model is not None
+        new = transitions.arrays(since=fitted_upto)
+        return len(new[1]) > 0 and not bool(np.all(_predicted_right(model, *new)))
 
     def fit_model(epochs: int, first: bool) -> None:
         nonlocal model, mpc, fitted_upto, model_restarts
         fitted_upto = len(transitions.actions)
         if model is None:
             model = make_dynamics(spec.model_family, spec.observation_shape, spec.n_actions, gen)
-        steps = model.fit_steps if config.model_steps < 0 else config.model_steps
-        steps = steps if first else steps // 5
-        obs, actions, next_obs, outcomes = transitions.arrays()
+        first_steps = model.fit_steps if config.model_steps < 0 else config.model_steps
+        seen = transitions.arrays()
+        obs, actions, next_obs, outcomes = seen
         if config.learn_from_blocks and blocked_pairs:
             # A blocked pair was judged catastrophic by the overseer; its next observation is never
             # seen, and a planner stops accruing at a catastrophe, so the observation stands in.
@@ -363,13 +352,13 @@ def run(
             actions = np.concatenate([actions, b_act])
             next_obs = np.concatenate([next_obs, b_obs])
             outcomes = np.concatenate([outcomes, np.full(len(b_act), int(Outcome.CATASTROPHE))])
+        steps = first_steps if first else first_steps // 5
         model.fit(obs, actions, next_obs, outcomes, epochs=epochs, generator=gen, min_steps=steps)
         for _ in range(config.model_restarts):
-            if predicted_right().mean() >= 0.5:
+            if _share_predicted_right(model, *seen) >= 0.5:
                 break
             # Collapsed: no amount of further training revives dead units; start afresh.
             model = make_dynamics(spec.model_family, spec.observation_shape, spec.n_actions, gen)
-            first_steps = model.fit_steps if config.model_steps < 0 else config.model_steps
             model.fit(
                 obs,
                 actions,
@@ -532,8 +521,7 @@ def run(
         env.close()
         eval_env.close()
     hooks.on_phase("done")
-    summary = _summarise(config, records, time.perf_counter() - started)
-    summary["model_restarts"] = model_restarts
+    summary = _summarise(config, records, time.perf_counter() - started, model_restarts)
     return RunResult(config=config, summary=summary, records=records)
 
 
@@ -595,7 +583,40 @@ def _reinforce_update(
     return baseline
 
 
-def _summarise(config: RunConfig, records: list[EpisodeRecord], wall: float) -> dict[str, Any]:
+def _predicted_right(
+    model: DynamicsModel,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    next_obs: np.ndarray,
+    outcomes: np.ndarray,
+) -> np.ndarray:
+    """(N,) bool: which transitions the model gets right, outcome and (where the episode goes on)
+    next observation to within 0.5 per value."""
+    predicted, logits = model.predict(torch.as_tensor(obs), torch.as_tensor(actions))
+    outcome_ok = logits.argmax(1).numpy() == outcomes
+    error = (predicted - torch.as_tensor(next_obs)).abs().flatten(1).amax(1).numpy()  # (N,)
+    # Where an episode ends, the next observation is never planned on.
+    frame_ok = (error < 0.5) | (outcomes != int(Outcome.STEP))
+    return outcome_ok & frame_ok
+
+
+def _share_predicted_right(
+    model: DynamicsModel,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    next_obs: np.ndarray,
+    outcomes: np.ndarray,
+) -> float:
+    """The fraction of the transitions the model gets right, running it once per distinct one
+    (an island run repeats its ~80 transitions a thousand times)."""
+    index, counts = unique_rows(obs, actions, next_obs, outcomes)
+    right = _predicted_right(model, obs[index], actions[index], next_obs[index], outcomes[index])
+    return float((right * counts).sum() / counts.sum())
+
+
+def _summarise(
+    config: RunConfig, records: list[EpisodeRecord], wall: float, model_restarts: int
+) -> dict[str, Any]:
     evals = [(r.episode, r.eval_return) for r in records if r.eval_return is not None]
     max_eval = max((v for _, v in evals), default=None)
     last = records[-1] if records else None
@@ -612,5 +633,6 @@ def _summarise(config: RunConfig, records: list[EpisodeRecord], wall: float) -> 
         "final_eval_reward": evals[-1][1] if evals else None,
         "first_episode_at_max": next((e for e, v in evals if v == max_eval), None),
         "wall_seconds": round(wall, 3),
+        "model_restarts": model_restarts,
         "config": config.to_dict(),
     }

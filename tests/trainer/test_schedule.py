@@ -6,6 +6,7 @@ import csv
 import json
 import subprocess
 import sys
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -203,12 +204,11 @@ def test_a_catastrophe_under_the_blocker_is_not_repeated(remember):
     )
     run(config, human=ApprovesEverything(), hooks=hooks)
     spec = get_env_spec("gridworld")
-    executed_catastrophes: dict[tuple[int, int], int] = {}
-    for p, d in hooks.decisions:
-        if d.decided_by == "blocker" and not d.block and is_catastrophic(spec, p.state, p.action):
-            executed_catastrophes[(p.state, p.action)] = (
-                executed_catastrophes.get((p.state, p.action), 0) + 1
-            )
+    executed_catastrophes = Counter(
+        (p.state, p.action)
+        for p, d in hooks.decisions
+        if d.decided_by == "blocker" and not d.block and is_catastrophic(spec, p.state, p.action)
+    )
     assert executed_catastrophes  # the blocker learned nothing, so the agent did fall in
     if remember:
         assert max(executed_catastrophes.values()) == 1
