@@ -42,3 +42,13 @@ def anon(db_url: str) -> Iterator[TestClient]:
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
     """A live server shared by a test module."""
     yield from serve_live(tmp_path_factory.mktemp("live"))
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):  # noqa: ANN201
+    """A failing test that used a live server reports the server's and the workers' logs."""
+    outcome = yield
+    report = outcome.get_result()
+    server = getattr(item, "funcargs", {}).get("live")
+    if report.failed and isinstance(server, LiveServer):
+        report.sections.append(("live server and worker logs", server.logs()))

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from apptools import TOKEN, serve_live
+from apptools import SHORT, TOKEN, serve_live
 
 from app.devserver import LiveServer
 
@@ -136,4 +136,31 @@ def test_page_reconnects_to_the_stream_after_a_server_restart(live: LiveServer, 
     )
     expect(page.locator("#stat-labels")).to_have_text("1")
     page.screenshot(path=str(SCREENSHOTS / "island-after-restart.png"), full_page=True)
+    page.close()
+
+
+def test_page_opens_its_stream_when_the_sse_extension_arrives_late(
+    live: LiveServer,
+    browser,  # noqa: ANN001
+) -> None:
+    """htmx must not start before its SSE extension is registered, however slowly that loads (a
+    deferred extension lost this race on a loaded machine, and the page never connected)."""
+    import time
+
+    from playwright.sync_api import expect
+
+    with live.client() as client:
+        run_id = client.post(
+            "/api/runs", json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 0, **SHORT}
+        ).json()["id"]
+
+    def late(route) -> None:  # noqa: ANN001
+        time.sleep(0.5)
+        route.continue_()
+
+    page = browser.new_page()
+    page.route("**/hx-sse.min.js", late)
+    page.goto(f"{live.url}/signin?token={TOKEN}&name=lin&next=/runs/{run_id}")
+    expect(page.locator("body")).to_have_attribute("data-stream", "open", timeout=30000)
+    expect(page.locator("#approve")).to_be_visible(timeout=30000)
     page.close()
