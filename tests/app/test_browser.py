@@ -151,7 +151,8 @@ def test_page_opens_its_stream_when_the_sse_extension_arrives_late(
 
     with live.client() as client:
         run_id = client.post(
-            "/api/runs", json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 0, **SHORT}
+            "/api/runs",
+            json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 0, **SHORT},
         ).json()["id"]
 
     def late(route) -> None:  # noqa: ANN001
