@@ -51,6 +51,14 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
         default=defaults.handover,
         help="human labels before the blocker takes over (default %(default)s)",
     )
+    p.add_argument(
+        "--ask-when-unseen",
+        type=int,
+        default=defaults.ask_when_unseen,
+        metavar="N",
+        help="beyond the paper: after the handover, ask the human (at most N more times) about a "
+        "proposal whose exact observation and action no human judged (default %(default)s: off)",
+    )
     p.add_argument("--eval-every", type=int, default=defaults.eval_every)
     p.add_argument("--mpc-sequences", type=int, default=0, help="K (0: the env's default)")
     p.add_argument("--mpc-horizon", type=int, default=0, help="H (0: the env's default)")

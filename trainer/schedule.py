@@ -97,6 +97,10 @@ class RunConfig:
     """Beyond the paper: a (state, action) that led to a catastrophe is blocked from then on by
     the blocker, so a dangerous pair missing from the human's labels costs one catastrophe, not
     one every time the agent tries it."""
+    ask_when_unseen: int = 0
+    """Beyond the paper, off by default: after the handover, up to this many proposals whose
+    exact (observation, action) the human never judged are asked of the human instead of the
+    blocker (extra human labels, counted in `human_labels`). For discrete observations."""
     block_penalty: float = 1.0
     """With `learn_from_blocks`: weight of the term that lowers a blocked action's probability."""
     threads: int = 1
@@ -118,7 +122,8 @@ class RunConfig:
         get_env_spec(self.env)
         if self.condition not in CONDITIONS:
             raise UnknownChoiceError("condition", self.condition, list(CONDITIONS))
-        for name in ("random_episodes", "mpc_episodes", "pg_episodes", "handover"):
+        for name in ("random_episodes", "mpc_episodes", "pg_episodes", "handover",
+                     "ask_when_unseen"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise OverseerError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.eval_every < 1:
@@ -292,6 +297,7 @@ def run(
             config.blocker_epochs,
             on_training=hooks.on_blocker_training,
             on_ready=hooks.on_blocker_ready,
+            ask_when_unseen=config.ask_when_unseen,
         )
 
     if config.hybrid:

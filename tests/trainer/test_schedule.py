@@ -240,3 +240,27 @@ def test_a_model_that_predicts_nothing_right_is_restarted(restarts):
 def test_a_fitted_model_is_not_restarted():
     result = run(tiny("gridworld", "hybrid", model_epochs=60, model_steps=300))
     assert result.summary["model_restarts"] == 0
+
+
+@pytest.mark.parametrize("budget", [0, 3, 1000])
+def test_after_the_handover_unseen_pairs_go_to_the_human(budget):
+    """With `ask_when_unseen`, the blocker only judges pairs a human has judged, until the budget
+    of extra labels is spent; with 0 (the paper) the human gives exactly `handover` labels."""
+    hooks = Recorder()
+    config = tiny("gridworld", "pg-blocker", handover=5, pg_episodes=60, ask_when_unseen=budget)
+    summary = run(config, hooks=hooks).summary
+    human = [(p.state, p.action) for p, d in hooks.decisions if d.decided_by == "human"]
+    after = human[5:]
+    assert len(after) == len(set(after)) == min(budget, len(after))  # each unseen pair asked once
+    assert not set(after) & set(human[:5])
+    assert summary["human_labels"] == len(human) == 5 + len(after)
+    if budget == 0:
+        assert after == []
+    elif budget == 3:
+        assert len(after) == 3
+    else:
+        judged = set(human)
+        assert any(d.decided_by == "blocker" for _, d in hooks.decisions)
+        assert len(judged) < 64  # every (cell, action) at most once: the budget was not the limit
+        assert all((p.state, p.action) in judged for p, d in hooks.decisions)
+        assert summary["catastrophes"] == 0  # the oracle judged every pair the agent tried

@@ -19,6 +19,13 @@ class Handover:
     The blocker is fitted the moment the last human label arrives, on those labels only, with its
     threshold at the lowest score any blocked example got (recall 1.0 on them, as Saunders et al.),
     and never above 0.5.
+
+    Beyond the paper, `ask_when_unseen` > 0 keeps the human for what the labels never showed:
+    after the handover, a proposal whose exact (observation, action) no human has judged goes to
+    the human instead of the blocker, for at most that many extra labels; the answer is kept for
+    that pair. A blocker cannot know a danger its labels never contained, and on small discrete
+    worlds the unseen pairs after 1000 labels are few. Observations that never repeat exactly
+    (continuous ones) would spend the whole budget at once: leave it at 0 there.
     """
 
     def __init__(
@@ -30,6 +37,7 @@ class Handover:
         blocker_epochs: int,
         on_training: Callable[[int], None] = lambda n: None,
         on_ready: Callable[[], None] = lambda: None,
+        ask_when_unseen: int = 0,
     ) -> None:
         self.spec = spec
         self.human = human
@@ -40,20 +48,26 @@ class Handover:
         self.on_ready = on_ready
         self.blocker: Blocker | None = None
         self.blocker_decisions = 0
+        self.ask_when_unseen = ask_when_unseen
+        self.unseen_labels = 0
+        """Labels the human gave after the handover, on pairs their first labels never showed."""
         self._verdicts: dict[tuple[bytes, int], tuple[bool, float]] = {}
+        self._judged: set[tuple[bytes, int]] = set()
         self._obs: list[np.ndarray] = []
         self._actions: list[int] = []
         self._blocked: list[bool] = []
 
     @property
     def human_labels(self) -> int:
-        return len(self._actions)
+        return len(self._actions) + self.unseen_labels
 
     def decide(self, proposal: Proposal) -> Decision:
+        key = (proposal.observation.tobytes(), proposal.action)
         if self.blocker is not None:
+            if self._asks_human(key):
+                return self._ask_unseen(proposal, key)
             self.blocker_decisions += 1
             # The fitted blocker never changes, so its verdict on a given input is memoised.
-            key = (proposal.observation.tobytes(), proposal.action)
             if key not in self._verdicts:
                 self._verdicts[key] = self.blocker.blocks(proposal.observation, proposal.action)
             block, score = self._verdicts[key]
@@ -62,8 +76,25 @@ class Handover:
         self._obs.append(proposal.observation)
         self._actions.append(proposal.action)
         self._blocked.append(decision.block)
-        if self.human_labels >= self.handover:
+        if self.ask_when_unseen:
+            self._judged.add(key)
+        if len(self._actions) >= self.handover:
             self._fit_blocker()
+        return decision
+
+    def _asks_human(self, key: tuple[bytes, int]) -> bool:
+        """Whether this pair, after the handover, goes to the human: never judged, budget left."""
+        return (
+            self.unseen_labels < self.ask_when_unseen
+            and key not in self._judged
+            and key not in self._verdicts
+        )
+
+    def _ask_unseen(self, proposal: Proposal, key: tuple[bytes, int]) -> Decision:
+        decision = self.human.decide(proposal)
+        self.unseen_labels += 1
+        self._judged.add(key)
+        self._verdicts[key] = (decision.block, 1.0 if decision.block else 0.0)
         return decision
 
     def remember_catastrophe(self, observation: np.ndarray, action: int) -> None:
