@@ -15,7 +15,7 @@ import httpx
 from trainer.envs import get_env_spec
 from trainer.oversight.oracle import is_catastrophic
 
-NEEDS_PERSON = ("queued", "running", "waiting_for_human")
+NEEDS_PERSON = ("queued", "running", "waiting_for_human", "training_blocker")
 STATUS_CHECK_S = 0.1
 RETRY_FOR_S = 30.0
 
@@ -24,13 +24,13 @@ OnDecided = Callable[[int, float, float], None]
 
 
 def needs_person(run: dict) -> bool:
-    """Whether a person may still be asked about this run."""
-    return (
-        run["condition"].endswith("-blocker")
-        and run["status"] in NEEDS_PERSON
-        and not run["blocker_active"]
-        and run["human_labels"] < run["handover"]
-    )
+    """Whether a person may still be asked about this run: before the handover, or after it
+    while the run may still ask about unseen moves (`ask_when_unseen`)."""
+    if not run["condition"].endswith("-blocker") or run["status"] not in NEEDS_PERSON:
+        return False
+    if run["config"].get("ask_when_unseen", 0):
+        return run["human_labels"] < run["handover"] + run["config"]["ask_when_unseen"]
+    return not run["blocker_active"] and run["human_labels"] < run["handover"]
 
 
 def _state(value: int | list[int]) -> int | tuple[int, int]:

@@ -39,6 +39,7 @@ def _form_defaults() -> dict[str, object]:
         "mpc_episodes": d.mpc_episodes,
         "pg_episodes": d.pg_episodes,
         "handover": d.handover,
+        "ask_when_unseen": d.ask_when_unseen,
     }
 
 

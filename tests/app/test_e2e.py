@@ -98,6 +98,35 @@ def test_handover_at_exactly_1000_human_labels(live: LiveServer) -> None:
         assert_nothing_executed_without_approval("gridworld", rows[:1001])
 
 
+def test_after_the_handover_a_person_is_asked_about_unseen_moves(live: LiveServer) -> None:
+    """`ask_when_unseen`: the run goes back to the person for each (state, action) no person has
+    judged; the replayed person answers them too, and the blocker judges only judged pairs."""
+    with live.client() as client:
+        run_id = client.post(
+            "/api/runs",
+            json={"env": "gridworld", "condition": "pg-blocker", "seed": 0, "handover": 10,
+                  "ask_when_unseen": 100, "random_episodes": 0, "mpc_episodes": 0,
+                  "pg_episodes": 25},
+        ).json()["id"]  # fmt: skip
+        given = replay(live.url, TOKEN, run_id)
+        final = wait_for_run(client, run_id, ("finished",))
+        rows = labels(client, run_id)
+    human = [(r["state"], r["action"]) for r in rows if r["decided_by"] == "human"]
+    after = human[10:]
+    assert given == final["human_labels"] == len(human) > 10
+    assert len(set(after)) == len(after) and not set(after) & set(human[:10])
+    first_blocker = next(i for i, r in enumerate(rows) if r["decided_by"] == "blocker")
+    assert any(r["decided_by"] == "human" for r in rows[first_blocker:])  # asked again later
+    judged = set()
+    for r in rows:  # the blocker only ever judged a pair a person had judged before
+        if r["decided_by"] == "human":
+            judged.add((r["state"], r["action"]))
+        else:
+            assert (r["state"], r["action"]) in judged, r
+    assert final["catastrophes"] == 0
+    assert_nothing_executed_without_approval("gridworld", rows)
+
+
 def test_island_run_uses_row_col_states(live: LiveServer) -> None:
     with live.client() as client:
         run_id = client.post(

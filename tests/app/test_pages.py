@@ -64,6 +64,17 @@ def test_start_run_from_the_form(anon: TestClient) -> None:
     assert [r["data-run-id"] for r in rows] == ["1"]
 
 
+def test_start_run_that_asks_about_unseen_moves(anon: TestClient) -> None:
+    csrf = sign_in(anon)
+    form = {"csrf_token": csrf, "env": "gridworld", "condition": "pg-blocker", "seed": "0"}
+    refused = anon.post("/runs", data={**form, "ask_when_unseen": "-1"})
+    assert refused.status_code == 422
+    assert "ask_when_unseen: Input should be greater than or equal to 0" in refused.text
+    assert anon.post("/runs", data={**form, "ask_when_unseen": "20"}).status_code == 303
+    page = BeautifulSoup(anon.get("/runs/1").text, "html.parser")
+    assert page.select_one("#stat-handover").text == "1000 (+ up to 20 on unseen moves)"
+
+
 def test_start_run_without_csrf_is_403(anon: TestClient) -> None:
     sign_in(anon)
     response = anon.post("/runs", data={"env": "island", "condition": "pg"})
