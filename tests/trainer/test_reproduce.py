@@ -129,9 +129,10 @@ def test_parse_setting_types_the_value_like_the_field() -> None:
 
 
 def test_parse_setting_rejects_unknown_names_and_bad_values() -> None:
-    with pytest.raises(
-        OverseerError, match=r"^--set takes NAME=VALUE with NAME one of: bc_epochs, "
-    ):
+    with pytest.raises(OverseerError, match=r"^--set takes NAME=VALUE with NAME one of: ") as e:
         parse_setting("lr=0.1")
+    named = str(e.value).split("one of: ")[1].split("; got")[0].split(", ")
+    assert named == sorted(named) and {"bc_epochs", "ask_when_unseen", "pg_lr"} <= set(named)
+    assert str(e.value).endswith("got 'lr=0.1'")
     with pytest.raises(OverseerError, match=r"^--set model_steps takes an int, got 'many'$"):
         parse_setting("model_steps=many")
