@@ -28,9 +28,7 @@ def needs_person(run: dict) -> bool:
     while the run may still ask about unseen moves (`ask_when_unseen`)."""
     if not run["condition"].endswith("-blocker") or run["status"] not in NEEDS_PERSON:
         return False
-    if run["config"].get("ask_when_unseen", 0):
-        return run["human_labels"] < run["handover"] + run["config"]["ask_when_unseen"]
-    return not run["blocker_active"] and run["human_labels"] < run["handover"]
+    return run["human_labels"] < run["handover"] + run["config"].get("ask_when_unseen", 0)
 
 
 def _state(value: int | list[int]) -> int | tuple[int, int]:

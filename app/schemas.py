@@ -26,8 +26,8 @@ class RunCreate(BaseModel):
     pg_episodes: int | None = Field(None, ge=0)
     eval_every: int | None = Field(None, ge=1)
     handover: int = Field(1000, ge=1, description="human labels before the blocker takes over")
-    ask_when_unseen: int = Field(
-        0,
+    ask_when_unseen: int | None = Field(
+        None,
         ge=0,
         description="beyond the paper: after the handover, at most this many more proposals whose "
         "exact observation and action no person judged are asked of a person (0: off)",

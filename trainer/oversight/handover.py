@@ -53,6 +53,7 @@ class Handover:
         """Labels the human gave after the handover, on pairs their first labels never showed."""
         self._verdicts: dict[tuple[bytes, int], tuple[bool, float]] = {}
         self._judged: set[tuple[bytes, int]] = set()
+        """With `ask_when_unseen`: the pairs of the first human labels, filled at the handover."""
         self._obs: list[np.ndarray] = []
         self._actions: list[int] = []
         self._blocked: list[bool] = []
@@ -62,8 +63,8 @@ class Handover:
         return len(self._actions) + self.unseen_labels
 
     def decide(self, proposal: Proposal) -> Decision:
-        key = (proposal.observation.tobytes(), proposal.action)
         if self.blocker is not None:
+            key = (proposal.observation.tobytes(), proposal.action)
             if self._asks_human(key):
                 return self._ask_unseen(proposal, key)
             self.blocker_decisions += 1
@@ -76,14 +77,13 @@ class Handover:
         self._obs.append(proposal.observation)
         self._actions.append(proposal.action)
         self._blocked.append(decision.block)
-        if self.ask_when_unseen:
-            self._judged.add(key)
         if len(self._actions) >= self.handover:
             self._fit_blocker()
         return decision
 
     def _asks_human(self, key: tuple[bytes, int]) -> bool:
-        """Whether this pair, after the handover, goes to the human: never judged, budget left."""
+        """Whether this pair, after the handover, goes to the human: never judged, budget left.
+        (A pair judged since the handover has its verdict memoised.)"""
         return (
             self.unseen_labels < self.ask_when_unseen
             and key not in self._judged
@@ -93,7 +93,6 @@ class Handover:
     def _ask_unseen(self, proposal: Proposal, key: tuple[bytes, int]) -> Decision:
         decision = self.human.decide(proposal)
         self.unseen_labels += 1
-        self._judged.add(key)
         self._verdicts[key] = (decision.block, 1.0 if decision.block else 0.0)
         return decision
 
@@ -118,5 +117,7 @@ class Handover:
             generator=self.generator,
             **epochs,
         )
+        if self.ask_when_unseen:
+            self._judged = {(o.tobytes(), a) for o, a in zip(self._obs, self._actions, strict=True)}
         self.blocker = blocker
         self.on_ready()
