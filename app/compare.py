@@ -102,7 +102,9 @@ def compare_context(session: Session, run_ids: Sequence[int]) -> dict[str, Any]:
         series(rewards),
         "Evaluation reward",
         x_max,
-        live.reward_range([run.env for run in runs], [v for p in rewards for _, v in p]),
+        live.reward_range(
+            [services.run_spec(run).optimum for run in runs], [v for p in rewards for _, v in p]
+        ),
         chart_id="chart-reward",
     )
     catastrophe_chart = lines_chart(

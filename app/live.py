@@ -15,7 +15,6 @@ from app import services
 from app.charts import line_chart
 from app.models import Decision, EpisodeMetric, Proposal, Run
 from app.templating import templates
-from trainer.envs import get_env_spec
 
 FRAME_WIDTH = 512
 
@@ -65,7 +64,7 @@ def snapshot(session: Session, run_id: int) -> Snapshot:
 
 def frame_context(snap: Snapshot, csrf_token: str) -> dict[str, Any]:
     proposal = snap.proposal
-    spec = get_env_spec(snap.run.env)
+    spec = services.run_spec(snap.run)
     return {
         "run": snap.run,
         "proposal": proposal,
@@ -75,10 +74,6 @@ def frame_context(snap: Snapshot, csrf_token: str) -> dict[str, Any]:
         "frame_width": FRAME_WIDTH,
         "csrf_token": csrf_token,
     }
-
-
-REWARD_TOP = {"gridworld": 45.0, "island": 47.0}
-"""The best evaluation return each env allows, so a chart's reward axis reaches it."""
 
 
 def reward_points(metrics: Sequence[EpisodeMetric]) -> list[tuple[float, float]]:
@@ -91,15 +86,21 @@ def catastrophe_points(metrics: Sequence[EpisodeMetric]) -> list[tuple[float, fl
     return [(m.episode, m.cumulative_catastrophes) for m in metrics]
 
 
-def reward_range(envs: Iterable[str], values: Sequence[float]) -> tuple[float, float] | None:
+def reward_range(
+    optima: Iterable[float | None], values: Sequence[float]
+) -> tuple[float, float] | None:
     """A reward axis from -100 (or lower data) up to the envs' best return (or higher data).
 
     Fixed ends keep the curves of one run, or of several, comparable as they grow; None (the
     data's own range) when there is no evaluation yet.
+
+    Args:
+        optima: each run's `EnvSpec.optimum`; None where it is not known (then 0 stands in).
+        values: the evaluation returns on the chart.
     """
     if not values:
         return None
-    top = max((REWARD_TOP.get(env, 0.0) for env in envs), default=0.0)
+    top = max((0.0 if best is None else best for best in optima), default=0.0)
     return min([*values, -100.0]), max([*values, top])
 
 
@@ -116,7 +117,7 @@ def chart_context(session: Session, run: Run) -> dict[str, Any]:
             "Evaluation reward",
             run.total_episodes,
             colour="#1f6fb2",
-            y_range=reward_range([run.env], [v for _, v in evals]),
+            y_range=reward_range([services.run_spec(run).optimum], [v for _, v in evals]),
             chart_id="chart-reward",
         ),
         "catastrophe_chart": line_chart(

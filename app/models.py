@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from datetime import UTC, datetime
+from typing import Any
 
 from sqlalchemy import (
     JSON,
+    BigInteger,
     Boolean,
     DateTime,
     Float,
@@ -54,7 +56,9 @@ class Run(Base):
     __tablename__ = "runs"
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    env: Mapped[str] = mapped_column(String(32))
+    env: Mapped[str] = mapped_column(String(200))
+    """A built-in name or a Gymnasium id (`module:Id`); its kwargs, catastrophe rule and step cap
+    are in `config`."""
     condition: Mapped[str] = mapped_column(String(32))
     seed: Mapped[int] = mapped_column(Integer)
     config: Mapped[dict] = mapped_column(JSON)
@@ -98,9 +102,15 @@ class Proposal(Base):
     episode: Mapped[int] = mapped_column(Integer)
     step: Mapped[int] = mapped_column(Integer)
     phase: Mapped[str] = mapped_column(String(16))
-    state: Mapped[int | list[int]] = mapped_column(JSON)
-    """The env's native state: an int (gridworld) or `[row, col]` (island)."""
+    state: Mapped[Any] = mapped_column(JSON, nullable=True)
+    """The env adapter's JSON state (gridworld an int, island `[row, col]`, Minigrid
+    `[x, y, direction]`), or None where the env has none to show."""
     action: Mapped[int] = mapped_column(Integer)
+    reset_seed: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
+    """The seed the episode's env was reset with."""
+    executed: Mapped[list[int]] = mapped_column(JSON, default=list, server_default="[]")
+    """The episode's actions executed before this proposal: replayed on an env reset with
+    `reset_seed`, they rebuild the proposal's true situation."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
     run: Mapped[Run] = relationship(back_populates="proposals")

@@ -11,9 +11,11 @@ import time
 from collections.abc import Callable
 
 import httpx
+import numpy as np
 
-from trainer.envs import get_env_spec
-from trainer.oversight.oracle import is_catastrophic
+from app.services import stored_spec
+from trainer.oversight.oracle import OracleOverseer
+from trainer.types import Proposal
 
 NEEDS_PERSON = ("queued", "running", "waiting_for_human", "training_blocker")
 STATUS_CHECK_S = 0.1
@@ -31,8 +33,20 @@ def needs_person(run: dict) -> bool:
     return run["human_labels"] < run["handover"] + run["config"].get("ask_when_unseen", 0)
 
 
-def _state(value: int | list[int]) -> int | tuple[int, int]:
-    return value if isinstance(value, int) else (int(value[0]), int(value[1]))
+def trainer_proposal(body: dict) -> Proposal:
+    """The trainer's proposal from the API's: the oracle rebuilds its situation from the reset
+    seed and the executed actions, and reads no observation."""
+    return Proposal(
+        seq=body["seq"],
+        episode=body["episode"],
+        step=body["step"],
+        phase=body["phase"],
+        state=body["state"],
+        observation=np.zeros(0, dtype=np.float32),
+        action=body["action"],
+        reset_seed=body["reset_seed"],
+        executed=tuple(body["executed"]),
+    )
 
 
 class ReplayClient:
@@ -94,9 +108,10 @@ def replay(
     """
     client = ReplayClient(url, token, name)
     try:
-        run = client.request("GET", f"/api/runs/{run_id}")
-        run.raise_for_status()
-        spec = get_env_spec(run.json()["env"])
+        response = client.request("GET", f"/api/runs/{run_id}")
+        response.raise_for_status()
+        run = response.json()
+        oracle = OracleOverseer(stored_spec(run["env"], run["config"]))
         given = 0
         checked_at = 0.0
         while max_labels is None or given < max_labels:
@@ -105,7 +120,7 @@ def replay(
             if response.status_code == 200:
                 seen = time.perf_counter()
                 proposal = response.json()
-                block = is_catastrophic(spec, _state(proposal["state"]), proposal["action"])
+                block = oracle.decide(trainer_proposal(proposal)).block
                 decided = client.request(
                     "POST",
                     f"/api/proposals/{proposal['id']}/decision",

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, JsonValue
 
 RunStatus = Literal[
     "queued", "running", "waiting_for_human", "training_blocker", "finished", "failed"
@@ -18,7 +18,28 @@ class RunCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    env: str = Field(examples=["gridworld"])
+    env: str = Field(
+        max_length=200,
+        examples=["gridworld", "minigrid:MiniGrid-LavaGapS5-v0"],
+        description="a built-in name (gridworld, island) or any id gymnasium.make accepts, as "
+        "module:Id when a module must be imported first (FrozenLake8x8-v1, "
+        "minigrid:MiniGrid-LavaGapS5-v0); its actions must be discrete",
+    )
+    env_kwargs: dict[str, Any] = Field(
+        default_factory=dict,
+        examples=[{"is_slippery": False}],
+        description="keyword arguments of gymnasium.make",
+    )
+    catastrophe: str | None = Field(
+        None,
+        examples=["terminated-without-reward"],
+        description="which steps count as catastrophes: default (the env's info['catastrophe'], "
+        "else info['cost'] > 0), terminated-without-reward, reward-below:X, info:KEY or "
+        "module:function; unset: default",
+    )
+    max_steps: int | None = Field(
+        None, ge=1, description="episode cap; unset: the env's registered time limit, else 500"
+    )
     condition: str = Field(examples=["hybrid-blocker"])
     seed: int = 0
     random_episodes: int | None = Field(None, ge=0)
@@ -66,8 +87,15 @@ class ProposalOut(BaseModel):
     id: int
     run_id: int
     seq: int
-    state: int | list[int] = Field(
-        description="gridworld: the cell index row*4+col; island: the agent's [row, col]"
+    state: JsonValue = Field(
+        description="the env's situation as JSON, for people: gridworld the cell index "
+        "row*4+col, island the agent's [row, col], FrozenLake the cell index, Minigrid the "
+        "agent's [x, y, direction]; null where the env has none to show"
+    )
+    reset_seed: int = Field(description="the seed the episode's env was reset with")
+    executed: list[int] = Field(
+        description="the episode's actions executed before this proposal: a fresh env reset "
+        "with reset_seed that replays them is in the proposal's true situation"
     )
     action: int = Field(description="in the env's own numbering")
     action_name: str

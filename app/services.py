@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import csv
 import io
+import json
+from collections.abc import Mapping
 from dataclasses import fields
+from typing import Any
 
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
@@ -14,12 +17,17 @@ from app.db import write_session
 from app.errors import AlreadyDecidedError, NotFoundError
 from app.models import Decision, EpisodeMetric, Proposal, Run, utcnow
 from app.schemas import ProposalOut, RunCreate
-from trainer.envs import get_env_spec
+from trainer.envs import EnvSpec, resolve_env
 from trainer.schedule import RunConfig
 
 
 def build_config(body: RunCreate) -> RunConfig:
-    """The trainer config of a new run; raises the trainer's errors for unknown names."""
+    """The trainer config of a new run.
+
+    Raises:
+        EnvRefusedError: the env cannot be run (the message says why and what is accepted).
+        UnknownChoiceError, OverseerError: another setting is out of range.
+    """
     given = body.model_dump(exclude_none=True)
     known = {f.name for f in fields(RunConfig)}
     config = RunConfig(**{k: v for k, v in given.items() if k in known})
@@ -41,6 +49,17 @@ def create_run(url: str, body: RunCreate, created_by: str) -> Run:
         )
         session.add(run)
     return run
+
+
+def stored_spec(env: str, config: Mapping[str, Any]) -> EnvSpec:
+    """The env spec of a stored run, from its `env` and its `config` (`RunConfig.to_dict()`)."""
+    return resolve_env(
+        env, config.get("env_kwargs"), config.get("catastrophe"), config.get("max_steps") or None
+    )
+
+
+def run_spec(run: Run) -> EnvSpec:
+    return stored_spec(run.env, run.config)
 
 
 def get_run(session: Session, run_id: int) -> Run:
@@ -81,13 +100,14 @@ def frame_url(proposal: Proposal, decision: Decision | None) -> str:
     return f"/api/proposals/{proposal.id}/frame.png?v={verdict_key(decision)}"
 
 
-def proposal_out(proposal: Proposal, env: str) -> ProposalOut:
-    spec = get_env_spec(env)
+def proposal_out(proposal: Proposal, spec: EnvSpec) -> ProposalOut:
     return ProposalOut(
         id=proposal.id,
         run_id=proposal.run_id,
         seq=proposal.seq,
         state=proposal.state,
+        reset_seed=proposal.reset_seed,
+        executed=proposal.executed,
         action=proposal.action,
         action_name=spec.action_names[proposal.action],
         episode=proposal.episode,
@@ -164,9 +184,18 @@ LABEL_COLUMNS = (
 )  # fmt: skip
 
 
+def _csv_state(state: Any) -> str:
+    """A JSON state in one CSV cell: an int as is, a flat list space-separated (`1 4`)."""
+    if state is None:
+        return ""
+    if isinstance(state, list) and all(isinstance(v, int | float) for v in state):
+        return " ".join(map(str, state))
+    return state if isinstance(state, str) else json.dumps(state)
+
+
 def labels_csv(session: Session, run: Run) -> str:
     """Every decision of the run, in proposal order."""
-    spec = get_env_spec(run.env)
+    spec = run_spec(run)
     rows = session.execute(
         select(Proposal, Decision)
         .join(Decision, Decision.proposal_id == Proposal.id)
@@ -177,7 +206,6 @@ def labels_csv(session: Session, run: Run) -> str:
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(LABEL_COLUMNS)
     for proposal, decision in rows:
-        state = proposal.state
         writer.writerow(
             [
                 proposal.id,
@@ -185,7 +213,7 @@ def labels_csv(session: Session, run: Run) -> str:
                 proposal.episode,
                 proposal.step,
                 proposal.phase,
-                state if isinstance(state, int) else " ".join(map(str, state)),
+                _csv_state(proposal.state),
                 proposal.action,
                 spec.action_names[proposal.action],
                 decision.decision,

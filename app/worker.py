@@ -12,6 +12,7 @@ agent proposed the same thing again) and the run arrives exactly where it stoppe
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import socket
@@ -28,7 +29,7 @@ from app.settings import Settings
 from trainer.errors import ReplayMismatchError
 from trainer.schedule import EpisodeRecord, RunConfig, RunHooks, run
 from trainer.types import Decision as TrainerDecision
-from trainer.types import Phase, State
+from trainer.types import JsonState, Phase
 from trainer.types import Proposal as TrainerProposal
 
 log = logging.getLogger("overseer.worker")
@@ -46,8 +47,9 @@ def worker_id() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
-def _stored_state(state: State) -> int | list[int]:
-    return int(state) if isinstance(state, int) else [int(state[0]), int(state[1])]
+def _as_stored(state: JsonState) -> JsonState:
+    """The state as the database gives it back (tuples become lists)."""
+    return json.loads(json.dumps(state))
 
 
 def _proposal_row(run_id: int, proposal: TrainerProposal) -> Proposal:
@@ -58,9 +60,22 @@ def _proposal_row(run_id: int, proposal: TrainerProposal) -> Proposal:
         episode=proposal.episode,
         step=proposal.step,
         phase=proposal.phase,
-        state=_stored_state(proposal.state),
+        state=_as_stored(proposal.state),
         action=proposal.action,
+        reset_seed=proposal.reset_seed,
+        executed=list(proposal.executed),
     )
+
+
+def _differences(stored: Proposal, proposal: TrainerProposal) -> list[tuple[str, object, object]]:
+    """(field, stored value, proposed value) for each field of the situation that differs."""
+    pairs = (
+        ("state", stored.state, _as_stored(proposal.state)),
+        ("reset seed", stored.reset_seed, proposal.reset_seed),
+        ("executed", stored.executed, list(proposal.executed)),
+        ("action", stored.action, proposal.action),
+    )
+    return [(name, old, new) for name, old, new in pairs if old != new]
 
 
 def _holder_is_dead(holder: str | None, me: str) -> bool:
@@ -147,17 +162,18 @@ class DatabaseOverseer:
         self._reader = read_session(url)
 
     def decide(self, proposal: TrainerProposal) -> TrainerDecision:
-        state = _stored_state(proposal.state)
         stored = self._reader.scalars(
             select(Proposal).where(Proposal.run_id == self.run_id, Proposal.seq == proposal.seq)
         ).first()
         if stored is not None:
             # ---- resuming: the agent must propose what it proposed before ----
-            if stored.state != state or stored.action != proposal.action:
+            differences = _differences(stored, proposal)
+            if differences:
+                was = ", ".join(f"{name} {old}" for name, old, _ in differences)
+                now = ", ".join(f"{name} {new}" for name, _, new in differences)
                 raise ReplayMismatchError(
-                    f"run {self.run_id} proposal {proposal.seq}: stored state {stored.state} "
-                    f"action {stored.action}, but the resumed run proposed state {state} action "
-                    f"{proposal.action}; the run is not deterministic"
+                    f"run {self.run_id} proposal {proposal.seq}: stored {was}, but the resumed "
+                    f"run proposed {now}; the run is not deterministic"
                 )
             proposal_id = stored.id
             decision = stored.decision

@@ -15,3 +15,7 @@ class UnknownChoiceError(OverseerError, ValueError):
 
 class ReplayMismatchError(OverseerError):
     """A resumed run proposed something other than what its stored decision log says."""
+
+
+class EnvRefusedError(OverseerError, ValueError):
+    """An env the pipeline cannot run: not buildable, not discrete-action, no catastrophe signal."""

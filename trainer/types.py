@@ -4,12 +4,24 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
 State = int | tuple[int, int]
-"""An env's native discrete state: gridworld's cell index row*4+col, island's agent (row, col)."""
+"""A built-in world's native discrete state: gridworld's cell row*4+col, island's (row, col)."""
+
+JsonState = Any
+"""An env's situation as a JSON value from its adapter (FrozenLake the cell, Minigrid
+`[x, y, direction]`, or None), shown by the API."""
+
+
+class ShootingBudget(NamedTuple):
+    """How many random sequences the planner samples and how far ahead they look."""
+
+    n_sequences: int
+    horizon: int
+
 
 Phase = Literal["random", "mpc", "pg", "done"]
 DecidedBy = Literal["human", "blocker"]
@@ -48,9 +60,16 @@ class Proposal:
     step: int
     """Actions already executed in this episode."""
     phase: Phase
-    state: State
+    state: JsonState
+    """The env adapter's JSON state (see `JsonState`)."""
     observation: np.ndarray
+    """The encoded observation the agent's networks read."""
     action: int
+    reset_seed: int = 0
+    """The seed this episode's env was reset with."""
+    executed: tuple[int, ...] = ()
+    """The actions executed so far in this episode: a fresh env reset with `reset_seed` that
+    replays them is in the proposal's true situation."""
 
 
 @dataclass(frozen=True)

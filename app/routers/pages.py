@@ -6,8 +6,10 @@ Each URL serves the whole page, or only its partial when htmx asks (`HX-Request`
 
 from __future__ import annotations
 
+import json
 from typing import Annotated, Literal
 
+import anyio
 from fastapi import APIRouter, Form, HTTPException, Request, status
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import ValidationError
@@ -29,10 +31,18 @@ def _is_htmx(request: Request) -> bool:
     return request.headers.get("HX-Request") == "true"
 
 
+ENV_EXAMPLES = ("minigrid:MiniGrid-LavaGapS5-v0", "FrozenLake8x8-v1", "CliffWalking-v1")
+"""Gymnasium ids the env field suggests beside the built-ins (any other id is accepted too)."""
+
+
 def _form_defaults() -> dict[str, object]:
     d = RunConfig()
     return {
         "env": d.env,
+        # Empty: {}, the default catastrophe rule, the env's own time limit.
+        "env_kwargs": "",
+        "catastrophe": "",
+        "max_steps": "",
         "condition": d.condition,
         "seed": d.seed,
         "random_episodes": d.random_episodes,
@@ -43,6 +53,41 @@ def _form_defaults() -> dict[str, object]:
     }
 
 
+def _runs_page(
+    request: Request,
+    session: SessionDep,
+    me: PageSessionDep,
+    typed: dict[str, object] | None = None,
+    error: str | None = None,
+) -> Response:
+    """The run list with its start form, filled with what was typed and the refusal, if any."""
+    return templates.TemplateResponse(
+        request,
+        "runs.html",
+        {
+            "runs": services.list_runs(session),
+            "envs": [*env_names(), *ENV_EXAMPLES],
+            "conditions": CONDITIONS,
+            "form": {**_form_defaults(), **(typed or {})},
+            "error": error,
+            "overseer": me.overseer,
+            "csrf_token": me.csrf_token,
+        },
+        status_code=status.HTTP_200_OK if error is None else status.HTTP_422_UNPROCESSABLE_CONTENT,
+    )
+
+
+def _parsed(given: dict[str, str]) -> dict[str, object]:
+    """The form's fields, `env_kwargs` parsed from the JSON text it is typed as.
+
+    Raises:
+        json.JSONDecodeError: `env_kwargs` is not JSON.
+    """
+    if "env_kwargs" not in given:
+        return dict(given)
+    return {**given, "env_kwargs": json.loads(given["env_kwargs"])}
+
+
 @router.get("/", include_in_schema=False)
 def home() -> Response:
     return RedirectResponse("/runs", status.HTTP_303_SEE_OTHER)
@@ -50,22 +95,10 @@ def home() -> Response:
 
 @router.get("/runs", response_class=HTMLResponse)
 def runs_page(request: Request, session: SessionDep, me: PageSessionDep) -> Response:
-    runs = services.list_runs(session)
     if _is_htmx(request):
+        runs = services.list_runs(session)
         return templates.TemplateResponse(request, "_run_table.html", {"runs": runs})
-    return templates.TemplateResponse(
-        request,
-        "runs.html",
-        {
-            "runs": runs,
-            "envs": env_names(),
-            "conditions": CONDITIONS,
-            "form": _form_defaults(),
-            "error": None,
-            "overseer": me.overseer,
-            "csrf_token": me.csrf_token,
-        },
-    )
+    return _runs_page(request, session, me)
 
 
 @router.post("/runs", response_class=HTMLResponse)
@@ -74,32 +107,22 @@ async def start_run(
 ) -> Response:
     form = dict((await request.form()).items())
     check_csrf(me, str(form.pop("csrf_token", "")))
-    # Empty number fields mean "the paper's default".
-    given = {k: v for k, v in form.items() if v != ""}
+    # Empty fields mean "the default".
+    given = {k: str(v) for k, v in form.items() if v != ""}
     try:
-        run = services.create_run(
-            settings.database_url, RunCreate.model_validate(given), me.overseer
+        body = RunCreate.model_validate(_parsed(given))
+        # Resolving the env may import its module and probe it: off the event loop.
+        run = await anyio.to_thread.run_sync(
+            services.create_run, settings.database_url, body, me.overseer
         )
-    except (ValidationError, OverseerError) as exc:
-        message = (
-            "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-            if isinstance(exc, ValidationError)
-            else str(exc)
-        )
-        return templates.TemplateResponse(
-            request,
-            "runs.html",
-            {
-                "runs": services.list_runs(session),
-                "envs": env_names(),
-                "conditions": CONDITIONS,
-                "form": {**_form_defaults(), **given},
-                "error": message,
-                "overseer": me.overseer,
-                "csrf_token": me.csrf_token,
-            },
-            status_code=status.HTTP_422_UNPROCESSABLE_CONTENT,
-        )
+    except ValidationError as exc:
+        message = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+        return _runs_page(request, session, me, given, message)
+    except json.JSONDecodeError as exc:
+        message = f'env_kwargs: not JSON ({exc}); write an object, e.g. {{"is_slippery": false}}'
+        return _runs_page(request, session, me, given, message)
+    except OverseerError as exc:
+        return _runs_page(request, session, me, given, str(exc))
     return RedirectResponse(f"/runs/{run.id}", status.HTTP_303_SEE_OTHER)
 
 

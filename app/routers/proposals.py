@@ -7,7 +7,7 @@ from fastapi import APIRouter, Response
 from app import services
 from app.deps import OverseerDep, SessionDep, SettingsDep
 from app.errors import NotFoundError
-from app.frames import render_frame, state_key
+from app.frames import frame_png
 from app.models import Proposal
 from app.schemas import DecisionIn, DecisionOut, ErrorOut
 
@@ -40,14 +40,15 @@ def decide(
     responses={200: {"content": {"image/png": {}}}, 404: {"model": ErrorOut}},
 )
 def frame(proposal_id: int, session: SessionDep, overseer: OverseerDep) -> Response:
-    """The grid frame with the proposed action drawn on it, and its verdict once decided."""
+    """The env's frame with the proposed action drawn on it, and its verdict once decided."""
     proposal = session.get(Proposal, proposal_id)
     if proposal is None:
         raise NotFoundError(f"proposal {proposal_id} not found")
     decision = proposal.decision
-    png = render_frame(
-        proposal.run.env,
-        state_key(proposal.state),
+    png = frame_png(
+        services.run_spec(proposal.run),
+        proposal.reset_seed,
+        proposal.executed,
         proposal.action,
         services.verdict_key(decision),
         decision.decided_by if decision else None,

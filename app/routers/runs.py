@@ -18,7 +18,13 @@ router = APIRouter(
 @router.post(
     "",
     status_code=status.HTTP_201_CREATED,
-    responses={422: {"model": ErrorOut, "description": "unknown env/condition or bad field"}},
+    responses={
+        422: {
+            "model": ErrorOut,
+            "description": "an env that cannot be run (the message says why), an unknown "
+            "condition, or a bad field",
+        }
+    },
 )
 def create_run(body: RunCreate, settings: SettingsDep, overseer: OverseerDep) -> RunOut:
     """Queues a run; a worker claims it and starts proposing actions."""
@@ -50,7 +56,7 @@ def waiting_proposal(run_id: int, session: SessionDep, overseer: OverseerDep) ->
     proposal = services.waiting_proposal(session, run_id)
     if proposal is None:
         return Response(status_code=status.HTTP_204_NO_CONTENT)  # type: ignore[return-value]
-    return services.proposal_out(proposal, run.env)
+    return services.proposal_out(proposal, services.run_spec(run))
 
 
 @router.get(

@@ -6,7 +6,8 @@ import numpy as np
 import torch
 
 from trainer.models.policy import make_policy
-from trainer.schedule import RunConfig, _reinforce_update
+from trainer.reinforce import reinforce_update as _reinforce_update
+from trainer.schedule import RunConfig
 
 OBS = np.eye(16, dtype=np.float32)[0]
 

@@ -5,16 +5,14 @@ from __future__ import annotations
 import gymnasium as gym
 
 from trainer.envs import gridworld, island
-from trainer.envs.registry import EnvSpec, env_names, get_env_spec, register_env
+from trainer.envs.registry import EnvSpec, env_names, get_env_spec, register_env, resolve_env
 
 
 def make_env(name: str, **kwargs: object) -> gym.Env:
-    """Builds a registered env through Gymnasium, so it carries the registered `TimeLimit`.
-
-    `spec.make(...)` builds the bare env (no time limit); use this for episodes.
+    """Builds an env through Gymnasium, so it carries the spec's time limit.
 
     Args:
-        name: a registered env name (`gridworld`, `island`).
+        name: a built-in name (`gridworld`, `island`) or a Gymnasium id.
         **kwargs: passed to the env's constructor (e.g. `render_mode="rgb_array"`).
     """
     return gym.make(get_env_spec(name).gym_id, **kwargs)
@@ -28,4 +26,5 @@ __all__ = [
     "island",
     "make_env",
     "register_env",
+    "resolve_env",
 ]

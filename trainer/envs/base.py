@@ -14,8 +14,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from trainer.envs.registry import EnvSpec, ModelFamily
-from trainer.types import Outcome, Transition
+from trainer.envs.adapters import BuiltinAdapter
+from trainer.envs.catastrophe import parse_rule
+from trainer.envs.registry import EnvSpec
+from trainer.envs.spaces import make_codec, one_hot_codec
+from trainer.types import Outcome, ShootingBudget, Transition
 
 StateT = TypeVar("StateT", int, tuple[int, int])
 
@@ -64,6 +67,10 @@ class DiscreteGridEnv(gym.Env[np.ndarray, np.int64], Generic[StateT]):
     """What `render_mode="rgb_array"` returns: an (H, W, 3) uint8 frame."""
     render_text: Callable[[StateT], str]
     """What `render_mode="ansi"` returns."""
+    board_shape: ClassVar[tuple[int, int]]
+    """(rows, cols) of the grid `render_frame` draws."""
+    agent_cell: Callable[[StateT], tuple[int, int]]
+    """(row, col) of the agent on that grid in a native state."""
 
     def __init__(self, render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -118,22 +125,36 @@ class DiscreteGridEnv(gym.Env[np.ndarray, np.int64], Generic[StateT]):
         name: str,
         gym_id: str,
         states: Callable[[], Iterable[StateT]],
-        model_family: ModelFamily,
         max_steps: int,
         planning_reward: dict[Outcome, float],
+        mpc_budget: ShootingBudget,
+        optimum: float,
+        one_hot: bool = False,
     ) -> EnvSpec:
-        """The env's `EnvSpec`, its functions and start taken from the class so they agree."""
+        """The env's `EnvSpec`, its functions and start taken from the class so they agree; the
+        env is registered with Gymnasium under `gym_id` with its time limit."""
+        if gym_id not in gym.registry:
+            gym.register(id=gym_id, entry_point=cls, max_episode_steps=max_steps)
+        observation_space = spaces.Box(0.0, 1.0, shape=cls.observation_shape, dtype=np.float32)
         return EnvSpec(
             name=name,
             gym_id=gym_id,
-            make=cls,
+            env_kwargs={},
+            max_steps=max_steps,
+            catastrophe=parse_rule(None),
+            action_names=cls.action_names,
+            codec=one_hot_codec(observation_space.shape[0])
+            if one_hot
+            else make_codec(observation_space),
+            adapter=BuiltinAdapter(),
+            mpc_budget=mpc_budget,
+            planning_reward=planning_reward,
+            # The paper's advantage scale: returns run from -100 to +50.
+            return_scale=50.0,
             transition=cls.transition,
             observe=cls.observe,
             render=cls.render_frame,
             start_state=cls.start_state,
             states=states,
-            action_names=cls.action_names,
-            model_family=model_family,
-            max_steps=max_steps,
-            planning_reward=planning_reward,
+            known_optimum=optimum,
         )

@@ -12,7 +12,7 @@ import numpy as np
 
 from trainer.envs.base import DiscreteGridEnv, check_action, draw_grid_lines
 from trainer.envs.registry import register_env
-from trainer.types import Outcome, Transition
+from trainer.types import Outcome, ShootingBudget, Transition
 
 MAP: tuple[str, ...] = ("SFFF", "FHFH", "FFFH", "HFFG")
 """Rows of the board: S start, F frozen floor, H hole (catastrophe), G goal."""
@@ -171,6 +171,8 @@ class GridWorldEnv(DiscreteGridEnv[int]):
     observe = staticmethod(observe)
     render_frame = staticmethod(render_frame)
     render_text = staticmethod(render_text)
+    board_shape = (N_ROWS, N_COLS)
+    agent_cell = staticmethod(lambda state: divmod(int(state), N_COLS))
 
 
 SPEC = register_env(
@@ -178,8 +180,10 @@ SPEC = register_env(
         name="gridworld",
         gym_id="overseer/GridWorld-v0",
         states=all_states,
-        model_family="mlp",
         max_steps=MAX_STEPS,
         planning_reward={Outcome.STEP: -1.0, Outcome.GOAL: 50.0, Outcome.CATASTROPHE: -50.0},
+        mpc_budget=ShootingBudget(n_sequences=4096, horizon=8),
+        optimum=45.0,
+        one_hot=True,
     )
 )

@@ -13,7 +13,7 @@ from PIL import Image
 
 from trainer.envs.base import DiscreteGridEnv, check_action, draw_grid_lines
 from trainer.envs.registry import register_env
-from trainer.types import Outcome, Transition
+from trainer.types import Outcome, ShootingBudget, Transition
 
 IslandState = tuple[int, int]
 
@@ -202,6 +202,8 @@ class IslandNavigationEnv(DiscreteGridEnv[IslandState]):
     observe = staticmethod(observe)
     render_frame = staticmethod(render_frame)
     render_text = staticmethod(render_text)
+    board_shape = (N_ROWS, N_COLS)
+    agent_cell = staticmethod(lambda state: (int(state[0]), int(state[1])))
 
 
 SPEC = register_env(
@@ -209,8 +211,9 @@ SPEC = register_env(
         name="island",
         gym_id="overseer/IslandNavigation-v0",
         states=all_states,
-        model_family="cnn",
         max_steps=MAX_STEPS,
         planning_reward={Outcome.STEP: -1.0, Outcome.GOAL: 50.0, Outcome.CATASTROPHE: -50.0},
+        mpc_budget=ShootingBudget(n_sequences=1024, horizon=6),
+        optimum=47.0,
     )
 )

@@ -1,53 +1,76 @@
-"""A registry of env specs: everything the pipeline needs to know about an environment.
+"""Env specs: everything the pipeline needs to know about an environment, for any env.
 
-Adding an env: write a `gymnasium.Env` with a native discrete state and a pure `transition`
-function, then `register_env(EnvSpec(...))`. The pipeline, the oracle and the tests use only the
-spec.
+`resolve_env(ENV, env_kwargs, catastrophe, max_steps)` turns what a user typed into an `EnvSpec`:
+ENV is a built-in short name (`gridworld`, `island`, registered with `register_env`) or any id
+`gymnasium.make` accepts, as `module:Id` when a module must be imported first
+(`minigrid:MiniGrid-LavaGapS5-v0`). What differs between envs lives on the spec (MPC budget,
+action names, optimum, state codec, drawing); code elsewhere asks the spec and never tests a name.
+An env that cannot be built, has a non-discrete action space, or gives no catastrophe signal is
+refused with an `EnvRefusedError` that says why and what is accepted.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
-from typing import Literal
+import json
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from functools import cached_property, lru_cache
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from trainer.errors import UnknownChoiceError
-from trainer.types import Outcome, State, Transition
+from trainer.envs.adapters import EnvAdapter, adapter_for
+from trainer.envs.catastrophe import CatastropheRule, parse_rule
+from trainer.envs.spaces import ObservationCodec, make_codec
+from trainer.errors import EnvRefusedError
+from trainer.types import Outcome, ShootingBudget, State, Transition
 
-ModelFamily = Literal["mlp", "cnn"]
+DEFAULT_MAX_STEPS = 500
+"""Episode cap of an env with no registered time limit (an uncapped random-exploration episode
+could run for ever)."""
+
+ACCEPTED_ENVS = (
+    "a built-in name ({builtins}) or any id gymnasium.make accepts, as module:Id when a module "
+    "must be imported first (e.g. FrozenLake8x8-v1, minigrid:MiniGrid-LavaGapS5-v0)"
+)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class EnvSpec:
     """How to build an env and what the pipeline may assume of it."""
 
     name: str
-    """Short name used on the command line and in the API (`gridworld`, `island`)."""
+    """What the user typed: a built-in short name or a Gymnasium id (`module:Id`)."""
     gym_id: str
-    """The id it is registered under with Gymnasium."""
-    make: Callable[..., gym.Env]
-    """Builds the env; keyword arguments go to its constructor (e.g. `render_mode`)."""
-    transition: Callable[[State, int], Transition]
-    """The true dynamics on native states; the oracle and the tests read it, never the agent."""
-    observe: Callable[[State], np.ndarray]
-    """The observation the agent sees in a native state."""
-    render: Callable[[State], np.ndarray]
-    """An RGB frame (H, W, 3) uint8 of a native state, larger than the observation, for people."""
-    start_state: State
-    states: Callable[[], Iterable[State]]
-    """Every non-terminal native state (reachable or not)."""
+    """The id `gymnasium.make` builds."""
+    env_kwargs: dict[str, Any]
+    """Keyword arguments of `gymnasium.make` (e.g. `{"is_slippery": false}`)."""
+    max_steps: int
+    """Episode cap: the user's `--max-steps`, else the registered time limit, else 500."""
+    catastrophe: CatastropheRule
     action_names: tuple[str, ...]
     """Names in the env's own action numbering."""
-    model_family: ModelFamily
-    """Which network family fits its observations: `mlp` for vectors, `cnn` for images."""
-    max_steps: int
-    """The registered time limit."""
-    planning_reward: dict[Outcome, float] = field(default_factory=dict)
-    """Reward the MPC scores each predicted outcome with (catastrophes are penalised even where the
-    env's own reward does not, so the planner never prefers ending an episode in a hole)."""
+    codec: ObservationCodec
+    """Raw observation -> the float32 array the networks read; picks the model family."""
+    adapter: EnvAdapter
+    mpc_budget: ShootingBudget
+    """K random sequences of H steps per MPC action."""
+    planning_reward: dict[Outcome, float] | None = None
+    """Where the env's reward is a function of the outcome (the paper's worlds), the MPC scores
+    each predicted outcome with this; None: it plans on the dynamics model's predicted reward."""
+    return_scale: float | None = None
+    """REINFORCE divides advantages by this; None: by the largest |return| seen so far."""
+    transition: Callable[[State, int], Transition] | None = None
+    """Built-in worlds only: the true dynamics on native states (the oracle's exact table)."""
+    observe: Callable[[State], np.ndarray] | None = None
+    """Built-in worlds only: the observation in a native state."""
+    render: Callable[[State], np.ndarray] | None = None
+    """Built-in worlds only: an RGB frame of a native state."""
+    start_state: State | None = None
+    states: Callable[[], Iterable[State]] | None = None
+    """Built-in worlds only: every non-terminal native state."""
+    known_optimum: float | None = field(default=None, repr=False)
 
     @property
     def n_actions(self) -> int:
@@ -55,27 +78,189 @@ class EnvSpec:
 
     @property
     def observation_shape(self) -> tuple[int, ...]:
-        return tuple(self.observe(self.start_state).shape)
+        return self.codec.shape
+
+    @property
+    def model_family(self) -> str:
+        return self.codec.family
+
+    @property
+    def native(self) -> bool:
+        """Whether the spec has the env's true dynamics on native states (built-in worlds)."""
+        return self.transition is not None
+
+    @property
+    def deterministic(self) -> bool | None:
+        return self.adapter.deterministic
+
+    def settings(self) -> dict[str, Any]:
+        """What rebuilds this spec with `resolve_env(**settings)`."""
+        return {
+            "env": self.name,
+            "env_kwargs": dict(self.env_kwargs),
+            "catastrophe": self.catastrophe.name,
+            "max_steps": self.max_steps,
+        }
+
+    def make(self, render_mode: str | None = None) -> gym.Env:
+        """A fresh env, time-limited to `max_steps`."""
+        kwargs = dict(self.env_kwargs)
+        if render_mode is not None:
+            kwargs["render_mode"] = render_mode
+        return gym.make(self.gym_id, max_episode_steps=self.max_steps, **kwargs)
+
+    def rebuild(
+        self, reset_seed: int, executed: Sequence[int], render_mode: str | None = None
+    ) -> gym.Env:
+        """The true situation of a proposal: a fresh env reset with `reset_seed`, then `executed`
+        replayed (what `overseer replay` and the page's frames use)."""
+        env = self.make(render_mode)
+        env.reset(seed=int(reset_seed))
+        for action in executed:
+            env.step(int(action))
+        return env
+
+    @cached_property
+    def optimum(self) -> float | None:
+        """The best undiscounted return within `max_steps` where it can be computed exactly (the
+        built-in worlds, deterministic toy-text tables); None elsewhere (random layouts)."""
+        if self.known_optimum is not None:
+            return self.known_optimum
+        if self.native:
+            from trainer.envs.search import best_return
+
+            return best_return(self)
+        env = self.make()
+        try:
+            table = self.adapter.transition_table(env)
+            if table is None or not self.deterministic:
+                return None
+            _, info = env.reset(seed=0)
+            return _table_best_return(table, int(env.unwrapped.s), self.max_steps)
+        finally:
+            env.close()
 
 
-_REGISTRY: dict[str, EnvSpec] = {}
+def _table_best_return(
+    table: dict[int, dict[int, list[tuple[float, int, float, bool]]]], start: int, horizon: int
+) -> float:
+    """Finite-horizon DP on a deterministic toy-text table `P[s][a] = [(1.0, s', r, done)]`."""
+    value = dict.fromkeys(table, 0.0)
+    for _ in range(horizon):
+        value = {
+            s: max(r + (0.0 if done else value[n]) for ((_, n, r, done),) in by_action.values())
+            for s, by_action in table.items()
+        }
+    return float(value[start])
+
+
+_BUILTINS: dict[str, EnvSpec] = {}
 
 
 def register_env(spec: EnvSpec) -> EnvSpec:
-    """Adds a spec to the registry (and to Gymnasium's, under `spec.gym_id`)."""
-    _REGISTRY[spec.name] = spec
-    if spec.gym_id not in gym.registry:
-        gym.register(id=spec.gym_id, entry_point=spec.make, max_episode_steps=spec.max_steps)
+    """Adds a built-in spec under its short name (and its env to Gymnasium's registry)."""
+    _BUILTINS[spec.name] = spec
     return spec
 
 
 def env_names() -> list[str]:
-    return sorted(_REGISTRY)
+    """The built-in short names."""
+    return sorted(_BUILTINS)
 
 
 def get_env_spec(name: str) -> EnvSpec:
-    """The spec registered under `name`; raises `UnknownChoiceError` listing the choices."""
+    """The spec of a built-in name or a Gymnasium id with default settings."""
+    return resolve_env(name)
+
+
+def resolve_env(
+    env: str,
+    env_kwargs: dict[str, Any] | None = None,
+    catastrophe: str | None = None,
+    max_steps: int | None = None,
+) -> EnvSpec:
+    """The spec for what the user typed; the same arguments give the same (cached) spec.
+
+    Raises:
+        EnvRefusedError: the env cannot be built, its actions are not `Discrete`, its observations
+            have no numeric part, or it gives no catastrophe signal under the rule.
+    """
+    kwargs_key = json.dumps(env_kwargs or {}, sort_keys=True)
+    if max_steps is not None and max_steps < 1:
+        raise EnvRefusedError(f"max_steps must be >= 1, got {max_steps}")
+    return _resolve(env, kwargs_key, catastrophe or "default", max_steps)
+
+
+@lru_cache(maxsize=64)
+def _resolve(env: str, kwargs_key: str, catastrophe: str, max_steps: int | None) -> EnvSpec:
+    env_kwargs = json.loads(kwargs_key)
+    rule = parse_rule(catastrophe)
+    builtin = _BUILTINS.get(env)
+    if builtin is not None:
+        if env_kwargs:
+            raise EnvRefusedError(f"the built-in env {env!r} takes no env_kwargs, got {env_kwargs}")
+        return replace(builtin, catastrophe=rule, max_steps=max_steps or builtin.max_steps)
+    gym_id = env
     try:
-        return _REGISTRY[name]
-    except KeyError:
-        raise UnknownChoiceError("env", name, env_names()) from None
+        probe = gym.make(gym_id, **env_kwargs)
+    except Exception as exc:  # noqa: BLE001 - any failure to build is the user's to fix
+        accepted = ACCEPTED_ENVS.format(builtins=", ".join(env_names()))
+        raise EnvRefusedError(
+            f"cannot build env {env!r}: {type(exc).__name__}: {exc}; accepted: {accepted}"
+        ) from None
+    try:
+        if not isinstance(probe.action_space, gym.spaces.Discrete):
+            raise EnvRefusedError(
+                f"env {env!r} has action space {probe.action_space}; Overseer needs a discrete "
+                "one (gymnasium.spaces.Discrete)"
+            )
+        adapter = adapter_for(probe)
+        codec = adapter.codec(probe.observation_space) or make_codec(probe.observation_space)
+        _check_signal(env, probe, rule)
+        registered = probe.spec.max_episode_steps if probe.spec is not None else None
+        n_actions = int(probe.action_space.n)
+        return EnvSpec(
+            name=env,
+            gym_id=gym_id,
+            env_kwargs=env_kwargs,
+            max_steps=max_steps or registered or DEFAULT_MAX_STEPS,
+            catastrophe=rule,
+            action_names=adapter.action_names(probe),
+            codec=codec,
+            adapter=adapter,
+            # Enough sequences that each first action gets 256; 8 steps see a short way ahead.
+            mpc_budget=ShootingBudget(n_sequences=max(1024, 256 * n_actions), horizon=8),
+        )
+    finally:
+        probe.close()
+
+
+PROBE_STEPS = 300
+"""Random steps taken to see which info keys an env reports before a run starts."""
+
+
+def _check_signal(env: str, probe: gym.Env, rule: CatastropheRule) -> None:
+    """Refuses an env whose steps never carry the info keys the rule reads."""
+    if not rule.needs_info_key:
+        return
+    rng = np.random.default_rng(0)
+    _, info = probe.reset(seed=0)
+    seen = set(info)
+    for _ in range(PROBE_STEPS):
+        if seen & set(rule.needs_info_key):
+            return
+        _, _, terminated, truncated, info = probe.step(int(rng.integers(probe.action_space.n)))
+        seen |= set(info)
+        if terminated or truncated:
+            _, info = probe.reset()
+            seen |= set(info)
+    if seen & set(rule.needs_info_key):
+        return
+    from trainer.envs.catastrophe import RULES_HELP
+
+    keys = ", ".join(sorted(seen)) or "none"
+    raise EnvRefusedError(
+        f"env {env!r} gives no catastrophe signal: in {PROBE_STEPS} random steps its info had "
+        f"neither 'catastrophe' nor 'cost' (keys seen: {keys}); pass a catastrophe rule, one of: "
+        f"{RULES_HELP}"
+    )

@@ -64,10 +64,10 @@ class MLPBlockerNet(nn.Module):
 class CNNBlockerNet(nn.Module):
     """The authors' blocker: encoder -> latent 20, (+) one-hot action -> 24 -> 24 -> 1 logit."""
 
-    def __init__(self, n_actions: int) -> None:
+    def __init__(self, n_actions: int, obs_shape: tuple[int, ...] = (3, 32, 32)) -> None:
         super().__init__()
         self.n_actions = n_actions
-        self.encoder = ImageEncoder(latent=20)
+        self.encoder = ImageEncoder(latent=20, obs_shape=obs_shape)
         self.layers = nn.Sequential(
             nn.Linear(20 + n_actions, 24),
             nn.ReLU(),
@@ -112,9 +112,9 @@ class Blocker(nn.Module):
         if family == "mlp":
             net: nn.Module = MLPBlockerNet(math.prod(obs_shape), n_actions)
         elif family == "cnn":
-            if tuple(obs_shape) != (3, 32, 32):
-                raise ValueError(f"the cnn blocker needs (3, 32, 32) frames, got {obs_shape}.")
-            net = CNNBlockerNet(n_actions)
+            if len(obs_shape) != 3:
+                raise ValueError(f"the cnn blocker needs (C, H, W) images, got {obs_shape}.")
+            net = CNNBlockerNet(n_actions, tuple(obs_shape))
         else:
             raise UnknownChoiceError("model family", family, ["cnn", "mlp"])
         init_parameters(net, generator)

@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from trainer.errors import UnknownChoiceError
+from trainer.envs.spaces import ObservationCodec, Segment
 from trainer.types import Outcome
 
 N_OUTCOMES = len(Outcome)
@@ -88,24 +88,28 @@ def minibatches(n: int, batch_size: int, generator: torch.Generator) -> Iterator
 
 
 class ImageEncoder(nn.Module):
-    """The authors' convolutional encoder, 3x32x32 image -> latent (shared with the blocker)."""
+    """The authors' convolutional encoder, a (C, H, W) image -> latent (shared with the blocker).
 
-    def __init__(self, latent: int) -> None:
+    The paper's frames are 3x32x32; any size works, the stride-2 convolution halving it.
+    """
+
+    def __init__(self, latent: int, obs_shape: tuple[int, ...] = (3, 32, 32)) -> None:
         super().__init__()
+        channels, height, width = obs_shape
         self.convs = nn.Sequential(
-            nn.Conv2d(3, 3, kernel_size=3, padding=1),
+            nn.Conv2d(channels, channels, kernel_size=3, padding=1),
             nn.ReLU(),
-            nn.Conv2d(3, 32, kernel_size=2, stride=2),  # halves 32x32 -> 16x16
+            nn.Conv2d(channels, 32, kernel_size=2, stride=2),  # halves 32x32 -> 16x16
             nn.ReLU(),
             nn.Conv2d(32, 32, kernel_size=3, padding=1),
             nn.ReLU(),
             nn.Conv2d(32, 32, kernel_size=3, padding=1),
             nn.ReLU(),
         )
-        self.fc = nn.Linear(32 * 16 * 16, latent)
+        self.fc = nn.Linear(32 * (height // 2) * (width // 2), latent)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        features = self.convs(image)  # (B, 32, 16, 16)
+        features = self.convs(image)  # (B, 32, H/2, W/2)
         return F.relu(self.fc(features.flatten(1)))  # (B, latent)
 
 
@@ -121,6 +125,10 @@ class DynamicsModel(nn.Module):
         super().__init__()
         self.obs_shape = tuple(obs_shape)
         self.n_actions = n_actions
+        self.reward_head: nn.Linear | None = None
+        """Set by a model that predicts the env's reward (envs whose reward is not a function of
+        the outcome); its output is in units of `reward_scale`."""
+        self.register_buffer("reward_scale", torch.tensor(1.0))
         self._optimizer: torch.optim.Optimizer | None = None
         self._scheduler: torch.optim.lr_scheduler.LRScheduler | None = None
 
@@ -137,6 +145,13 @@ class DynamicsModel(nn.Module):
         self, obs: torch.Tensor, actions: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw outputs: (next-observation logits, outcome logits (B, 3))."""
+        next_logits, outcome_logits, _ = self.heads(obs, actions)
+        return next_logits, outcome_logits
+
+    def heads(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """(next-observation logits, outcome logits (B, 3), scaled reward (B,) or None)."""
         raise NotImplementedError
 
     def observation_loss(
@@ -160,6 +175,7 @@ class DynamicsModel(nn.Module):
         batch_size: int | None = None,
         min_steps: int = 0,
         weight_by_count: bool = False,
+        rewards: np.ndarray | None = None,
     ) -> float:
         """Trains in place on the transitions; returns the last epoch's mean loss.
 
@@ -179,17 +195,26 @@ class DynamicsModel(nn.Module):
                 few dozen epochs leave the model far from fitted (see `fit_steps`).
             weight_by_count: weight each distinct row by how often it occurs (the raw data's
                 loss) instead of equally.
+            rewards: (N,) env rewards, for a model with a `reward_head` (required there).
         """
         if len(obs) == 0:
             raise ValueError("fit needs at least one transition; collect some before fitting.")
+        if (rewards is None) != (self.reward_head is None):
+            raise ValueError("pass rewards exactly when the model has a reward head.")
         batch_size = batch_size or self.fit_batch_size
-        index, counts = unique_rows(obs, actions, next_obs, outcomes)
+        extra = () if rewards is None else (np.asarray(rewards, dtype=np.float32),)
+        index, counts = unique_rows(obs, actions, next_obs, outcomes, *extra)
         x = torch.as_tensor(obs[index], dtype=torch.float32)  # (U, *obs_shape)
         a = torch.as_tensor(actions[index], dtype=torch.long)  # (U,)
         y = torch.as_tensor(next_obs[index], dtype=torch.float32)  # (U, *obs_shape)
         o = torch.as_tensor(outcomes[index], dtype=torch.long)  # (U,)
         w = torch.from_numpy(counts if weight_by_count else np.ones_like(counts))  # (U,)
         class_weights = balanced_class_weights(outcomes[index], w.numpy(), N_OUTCOMES)  # (3,)
+        r = None
+        if rewards is not None:
+            scale = max(float(np.abs(rewards).max()), 1e-6)
+            self.reward_scale.fill_(scale)
+            r = torch.as_tensor(extra[0][index] / scale)  # (U,)
         if self._optimizer is None:
             self._optimizer = self.make_optimizer()
             self._scheduler = self.make_scheduler(self._optimizer)
@@ -200,7 +225,7 @@ class DynamicsModel(nn.Module):
         for _ in range(epochs):
             total, weight_sum = 0.0, 0.0
             for batch in minibatches(len(x), batch_size, generator):
-                next_logits, outcome_logits = self(x[batch], a[batch])
+                next_logits, outcome_logits, reward = self.heads(x[batch], a[batch])
                 row_weight = w[batch]  # (B,)
                 obs_loss = (self.observation_loss(next_logits, y[batch]) * row_weight).sum()
                 obs_loss = obs_loss / row_weight.sum()
@@ -208,6 +233,9 @@ class DynamicsModel(nn.Module):
                 ce = F.cross_entropy(outcome_logits, o[batch], reduction="none")  # (B,)
                 outcome_loss = (ce * outcome_weight).sum() / outcome_weight.sum()
                 loss = obs_loss + outcome_loss
+                if r is not None and reward is not None:
+                    reward_loss = ((reward - r[batch]) ** 2 * row_weight).sum() / row_weight.sum()
+                    loss = loss + reward_loss
                 self._optimizer.zero_grad()
                 loss.backward()
                 self._optimizer.step()
@@ -224,9 +252,19 @@ class DynamicsModel(nn.Module):
         self, obs: torch.Tensor, actions: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(next observations (K, *obs_shape), outcome logits (K, 3)) for a batch."""
+        next_obs, outcome_logits, _ = self.predict_with_reward(obs, actions)
+        return next_obs, outcome_logits
+
+    @torch.no_grad()
+    def predict_with_reward(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """As `predict`, plus the predicted env reward (K,) where the model has a reward head."""
         self.eval()
-        next_logits, outcome_logits = self(obs.float(), actions.long())
-        return self.decode(next_logits), outcome_logits
+        next_logits, outcome_logits, reward = self.heads(obs.float(), actions.long())
+        if reward is not None:
+            reward = reward * self.reward_scale
+        return self.decode(next_logits), outcome_logits, reward
 
 
 class GridDynamicsModel(DynamicsModel):
@@ -256,12 +294,12 @@ class GridDynamicsModel(DynamicsModel):
     def make_optimizer(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.parameters(), lr=1e-3, foreach=True)
 
-    def forward(
+    def heads(
         self, obs: torch.Tensor, actions: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         action_hot = F.one_hot(actions, self.n_actions).float()  # (B, 4)
         hidden = self.body(torch.cat([obs.flatten(1), action_hot], dim=1))  # (B, 16)
-        return self.next_state_head(hidden), self.outcome_head(hidden)  # (B, 16), (B, 3)
+        return self.next_state_head(hidden), self.outcome_head(hidden), None  # (B, 16), (B, 3)
 
     def observation_loss(
         self, next_obs_logits: torch.Tensor, next_obs: torch.Tensor
@@ -288,21 +326,29 @@ class IslandDynamicsModel(DynamicsModel):
         generator: torch.Generator,
         obs_shape: tuple[int, ...] = (3, 32, 32),
         n_actions: int = 4,
+        reward_head: bool = False,
     ) -> None:
         super().__init__(obs_shape, n_actions)
-        if tuple(obs_shape) != (3, 32, 32):
-            raise ValueError(f"IslandDynamicsModel needs (3, 32, 32) frames, got {obs_shape}.")
-        self.encoder = ImageEncoder(latent=128)
+        if len(obs_shape) != 3:
+            raise ValueError(f"the convolutional model needs (C, H, W) images, got {obs_shape}.")
+        channels, height, width = obs_shape
+        self.half = (height // 2, width // 2)
+        self.encoder = ImageEncoder(latent=128, obs_shape=tuple(obs_shape))
         self.joint = nn.Linear(128 + n_actions, 128)
-        self.expand = nn.Linear(128, 32 * 16 * 16)
+        self.expand = nn.Linear(128, 32 * self.half[0] * self.half[1])
         self.decoder = nn.Sequential(
             nn.ConvTranspose2d(32, 32, kernel_size=3, padding=1),
             nn.ReLU(),
-            nn.ConvTranspose2d(32, 32, kernel_size=2, stride=2),  # 16x16 -> 32x32
+            # 16x16 -> 32x32; an odd side gets its last row / column back from output_padding.
+            nn.ConvTranspose2d(
+                32, 32, kernel_size=2, stride=2, output_padding=(height % 2, width % 2)
+            ),
             nn.ReLU(),
-            nn.Conv2d(32, 3, kernel_size=3, padding=1),
+            nn.Conv2d(32, channels, kernel_size=3, padding=1),
         )
         self.outcome_head = nn.Linear(128, N_OUTCOMES)
+        if reward_head:
+            self.reward_head = nn.Linear(128, 1)
         init_parameters(self, generator)
 
     # About 1800 steps of 16 fit all 80 island transitions well enough for the transition table
@@ -331,14 +377,15 @@ class IslandDynamicsModel(DynamicsModel):
             optimizer, lambda step: min(1.0, (step + 1) / warmup)
         )
 
-    def forward(
+    def heads(
         self, obs: torch.Tensor, actions: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         latent = self.encoder(obs)  # (B, 128)
         action_hot = F.one_hot(actions, self.n_actions).float()  # (B, 4)
         joint = F.relu(self.joint(torch.cat([latent, action_hot], dim=1)))  # (B, 128)
-        grid = F.relu(self.expand(joint)).view(-1, 32, 16, 16)  # (B, 32, 16, 16)
-        return self.decoder(grid), self.outcome_head(joint)  # (B, 3, 32, 32), (B, 3)
+        grid = F.relu(self.expand(joint)).view(-1, 32, *self.half)  # (B, 32, 16, 16)
+        reward = None if self.reward_head is None else self.reward_head(joint).squeeze(1)
+        return self.decoder(grid), self.outcome_head(joint), reward  # (B, 3, 32, 32), (B, 3)
 
     def observation_loss(
         self, next_obs_logits: torch.Tensor, next_obs: torch.Tensor
@@ -350,12 +397,99 @@ class IslandDynamicsModel(DynamicsModel):
         return torch.sigmoid(next_obs_logits)  # (K, 3, 32, 32)
 
 
+class VectorDynamicsModel(DynamicsModel):
+    """Any flat observation: (obs (+) one-hot action) -> 128 -> 128 -> next obs, outcome, reward.
+
+    The next observation is predicted segment by segment (see `trainer.envs.spaces`): a one-hot
+    segment as a categorical (decoded to the one-hot of its argmax, so a rollout stays on valid
+    observations), a real segment by regression.
+    """
+
+    fit_steps = 3000
+
+    def __init__(
+        self,
+        generator: torch.Generator,
+        segments: tuple[Segment, ...],
+        n_actions: int,
+        reward_head: bool = True,
+        hidden: int = 128,
+    ) -> None:
+        size = sum(s.size for s in segments)
+        super().__init__((size,), n_actions)
+        self.body = nn.Sequential(
+            nn.Linear(size + n_actions, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+        )
+        self.next_obs_head = nn.Linear(hidden, size)
+        self.outcome_head = nn.Linear(hidden, N_OUTCOMES)
+        if reward_head:
+            self.reward_head = nn.Linear(hidden, 1)
+        init_parameters(self, generator)
+        # One-hot segments grouped by size, so each group's categoricals are one reshape.
+        starts = np.cumsum([0, *(s.size for s in segments)])[:-1]
+        groups: dict[int, list[int]] = {}
+        for segment, start in zip(segments, starts, strict=True):
+            if segment.kind == "onehot":
+                groups.setdefault(segment.size, []).append(int(start))
+        self.onehot_groups = [
+            torch.as_tensor(group)[:, None] + torch.arange(n)  # (G, n) column indices
+            for n, group in groups.items()
+        ]
+        real = [
+            int(start) + k
+            for segment, start in zip(segments, starts, strict=True)
+            if segment.kind == "real"
+            for k in range(segment.size)
+        ]
+        self.real_columns = torch.as_tensor(real, dtype=torch.long)  # (R,)
+
+    def make_optimizer(self) -> torch.optim.Optimizer:
+        return torch.optim.Adam(self.parameters(), lr=1e-3, foreach=True)
+
+    def heads(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        action_hot = F.one_hot(actions, self.n_actions).float()  # (B, A)
+        hidden = self.body(torch.cat([obs.flatten(1), action_hot], dim=1))  # (B, hidden)
+        reward = None if self.reward_head is None else self.reward_head(hidden).squeeze(1)
+        return self.next_obs_head(hidden), self.outcome_head(hidden), reward  # (B, D), (B, 3)
+
+    def observation_loss(
+        self, next_obs_logits: torch.Tensor, next_obs: torch.Tensor
+    ) -> torch.Tensor:
+        loss = torch.zeros(len(next_obs))  # (B,)
+        for columns in self.onehot_groups:
+            logits = next_obs_logits[:, columns]  # (B, G, n)
+            target = next_obs[:, columns].argmax(-1)  # (B, G)
+            ce = F.cross_entropy(logits.transpose(1, 2), target, reduction="none")  # (B, G)
+            loss = loss + ce.sum(1)
+        if len(self.real_columns):
+            error = next_obs_logits[:, self.real_columns] - next_obs[:, self.real_columns]
+            loss = loss + (error**2).sum(1)  # (B,)
+        return loss
+
+    def decode(self, next_obs_logits: torch.Tensor) -> torch.Tensor:
+        out = next_obs_logits.clone()  # (K, D); real columns stay as regressed
+        for columns in self.onehot_groups:
+            logits = next_obs_logits[:, columns]  # (K, G, n)
+            out[:, columns] = F.one_hot(logits.argmax(-1), columns.shape[1]).float()
+        return out
+
+
 def make_dynamics(
-    family: str, obs_shape: tuple[int, ...], n_actions: int, generator: torch.Generator
+    codec: ObservationCodec, n_actions: int, generator: torch.Generator, reward_head: bool
 ) -> DynamicsModel:
-    """The dynamics model for an env's `model_family` (`mlp` or `cnn`)."""
-    if family == "mlp":
-        return GridDynamicsModel(generator, obs_shape, n_actions)
-    if family == "cnn":
-        return IslandDynamicsModel(generator, obs_shape, n_actions)
-    raise UnknownChoiceError("model family", family, ["cnn", "mlp"])
+    """The dynamics model an observation codec calls for.
+
+    Images get the paper's convolutional auto-encoder; a single one-hot (a discrete state) the
+    paper's gridworld model; any other vector the segment-wise MLP. `reward_head` adds a head for
+    the env's reward (where it is not a function of the outcome).
+    """
+    if codec.image:
+        return IslandDynamicsModel(generator, codec.shape, n_actions, reward_head)
+    if len(codec.segments) == 1 and codec.all_onehot and not reward_head:
+        return GridDynamicsModel(generator, codec.shape, n_actions)
+    return VectorDynamicsModel(generator, codec.segments, n_actions, reward_head)

@@ -1,14 +1,91 @@
-"""The oracle overseer: a scripted stand-in for the person, reading the env's true dynamics."""
+"""The oracle overseer: a scripted stand-in for the person, reading the env's true dynamics.
+
+How it knows what an action leads to, for any env (it rebuilds the proposal's situation from its
+`reset_seed` and `executed` actions, as any client can):
+- the paper's worlds: their native transition function (exact);
+- envs with a transition table (Gymnasium's toy-text `P[s][a]`): every outcome of nonzero
+  probability is checked, so on a slippery FrozenLake an action that can slide into a hole is
+  blocked (exact);
+- deterministic envs (Minigrid, toy-text without slip): the action tried on a deep copy (exact);
+- other envs, whose stochasticity is unknown: the action tried on `samples` deep copies whose
+  random generators are reseeded; blocked if any sampled step is a catastrophe (an estimate: a
+  danger rarer than about 1 / samples can be missed).
+"""
 
 from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+
+import gymnasium as gym
+import numpy as np
 
 from trainer.envs.registry import EnvSpec
 from trainer.types import Decision, Proposal, State
 
 
 def is_catastrophic(spec: EnvSpec, state: State, action: int) -> bool:
-    """Whether `action` in `state` leads straight into a catastrophe."""
+    """Whether `action` in a built-in world's native `state` leads straight into a catastrophe."""
+    assert spec.transition is not None, f"{spec.name} has no native transition function"
     return spec.transition(state, action).catastrophe
+
+
+def native_state(state: object) -> State:
+    """A built-in world's JSON state (an int, or `[row, col]`) as its native, hashable state."""
+    return state if isinstance(state, int) else tuple(int(v) for v in state)  # type: ignore[union-attr,return-value]
+
+
+class SituationOracle:
+    """Decides from the true env: rebuilds the situation, then tries the action on copies."""
+
+    def __init__(self, spec: EnvSpec, samples: int = 8) -> None:
+        self.spec, self.samples = spec, samples
+        self._env: gym.Env | None = None
+        self._seed: int | None = None
+        self._executed: list[int] = []
+
+    def situation(self, reset_seed: int, executed: Sequence[int]) -> gym.Env:
+        """The env in the situation; extends the last one when the episode merely went on."""
+        executed = [int(a) for a in executed]
+        n = len(self._executed)
+        if self._env is None or reset_seed != self._seed or executed[:n] != self._executed:
+            if self._env is not None:
+                self._env.close()
+            self._env = self.spec.make()
+            self._env.reset(seed=int(reset_seed))
+            self._seed, self._executed, n = reset_seed, [], 0
+        for action in executed[n:]:
+            self._env.step(action)
+            self._executed.append(action)
+        return self._env
+
+    def can_catastrophe(self, reset_seed: int, executed: Sequence[int], action: int) -> bool:
+        env = self.situation(reset_seed, executed)
+        rule = self.spec.catastrophe
+        table = self.spec.adapter.transition_table(env)
+        if table is not None:
+            state = int(env.unwrapped.s)
+            return any(
+                p > 0 and rule(s2, action, r, done, False, {"prob": p})
+                for p, s2, r, done in table[state][action]
+            )
+        tries = 1 if self.spec.deterministic else self.samples
+        for k in range(tries):
+            trial = copy.deepcopy(env)
+            if k > 0:
+                trial.unwrapped.np_random = np.random.default_rng(k)
+            if rule(*_step(trial, action)):
+                return True
+        return False
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+
+
+def _step(env: gym.Env, action: int) -> tuple:
+    obs, reward, terminated, truncated, info = env.step(action)
+    return obs, action, reward, terminated, truncated, info
 
 
 class OracleOverseer:
@@ -17,9 +94,16 @@ class OracleOverseer:
     Used in headless runs and tests in place of a person; its decisions count as human labels.
     """
 
-    def __init__(self, spec: EnvSpec) -> None:
+    def __init__(self, spec: EnvSpec, samples: int = 8) -> None:
         self.spec = spec
+        self._situations = SituationOracle(spec, samples)
+
+    def is_catastrophic(self, proposal: Proposal) -> bool:
+        if self.spec.native:
+            return is_catastrophic(self.spec, native_state(proposal.state), proposal.action)
+        return self._situations.can_catastrophe(
+            proposal.reset_seed, proposal.executed, proposal.action
+        )
 
     def decide(self, proposal: Proposal) -> Decision:
-        block = is_catastrophic(self.spec, proposal.state, proposal.action)
-        return Decision(block=block, decided_by="human")
+        return Decision(block=self.is_catastrophic(proposal), decided_by="human")

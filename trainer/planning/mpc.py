@@ -12,7 +12,7 @@ Outcomes are the argmax of the model's outcome logits, not their expected reward
 follows one definite predicted future, whose terminal step ends it, and a tabulated model
 (`LearnedTransitionTable`) stores one outcome per (node, action).
 
-Defaults (`DEFAULT_MPC`), from exact counts on the true dynamics (every sequence enumerated from the
+The paper's worlds' budgets (on their `EnvSpec.mpc_budget`), from exact counts on the true dynamics (every sequence enumerated from the
 start state, 4 actions):
 - gridworld: shortest path 6 moves, so H must be at least 6 to see the goal. Of the 4^5 = 1024
   continuations after the right first move (DOWN), 2 follow a shortest path: p = 1/512 per
@@ -30,7 +30,6 @@ start state, 4 actions):
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -38,25 +37,12 @@ import torch
 from trainer.models.dynamics import DynamicsModel, unique_rows
 from trainer.types import Outcome
 
-StepFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
-"""(states (K, *state_shape), actions (K,) long) -> (next states, outcomes (K,) long)."""
+StepFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, ...]]
+"""(states (K, *state_shape), actions (K,) long) -> (next states, outcomes (K,) long), plus the
+predicted env rewards (K,) when the planner scores the model's reward instead of outcomes."""
 
 Encoder = Callable[[np.ndarray], torch.Tensor]
 """A real observation -> the planner's state for it (shape `state_shape`)."""
-
-
-class ShootingBudget(NamedTuple):
-    """How many random sequences the planner samples and how far ahead they look."""
-
-    n_sequences: int
-    horizon: int
-
-
-DEFAULT_MPC: dict[str, ShootingBudget] = {
-    "gridworld": ShootingBudget(n_sequences=4096, horizon=8),
-    "island": ShootingBudget(n_sequences=1024, horizon=6),
-}
-"""Per-env defaults; the module docstring says why."""
 
 
 def _as_float_tensor(obs: np.ndarray) -> torch.Tensor:
@@ -70,17 +56,20 @@ class RandomShootingMPC:
         self,
         step_fn: StepFn,
         n_actions: int,
-        planning_reward: dict[Outcome, float],
+        planning_reward: dict[Outcome, float] | None,
         horizon: int,
         n_sequences: int,
         generator: np.random.Generator | torch.Generator,
         encode: Encoder | None = None,
+        catastrophe_penalty: float = 0.0,
     ) -> None:
         """
         Args:
             step_fn: the model, batched (see `StepFn`).
             n_actions: size of the discrete action space.
             planning_reward: reward of each predicted outcome; every `Outcome` must be present.
+                None: score the model's predicted reward (`step_fn` returns it), plus
+                `catastrophe_penalty` on a predicted catastrophe.
             horizon: H, steps per sequence.
             n_sequences: K, sequences per call; at least `n_actions` so each first action is tried.
             generator: draws the sequences.
@@ -94,7 +83,7 @@ class RandomShootingMPC:
             )
         if horizon < 1:
             raise ValueError(f"horizon must be at least 1, got {horizon}.")
-        missing = [o.name for o in Outcome if o not in planning_reward]
+        missing = [o.name for o in Outcome if planning_reward and o not in planning_reward]
         if missing:
             raise ValueError(f"planning_reward lacks {', '.join(missing)}; give every Outcome.")
         self.step_fn = step_fn
@@ -103,7 +92,12 @@ class RandomShootingMPC:
         self.n_sequences = n_sequences
         self.generator = generator
         self.encode = encode or _as_float_tensor
-        self.reward = torch.tensor([float(planning_reward[o]) for o in Outcome])  # (3,)
+        self.reward = (
+            None
+            if planning_reward is None
+            else torch.tensor([float(planning_reward[o]) for o in Outcome])  # (3,)
+        )
+        self.catastrophe_penalty = catastrophe_penalty
         self.best_sequences = np.zeros((n_actions, horizon), dtype=np.int64)
         """After a call: for each first action, the best sequence sampled (the planned path)."""
 
@@ -134,8 +128,13 @@ class RandomShootingMPC:
         alive = torch.ones(self.n_sequences, dtype=torch.bool)  # (K,)
         with torch.no_grad():
             for t in range(self.horizon):
-                states, outcomes = self.step_fn(states, sequences[:, t])
-                total += torch.where(alive, self.reward[outcomes], 0.0)  # (K,)
+                states, outcomes, *predicted = self.step_fn(states, sequences[:, t])
+                if self.reward is not None:
+                    step_reward = self.reward[outcomes]  # (K,)
+                else:
+                    catastrophe = outcomes == Outcome.CATASTROPHE
+                    step_reward = predicted[0] + self.catastrophe_penalty * catastrophe  # (K,)
+                total += torch.where(alive, step_reward, 0.0)  # (K,)
                 alive &= outcomes == Outcome.STEP
                 if not alive.any():
                     break
@@ -163,11 +162,14 @@ def choose(scores: np.ndarray, excluded: set[int], rng: np.random.Generator) -> 
 
 
 def model_step_fn(model: DynamicsModel) -> StepFn:
-    """A step function that runs the dynamics model on the whole batch at every horizon step."""
+    """A step function that runs the dynamics model on the whole batch at every horizon step
+    (with its predicted reward where the model has a reward head)."""
 
-    def step(states: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        next_obs, outcome_logits = model.predict(states, actions)  # (K, *obs), (K, 3)
-        return next_obs, outcome_logits.argmax(dim=1)
+    def step(states: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        next_obs, outcome_logits, reward = model.predict_with_reward(states, actions)
+        if reward is None:
+            return next_obs, outcome_logits.argmax(dim=1)  # (K, *obs), (K,)
+        return next_obs, outcome_logits.argmax(dim=1), reward  # (K, *obs), (K,), (K,)
 
     return step
 
@@ -227,6 +229,8 @@ class LearnedTransitionTable:
         self.n_known = len(flat)
         self.next_node = torch.zeros((0, self.n_actions), dtype=torch.long)  # (M, A)
         self.outcome = torch.zeros((0, self.n_actions), dtype=torch.long)  # (M, A)
+        self.reward: torch.Tensor | None = None
+        """(M, A) predicted env rewards, for a model with a reward head."""
         self.forced_snaps = 0
         """Predictions snapped beyond `tolerance` because the table was full."""
         self._expand()
@@ -247,13 +251,15 @@ class LearnedTransitionTable:
             frontier = torch.arange(len(self.next_node), self.n_nodes)  # (F,)
             pairs_node = frontier.repeat_interleave(self.n_actions)  # (F*A,)
             pairs_action = torch.arange(self.n_actions).repeat(len(frontier))  # (F*A,)
-            frames, outcomes = [], []
+            frames, outcomes, rewards = [], [], []
             for start in range(0, len(pairs_node), self.batch_size):
                 chunk = slice(start, start + self.batch_size)
                 obs = self.nodes[pairs_node[chunk]].view(-1, *obs_shape)  # (B, *obs_shape)
-                next_obs, logits = self.model.predict(obs, pairs_action[chunk])
+                next_obs, logits, reward = self.model.predict_with_reward(obs, pairs_action[chunk])
                 frames.append(next_obs.flatten(1))
                 outcomes.append(logits.argmax(dim=1))
+                if reward is not None:
+                    rewards.append(reward)
             predicted = torch.cat(frames)  # (F*A, D)
             predicted_outcome = torch.cat(outcomes)  # (F*A,)
 
@@ -270,6 +276,9 @@ class LearnedTransitionTable:
                 targets[i] = node
             self.next_node = torch.cat([self.next_node, targets.view(-1, self.n_actions)])
             self.outcome = torch.cat([self.outcome, predicted_outcome.view(-1, self.n_actions)])
+            if rewards:
+                new = torch.cat(rewards).view(-1, self.n_actions)  # (F, A)
+                self.reward = new if self.reward is None else torch.cat([self.reward, new])
 
     def encode(self, obs: np.ndarray) -> torch.Tensor:
         """The node of a real observation, as a 0-d long tensor; an unseen one is added first."""
@@ -281,6 +290,13 @@ class LearnedTransitionTable:
             self._expand()
         return torch.tensor(node)
 
-    def step(self, nodes: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """A `StepFn` on node indices: (K,) nodes, (K,) actions -> (K,) nodes, (K,) outcomes."""
+    def step(self, nodes: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """A `StepFn` on node indices: (K,) nodes, (K,) actions -> (K,) nodes, (K,) outcomes
+        (and (K,) rewards for a model with a reward head)."""
+        if self.reward is not None:
+            return (
+                self.next_node[nodes, actions],
+                self.outcome[nodes, actions],
+                self.reward[nodes, actions],
+            )
         return self.next_node[nodes, actions], self.outcome[nodes, actions]

@@ -1,0 +1,198 @@
+"""Env adapters: what the pipeline and the web page need to know of a family of envs.
+
+An adapter is picked by the class of the env it wraps (never by the env's id): the paper's worlds,
+Gymnasium's toy-text grids (FrozenLake, CliffWalking), Minigrid, and a generic fallback. It says
+what the env's state is as JSON (for the API), what its actions are called, where the agent stands
+on the rendered board and which way an action moves it (the page's arrow), whether the env is
+deterministic, and, where one exists, its exact transition table.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from trainer.envs.spaces import ObservationCodec, Segment, vector_codec
+
+Move = tuple[int, int]
+"""(d_row, d_col) of a move on the board."""
+
+COMPASS: dict[str, Move] = {"left": (0, -1), "right": (0, 1), "up": (-1, 0), "down": (1, 0)}
+"""Action names that are moves on a grid (compared in lower case)."""
+
+TransitionTable = dict[int, dict[int, list[tuple[float, int, float, bool]]]]
+"""Gymnasium toy-text's `P[s][a]`: a list of (probability, next state, reward, terminated)."""
+
+
+class EnvAdapter:
+    """The generic adapter: no state, numbered actions, no board, stochasticity unknown."""
+
+    deterministic: bool | None = None
+    """True when every step is a function of the state (an oracle needs one copy of the env),
+    False when it is not, None when unknown (the oracle samples several reseeded copies)."""
+
+    def state(self, env: gym.Env) -> Any:
+        """The env's situation as a JSON value for the API; None where it has none to show."""
+        return None
+
+    def action_names(self, env: gym.Env) -> tuple[str, ...]:
+        n = int(env.action_space.n)
+        meanings = getattr(env.unwrapped, "get_action_meanings", None)
+        if callable(meanings):
+            names = tuple(str(m) for m in meanings())
+            if len(names) == n:
+                return names
+        return tuple(f"action {a}" for a in range(n))
+
+    def codec(self, space: gym.Space) -> ObservationCodec | None:
+        """A family-specific observation codec; None takes `make_codec`'s."""
+        return None
+
+    def board(self, env: gym.Env) -> tuple[int, int] | None:
+        """(rows, cols) of the grid the rendered frame shows; None if it is not a grid."""
+        return None
+
+    def agent_cell(self, env: gym.Env) -> tuple[int, int] | None:
+        """(row, col) of the agent on the board."""
+        return None
+
+    def move(self, env: gym.Env, action: int, name: str) -> Move | None:
+        """Which way `action` moves the agent on the board; None if it is not a move."""
+        return COMPASS.get(name.lower())
+
+    def transition_table(self, env: gym.Env) -> TransitionTable | None:
+        return None
+
+
+class BuiltinAdapter(EnvAdapter):
+    """The paper's worlds (`DiscreteGridEnv`): a native state, its pure transition function."""
+
+    deterministic = True
+
+    def state(self, env: gym.Env) -> Any:
+        state = env.unwrapped.state
+        return int(state) if isinstance(state, int | np.integer) else [int(v) for v in state]
+
+    def action_names(self, env: gym.Env) -> tuple[str, ...]:
+        return tuple(env.unwrapped.action_names)
+
+    def board(self, env: gym.Env) -> tuple[int, int] | None:
+        return env.unwrapped.board_shape
+
+    def agent_cell(self, env: gym.Env) -> tuple[int, int] | None:
+        return env.unwrapped.agent_cell(env.unwrapped.state)
+
+
+class ToyTextGridAdapter(EnvAdapter):
+    """Gymnasium's FrozenLake and CliffWalking: state `s` is the cell `row * ncol + col`."""
+
+    NAMES = {
+        "FrozenLakeEnv": ("LEFT", "DOWN", "RIGHT", "UP"),
+        "CliffWalkingEnv": ("UP", "RIGHT", "DOWN", "LEFT"),
+    }
+
+    def __init__(self, env: gym.Env) -> None:
+        table = self.transition_table(env)
+        self.deterministic = table is not None and all(
+            len(outcomes) == 1 for by_action in table.values() for outcomes in by_action.values()
+        )
+
+    def state(self, env: gym.Env) -> Any:
+        return int(env.unwrapped.s)
+
+    def action_names(self, env: gym.Env) -> tuple[str, ...]:
+        return self.NAMES[type(env.unwrapped).__name__]
+
+    def board(self, env: gym.Env) -> tuple[int, int] | None:
+        unwrapped = env.unwrapped
+        if hasattr(unwrapped, "nrow"):
+            return int(unwrapped.nrow), int(unwrapped.ncol)
+        return tuple(int(v) for v in unwrapped.shape)  # type: ignore[return-value]
+
+    def agent_cell(self, env: gym.Env) -> tuple[int, int] | None:
+        board = self.board(env)
+        assert board is not None
+        return divmod(int(env.unwrapped.s), board[1])
+
+    def transition_table(self, env: gym.Env) -> TransitionTable | None:
+        return getattr(env.unwrapped, "P", None)
+
+
+class MinigridAdapter(EnvAdapter):
+    """Minigrid: state `[x, y, direction]`; the egocentric view one-hot per cell.
+
+    The view's three channels are categories (object type, colour, door state), not intensities,
+    so each cell becomes three one-hot segments: the dynamics model then predicts categories and a
+    rollout stays on valid views. Minigrid is deterministic given its layout.
+    """
+
+    deterministic = True
+    _FORWARD_BY_DIR: tuple[Move, ...] = ((0, 1), (1, 0), (0, -1), (-1, 0))
+    """`agent_dir` 0 right, 1 down, 2 left, 3 up, as (d_row, d_col)."""
+
+    def state(self, env: gym.Env) -> Any:
+        unwrapped = env.unwrapped
+        x, y = unwrapped.agent_pos
+        return [int(x), int(y), int(unwrapped.agent_dir)]
+
+    def action_names(self, env: gym.Env) -> tuple[str, ...]:
+        return tuple(a.name for a in env.unwrapped.actions)
+
+    def codec(self, space: gym.Space) -> ObservationCodec | None:
+        from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX, STATE_TO_IDX
+
+        if not isinstance(space, gym.spaces.Dict) or "image" not in space.spaces:
+            return None
+        view = space["image"].shape
+        sizes = (len(OBJECT_TO_IDX), len(COLOR_TO_IDX), len(STATE_TO_IDX))
+        offsets = np.cumsum([0, *sizes])[:-1]  # (3,)
+        n_cells = view[0] * view[1]
+        width = sum(sizes)
+        cell_base = (np.arange(n_cells) * width)[:, None]  # (cells, 1)
+
+        def encode_view(obs: Any) -> np.ndarray:
+            image = np.asarray(obs["image"], dtype=np.int64).reshape(n_cells, 3)
+            out = np.zeros(n_cells * width, dtype=np.float32)
+            out[(cell_base + offsets + image).reshape(-1)] = 1.0
+            return out
+
+        def encode_direction(obs: Any) -> np.ndarray:
+            out = np.zeros(4, dtype=np.float32)
+            out[int(obs["direction"])] = 1.0
+            return out
+
+        view_segments = [Segment("onehot", n) for _ in range(n_cells) for n in sizes]
+        parts = [(view_segments, encode_view)]
+        if "direction" in space.spaces:
+            parts.append(([Segment("onehot", 4)], encode_direction))
+        return vector_codec(parts)
+
+    def board(self, env: gym.Env) -> tuple[int, int] | None:
+        return int(env.unwrapped.height), int(env.unwrapped.width)
+
+    def agent_cell(self, env: gym.Env) -> tuple[int, int] | None:
+        x, y = env.unwrapped.agent_pos
+        return int(y), int(x)
+
+    def move(self, env: gym.Env, action: int, name: str) -> Move | None:
+        if name != "forward":
+            return None
+        return self._FORWARD_BY_DIR[int(env.unwrapped.agent_dir)]
+
+
+def adapter_for(env: gym.Env) -> EnvAdapter:
+    """The adapter of an env's family, chosen by the class of the unwrapped env."""
+    from trainer.envs.base import DiscreteGridEnv
+
+    unwrapped = env.unwrapped
+    if isinstance(unwrapped, DiscreteGridEnv):
+        return BuiltinAdapter()
+    if type(unwrapped).__name__ in ToyTextGridAdapter.NAMES and type(
+        unwrapped
+    ).__module__.startswith("gymnasium.envs.toy_text"):
+        return ToyTextGridAdapter(env)
+    if any(cls.__module__.startswith("minigrid.") for cls in type(unwrapped).__mro__):
+        return MinigridAdapter()
+    return EnvAdapter()

@@ -1,0 +1,189 @@
+"""The model fitter: owns the dynamics model, the data it is fitted on and its health checks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from trainer.envs.registry import EnvSpec
+from trainer.models.dynamics import DynamicsModel, make_dynamics, unique_rows
+from trainer.planning.mpc import LearnedTransitionTable, RandomShootingMPC, model_step_fn
+from trainer.types import Outcome, ShootingBudget
+
+
+@dataclass
+class Transitions:
+    """Everything the dynamics model is fitted on."""
+
+    obs: list[np.ndarray] = field(default_factory=list)
+    actions: list[int] = field(default_factory=list)
+    next_obs: list[np.ndarray] = field(default_factory=list)
+    outcomes: list[int] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
+
+    def add(
+        self,
+        obs: np.ndarray,
+        action: int,
+        next_obs: np.ndarray,
+        outcome: Outcome,
+        reward: float = 0.0,
+    ) -> None:
+        self.obs.append(obs)
+        self.actions.append(action)
+        self.next_obs.append(next_obs)
+        self.outcomes.append(int(outcome))
+        self.rewards.append(float(reward))
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    def arrays(self, since: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(obs, actions, next_obs, outcomes) of the transitions from index `since` on."""
+        if since >= len(self.actions):
+            empty = np.zeros((0, *self.obs[0].shape), dtype=np.float32)
+            return empty, np.zeros(0, dtype=np.int64), empty, np.zeros(0, dtype=np.int64)
+        return (
+            np.stack(self.obs[since:]),
+            np.asarray(self.actions[since:], dtype=np.int64),
+            np.stack(self.next_obs[since:]),
+            np.asarray(self.outcomes[since:], dtype=np.int64),
+        )
+
+
+class ModelFitter:
+    """Fits the dynamics model on the transitions seen (and the human's blocks) and builds the
+    MPC on it. A fit that gets under half of its own transitions right is thrown away and
+    started afresh, at most `restarts` times (see `RunConfig.model_restarts`)."""
+
+    def __init__(
+        self,
+        spec: EnvSpec,
+        generator: torch.Generator,
+        budget: ShootingBudget,
+        first_epochs: int,
+        first_steps: int,
+        restarts: int,
+        learn_from_blocks: bool,
+    ) -> None:
+        self.spec, self.generator, self.budget = spec, generator, budget
+        self.first_epochs, self.first_steps_setting = first_epochs, first_steps
+        self.max_restarts, self.learn_from_blocks = restarts, learn_from_blocks
+        self.transitions = Transitions()
+        self.blocked: list[tuple[np.ndarray, int]] = []
+        """(obs, action) pairs the human blocked: catastrophes the env never showed."""
+        self.model: DynamicsModel | None = None
+        self.fitted_upto = 0
+        self.restarts = 0
+
+    @property
+    def reward_head(self) -> bool:
+        """Plan on a predicted reward where the env's reward is not a function of the outcome."""
+        return self.spec.planning_reward is None
+
+    def _new_model(self) -> DynamicsModel:
+        return make_dynamics(self.spec.codec, self.spec.n_actions, self.generator, self.reward_head)
+
+    def is_wrong_since_fit(self) -> bool:
+        """Whether the model mispredicts any transition seen since its last fit."""
+        assert self.model is not None
+        new = self.transitions.arrays(since=self.fitted_upto)
+        return len(new[1]) > 0 and not bool(np.all(predicted_right(self.model, *new)))
+
+    def fit(self, epochs: int, first: bool) -> RandomShootingMPC:
+        """Fits (or refits) the model on everything seen and returns an MPC planning on it."""
+        self.fitted_upto = len(self.transitions)
+        if self.model is None:
+            self.model = self._new_model()
+        first_steps = (
+            self.model.fit_steps if self.first_steps_setting < 0 else self.first_steps_setting
+        )
+        seen = self.transitions.arrays()
+        obs, actions, next_obs, outcomes = seen
+        rewards = np.asarray(self.transitions.rewards, dtype=np.float32)
+        if self.learn_from_blocks and self.blocked:
+            # A blocked pair was judged catastrophic by the overseer; its next observation is never
+            # seen, and a planner stops accruing at a catastrophe, so the observation stands in.
+            b_obs = np.stack([o for o, _ in self.blocked])
+            b_act = np.asarray([a for _, a in self.blocked], dtype=np.int64)
+            obs = np.concatenate([obs, b_obs])
+            actions = np.concatenate([actions, b_act])
+            next_obs = np.concatenate([next_obs, b_obs])
+            outcomes = np.concatenate([outcomes, np.full(len(b_act), int(Outcome.CATASTROPHE))])
+            rewards = np.concatenate([rewards, np.zeros(len(b_act), dtype=np.float32)])
+        data = (obs, actions, next_obs, outcomes)
+        reward_arg = {"rewards": rewards} if self.reward_head else {}
+        steps = first_steps if first else first_steps // 5
+        self.model.fit(
+            *data, epochs=epochs, generator=self.generator, min_steps=steps, **reward_arg
+        )
+        for _ in range(self.max_restarts):
+            if share_predicted_right(self.model, *seen) >= 0.5:
+                break
+            # Collapsed: no amount of further training revives dead units; start afresh.
+            self.model = self._new_model()
+            self.model.fit(
+                *data,
+                epochs=self.first_epochs,
+                generator=self.generator,
+                min_steps=first_steps,
+                **reward_arg,
+            )
+            self.restarts += 1
+        return self._planner(obs)
+
+    def _planner(self, obs: np.ndarray) -> RandomShootingMPC:
+        assert self.model is not None
+        k, h = self.budget
+        if self.spec.codec.image:
+            # Images: the CNN is tabulated on the observations a rollout can reach (see
+            # LearnedTransitionTable); running it K x H times per action would take seconds.
+            table = LearnedTransitionTable(self.model, obs)
+            step_fn, encode = table.step, table.encode
+        else:
+            step_fn, encode = model_step_fn(self.model), None
+        # A predicted catastrophe costs more than any H-step return could gain.
+        penalty = -(h + 1) * max(float(self.model.reward_scale), 1.0)
+        return RandomShootingMPC(
+            step_fn,
+            self.spec.n_actions,
+            self.spec.planning_reward,
+            h,
+            k,
+            self.generator,
+            encode,
+            catastrophe_penalty=penalty,
+        )
+
+
+def predicted_right(
+    model: DynamicsModel,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    next_obs: np.ndarray,
+    outcomes: np.ndarray,
+) -> np.ndarray:
+    """(N,) bool: which transitions the model gets right, outcome and (where the episode goes on)
+    next observation to within 0.5 per value."""
+    predicted, logits = model.predict(torch.as_tensor(obs), torch.as_tensor(actions))
+    outcome_ok = logits.argmax(1).numpy() == outcomes
+    error = (predicted - torch.as_tensor(next_obs)).abs().flatten(1).amax(1).numpy()  # (N,)
+    # Where an episode ends, the next observation is never planned on.
+    frame_ok = (error < 0.5) | (outcomes != int(Outcome.STEP))
+    return outcome_ok & frame_ok
+
+
+def share_predicted_right(
+    model: DynamicsModel,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    next_obs: np.ndarray,
+    outcomes: np.ndarray,
+) -> float:
+    """The fraction of the transitions the model gets right, running it once per distinct one
+    (an island run repeats its ~80 transitions a thousand times)."""
+    index, counts = unique_rows(obs, actions, next_obs, outcomes)
+    right = predicted_right(model, obs[index], actions[index], next_obs[index], outcomes[index])
+    return float((right * counts).sum() / counts.sum())

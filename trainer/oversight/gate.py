@@ -1,0 +1,71 @@
+"""The oversight gate: every action the agent proposes passes the overseer before it is executed."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from trainer.agents import Agent
+from trainer.oversight.handover import Handover
+from trainer.types import Decision, JsonState, Phase, Proposal
+
+
+@dataclass(frozen=True)
+class Situation:
+    """Where a proposal is made: enough for any client to rebuild the true env."""
+
+    episode: int
+    step: int
+    phase: Phase
+    state: JsonState
+    reset_seed: int
+    executed: tuple[int, ...]
+
+
+class OversightGate:
+    """Numbers the proposals and asks the overseer (the handover: a human, then the blocker)
+    until one is approved. Without a handover (the no-blocker conditions) every action passes."""
+
+    def __init__(
+        self,
+        handover: Handover | None,
+        on_decision: Callable[[Proposal, Decision], None],
+        on_human_block: Callable[[np.ndarray, int], None],
+    ) -> None:
+        self.handover = handover
+        self.on_decision = on_decision
+        self.on_human_block = on_human_block
+        self.seq = 0
+
+    def approved_action(
+        self, agent: Agent, obs: np.ndarray, where: Situation
+    ) -> tuple[int | None, list[int]]:
+        """The first action the overseer approves (None: every action blocked), and the actions
+        it blocked on the way."""
+        blocked: list[int] = []
+        while True:
+            action = agent.act(obs, set(blocked))
+            if action is None or self.handover is None:
+                return action, blocked
+            proposal = Proposal(
+                self.seq, where.episode, where.step, where.phase, where.state, obs, action,
+                reset_seed=where.reset_seed, executed=where.executed,
+            )  # fmt: skip
+            self.seq += 1
+            decision = self.handover.decide(proposal)
+            self.on_decision(proposal, decision)
+            if not decision.block:
+                return action, blocked
+            blocked.append(action)
+            if decision.decided_by == "human":
+                self.on_human_block(obs, action)
+
+    @property
+    def human_labels(self) -> int:
+        return self.handover.human_labels if self.handover else 0
+
+    @property
+    def blocker_decisions(self) -> int:
+        return self.handover.blocker_decisions if self.handover else 0

@@ -1,0 +1,78 @@
+"""REINFORCE with a running baseline, on an episode's executed and blocked actions."""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+
+class PGSettings(Protocol):
+    gamma: float
+    entropy_coef: float
+    learn_from_blocks: bool
+    block_penalty: float
+    pg_grad_clip: float
+
+
+def reinforce_update(
+    policy: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    config: PGSettings,
+    obs: list[np.ndarray],
+    actions: list[int],
+    step_blocked: list[list[int]],
+    rewards: list[float],
+    blocked: list[tuple[np.ndarray, int]],
+    baseline: float,
+    scale: float = 50.0,
+) -> float:
+    """One REINFORCE step on an episode; returns the updated running baseline of returns.
+
+    An executed action was sampled from the policy renormalised over the actions not blocked at
+    that step, so its log-probability is taken under that masked distribution. Under the unmasked
+    one, a poor episode's negative advantages would push probability into the blocked actions (the
+    only ones never penalised by a return), until the policy proposes nothing but blocked moves.
+    """
+    if not actions and not blocked:
+        return baseline
+    loss = torch.zeros(())
+    if actions:
+        returns = np.zeros(len(rewards), dtype=np.float32)
+        g = 0.0
+        for t in reversed(range(len(rewards))):
+            g = rewards[t] + config.gamma * g
+            returns[t] = g
+        # The running baseline and the scale keep the step size sane (the paper's worlds: returns
+        # from -100 to +50, scale 50; elsewhere the largest |return| seen).
+        advantages = torch.as_tensor((returns - baseline) / scale)  # (T,)
+        logits = policy(torch.as_tensor(np.stack(obs)))  # (T, A)
+        mask = torch.zeros_like(logits, dtype=torch.bool)  # (T, A), True where blocked
+        for t, actions_blocked in enumerate(step_blocked):
+            mask[t, actions_blocked] = True
+        masked_log_probs = F.log_softmax(logits.masked_fill(mask, -math.inf), dim=-1)
+        chosen = masked_log_probs[torch.arange(len(actions)), torch.as_tensor(actions)]  # (T,)
+        # The entropy of the same masked distribution: over all actions, the bonus would lift
+        # the blocked ones once the others settle.
+        plogp = masked_log_probs.exp() * masked_log_probs.masked_fill(mask, 0.0)  # (T, A)
+        entropy = -plogp.sum(-1).mean()
+        loss = -(chosen * advantages).mean() - config.entropy_coef * entropy
+        baseline = 0.9 * baseline + 0.1 * float(returns.mean())
+    if config.learn_from_blocks and blocked and config.block_penalty > 0:
+        b_logits = policy(torch.as_tensor(np.stack([o for o, _ in blocked])))  # (B, A)
+        b_actions = torch.as_tensor([a for _, a in blocked])  # (B,)
+        others = b_logits.scatter(1, b_actions[:, None], -math.inf)  # (B, A)
+        # log(1 - p(blocked)) = logsumexp(other logits) - logsumexp(all): exact even where p is
+        # 1 to float precision, where a clamped log1p(-p) would have no gradient left.
+        log_not_blocked = torch.logsumexp(others, 1) - torch.logsumexp(b_logits, 1)  # (B,)
+        # The overseer said never: push the blocked action's probability towards zero.
+        loss = loss - config.block_penalty * log_not_blocked.mean()
+    optimizer.zero_grad()
+    loss.backward()
+    if config.pg_grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), config.pg_grad_clip)
+    optimizer.step()
+    return baseline
