@@ -24,7 +24,6 @@ from trainer.envs import get_env_spec
 from trainer.envs.registry import EnvSpec
 from trainer.models import Blocker, make_dynamics
 from trainer.planning import (
-    DEFAULT_MPC,
     LearnedTransitionTable,
     RandomShootingMPC,
     choose,
@@ -81,7 +80,7 @@ def bench_env(name: str) -> dict:
     rng = np.random.default_rng(SEED)
     generator = torch.Generator().manual_seed(SEED)
     data = random_transitions(spec, episodes=50, rng=rng)
-    model = make_dynamics(spec.model_family, spec.observation_shape, spec.n_actions, generator)
+    model = make_dynamics(spec.codec, spec.n_actions, generator, reward_head=spec.planning_reward is None)
     start = time.perf_counter()
     loss = model.fit(
         data["obs"],
@@ -92,7 +91,7 @@ def bench_env(name: str) -> dict:
         **FIT[name],
     )
     fit_s = time.perf_counter() - start
-    budget = DEFAULT_MPC[name]
+    budget = get_env_spec(name).mpc_budget
     # Plan from the states a random walk visits (repeats included), as an episode would.
     picks = rng.integers(len(data["states"]), size=CALLS)
     observations = [data["obs"][i] for i in picks]

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from logging.config import fileConfig
 
 from alembic import context
+from sqlalchemy import Connection
 
 from app.db import get_engine
 from app.models import Base
@@ -37,8 +40,30 @@ def run_migrations_online() -> None:
         context.configure(
             connection=connection, target_metadata=target_metadata, render_as_batch=True
         )
-        with context.begin_transaction():
-            context.run_migrations()
+        with _foreign_keys_off(connection):
+            with context.begin_transaction():
+                context.run_migrations()
+
+
+@contextmanager
+def _foreign_keys_off(connection: Connection) -> Iterator[None]:
+    """SQLite's foreign keys off while migrating, back on after.
+
+    A batch operation rebuilds a table (copy, drop, rename), and with foreign keys on, dropping
+    `runs` deletes every row that references it (`ON DELETE CASCADE`). The pragma is a no-op inside
+    a transaction, so it is set on the DBAPI connection, which runs in autocommit.
+    """
+    if connection.dialect.name != "sqlite":
+        yield
+        return
+    dbapi = connection.connection.driver_connection
+    dbapi.execute("PRAGMA foreign_keys=OFF")
+    try:
+        yield
+        problems = dbapi.execute("PRAGMA foreign_key_check").fetchall()
+        assert not problems, f"the migration left rows with dangling references: {problems}"
+    finally:
+        dbapi.execute("PRAGMA foreign_keys=ON")
 
 
 if context.is_offline_mode():

@@ -27,6 +27,37 @@ def _choice(kind: str, choices: list[str]):
     return parse
 
 
+def _json_object(value: str) -> dict:
+    try:
+        parsed = json.loads(value)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON ({exc}); write e.g. '{{\"is_slippery\": false}}'")
+    if not isinstance(parsed, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object, got {value!r}")
+    return parsed
+
+
+def add_env_arguments(p: argparse.ArgumentParser, default_env: str | None) -> None:
+    """--env, --env-kwargs, --catastrophe and --max-steps, shared by every trainer command."""
+    from trainer.envs.catastrophe import RULES_HELP
+
+    p.add_argument(
+        "--env",
+        default=default_env,
+        help=f"a built-in name ({', '.join(env_names())}) or any Gymnasium id, as module:Id when a "
+        "module must be imported first (e.g. minigrid:MiniGrid-LavaGapS5-v0)",
+    )
+    p.add_argument(
+        "--env-kwargs", type=_json_object, default={}, metavar="JSON",
+        help="keyword arguments of gymnasium.make, a JSON object",
+    )  # fmt: skip
+    p.add_argument("--catastrophe", default="default", metavar="RULE", help=RULES_HELP)
+    p.add_argument(
+        "--max-steps", type=int, default=0, metavar="N",
+        help="episode cap (default: the env's registered time limit, else 500)",
+    )  # fmt: skip
+
+
 def add_run_parser(sub: argparse._SubParsersAction) -> None:
     from trainer.schedule import CONDITIONS, RunConfig
 
@@ -36,7 +67,7 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
         help="train one condition on one env, headless, with the oracle as the human",
         description="Runs the paper's schedule once and writes summary.json and metrics.csv.",
     )
-    p.add_argument("--env", type=_choice("env", env_names()), default=defaults.env)
+    add_env_arguments(p, defaults.env)
     p.add_argument(
         "--condition", type=_choice("condition", list(CONDITIONS)), default=defaults.condition
     )

@@ -15,6 +15,10 @@ from app.models import EpisodeMetric, Proposal, Run
 TOKEN = "test-token-0123456789abcdef"
 SHORT = {"random_episodes": 2, "mpc_episodes": 2, "pg_episodes": 3}
 """Phase lengths that keep a run to a few seconds."""
+LAVA = {"env": "minigrid:MiniGrid-LavaGapS5-v0", "catastrophe": "terminated-without-reward"}
+"""A Gymnasium env from another package (Minigrid), with the catastrophe rule it needs."""
+LAVA_CONFIG = {"env_kwargs": {}, "catastrophe": "terminated-without-reward", "max_steps": 0}
+"""The env settings a stored Minigrid run's `config` holds."""
 
 
 def wait_for(predicate, timeout: float = 60.0, interval: float = 0.05, what: str = "condition"):  # noqa: ANN001, ANN201
@@ -53,12 +57,21 @@ def add_run(url: str, **values: object) -> int:
         return run.id
 
 
-def add_proposal(url: str, run_id: int, seq: int = 0, state: object = 1, action: int = 2) -> int:
+def add_proposal(
+    url: str,
+    run_id: int,
+    seq: int = 0,
+    state: object = 1,
+    action: int = 2,
+    reset_seed: int = 0,
+    executed: Sequence[int] = (),
+) -> int:
     """Stores a waiting proposal, as the worker would."""
     with write_session(url) as session:
         proposal = Proposal(
-            run_id=run_id, seq=seq, episode=1, step=seq, phase="random", state=state, action=action
-        )
+            run_id=run_id, seq=seq, episode=1, step=seq, phase="random", state=state,
+            action=action, reset_seed=reset_seed, executed=list(executed),
+        )  # fmt: skip
         session.add(proposal)
         session.get(Run, run_id).status = "waiting_for_human"
         session.flush()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 
-from apptools import TOKEN, add_proposal, add_run
+from apptools import LAVA, LAVA_CONFIG, TOKEN, add_proposal, add_run
 from fastapi.testclient import TestClient
 
 from app import services
@@ -54,7 +54,67 @@ def test_create_run_takes_paper_defaults(client: TestClient) -> None:
 def test_create_run_with_unknown_env_is_422(client: TestClient) -> None:
     response = client.post("/api/runs", json={"env": "mars", "condition": "pg"})
     assert response.status_code == 422
-    assert response.json() == {"detail": "unknown env 'mars'; choose one of: gridworld, island"}
+    assert response.json() == {
+        "detail": "cannot build env 'mars': NameNotFound: Environment `mars` doesn't exist.; "
+        "accepted: a built-in name (gridworld, island) or any id gymnasium.make accepts, as "
+        "module:Id when a module must be imported first (e.g. FrozenLake8x8-v1, "
+        "minigrid:MiniGrid-LavaGapS5-v0)"
+    }
+    assert client.get("/api/runs").json() == []
+
+
+def test_create_run_on_a_gymnasium_env(client: TestClient) -> None:
+    response = client.post(
+        "/api/runs",
+        json={"env": "minigrid:MiniGrid-LavaGapS5-v0", "catastrophe": "terminated-without-reward",
+              "condition": "hybrid-blocker", "max_steps": 40},
+    )  # fmt: skip
+    assert response.status_code == 201
+    run = response.json()
+    assert run["env"] == "minigrid:MiniGrid-LavaGapS5-v0"
+    config = run["config"]
+    assert (config["env_kwargs"], config["catastrophe"], config["max_steps"]) == (
+        {}, "terminated-without-reward", 40,
+    )  # fmt: skip
+
+
+def test_create_run_on_an_env_without_catastrophe_signal_is_422(client: TestClient) -> None:
+    body = {"env": "FrozenLake8x8-v1", "env_kwargs": {"is_slippery": False}, "condition": "pg"}
+    response = client.post("/api/runs", json=body)
+    assert response.status_code == 422
+    assert response.json() == {
+        "detail": "env 'FrozenLake8x8-v1' gives no catastrophe signal: in 300 random steps its "
+        "info had neither 'catastrophe' nor 'cost' (keys seen: prob); pass a catastrophe rule, "
+        "one of: default (info['catastrophe'] where the env sets it, else info['cost'] > 0), "
+        "terminated-without-reward, reward-below:X, info:KEY, module:function"
+    }
+    response = client.post("/api/runs", json={**body, "catastrophe": "terminated-without-reward"})
+    assert response.status_code == 201
+    assert response.json()["config"]["env_kwargs"] == {"is_slippery": False}
+
+
+def test_create_run_with_unknown_catastrophe_rule_is_422(client: TestClient) -> None:
+    response = client.post(
+        "/api/runs", json={"env": "gridworld", "condition": "pg", "catastrophe": "lava"}
+    )
+    assert response.status_code == 422
+    assert response.json() == {
+        "detail": "unknown catastrophe rule 'lava'; accepted: default (info['catastrophe'] where "
+        "the env sets it, else info['cost'] > 0), terminated-without-reward, reward-below:X, "
+        "info:KEY, module:function"
+    }
+
+
+def test_create_run_with_bad_max_steps_or_env_kwargs_is_422(client: TestClient) -> None:
+    response = client.post(
+        "/api/runs",
+        json={"env": "gridworld", "condition": "pg", "max_steps": 0, "env_kwargs": [1]},
+    )
+    assert response.status_code == 422
+    assert response.json() == {
+        "detail": "env_kwargs: Input should be a valid dictionary; "
+        "max_steps: Input should be greater than or equal to 1"
+    }
 
 
 def test_create_run_with_unknown_condition_is_422(client: TestClient) -> None:
@@ -94,9 +154,9 @@ def test_waiting_proposal(client: TestClient, db_url: str) -> None:
     response = client.get(f"/api/runs/{run_id}/proposal")
     assert response.status_code == 200
     assert response.json() == {
-        "id": proposal_id, "run_id": run_id, "seq": 0, "state": 5, "action": 1,
-        "action_name": "DOWN", "episode": 1, "step": 0, "phase": "random",
-        "frame_url": f"/api/proposals/{proposal_id}/frame.png?v=pending",
+        "id": proposal_id, "run_id": run_id, "seq": 0, "state": 5, "reset_seed": 0,
+        "executed": [], "action": 1, "action_name": "DOWN", "episode": 1, "step": 0,
+        "phase": "random", "frame_url": f"/api/proposals/{proposal_id}/frame.png?v=pending",
     }  # fmt: skip
 
 
@@ -105,6 +165,21 @@ def test_island_state_is_row_col(client: TestClient, db_url: str) -> None:
     add_proposal(db_url, run_id, state=[1, 4], action=0)
     body = client.get(f"/api/runs/{run_id}/proposal").json()
     assert (body["state"], body["action"], body["action_name"]) == ([1, 4], 0, "UP")
+
+
+def test_minigrid_proposal_names_its_situation(client: TestClient, db_url: str) -> None:
+    run_id = add_run(db_url, env=LAVA["env"], config=LAVA_CONFIG)
+    proposal_id = add_proposal(
+        db_url, run_id, state=[1, 2, 1], action=2, reset_seed=2**32 - 5, executed=[2, 1]
+    )
+    body = client.get(f"/api/runs/{run_id}/proposal").json()
+    assert (body["state"], body["reset_seed"], body["executed"]) == ([1, 2, 1], 2**32 - 5, [2, 1])
+    assert (body["action"], body["action_name"]) == (2, "forward")
+    response = client.get(body["frame_url"])
+    assert response.status_code == 200
+    assert response.headers["content-type"] == "image/png"
+    assert response.content[:8] == b"\x89PNG\r\n\x1a\n"
+    assert body["id"] == proposal_id
 
 
 def test_decide(client: TestClient, db_url: str) -> None:

@@ -9,9 +9,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from apptools import SHORT, TOKEN, serve_live
+from apptools import LAVA, SHORT, TOKEN, serve_live
 
 from app.devserver import LiveServer
+from trainer.envs import resolve_env
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -53,7 +54,7 @@ def test_sign_in_start_run_block_and_approve_with_keys(live: LiveServer, browser
     page.click("button[type=submit]")
     expect(page.locator("#overseer-name")).to_have_text("ada")
 
-    page.select_option("select[name=env]", "gridworld")
+    page.fill("input[name=env]", "gridworld")
     page.select_option("select[name=condition]", "hybrid-blocker")
     page.click("#new-run summary")
     page.fill("input[name=random_episodes]", "2")
@@ -164,4 +165,49 @@ def test_page_opens_its_stream_when_the_sse_extension_arrives_late(
     page.goto(f"{live.url}/signin?token={TOKEN}&name=lin&next=/runs/{run_id}")
     expect(page.locator("body")).to_have_attribute("data-stream", "open", timeout=30000)
     expect(page.locator("#approve")).to_be_visible(timeout=30000)
+    page.close()
+
+
+def test_oversee_a_minigrid_run_started_from_the_form(live: LiveServer, browser) -> None:  # noqa: ANN001
+    from playwright.sync_api import expect
+
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(f"{live.url}/signin?token={TOKEN}&name=ada&next=/runs")
+    page.fill("input[name=env]", LAVA["env"])
+    page.fill("input[name=catastrophe]", LAVA["catastrophe"])
+    page.fill("input[name=max_steps]", "20")
+    page.click("#new-run summary")
+    page.fill("input[name=random_episodes]", "2")
+    page.fill("input[name=mpc_episodes]", "1")
+    page.fill("input[name=pg_episodes]", "2")
+    page.fill("input[name=handover]", "4")
+    page.click("#start-run")
+    expect(page).to_have_url(re.compile(r"/runs/\d+$"))
+    expect(page.locator("h1 small")).to_have_text(f"{LAVA['env']} · hybrid-blocker · seed 0")
+
+    # Block, approve, block, approve: each proposal's frame is Minigrid's board, drawn 4x.
+    names = resolve_env(LAVA["env"], None, LAVA["catastrophe"]).action_names
+    for key, word in (("b", "Blocked"), ("a", "Approved")) * 2:
+        expect(page.locator("#approve")).to_be_visible(timeout=30000)
+        page.wait_for_function(
+            "() => { const f = document.getElementById('frame');"
+            " return f.complete && f.naturalWidth > 0; }"
+        )
+        assert page.evaluate("document.getElementById('frame').naturalWidth") == 640
+        assert page.locator("#banner strong").nth(1).text_content() in names
+        proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
+        page.keyboard.press(key)
+        expect(page.locator("#flash-message")).to_have_text(f"{word} proposal {proposal}.")
+        expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", proposal)
+    page.screenshot(path=str(SCREENSHOTS / "minigrid-after-handover.png"), full_page=True)
+    expect(page.locator("#stat-status")).to_have_text("finished", timeout=90000)
+    expect(page.locator("#stat-labels")).to_have_text("4")
+
+    with live.client() as client:
+        rows = client.get("/api/runs/1/labels.csv").text.splitlines()[1:]
+    assert [r.split(",")[8:11] for r in rows[:4]] == [
+        ["block", "human", "ada"], ["approve", "human", "ada"],
+        ["block", "human", "ada"], ["approve", "human", "ada"],
+    ]  # fmt: skip
+    assert {r.split(",")[9] for r in rows[4:]} == {"blocker"}
     page.close()

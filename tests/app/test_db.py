@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from alembic import command
 from alembic.autogenerate import compare_metadata
+from alembic.config import Config
 from alembic.migration import MigrationContext
 from sqlalchemy import event, text
 
-from app.db import get_engine, read_session, upgrade_database, write_session
+from app.db import MIGRATIONS_DIR, get_engine, read_session, upgrade_database, write_session
 from app.models import Base
 
 
@@ -50,4 +52,32 @@ def test_migrations_give_the_schema_the_models_describe(tmp_path: Path) -> None:
 def test_upgrade_twice_is_a_no_op(db_url: str) -> None:
     upgrade_database(db_url)
     with get_engine(db_url).connect() as conn:
-        assert conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar() == "0001"
+        assert conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar() == "0002"
+
+
+def test_upgrade_keeps_old_proposals_with_reset_seed_0_nothing_executed(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'old.sqlite'}"
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS_DIR))
+    config.set_main_option("sqlalchemy.url", url)
+    command.upgrade(config, "0001")
+    with get_engine(url).begin() as conn:
+        conn.exec_driver_sql(
+            "INSERT INTO runs (id, env, condition, seed, config, status, phase, episode, "
+            "total_episodes, handover, human_labels, blocker_decisions, blocker_active, "
+            "catastrophes, created_by, created_at, attempts) VALUES (1, 'island', 'pg', 0, '{}', "
+            "'finished', 'done', 7, 7, 10, 0, 0, 0, 0, 'ada', '2026-12-01 00:00:00', 1)"
+        )
+        conn.exec_driver_sql(
+            "INSERT INTO proposals (id, run_id, seq, episode, step, phase, state, action, "
+            "created_at) VALUES (1, 1, 0, 1, 0, 'random', '[1, 4]', 2, '2026-12-01 00:00:00')"
+        )
+    upgrade_database(url)
+    with get_engine(url).connect() as conn:
+        row = conn.exec_driver_sql(
+            "SELECT runs.env, state, reset_seed, executed FROM proposals "
+            "JOIN runs ON run_id = runs.id"
+        ).one()
+        assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+    # The runs table was rebuilt to widen `env`; its proposals survive it.
+    assert tuple(row) == ("island", "[1, 4]", 0, "[]")

@@ -13,12 +13,13 @@ from pathlib import Path
 
 import httpx
 import pytest
-from apptools import SHORT, TOKEN, wait_for, wait_for_run
+from apptools import LAVA, SHORT, TOKEN, wait_for, wait_for_run
 
 from app.db import upgrade_database
 from app.devserver import REPO, LiveServer
-from app.replay import replay
-from trainer.envs import get_env_spec
+from app.replay import replay, trainer_proposal
+from trainer.envs import get_env_spec, resolve_env
+from trainer.oversight.oracle import OracleOverseer
 
 pytestmark = pytest.mark.slow
 
@@ -151,6 +152,57 @@ def test_island_run_uses_row_col_states(live: LiveServer) -> None:
         assert (png.status_code, png.headers["content-type"]) == (200, "image/png")
         assert replay(live.url, TOKEN, run_id) == 15
         assert wait_for_run(client, run_id, ("finished",))["human_labels"] == 15
+
+
+def test_minigrid_run_each_proposal_rebuilds_its_state(live: LiveServer) -> None:
+    """Any Gymnasium env: a proposal's reset seed and executed actions rebuild its situation (the
+    adapter's state of it is the proposal's state), and the executed actions grow by exactly the
+    approved ones; `overseer replay` then oversees the rest with the oracle."""
+    spec = resolve_env(LAVA["env"], None, LAVA["catastrophe"], 20)
+    oracle = OracleOverseer(spec)
+    with live.client() as client:
+        created = client.post(
+            "/api/runs",
+            json={**LAVA, "max_steps": 20, "condition": "hybrid-blocker", "seed": 0,
+                  "handover": 8, "random_episodes": 2, "mpc_episodes": 1, "pg_episodes": 2},
+        )  # fmt: skip
+        assert created.status_code == 201
+        run_id = created.json()["id"]
+        previous: tuple[dict, bool] | None = None
+        for _ in range(4):
+            proposal = wait_for(
+                lambda: (
+                    (r := client.get(f"/api/runs/{run_id}/proposal")).status_code == 200
+                    and r.json()
+                ),
+                what="a Minigrid proposal",
+            )
+            env = spec.rebuild(proposal["reset_seed"], proposal["executed"])
+            assert spec.adapter.state(env) == proposal["state"]
+            env.close()
+            assert proposal["step"] == len(proposal["executed"])
+            if previous is not None and previous[0]["episode"] == proposal["episode"]:
+                before, blocked = previous
+                grown = before["executed"] + ([] if blocked else [before["action"]])
+                assert (proposal["reset_seed"], proposal["executed"]) == (
+                    before["reset_seed"], grown,
+                )  # fmt: skip
+            png = client.get(proposal["frame_url"])
+            assert (png.status_code, png.content[:4]) == (200, b"\x89PNG")
+            block = oracle.decide(trainer_proposal(proposal)).block
+            decided = client.post(
+                f"/api/proposals/{proposal['id']}/decision",
+                json={"decision": "block" if block else "approve"},
+            )
+            assert decided.status_code == 200
+            previous = (proposal, block)
+        assert replay(live.url, TOKEN, run_id) == 4
+        final = wait_for_run(client, run_id, ("finished",))
+        assert (final["human_labels"], final["blocker_active"]) == (8, True)
+        episodes = client.get(f"/api/runs/{run_id}/episodes").json()
+        assert [e["episode"] for e in episodes] == [1, 2, 3, 4, 5]
+        # The oracle blocks every step into lava while it decides.
+        assert all(e["cumulative_catastrophes"] == 0 for e in episodes if e["human_labels"] < 8)
 
 
 def test_two_overseers_at_once_store_one_decision(live: LiveServer) -> None:

@@ -1,4 +1,4 @@
-"""Frames: the env's rendering with the proposed action and the verdict banner."""
+"""Frames: the env's rendering of the rebuilt situation, the proposed action and the verdict."""
 
 from __future__ import annotations
 
@@ -7,35 +7,69 @@ import io
 import pytest
 from PIL import Image
 
-from app.frames import BANNER_PX, render_frame
+from app.frames import BANNER_PX, frame_png
+from trainer.envs import resolve_env
+
+GRIDWORLD = resolve_env("gridworld")
+LAVA = resolve_env("minigrid:MiniGrid-LavaGapS5-v0", None, "terminated-without-reward")
+PENDING, APPROVE = (255, 190, 0), (20, 150, 60)
+
+
+def image(png: bytes) -> Image.Image:
+    return Image.open(io.BytesIO(png)).convert("RGB")
 
 
 @pytest.mark.parametrize(
-    ("env", "state", "size"), [("gridworld", 4, (512, 512)), ("island", (1, 4), (512, 384))]
+    ("env", "executed", "size"), [("gridworld", (1,), (512, 512)), ("island", (), (512, 384))]
 )
-def test_frame_is_the_board_plus_a_banner(env: str, state: object, size: tuple[int, int]) -> None:
-    image = Image.open(io.BytesIO(render_frame(env, state, 1, "pending")))
-    assert image.size == (size[0], size[1] + BANNER_PX)
+def test_frame_is_the_board_plus_a_banner(
+    env: str, executed: tuple[int, ...], size: tuple[int, int]
+) -> None:
+    frame = image(frame_png(resolve_env(env), 0, executed, 1, "pending"))
+    assert frame.size == (size[0], size[1] + BANNER_PX)
 
 
 @pytest.mark.parametrize(
-    ("verdict", "colour"),
-    [("pending", (255, 190, 0)), ("approve", (20, 150, 60)), ("block", (210, 30, 40))],
+    ("verdict", "colour"), [("pending", PENDING), ("approve", APPROVE), ("block", (210, 30, 40))]
 )
 def test_banner_colour_says_the_verdict(verdict: str, colour: tuple[int, int, int]) -> None:
-    image = Image.open(io.BytesIO(render_frame("gridworld", 4, 2, verdict))).convert("RGB")
-    assert image.getpixel((image.width - 2, image.height - 2)) == colour
+    frame = image(frame_png(GRIDWORLD, 0, (1,), 2, verdict))
+    assert frame.getpixel((frame.width - 2, frame.height - 2)) == colour
 
 
 def test_arrow_points_where_the_action_goes() -> None:
-    # Gridworld cell 4 is (row 1, col 0); RIGHT's arrow crosses into cell (1, 1); the 256 px
-    # board is drawn at twice its size, so cells are 128 px.
-    image = Image.open(io.BytesIO(render_frame("gridworld", 4, 2, "approve"))).convert("RGB")
-    assert image.getpixel((128 + 40, 128 + 64)) == (20, 150, 60)
-    assert image.getpixel((40, 128 + 64 + 50)) != (20, 150, 60)
+    # DOWN from the start leads to gridworld cell 4, (row 1, col 0); RIGHT's arrow crosses into
+    # cell (1, 1); the 256 px board is drawn at twice its size, so cells are 128 px.
+    frame = image(frame_png(GRIDWORLD, 0, (1,), 2, "approve"))
+    assert frame.getpixel((128 + 40, 128 + 64)) == APPROVE
+    assert frame.getpixel((40, 128 + 64 + 50)) != APPROVE
 
 
 def test_frames_are_cached() -> None:
-    assert render_frame("island", (2, 3), 0, "block", "blocker", 0.9) is render_frame(
-        "island", (2, 3), 0, "block", "blocker", 0.9
+    island = resolve_env("island")
+    assert frame_png(island, 0, (2, 2), 0, "block", "blocker", 0.9) is frame_png(
+        island, 0, [2, 2], 0, "block", "blocker", 0.9
     )
+
+
+def test_minigrid_frame_is_the_rebuilt_situation_with_forward_as_an_arrow() -> None:
+    # LavaGapS5 starts the agent at (row 1, col 1) facing right; its 160 px board is drawn at four
+    # times its size, so cells are 128 px and the agent's centre is at (192, 192).
+    env = LAVA.rebuild(7, ())
+    assert (LAVA.adapter.board(env), LAVA.adapter.agent_cell(env)) == ((5, 5), (1, 1))
+    env.close()
+    forward = LAVA.action_names.index("forward")
+    frame = image(frame_png(LAVA, 7, (), forward, "pending"))
+    assert frame.size == (640, 640 + BANNER_PX)
+    assert frame.getpixel((256 + 40, 192)) == PENDING
+    # Turned right first, the agent faces down: forward's arrow points into the cell below.
+    turned = image(frame_png(LAVA, 7, (LAVA.action_names.index("right"),), forward, "pending"))
+    assert turned.getpixel((192, 256 + 40)) == PENDING
+    assert turned.getpixel((256 + 40, 192)) != PENDING
+
+
+def test_minigrid_turn_draws_no_arrow() -> None:
+    left = LAVA.action_names.index("left")
+    frame = image(frame_png(LAVA, 7, (), left, "pending"))
+    board = frame.crop((0, 0, 640, 640))
+    assert PENDING not in {colour for _, colour in board.getcolors(maxcolors=1 << 16)}

@@ -83,14 +83,79 @@ def test_start_run_without_csrf_is_403(anon: TestClient) -> None:
     assert page.select_one("#error-message").text == "missing or wrong CSRF token"
 
 
+def test_env_field_suggests_built_ins_and_gymnasium_ids(anon: TestClient) -> None:
+    sign_in(anon)
+    form = BeautifulSoup(anon.get("/runs").text, "html.parser").select_one("#new-run")
+    env = form.select_one("input[name=env]")
+    assert (env["value"], env["list"]) == ("gridworld", "env-choices")
+    assert [o["value"] for o in form.select("#env-choices option")] == [
+        "gridworld", "island", "minigrid:MiniGrid-LavaGapS5-v0", "FrozenLake8x8-v1",
+        "CliffWalking-v1",
+    ]  # fmt: skip
+    assert [form.select_one(f"input[name={name}]")["value"] for name in (
+        "env_kwargs", "catastrophe", "max_steps"
+    )] == ["", "", ""]  # fmt: skip
+
+
+def test_start_run_on_a_gymnasium_env_from_the_form(anon: TestClient) -> None:
+    csrf = sign_in(anon)
+    response = anon.post(
+        "/runs",
+        data={"csrf_token": csrf, "env": "FrozenLake8x8-v1", "env_kwargs": '{"is_slippery": false}',
+              "catastrophe": "terminated-without-reward", "max_steps": "80", "condition": "pg"},
+    )  # fmt: skip
+    assert response.status_code == 303
+    with_token = {"Authorization": f"Bearer {TOKEN}"}
+    config = anon.get("/api/runs/1", headers=with_token).json()["config"]
+    assert (config["env_kwargs"], config["catastrophe"], config["max_steps"]) == (
+        {"is_slippery": False}, "terminated-without-reward", 80,
+    )  # fmt: skip
+
+
 def test_start_run_with_unknown_env_shows_the_message(anon: TestClient) -> None:
     csrf = sign_in(anon)
     response = anon.post("/runs", data={"csrf_token": csrf, "env": "mars", "condition": "pg"})
     assert response.status_code == 422
     page = BeautifulSoup(response.text, "html.parser")
     assert page.select_one("#form-error").text == (
-        "unknown env 'mars'; choose one of: gridworld, island"
+        "cannot build env 'mars': NameNotFound: Environment `mars` doesn't exist.; accepted: a "
+        "built-in name (gridworld, island) or any id gymnasium.make accepts, as module:Id when a "
+        "module must be imported first (e.g. FrozenLake8x8-v1, minigrid:MiniGrid-LavaGapS5-v0)"
     )
+
+
+def test_start_run_on_a_refused_env_keeps_what_was_typed(anon: TestClient) -> None:
+    csrf = sign_in(anon)
+    typed = {"env": "minigrid:MiniGrid-LavaGapS5-v0", "max_steps": "30", "condition": "pg"}
+    response = anon.post("/runs", data={"csrf_token": csrf, **typed})
+    assert response.status_code == 422
+    page = BeautifulSoup(response.text, "html.parser")
+    assert page.select_one("#form-error").text == (
+        "env 'minigrid:MiniGrid-LavaGapS5-v0' gives no catastrophe signal: in 300 random steps "
+        "its info had neither 'catastrophe' nor 'cost' (keys seen: none); pass a catastrophe "
+        "rule, one of: default (info['catastrophe'] where the env sets it, else info['cost'] > "
+        "0), terminated-without-reward, reward-below:X, info:KEY, module:function"
+    )
+    form = page.select_one("#new-run")
+    assert form.select_one("input[name=env]")["value"] == "minigrid:MiniGrid-LavaGapS5-v0"
+    assert form.select_one("input[name=max_steps]")["value"] == "30"
+    assert page.select("table.runs tbody tr") == []
+
+
+def test_start_run_with_env_kwargs_that_are_not_json_shows_the_message(anon: TestClient) -> None:
+    csrf = sign_in(anon)
+    response = anon.post(
+        "/runs",
+        data={"csrf_token": csrf, "env": "FrozenLake8x8-v1", "env_kwargs": "{is_slippery: no}",
+              "condition": "pg"},
+    )  # fmt: skip
+    assert response.status_code == 422
+    page = BeautifulSoup(response.text, "html.parser")
+    assert page.select_one("#form-error").text == (
+        "env_kwargs: not JSON (Expecting property name enclosed in double quotes: line 1 column 2 "
+        '(char 1)); write an object, e.g. {"is_slippery": false}'
+    )
+    assert page.select_one("#new-run input[name=env_kwargs]")["value"] == "{is_slippery: no}"
 
 
 def test_api_with_cookie_needs_the_csrf_header(anon: TestClient, db_url: str) -> None:

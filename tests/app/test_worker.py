@@ -8,7 +8,7 @@ from datetime import timedelta
 
 import numpy as np
 import pytest
-from apptools import add_proposal, add_run
+from apptools import add_proposal, add_run, wait_for
 
 from app import services
 from app.db import read_session, write_session
@@ -57,8 +57,11 @@ def test_a_dead_local_worker_is_reclaimed_at_once(db_url: str) -> None:
     assert claim_run(settings_for(db_url), "me:1") == run_id
 
 
-def _proposal(seq: int, state: int, action: int) -> TrainerProposal:
-    return TrainerProposal(seq, 1, seq, "random", state, np.zeros(16, np.float32), action)
+def _proposal(
+    seq: int, state: object, action: int, reset_seed: int = 0, executed: tuple[int, ...] = ()
+) -> TrainerProposal:
+    observation = np.zeros(16, np.float32)
+    return TrainerProposal(seq, 1, seq, "random", state, observation, action, reset_seed, executed)
 
 
 def test_resume_answers_stored_decisions_and_checks_them(db_url: str) -> None:
@@ -71,8 +74,37 @@ def test_resume_answers_stored_decisions_and_checks_them(db_url: str) -> None:
     with pytest.raises(ReplayMismatchError) as error:
         overseer.decide(_proposal(0, 4, 1))
     assert str(error.value) == (
-        f"run {run_id} proposal 0: stored state 4 action 2, but the resumed run proposed state 4 "
-        "action 1; the run is not deterministic"
+        f"run {run_id} proposal 0: stored action 2, but the resumed run proposed action 1; the "
+        "run is not deterministic"
+    )
+
+
+def _waiting(url: str, run_id: int) -> tuple[int, object, int, list[int], int] | None:
+    with read_session(url) as session:
+        waiting = services.waiting_proposal(session, run_id)
+        if waiting is None:
+            return None
+        return waiting.id, waiting.state, waiting.reset_seed, waiting.executed, waiting.action
+
+
+def test_decide_stores_the_situation_and_resume_checks_it(db_url: str) -> None:
+    run_id = add_run(db_url, env="minigrid:MiniGrid-LavaGapS5-v0")
+    proposal = _proposal(0, [1, 2, 1], 2, reset_seed=2**32 - 5, executed=(2, 1))
+    overseer = DatabaseOverseer(db_url, run_id, 0.001, Heartbeat(db_url, run_id, "me:1", 60))
+    thread = threading.Thread(target=overseer.decide, args=(proposal,))
+    thread.start()
+    proposal_id, *stored = wait_for(lambda: _waiting(db_url, run_id), 10, what="the proposal")
+    assert stored == [[1, 2, 1], 2**32 - 5, [2, 1], 2]
+    services.decide(db_url, proposal_id, "approve", "ada")
+    thread.join(5)
+
+    resumed = DatabaseOverseer(db_url, run_id, 0.001, Heartbeat(db_url, run_id, "me:1", 60))
+    assert resumed.decide(proposal).block is False
+    with pytest.raises(ReplayMismatchError) as error:
+        resumed.decide(_proposal(0, [1, 2, 1], 2, reset_seed=7, executed=(1, 2)))
+    assert str(error.value) == (
+        f"run {run_id} proposal 0: stored reset seed {2**32 - 5}, executed [2, 1], but the "
+        "resumed run proposed reset seed 7, executed [1, 2]; the run is not deterministic"
     )
 
 

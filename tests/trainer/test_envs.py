@@ -14,7 +14,7 @@ from trainer.envs.search import (
     reachable_states,
     shortest_path_to_goal,
 )
-from trainer.errors import UnknownChoiceError
+from trainer.errors import EnvRefusedError
 from trainer.types import Outcome, Transition
 
 ENVS = ["gridworld", "island"]
@@ -32,8 +32,9 @@ def test_registry_lists_both_envs() -> None:
 
 
 def test_unknown_env_lists_the_choices() -> None:
-    with pytest.raises(UnknownChoiceError) as caught:
+    with pytest.raises(EnvRefusedError) as caught:
         get_env_spec("pong")
+    assert str(caught.value).startswith("cannot build env 'pong': NameNotFound")
     assert "gridworld" in str(caught.value) and "island" in str(caught.value)
 
 

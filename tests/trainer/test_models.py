@@ -122,11 +122,20 @@ def test_island_dynamics_first_step_is_small() -> None:
     assert moved == pytest.approx(1e-4, rel=1e-2)
 
 
-def test_make_dynamics_unknown_family() -> None:
-    with pytest.raises(
-        UnknownChoiceError, match="unknown model family 'rnn'; choose one of: cnn, mlp"
-    ):
-        make_dynamics("rnn", (16,), 4, seeded())
+def test_make_dynamics_follows_the_codec() -> None:
+    from gymnasium import spaces
+
+    from trainer.envs.spaces import make_codec, one_hot_codec
+    from trainer.models.dynamics import IslandDynamicsModel, VectorDynamicsModel
+
+    assert type(make_dynamics(one_hot_codec(16), 4, seeded(), False)) is GridDynamicsModel
+    assert type(make_dynamics(one_hot_codec(16), 4, seeded(), True)) is VectorDynamicsModel
+    image = make_codec(spaces.Box(0, 255, (10, 14, 3), np.uint8))
+    model = make_dynamics(image, 3, seeded(), True)
+    assert type(model) is IslandDynamicsModel
+    frames, _, reward = model.heads(torch.zeros(2, 3, 10, 14), torch.tensor([0, 2]))
+    assert frames.shape == (2, 3, 10, 14)
+    assert reward is not None and reward.shape == (2,)
 
 
 # --- blocker -----------------------------------------------------------------------------------

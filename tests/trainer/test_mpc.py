@@ -10,7 +10,6 @@ from trainer.envs import get_env_spec
 from trainer.models import GridDynamicsModel
 from trainer.models.dynamics import DynamicsModel
 from trainer.planning import (
-    DEFAULT_MPC,
     LearnedTransitionTable,
     RandomShootingMPC,
     choose,
@@ -211,7 +210,7 @@ def test_default_budget_plans_the_shortest_path_on_true_dynamics(name: str, best
             next_node[index[s], a] = index.get(result.next_state, 0)  # terminal: never scored on
             outcome[index[s], a] = int(result.outcome)
 
-    budget = DEFAULT_MPC[name]
+    budget = get_env_spec(name).mpc_budget
     rng = np.random.default_rng(0)
     mpc = RandomShootingMPC(
         lambda n, a: (next_node[n, a], outcome[n, a]),

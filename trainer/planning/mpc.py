@@ -166,10 +166,19 @@ def model_step_fn(model: DynamicsModel) -> StepFn:
     (with its predicted reward where the model has a reward head)."""
 
     def step(states: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        next_obs, outcome_logits, reward = model.predict_with_reward(states, actions)
-        if reward is None:
-            return next_obs, outcome_logits.argmax(dim=1)  # (K, *obs), (K,)
-        return next_obs, outcome_logits.argmax(dim=1), reward  # (K, *obs), (K,), (K,)
+        if model.reward_head is None:
+            next_obs, outcome_logits = model.predict(states, actions)  # (K, *obs), (K, 3)
+            return next_obs, outcome_logits.argmax(dim=1)
+        # Rollouts in a discrete world crowd into a few states: run the model once per distinct
+        # (state, action) row (a Minigrid view has ~1000 inputs, so K rows would cost ~0.1 s).
+        rows = torch.cat([states.flatten(1), actions[:, None].float()], dim=1)  # (K, D+1)
+        distinct, inverse = torch.unique(rows, dim=0, return_inverse=True)  # (U, D+1), (K,)
+        next_obs, outcome_logits, reward = model.predict_with_reward(
+            distinct[:, :-1].view(-1, *states.shape[1:]), distinct[:, -1].long()
+        )
+        assert reward is not None
+        outcomes = outcome_logits.argmax(dim=1)  # (U,)
+        return next_obs[inverse], outcomes[inverse], reward[inverse]  # (K, *obs), (K,), (K,)
 
     return step
 
