@@ -169,7 +169,8 @@ def test_cli_unknown_env_exits_2():
         text=True,
     )
     assert proc.returncode == 2
-    assert "unknown env 'mars'; choose one of: gridworld, island" in proc.stderr
+    assert "overseer: error: cannot build env 'mars': NameNotFound" in proc.stderr
+    assert "accepted: a built-in name (gridworld, island) or any id gymnasium.make" in proc.stderr
 
 
 def test_cli_run_writes_outputs(tmp_path):

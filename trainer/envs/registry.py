@@ -103,11 +103,21 @@ class EnvSpec:
         }
 
     def make(self, render_mode: str | None = None) -> gym.Env:
-        """A fresh env, time-limited to `max_steps`."""
+        """A fresh env, time-limited to `max_steps`.
+
+        Raises:
+            ValueError: `render_mode` is not one the env itself declares (gymnasium.make would
+                otherwise emulate `human` with a pygame window, or `*_list` with a wrapper).
+        """
         kwargs = dict(self.env_kwargs)
         if render_mode is not None:
             kwargs["render_mode"] = render_mode
-        return gym.make(self.gym_id, max_episode_steps=self.max_steps, **kwargs)
+        env = gym.make(self.gym_id, max_episode_steps=self.max_steps, **kwargs)
+        if render_mode is not None and env.unwrapped.render_mode != render_mode:
+            modes = env.unwrapped.metadata.get("render_modes", [])
+            env.close()
+            raise ValueError(f"render_mode must be one of {modes} or None, got {render_mode!r}")
+        return env
 
     def rebuild(
         self, reset_seed: int, executed: Sequence[int], render_mode: str | None = None

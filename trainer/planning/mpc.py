@@ -264,7 +264,13 @@ class LearnedTransitionTable:
             for start in range(0, len(pairs_node), self.batch_size):
                 chunk = slice(start, start + self.batch_size)
                 obs = self.nodes[pairs_node[chunk]].view(-1, *obs_shape)  # (B, *obs_shape)
-                next_obs, logits, reward = self.model.predict_with_reward(obs, pairs_action[chunk])
+                if self.model.reward_head is None:  # `predict` is what such a model defines
+                    next_obs, logits = self.model.predict(obs, pairs_action[chunk])
+                    reward = None
+                else:
+                    next_obs, logits, reward = self.model.predict_with_reward(
+                        obs, pairs_action[chunk]
+                    )
                 frames.append(next_obs.flatten(1))
                 outcomes.append(logits.argmax(dim=1))
                 if reward is not None:

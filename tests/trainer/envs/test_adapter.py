@@ -160,3 +160,25 @@ def test_stock_grid_adapters() -> None:
     assert lava.optimum is None  # random layouts
     cliff = resolve_env("CliffWalking-v1", None, "reward-below:-50")
     assert cliff.optimum == -13.0
+
+
+# --- the command line ------------------------------------------------------------------------
+
+
+def test_run_command_refuses_an_env_with_exit_2(tmp_path, capsys) -> None:  # noqa: ANN001
+    from trainer.cli import main
+
+    code = main(["run", "--env", "FrozenLake8x8-v1", "--out", str(tmp_path), "--quiet"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("overseer: error: env 'FrozenLake8x8-v1' gives no catastrophe signal")
+    assert not (tmp_path / "summary.json").exists()
+
+
+def test_run_command_rejects_env_kwargs_that_are_not_an_object(capsys) -> None:  # noqa: ANN001
+    from trainer.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["run", "--env", "gridworld", "--env-kwargs", "[1]", "--out", "x"])
+    assert info.value.code == 2
+    assert "--env-kwargs: must be a JSON object, got '[1]'" in capsys.readouterr().err
