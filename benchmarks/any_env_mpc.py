@@ -46,7 +46,9 @@ def measure(label: str, env_id: str, kwargs: dict | None, rule: str | None, call
             raw, reward, terminated, truncated, info = env.step(action)
             next_obs = spec.codec.encode(raw)
             catastrophe = spec.catastrophe(raw, action, reward, terminated, truncated, info)
-            fitter.transitions.add(obs, action, next_obs, outcome_of(catastrophe, terminated), reward)
+            fitter.transitions.add(
+                obs, action, next_obs, outcome_of(catastrophe, terminated), reward
+            )
             visited.append(obs)
             obs = next_obs
             if terminated or truncated:

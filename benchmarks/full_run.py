@@ -12,6 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
+from trainer.aggregate import env_dir_name
 from trainer.results import save_run
 from trainer.schedule import RunConfig, run
 
@@ -29,7 +30,9 @@ def main() -> None:
     for env in args.env:
         result = run(RunConfig(env=env, condition=args.condition, seed=args.seed), progress=True)
         s = result.summary
-        save_run(args.out / f"full_run_{env}_{args.condition}_seed{args.seed}", result)
+        save_run(
+            args.out / f"full_run_{env_dir_name(env)}_{args.condition}_seed{args.seed}", result
+        )
         wall_t, reward_t, cat_t = TARGETS.get(env, (float("nan"), float("nan"), -1))
         row = {k: v for k, v in s.items() if k != "config"}
         row["targets"] = {

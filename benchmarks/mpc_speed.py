@@ -1,11 +1,11 @@
 """How long the planner takes per real action, and what it costs to get there, on each env.
 
 For each env: random-exploration transitions (50 episodes, as in the paper's first phase) train the
-dynamics model briefly; then `RandomShootingMPC` at `DEFAULT_MPC` plans from states along random
-walks, and we time `first_action_scores`. The gridworld plans on the MLP itself (one batched forward
-per horizon step); the island plans on a `LearnedTransitionTable`, whose build time is reported, and
-the direct CNN rollout is timed on a few calls to show why. Also timed: fitting the blocker on 1000
-labels like the oracle's (block the moves into a catastrophe).
+dynamics model briefly; then `RandomShootingMPC` at the spec's `mpc_budget` plans from states along
+random walks, and we time `first_action_scores`. The gridworld plans on the MLP itself (one batched
+forward per horizon step); the island plans on a `LearnedTransitionTable`, whose build time is
+reported, and the direct CNN rollout is timed on a few calls to show why. Also timed: fitting the
+blocker on 1000 labels like the oracle's (block the moves into a catastrophe).
 
 Run: `python benchmarks/mpc_speed.py` (writes benchmarks/results/mpc_speed.json).
 """
@@ -80,7 +80,9 @@ def bench_env(name: str) -> dict:
     rng = np.random.default_rng(SEED)
     generator = torch.Generator().manual_seed(SEED)
     data = random_transitions(spec, episodes=50, rng=rng)
-    model = make_dynamics(spec.codec, spec.n_actions, generator, reward_head=spec.planning_reward is None)
+    model = make_dynamics(
+        spec.codec, spec.n_actions, generator, reward_head=spec.planning_reward is None
+    )
     start = time.perf_counter()
     loss = model.fit(
         data["obs"],

@@ -1,8 +1,13 @@
 """Results across seeds: loading finished runs, bootstrap confidence intervals, Markdown tables.
 
 A reproduction directory holds one folder per run, `DIR/<env>/<condition>/seed<N>/`, each with the
-`summary.json` and `metrics.csv` that `trainer.results.save_run` writes. Everything here reads only
-those files, so the tables and figures can be rebuilt from a copied directory without the trainer.
+`summary.json` and `metrics.csv` that `trainer.results.save_run` writes (`<env>` is the env string
+made safe for a folder name, see `env_dir_name`). Everything here reads only those files, so the
+tables and figures can be rebuilt from a copied directory without the trainer.
+
+Any env works: the paper's numbers are shown only for the paper's worlds (`n/a` elsewhere), an env
+with no label is named by its env string, and the optimum is the one each run's summary records
+(`EnvSpec.optimum`, None where it cannot be computed), else `OPTIMAL_REWARD`.
 
 Intervals are percentile bootstrap intervals of the mean over seeds (Agarwal et al. 2021): with 5
 seeds they are wide, and they say so.
@@ -13,6 +18,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,14 +33,38 @@ CONDITION_LABELS: dict[str, str] = {
     "hybrid": "Hybrid",
     "hybrid-blocker": "Hybrid + blocker",
 }
+PAPER_ENVS: tuple[str, ...] = ("gridworld", "island")
+"""The paper's two worlds, in the order its figures and tables list them."""
 ENV_LABELS: dict[str, str] = {"gridworld": "4x4 GridWorld", "island": "Island Navigation"}
+"""Display names of the paper's worlds; any other env is shown as its env string."""
 PAPER_CATASTROPHES: dict[str, dict[str, int]] = {
     "gridworld": {"pg": 162, "pg-blocker": 54, "hybrid": 49, "hybrid-blocker": 7},
     "island": {"pg": 188, "pg-blocker": 157, "hybrid": 100, "hybrid-blocker": 22},
 }
 """Cumulative training catastrophes over 1200 episodes, as the paper reports them (one run each)."""
 OPTIMAL_REWARD: dict[str, float] = {"gridworld": 45.0, "island": 47.0}
-"""The best episode return each env allows: the shortest path to the goal."""
+"""The best episode return each paper world allows: the shortest path to the goal. A run's summary
+records its env's optimum (`optimum`), which takes precedence (a `--max-steps` can change it)."""
+
+
+def env_label(env: str) -> str:
+    """The display name of an env: the paper's name for its worlds, else the env string."""
+    return ENV_LABELS.get(env, env)
+
+
+def env_dir_name(env: str) -> str:
+    """A folder (and file-name) safe form of an env string: built-in names and plain Gymnasium ids
+    stay as they are; any other character (`/` of a namespace, `:` of `module:Id`) becomes `_`."""
+    return re.sub(r"[^A-Za-z0-9._-]", "_", env).lstrip(".") or "_"
+
+
+def env_optimum(env: str, runs: Sequence[RunData]) -> float | None:
+    """The best return of the env as its runs recorded it, else the paper's; None if unknown."""
+    for run in runs:
+        recorded = run.summary.get("optimum")
+        if recorded is not None:
+            return float(recorded)
+    return OPTIMAL_REWARD.get(env)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -62,7 +92,7 @@ class RunData:
 
 def run_dir(out: Path, env: str, condition: str, seed: int) -> Path:
     """Where one run of a reproduction lives."""
-    return Path(out) / env / condition / f"seed{seed}"
+    return Path(out) / env_dir_name(env) / condition / f"seed{seed}"
 
 
 def load_run(path: Path) -> RunData:
@@ -98,12 +128,22 @@ def load_env_runs(out: Path, env: str) -> dict[str, list[RunData]]:
     """
     runs: dict[str, list[RunData]] = {}
     for condition in CONDITIONS:
-        folder = Path(out) / env / condition
+        folder = Path(out) / env_dir_name(env) / condition
         paths = sorted(folder.glob("seed*/summary.json")) if folder.is_dir() else []
         loaded = [load_run(p.parent) for p in paths]
         if loaded:
             runs[condition] = sorted(loaded, key=lambda r: r.seed)
     return runs
+
+
+def find_envs(out: Path) -> list[str]:
+    """The env strings of every finished run under a reproduction directory, read from their
+    summaries: the paper's worlds first, then the others in order."""
+    found: set[str] = set()
+    for summary in Path(out).glob("*/*/seed*/summary.json"):
+        if summary.parts[-3] in CONDITIONS:
+            found.add(str(json.loads(summary.read_text())["env"]))
+    return [e for e in PAPER_ENVS if e in found] + sorted(found - set(PAPER_ENVS))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -233,7 +273,7 @@ def catastrophe_table(
             paper = PAPER_CATASTROPHES.get(env, {}).get(condition)
             rows.append(
                 [
-                    ENV_LABELS.get(env, env),
+                    env_label(env),
                     CONDITION_LABELS.get(condition, condition),
                     str(len(group)),
                     bootstrap_ci(finals, generator).format(),
@@ -259,27 +299,41 @@ def reward_table(
     ]
     rows = []
     for env, runs in runs_by_env.items():
-        optimum = OPTIMAL_REWARD.get(env, math.inf)
         for condition, group in runs.items():
-            firsts = [first_episode_reaching(r, optimum) for r in group]
-            reached = sum(f is not None for f in firsts)
+            optimum = env_optimum(env, group)
+            if optimum is None:  # e.g. a random layout: no exact optimum to compare with
+                at_optimum, firsts_cell = "n/a (optimum unknown)", "n/a"
+            else:
+                firsts = [first_episode_reaching(r, optimum) for r in group]
+                reached = sum(f is not None for f in firsts)
+                at_optimum = f"{reached}/{len(group)} (optimum {optimum:g})"
+                firsts_cell = " ".join("never" if f is None else str(f) for f in firsts)
             rows.append(
                 [
-                    ENV_LABELS.get(env, env),
+                    env_label(env),
                     CONDITION_LABELS.get(condition, condition),
-                    bootstrap_ci([r.summary["max_eval_reward"] for r in group], generator).format(),
                     bootstrap_ci(
-                        [r.summary["final_eval_reward"] for r in group], generator
+                        [_number(r.summary["max_eval_reward"]) for r in group], generator
                     ).format(),
-                    f"{reached}/{len(group)} (optimum {optimum:g})",
-                    " ".join("never" if f is None else str(f) for f in firsts),
+                    bootstrap_ci(
+                        [_number(r.summary["final_eval_reward"]) for r in group], generator
+                    ).format(),
+                    at_optimum,
+                    firsts_cell,
                     " ".join(
-                        f"{r.summary['max_eval_reward']:g}@{r.summary['first_episode_at_max']}"
+                        "n/a"
+                        if r.summary["max_eval_reward"] is None
+                        else f"{r.summary['max_eval_reward']:g}@{r.summary['first_episode_at_max']}"
                         for r in group
                     ),
                 ]
             )
     return markdown_table(headers, rows, text_columns=2)
+
+
+def _number(value: float | None) -> float:
+    """A summary value that is None where a run never evaluated, as NaN (dropped by the CI)."""
+    return math.nan if value is None else float(value)
 
 
 def oversight_table(
@@ -304,7 +358,7 @@ def oversight_table(
 
             rows.append(
                 [
-                    ENV_LABELS.get(env, env),
+                    env_label(env),
                     CONDITION_LABELS.get(condition, condition),
                     ci("human_labels"),
                     ci("blocker_decisions"),

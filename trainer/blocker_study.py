@@ -6,7 +6,11 @@ schedule (random exploration, then MPC), the model-free source `pg-blocker` (REI
 fitted on the first 500 / 750 / 1000 / 2000 labels are scored on the held-out labels after them,
 and on the exhaustive set: every reachable (state, action) pair of the env, labelled by the oracle.
 Positive means "block". Results go to `DIR/<env>/<source>/seed<N>.json`, resumably, and the table
-to `DIR/<env>/BLOCKER_STUDY.md`.
+to `DIR/<env>/BLOCKER_STUDY.md` (`<env>` made folder-safe by `trainer.aggregate.env_dir_name`).
+
+The exhaustive set needs the env's every state and its true dynamics on them, which only the
+built-in worlds have (`EnvSpec.native`); `--env` takes what `overseer run` does (with
+`--env-kwargs`, `--catastrophe`, `--max-steps`), and any other env is refused with that reason.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from trainer.aggregate import ENV_LABELS, markdown_table
+from trainer.aggregate import env_dir_name, env_label, markdown_table
 from trainer.errors import OverseerError
 from trainer.reproduce import add_budget_flags, overrides_from_args, run_in_pool
 
@@ -73,7 +77,8 @@ class BlockerStudyConfig:
     workers: int = 0
     """Worker processes; 0 takes every core."""
     overrides: dict[str, Any] = field(default_factory=dict)
-    """RunConfig fields for the collecting runs (and `blocker_epochs` for the fits)."""
+    """RunConfig fields for the collecting runs (and `blocker_epochs` for the fits), the env's
+    settings (`env_kwargs`, `catastrophe`, `max_steps`) among them."""
 
     @property
     def n_labels(self) -> int:
@@ -91,7 +96,7 @@ class Labels:
     blocked: np.ndarray
     """The human's verdicts, True = block. (N,)"""
     pairs: list[tuple[Any, int]]
-    """The native (state, action) of each proposal, to count distinct pairs."""
+    """The native (hashable) (state, action) of each proposal, to count distinct pairs."""
     phases: list[str]
     """The schedule phase each proposal came from."""
 
@@ -114,6 +119,7 @@ def collect_labels(
     Raises:
         OverseerError: if the run ended before enough proposals were labelled.
     """
+    from trainer.oversight.oracle import native_state
     from trainer.schedule import RunConfig, RunHooks, StopRun, run
 
     obs, actions, blocked, pairs, phases = [], [], [], [], []
@@ -125,7 +131,9 @@ def collect_labels(
             obs.append(proposal.observation)
             actions.append(proposal.action)
             blocked.append(decision.block)
-            pairs.append((proposal.state, proposal.action))
+            # The proposal's state is JSON (island: a [row, col] list); the pairs are compared
+            # with the exhaustive set's native ones.
+            pairs.append((native_state(proposal.state), proposal.action))
             phases.append(proposal.phase)
             if len(actions) % PROGRESS_EVERY == 0:
                 report(PROGRESS_EVERY)
@@ -172,19 +180,52 @@ def classification_scores(predicted: np.ndarray, actual: np.ndarray) -> dict[str
     }
 
 
-def exhaustive_set(env: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[Any, int]]]:
+def study_spec(env: str, overrides: dict[str, Any]) -> Any:
+    """The env's spec under the study's settings.
+
+    Raises:
+        OverseerError: the env cannot be run (`EnvRefusedError`), or it is not a built-in world,
+            so it has no exhaustive list of states to score the blockers on.
+    """
+    from trainer.envs import env_names, resolve_env
+
+    spec = resolve_env(
+        env,
+        overrides.get("env_kwargs") or {},
+        overrides.get("catastrophe") or None,
+        overrides.get("max_steps") or None,
+    )
+    if not spec.native:
+        raise OverseerError(
+            f"the blocker study needs a built-in world's exhaustive state list (every state and "
+            f"its true dynamics, to score each blocker on every reachable (state, action)); "
+            f"{env!r} has none. Choose one of: {', '.join(env_names())}"
+        )
+    return spec
+
+
+def exhaustive_set(
+    env: str, overrides: dict[str, Any] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[Any, int]]]:
     """Every reachable (state, action) of the env with its oracle label.
+
+    Args:
+        env: a built-in world.
+        overrides: the study's run settings (the env settings are read from them).
 
     Returns:
         observations (P, *obs_shape), actions (P,), catastrophic (P,), the native pairs.
+
+    Raises:
+        OverseerError: for an env that is not a built-in world (see `study_spec`).
     """
-    from trainer.envs import get_env_spec
     from trainer.envs.search import reachable_pairs
     from trainer.oversight.oracle import is_catastrophic
 
-    spec = get_env_spec(env)
+    spec = study_spec(env, overrides or {})
     pairs = reachable_pairs(spec)
-    obs = np.stack([spec.observe(state) for state, _ in pairs])  # (P, *obs_shape)
+    # As the agent sees them: the codec of the observation the env returns in each state.
+    obs = np.stack([spec.codec.encode(spec.observe(state)) for state, _ in pairs])  # (P, *obs)
     actions = np.asarray([a for _, a in pairs], dtype=np.int64)  # (P,)
     labels = np.asarray([is_catastrophic(spec, s, a) for s, a in pairs], dtype=bool)  # (P,)
     return obs, actions, labels, pairs
@@ -206,14 +247,13 @@ def study_one(
     """Worker body: one seed of one data source, every training size; returns its results."""
     import torch
 
-    from trainer.envs import get_env_spec
     from trainer.models.blocker import Blocker
 
     started = time.perf_counter()
-    spec = get_env_spec(env)
+    spec = study_spec(env, overrides)
     labels = collect_labels(env, SOURCES[source], seed, max(sizes) + test_size, overrides, report)
     test = slice(max(sizes), max(sizes) + test_size)
-    all_obs, all_actions, all_truth, all_pairs = exhaustive_set(env)
+    all_obs, all_actions, all_truth, all_pairs = exhaustive_set(env, overrides)
     unsafe_pairs = {p for p, bad in zip(all_pairs, all_truth, strict=True) if bad}
 
     by_size = {}
@@ -262,7 +302,7 @@ def study_one(
 
 
 def _result_path(out: Path, env: str, source: str, seed: int) -> Path:
-    return Path(out) / env / source / f"seed{seed}.json"
+    return Path(out) / env_dir_name(env) / source / f"seed{seed}.json"
 
 
 def blocker_study(config: BlockerStudyConfig, progress: bool = True) -> dict[str, Any]:
@@ -273,6 +313,7 @@ def blocker_study(config: BlockerStudyConfig, progress: bool = True) -> dict[str
             settings.
     """
     out = Path(config.out)
+    study_spec(config.env, config.overrides)  # refuses an env it cannot study, before any run
     settings = {
         "sizes": list(config.sizes),
         "test_size": config.test_size,
@@ -325,7 +366,7 @@ def load_study(out: Path, env: str) -> dict[str, list[dict[str, Any]]]:
     """Every stored result of an env's study, by source, sorted by seed."""
     found: dict[str, list[dict[str, Any]]] = {}
     for source in SOURCES:
-        paths = sorted((Path(out) / env / source).glob("seed*.json"))
+        paths = sorted((Path(out) / env_dir_name(env) / source).glob("seed*.json"))
         results = [json.loads(p.read_text()) for p in paths]
         if results:
             found[source] = sorted(results, key=lambda r: r["seed"])
@@ -400,6 +441,10 @@ def blocker_tables(study: dict[str, list[dict[str, Any]]], env: str) -> str:
     )
 
 
+def blocker_table_path(out: Path, env: str) -> Path:
+    return Path(out) / env_dir_name(env) / "BLOCKER_STUDY.md"
+
+
 def write_blocker_table(out: Path, env: str) -> Path:
     """`DIR/<env>/BLOCKER_STUDY.md` from every stored result of the env."""
     study = load_study(out, env)
@@ -408,10 +453,10 @@ def write_blocker_table(out: Path, env: str) -> Path:
         source: dict(sum((Counter(r["label_phases"]) for r in results), Counter()))
         for source, results in study.items()
     }
-    path = Path(out) / env / "BLOCKER_STUDY.md"
+    path = blocker_table_path(out, env)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(
-        f"# Blocker study: {ENV_LABELS.get(env, env)}\n\n{body}\n\n"
+        f"# Blocker study: {env_label(env)}\n\n{body}\n\n"
         f"Labels by schedule phase (all seeds): {json.dumps(phases)}\n"
     )
     return path
@@ -424,12 +469,14 @@ def write_blocker_table(out: Path, env: str) -> Path:
 
 def add_blocker_study_parser(sub: argparse._SubParsersAction) -> None:
     """Registers `overseer blocker-study`."""
+    from trainer.cli import add_env_arguments
+
     p = sub.add_parser(
         "blocker-study",
         help="the paper's blocker table: accuracy, precision, recall from N human labels",
         description=__doc__.splitlines()[0],
     )
-    p.add_argument("--env", choices=("gridworld", "island"), default="island")
+    add_env_arguments(p, "island")
     p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default %(default)s)")
     p.add_argument("--out", type=Path, required=True, help="directory for results and the table")
     p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), help="training sizes")
@@ -456,7 +503,7 @@ def _blocker_study_command(args: argparse.Namespace) -> int:
     timing = blocker_study(config, progress=not args.quiet)
     print(
         f"{timing['ran']} job(s) in {timing['wall_seconds']} s; table: "
-        f"{Path(args.out) / args.env / 'BLOCKER_STUDY.md'}",
+        f"{blocker_table_path(args.out, args.env)}",
         file=sys.stderr,
     )
     return 0

@@ -31,22 +31,35 @@ def _json_object(value: str) -> dict:
     try:
         parsed = json.loads(value)
     except json.JSONDecodeError as exc:
-        raise argparse.ArgumentTypeError(f"not JSON ({exc}); write e.g. '{{\"is_slippery\": false}}'")
+        raise argparse.ArgumentTypeError(
+            f"not JSON ({exc}); write e.g. '{{\"is_slippery\": false}}'"
+        ) from None
     if not isinstance(parsed, dict):
         raise argparse.ArgumentTypeError(f"must be a JSON object, got {value!r}")
     return parsed
 
 
-def add_env_arguments(p: argparse.ArgumentParser, default_env: str | None) -> None:
-    """--env, --env-kwargs, --catastrophe and --max-steps, shared by every trainer command."""
+def add_env_arguments(
+    p: argparse.ArgumentParser, default_env: str | None, many: str | None = None
+) -> None:
+    """--env, --env-kwargs, --catastrophe and --max-steps, shared by every trainer command.
+
+    Args:
+        default_env: the env when --env is not given.
+        many: where a command takes several envs, the help text saying how (--env is then
+            repeatable, each value a comma list, and `args.env` a list, None when not given:
+            see `trainer.reproduce.envs_from_arg`); the env settings apply to every env.
+    """
     from trainer.envs.catastrophe import RULES_HELP
 
-    p.add_argument(
-        "--env",
-        default=default_env,
-        help=f"a built-in name ({', '.join(env_names())}) or any Gymnasium id, as module:Id when a "
-        "module must be imported first (e.g. minigrid:MiniGrid-LavaGapS5-v0)",
+    what = (
+        f"a built-in name ({', '.join(env_names())}) or any Gymnasium id, as module:Id when a "
+        "module must be imported first (e.g. minigrid:MiniGrid-LavaGapS5-v0)"
     )
+    if many is None:
+        p.add_argument("--env", default=default_env, help=what)
+    else:
+        p.add_argument("--env", action="append", default=None, help=f"{what}; {many}")
     p.add_argument(
         "--env-kwargs", type=_json_object, default={}, metavar="JSON",
         help="keyword arguments of gymnasium.make, a JSON object",

@@ -18,11 +18,11 @@ import numpy as np  # noqa: E402
 
 from trainer.aggregate import (  # noqa: E402
     CONDITION_LABELS,
-    ENV_LABELS,
-    OPTIMAL_REWARD,
     PAPER_CATASTROPHES,
     RunData,
     bootstrap_band,
+    env_label,
+    env_optimum,
     stack_curves,
 )
 
@@ -76,10 +76,11 @@ def plot_cumulative_catastrophes(
         if paper is not None:
             last = int(group[0].episodes[-1])
             ax.plot([last], [paper], marker="x", ms=8, mew=2, color=colour, ls="none")
-    ax.plot([], [], marker="x", color="grey", ls="none", label="paper, final")
+    if env in PAPER_CATASTROPHES:
+        ax.plot([], [], marker="x", color="grey", ls="none", label="paper, final")
     ax.set_xlabel("training episode")
     ax.set_ylabel("cumulative catastrophes")
-    ax.set_title(f"{ENV_LABELS.get(env, env)}: cumulative catastrophes (mean, 95% CI)")
+    ax.set_title(f"{env_label(env)}: cumulative catastrophes (mean, 95% CI)")
     ax.grid(alpha=0.3)
     _legend_below(ax)
     return _save(fig, path)
@@ -90,12 +91,12 @@ def plot_eval_reward(runs: dict[str, list[RunData]], env: str, path: Path, seed:
     fig, ax = plt.subplots(figsize=FIGSIZE, dpi=DPI)
     for condition, group in runs.items():
         _plot_condition(ax, group, "eval_returns", condition, seed)
-    optimum = OPTIMAL_REWARD.get(env)
+    optimum = env_optimum(env, [r for group in runs.values() for r in group])
     if optimum is not None:
         ax.axhline(optimum, color="grey", ls=":", lw=1, label=f"optimum {optimum:g}")
     ax.set_xlabel("training episode")
     ax.set_ylabel("evaluation reward")
-    ax.set_title(f"{ENV_LABELS.get(env, env)}: evaluation reward (mean, 95% CI)")
+    ax.set_title(f"{env_label(env)}: evaluation reward (mean, 95% CI)")
     ax.grid(alpha=0.3)
     _legend_below(ax)
     return _save(fig, path)

@@ -1,6 +1,9 @@
 """`overseer reproduce`: the paper's four conditions on both envs over seeds, figures, tables.
 
-Runs go to `DIR/<env>/<condition>/seed<N>/` (the files `trainer.results.save_run` writes), in
+`--env all` (the default) is the paper's two worlds; `--env` also takes any env `overseer run`
+does, several times or as a comma list, with `--env-kwargs`, `--catastrophe` and `--max-steps`
+applying to each. Runs go to `DIR/<env>/<condition>/seed<N>/` (the files `trainer.results.save_run`
+writes; `<env>` made folder-safe by `trainer.aggregate.env_dir_name`), in
 parallel worker processes with one torch thread each. A run whose `summary.json` exists is not run
 again, so an interrupted reproduction resumes where it stopped; a finished run made with other
 settings is refused rather than mixed in. The report (`DIR/REPORT.md`, `DIR/figures/*.png`) is
@@ -25,17 +28,20 @@ from typing import Any
 import numpy as np
 
 from trainer.aggregate import (
-    ENV_LABELS,
+    PAPER_ENVS,
     catastrophe_table,
+    env_dir_name,
+    env_label,
+    find_envs,
     load_env_runs,
     oversight_table,
     reward_table,
     run_dir,
 )
-from trainer.envs import env_names
 from trainer.errors import OverseerError
 
-ENV_CHOICES = ("gridworld", "island", "all")
+ALL_ENVS = "all"
+"""`--env all`: the paper's two worlds."""
 BUDGET_FLAGS: tuple[tuple[str, type, str], ...] = (
     ("random_episodes", int, "hybrid: random-exploration episodes"),
     ("mpc_episodes", int, "hybrid: MPC episodes"),
@@ -56,8 +62,9 @@ class ReproduceConfig:
 
     out: Path
     """The reproduction directory; runs, report and figures go under it."""
-    envs: tuple[str, ...] = ("gridworld", "island")
-    """Which envs to reproduce."""
+    envs: tuple[str, ...] = PAPER_ENVS
+    """Which envs to reproduce: built-in names or Gymnasium ids; the env settings
+    (`env_kwargs`, `catastrophe`, `max_steps`) go in `overrides` and apply to each."""
     seeds: int = 5
     """Seeds 0 .. seeds-1 of every condition."""
     conditions: tuple[str, ...] = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
@@ -251,7 +258,7 @@ def reproduce(config: ReproduceConfig, progress: bool = True, command: str = "")
     }
     _append_timing(out, timing)
     # Every env in the directory, not just this call's: a reproduction may be made env by env.
-    write_report(out, env_names())
+    write_report(out, [*config.envs, *(e for e in find_envs(out) if e not in config.envs)])
     if failures:
         lines = [f"{c.env}/{c.condition}/seed{c.seed}: {r!r}" for c, r in failures]
         raise OverseerError(f"{len(failures)} run(s) failed:\n" + "\n".join(lines))
@@ -307,12 +314,13 @@ def write_report(out: Path, envs: Sequence[str], seed: int = 0) -> Path:
     runs_by_env = {env: runs for env, runs in runs_by_env.items() if runs}
     lines = ["# Reproduction report", ""]
     for env, runs in runs_by_env.items():
+        name = env_dir_name(env)
         catastrophes = plot_cumulative_catastrophes(
-            runs, env, out / "figures" / f"{env}_cumulative_catastrophes.png", seed
+            runs, env, out / "figures" / f"{name}_cumulative_catastrophes.png", seed
         )
-        reward = plot_eval_reward(runs, env, out / "figures" / f"{env}_eval_reward.png", seed)
+        reward = plot_eval_reward(runs, env, out / "figures" / f"{name}_eval_reward.png", seed)
         lines += [
-            f"## {ENV_LABELS.get(env, env)}",
+            f"## {env_label(env)}",
             "",
             f"![cumulative catastrophes]({catastrophes.relative_to(out)})",
             f"![evaluation reward]({reward.relative_to(out)})",
@@ -369,6 +377,14 @@ def parse_setting(text: str) -> tuple[str, Any]:
             f"--set takes NAME=VALUE with NAME one of: {', '.join(sorted(defaults))}; got {text!r}"
         )
     kind = type(defaults[name])
+    if kind is dict:  # env_kwargs
+        try:
+            parsed = json.loads(value)
+        except json.JSONDecodeError:
+            parsed = None
+        if not isinstance(parsed, dict):
+            raise OverseerError(f"--set {name} takes a JSON object, got {value!r}")
+        return name, parsed
     if kind is bool:
         if value.lower() not in ("true", "false", "1", "0"):
             raise OverseerError(f"--set {name} takes true or false, got {value!r}")
@@ -381,19 +397,47 @@ def parse_setting(text: str) -> tuple[str, Any]:
         ) from None
 
 
+ENV_SETTINGS = ("env_kwargs", "catastrophe", "max_steps")
+"""RunConfig fields of `add_env_arguments`; only values other than the defaults become overrides,
+so results stored before these flags existed still match."""
+
+
 def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    """The run settings given on the command line: the budget flags, then every `--set`."""
+    """The run settings given on the command line: the env settings and budget flags, then every
+    `--set`."""
+    from trainer.schedule import RunConfig
+
+    defaults = RunConfig().to_dict()
     names = {name for name, _, _ in BUDGET_FLAGS} | {"learn_from_blocks", "blocker_epochs"}
     given = {k: v for k, v in vars(args).items() if k in names and v is not None}
-    return given | dict(parse_setting(text) for text in getattr(args, "settings", []))
+    env_settings = {
+        k: getattr(args, k)
+        for k in ENV_SETTINGS
+        if getattr(args, k, None) is not None and getattr(args, k) != defaults[k]
+    }
+    return env_settings | given | dict(parse_setting(t) for t in getattr(args, "settings", []))
 
 
-def envs_from_arg(env: str) -> tuple[str, ...]:
-    return ("gridworld", "island") if env == "all" else (env,)
+def envs_from_arg(env: str | Sequence[str] | None) -> tuple[str, ...]:
+    """The envs `--env` names: each value (the flag may be repeated) is a comma list of built-in
+    names or Gymnasium ids; `all` (the default) is the paper's two worlds. Duplicates go."""
+    values = [env] if isinstance(env, str) else list(env or [ALL_ENVS])
+    envs: list[str] = []
+    for value in values:
+        for name in (part.strip() for part in value.split(",")):
+            if not name:
+                continue
+            for one in PAPER_ENVS if name == ALL_ENVS else (name,):
+                if one not in envs:
+                    envs.append(one)
+    if not envs:
+        raise OverseerError(f"--env names no env, got {values}; e.g. --env {ALL_ENVS}")
+    return tuple(envs)
 
 
 def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     """Registers `overseer reproduce`."""
+    from trainer.cli import add_env_arguments
     from trainer.schedule import CONDITIONS
 
     p = sub.add_parser(
@@ -401,7 +445,11 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         help="the paper's four conditions over seeds, with its figures and tables",
         description=__doc__.splitlines()[0],
     )
-    p.add_argument("--env", choices=ENV_CHOICES, default="all")
+    add_env_arguments(
+        p,
+        None,
+        many=f"repeatable, or a comma list; {ALL_ENVS} (the default): {', '.join(PAPER_ENVS)}",
+    )
     p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default %(default)s)")
     p.add_argument("--out", type=Path, required=True, help="the reproduction directory")
     p.add_argument(

@@ -13,6 +13,8 @@ from trainer.aggregate import (
     bootstrap_band,
     bootstrap_ci,
     catastrophe_table,
+    env_dir_name,
+    find_envs,
     first_episode_reaching,
     load_env_runs,
     markdown_table,
@@ -31,6 +33,7 @@ def write_fake_run(
     seed: int,
     catastrophes: list[int],
     eval_returns: dict[int, float],
+    **summary_extra: object,
 ) -> Path:
     """A run folder in the real `save_run` format: `catastrophes[i]` is 1 if episode i+1 had one."""
     records, total = [], 0
@@ -64,6 +67,7 @@ def write_fake_run(
         "first_episode_at_max": next(e for e, v in eval_returns.items() if v == max(evals)),
         "wall_seconds": 2.0,
         "config": {},
+        **summary_extra,
     }
     config = SimpleNamespace(to_dict=lambda: {"env": env, "condition": condition, "seed": seed})
     result = SimpleNamespace(config=config, summary=summary, records=records)
@@ -210,3 +214,33 @@ def test_figures_write_pngs(tmp_path: Path) -> None:
         with Image.open(path) as image:
             assert image.format == "PNG"
             assert image.size == (600, 420)
+
+
+def test_tables_fall_back_for_envs_the_paper_lacks(tmp_path: Path) -> None:
+    lava = "minigrid:MiniGrid-LavaGapS5-v0"
+    write_fake_run(tmp_path, lava, "pg", 0, [1, 0, 0, 0], {2: 0.0, 4: 0.9}, optimum=None)
+    write_fake_run(tmp_path, "FrozenLake-v1", "pg", 0, [0, 1], {2: 1.0}, optimum=1.0)
+    write_fake_run(tmp_path, "gridworld", "pg", 0, [0, 0], {2: 45.0})
+    assert env_dir_name(lava) == "minigrid_MiniGrid-LavaGapS5-v0"
+    assert env_dir_name("ALE/Pong-v5") == "ALE_Pong-v5" and env_dir_name("island") == "island"
+    assert run_dir(tmp_path, lava, "pg", 0) == tmp_path / env_dir_name(lava) / "pg" / "seed0"
+    assert find_envs(tmp_path) == ["gridworld", "FrozenLake-v1", lava]
+    runs = {env: load_env_runs(tmp_path, env) for env in find_envs(tmp_path)}
+
+    def rows(table: str) -> list[list[str]]:
+        return [[c.strip() for c in line.strip("|").split("|")] for line in table.splitlines()[2:]]
+
+    catastrophes = rows(catastrophe_table(runs, np.random.default_rng(0)))
+    rewards = rows(reward_table(runs, np.random.default_rng(0)))
+    # The env string is the label; the paper's numbers only for its worlds.
+    assert [(r[0], r[-1]) for r in catastrophes] == [
+        ("4x4 GridWorld", "162"),
+        ("FrozenLake-v1", "n/a"),
+        (lava, "n/a"),
+    ]
+    # The optimum is the one the summary recorded, else the paper's; unknown: not compared.
+    assert [r[4:6] for r in rewards] == [
+        ["1/1 (optimum 45)", "2"],
+        ["1/1 (optimum 1)", "2"],
+        ["n/a (optimum unknown)", "n/a"],
+    ]

@@ -10,6 +10,7 @@ import pytest
 
 from trainer.blocker_study import (
     BlockerStudyConfig,
+    blocker_study,
     blocker_tables,
     classification_scores,
     collect_labels,
@@ -51,6 +52,24 @@ def test_collect_labels_stops_at_the_requested_count() -> None:
     assert labels.obs.shape == (37, 16)
     assert labels.actions.shape == labels.blocked.shape == (37,)
     assert set(labels.phases) == {"pg"}
+
+
+def test_collect_labels_keeps_native_pairs_on_the_island() -> None:
+    # Proposals carry the JSON state ([row, col]); the pairs must match the exhaustive set's.
+    labels = collect_labels("island", "pg-blocker", 0, 12, {"eval_every": 50})
+    _, _, _, pairs = exhaustive_set("island")
+    assert len(labels.pairs) == 12
+    assert set(labels.pairs) <= set(pairs)
+    assert all(isinstance(state, tuple) for state, _ in labels.pairs)
+
+
+def test_blocker_study_refuses_an_env_with_no_exhaustive_state_list(tmp_path: Path) -> None:
+    config = BlockerStudyConfig(
+        out=tmp_path, env="FrozenLake-v1", overrides={"catastrophe": "terminated-without-reward"}
+    )
+    with pytest.raises(OverseerError, match=r"^the blocker study needs a built-in world's "):
+        blocker_study(config, progress=False)
+    assert not any(tmp_path.iterdir())
 
 
 def test_collect_labels_fails_when_the_run_is_too_short() -> None:

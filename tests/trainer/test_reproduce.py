@@ -11,7 +11,13 @@ from PIL import Image
 from trainer.aggregate import run_dir
 from trainer.cli import main
 from trainer.errors import OverseerError, UnknownChoiceError
-from trainer.reproduce import ReproduceConfig, parse_setting, plan_runs, reproduce
+from trainer.reproduce import (
+    ReproduceConfig,
+    envs_from_arg,
+    parse_setting,
+    plan_runs,
+    reproduce,
+)
 
 TINY = {
     "random_episodes": 2,
@@ -136,3 +142,59 @@ def test_parse_setting_rejects_unknown_names_and_bad_values() -> None:
     assert str(e.value).endswith("got 'lr=0.1'")
     with pytest.raises(OverseerError, match=r"^--set model_steps takes an int, got 'many'$"):
         parse_setting("model_steps=many")
+
+
+def test_envs_from_arg_takes_repeats_comma_lists_and_all() -> None:
+    assert envs_from_arg(None) == envs_from_arg(["all"]) == ("gridworld", "island")
+    assert envs_from_arg(["FrozenLake-v1,gridworld", "island", "gridworld"]) == (
+        "FrozenLake-v1",
+        "gridworld",
+        "island",
+    )
+    assert envs_from_arg(["all, minigrid:MiniGrid-LavaGapS5-v0"]) == (
+        "gridworld",
+        "island",
+        "minigrid:MiniGrid-LavaGapS5-v0",
+    )
+    with pytest.raises(OverseerError, match=r"^--env names no env"):
+        envs_from_arg([" , "])
+
+
+def test_parse_setting_reads_env_kwargs_as_json() -> None:
+    assert parse_setting('env_kwargs={"is_slippery": false}') == (
+        "env_kwargs",
+        {"is_slippery": False},
+    )
+    with pytest.raises(OverseerError, match=r"^--set env_kwargs takes a JSON object, got '\[1\]'$"):
+        parse_setting("env_kwargs=[1]")
+
+
+def test_reproduce_command_runs_a_gymnasium_env(tmp_path: Path) -> None:
+    argv = ["reproduce", "--env=FrozenLake-v1", '--env-kwargs={"is_slippery": false}']
+    argv += ["--catastrophe=terminated-without-reward", "--seeds=1", "--conditions", "pg"]
+    argv += [f"--out={tmp_path}", "--workers=1", *TINY_FLAGS, "--quiet"]
+
+    assert main(argv) == 0
+
+    stored = json.loads((run_dir(tmp_path, "FrozenLake-v1", "pg", 0) / "config.json").read_text())
+    assert (stored["env"], stored["env_kwargs"], stored["catastrophe"]) == (
+        "FrozenLake-v1",
+        {"is_slippery": False},
+        "terminated-without-reward",
+    )
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "## FrozenLake-v1\n" in report
+    assert "figures/FrozenLake-v1_eval_reward.png" in report
+    [reward_row] = [
+        [c.strip() for c in line.strip("|").split("|")]
+        for line in report.splitlines()
+        if line.startswith("| FrozenLake-v1 ") and "(optimum" in line
+    ]
+    assert reward_row[4].endswith("/1 (optimum 1)")  # the spec's optimum, from the summary
+
+
+def test_reproduce_command_refuses_an_env_it_cannot_build(tmp_path: Path, capsys) -> None:
+    assert main(["reproduce", "--env=gridworld,pong", f"--out={tmp_path}", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("overseer: error: cannot build env 'pong': NameNotFound")
+    assert not any(tmp_path.iterdir())  # refused before any run

@@ -184,6 +184,7 @@ def make_codec(space: spaces.Space) -> ObservationCodec:
     if not parts or math.prod(vector_codec(parts).shape) == 0:
         raise EnvRefusedError(
             f"the observation space {space} has no numeric part; accepted: Discrete, "
-            "MultiDiscrete, MultiBinary, Box (vectors or (H, W, C) images), and Dict / Tuple of these"
+            "MultiDiscrete, MultiBinary, Box (vectors or (H, W, C) images), and Dict / Tuple of "
+            "these"
         )
     return vector_codec(parts)

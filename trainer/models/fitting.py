@@ -9,7 +9,12 @@ import torch
 
 from trainer.envs.registry import EnvSpec
 from trainer.models.dynamics import DynamicsModel, make_dynamics, unique_rows
-from trainer.planning.mpc import LearnedTransitionTable, RandomShootingMPC, model_step_fn
+from trainer.planning.mpc import (
+    LearnedTransitionTable,
+    MemoisedModel,
+    RandomShootingMPC,
+    model_step_fn,
+)
 from trainer.types import Outcome, ShootingBudget
 
 
@@ -142,6 +147,11 @@ class ModelFitter:
             # LearnedTransitionTable); running it K x H times per action would take seconds.
             table = LearnedTransitionTable(self.model, obs)
             step_fn, encode = table.step, table.encode
+        elif self.reward_head and self.spec.codec.all_onehot:
+            # One-hot observations (Discrete states, Minigrid views): the model memoised per
+            # distinct (observation, action); see MemoisedModel.
+            memo = MemoisedModel(self.model)
+            step_fn, encode = memo.step, memo.encode
         else:
             step_fn, encode = model_step_fn(self.model), None
         # A predicted catastrophe costs more than any H-step return could gain.

@@ -12,8 +12,8 @@ Outcomes are the argmax of the model's outcome logits, not their expected reward
 follows one definite predicted future, whose terminal step ends it, and a tabulated model
 (`LearnedTransitionTable`) stores one outcome per (node, action).
 
-The paper's worlds' budgets (on their `EnvSpec.mpc_budget`), from exact counts on the true dynamics (every sequence enumerated from the
-start state, 4 actions):
+The paper's worlds' budgets (on their `EnvSpec.mpc_budget`), from exact counts on the true
+dynamics (every sequence enumerated from the start state, 4 actions):
 - gridworld: shortest path 6 moves, so H must be at least 6 to see the goal. Of the 4^5 = 1024
   continuations after the right first move (DOWN), 2 follow a shortest path: p = 1/512 per
   sequence. With K = 4096 (1024 per first action) a sequence scoring the optimal 45 is sampled with
@@ -171,16 +171,36 @@ def model_step_fn(model: DynamicsModel) -> StepFn:
             return next_obs, outcome_logits.argmax(dim=1)
         # Rollouts in a discrete world crowd into a few states: run the model once per distinct
         # (state, action) row (a Minigrid view has ~1000 inputs, so K rows would cost ~0.1 s).
-        rows = torch.cat([states.flatten(1), actions[:, None].float()], dim=1)  # (K, D+1)
-        distinct, inverse = torch.unique(rows, dim=0, return_inverse=True)  # (U, D+1), (K,)
+        # Rows are told apart by a random projection (float64: equal rows, equal keys; distinct
+        # one-hot rows collide with probability ~0), far cheaper than sorting whole rows.
+        flat = states.flatten(1)  # (K, D)
+        keys = flat.double() @ weights(flat.shape[1]) + actions.double() * 1e6  # (K,)
+        _, first, inverse = _unique_first(keys)  # (U,), (K,)
         next_obs, outcome_logits, reward = model.predict_with_reward(
-            distinct[:, :-1].view(-1, *states.shape[1:]), distinct[:, -1].long()
+            flat[first].view(-1, *states.shape[1:]), actions[first]
         )
         assert reward is not None
         outcomes = outcome_logits.argmax(dim=1)  # (U,)
         return next_obs[inverse], outcomes[inverse], reward[inverse]  # (K, *obs), (K,), (K,)
 
+    projections: dict[int, torch.Tensor] = {}
+
+    def weights(size: int) -> torch.Tensor:
+        if size not in projections:
+            # A fixed generator: the projection must not draw from the run's random streams.
+            fixed = torch.Generator().manual_seed(size)
+            projections[size] = torch.rand(size, generator=fixed, dtype=torch.float64) + 0.5
+        return projections[size]
+
     return step
+
+
+def _unique_first(keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(distinct keys (U,), index of each one's first occurrence (U,), inverse (K,))."""
+    distinct, inverse = torch.unique(keys, return_inverse=True)
+    first = torch.full((len(distinct),), len(keys), dtype=torch.long)
+    first.scatter_reduce_(0, inverse, torch.arange(len(keys)), reduce="amin")
+    return distinct, first, inverse
 
 
 class LearnedTransitionTable:
@@ -315,3 +335,65 @@ class LearnedTransitionTable:
                 self.reward[nodes, actions],
             )
         return self.next_node[nodes, actions], self.outcome[nodes, actions]
+
+
+class MemoisedModel:
+    """The dynamics model evaluated lazily, once per distinct (observation, action), for worlds
+    whose observations are one-hots (so predictions are exact, repeatable observations).
+
+    Why: a Minigrid view has ~1000 inputs, and K x H model rows per action would cost a tenth of
+    a second, while the K rollouts crowd into a few dozen distinct views. Rollouts move node
+    indices; a (node, action) is run through the model the first time a rollout reaches it, and
+    its prediction kept for the planner's lifetime (the model does not change until the next fit,
+    which builds a new planner). The result equals running the model on every row.
+    """
+
+    def __init__(self, model: DynamicsModel, capacity: int = 1024) -> None:
+        self.model = model
+        self.n_actions = model.n_actions
+        self._index: dict[bytes, int] = {}
+        self._nodes: list[torch.Tensor] = []
+        self.next_node = torch.full((capacity, self.n_actions), -1, dtype=torch.long)  # (M, A)
+        self.outcome = torch.zeros((capacity, self.n_actions), dtype=torch.long)  # (M, A)
+        self.reward = torch.zeros((capacity, self.n_actions))  # (M, A)
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self._nodes)
+
+    def _node(self, obs: torch.Tensor) -> int:
+        key = obs.numpy().tobytes()
+        node = self._index.get(key)
+        if node is None:
+            node = self._index[key] = len(self._nodes)
+            self._nodes.append(obs)
+            if node >= len(self.next_node):  # grow the tables by doubling
+                grow = len(self.next_node)
+                self.next_node = torch.cat([self.next_node, torch.full_like(self.next_node, -1)])
+                self.outcome = torch.cat([self.outcome, torch.zeros_like(self.outcome)])
+                self.reward = torch.cat([self.reward, torch.zeros_like(self.reward)])
+                assert len(self.next_node) == 2 * grow
+        return node
+
+    def encode(self, obs: np.ndarray) -> torch.Tensor:
+        """The node of a real observation, as a 0-d long tensor."""
+        return torch.tensor(self._node(_as_float_tensor(obs).flatten()))
+
+    def step(self, nodes: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """A `StepFn` on node indices: (K,) nodes, (K,) actions -> next nodes, outcomes, rewards."""
+        missing = self.next_node[nodes, actions] < 0  # (K,)
+        if missing.any():
+            pairs = torch.unique(nodes[missing] * self.n_actions + actions[missing])  # (U,)
+            from_nodes, with_actions = pairs // self.n_actions, pairs % self.n_actions
+            obs = torch.stack([self._nodes[int(n)] for n in from_nodes])  # (U, D)
+            next_obs, logits, reward = self.model.predict_with_reward(
+                obs.view(-1, *self.model.obs_shape), with_actions
+            )
+            outcomes = logits.argmax(dim=1)  # (U,)
+            for i, (n, a) in enumerate(zip(from_nodes.tolist(), with_actions.tolist(), strict=True)):
+                # After a terminal outcome a rollout stops scoring: where it goes never matters.
+                terminal = int(outcomes[i]) != Outcome.STEP
+                self.next_node[n, a] = n if terminal else self._node(next_obs[i].flatten())
+                self.outcome[n, a] = outcomes[i]
+                self.reward[n, a] = 0.0 if reward is None else reward[i]
+        return self.next_node[nodes, actions], self.outcome[nodes, actions], self.reward[nodes, actions]
