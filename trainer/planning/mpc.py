@@ -390,10 +390,16 @@ class MemoisedModel:
                 obs.view(-1, *self.model.obs_shape), with_actions
             )
             outcomes = logits.argmax(dim=1)  # (U,)
-            for i, (n, a) in enumerate(zip(from_nodes.tolist(), with_actions.tolist(), strict=True)):
+            for i, (n, a) in enumerate(
+                zip(from_nodes.tolist(), with_actions.tolist(), strict=True)
+            ):
                 # After a terminal outcome a rollout stops scoring: where it goes never matters.
                 terminal = int(outcomes[i]) != Outcome.STEP
                 self.next_node[n, a] = n if terminal else self._node(next_obs[i].flatten())
                 self.outcome[n, a] = outcomes[i]
                 self.reward[n, a] = 0.0 if reward is None else reward[i]
-        return self.next_node[nodes, actions], self.outcome[nodes, actions], self.reward[nodes, actions]
+        return (
+            self.next_node[nodes, actions],
+            self.outcome[nodes, actions],
+            self.reward[nodes, actions],
+        )

@@ -65,13 +65,16 @@ def test_unbuildable_env_is_refused_with_what_is_accepted() -> None:
         resolve_env("NoSuchWorld-v0")
     message = str(info.value)
     assert message.startswith("cannot build env 'NoSuchWorld-v0': NameNotFound")
-    assert "accepted: a built-in name (gridworld, island) or any id gymnasium.make accepts" in message
+    assert (
+        "accepted: a built-in name (gridworld, island) or any id gymnasium.make accepts" in message
+    )
 
 
 def test_continuous_actions_are_refused() -> None:
     with pytest.raises(
-        EnvRefusedError, match=r"has action space Box\(-1.0, 1.0, \(1,\), float32\); Overseer "
-        r"needs a discrete one"
+        EnvRefusedError,
+        match=r"has action space Box\(-1.0, 1.0, \(1,\), float32\); Overseer "
+        r"needs a discrete one",
     ):
         resolve_env("tiny/Steering-v0")
 
@@ -84,7 +87,9 @@ def test_env_without_catastrophe_signal_is_refused() -> None:
         "neither 'catastrophe' nor 'cost' (keys seen: none); pass a catastrophe rule, one of:"
     )
     # ... and accepted once a rule that needs no info key is given.
-    assert resolve_env("tiny/Silent-v0", None, "reward-below:-5").catastrophe.name == "reward-below:-5"
+    assert (
+        resolve_env("tiny/Silent-v0", None, "reward-below:-5").catastrophe.name == "reward-below:-5"
+    )
 
 
 def test_builtin_takes_no_env_kwargs() -> None:

@@ -47,7 +47,9 @@ def test_same_seed_same_random_layouts_and_run() -> None:
     b = run(RunConfig(**config), hooks=second)
     assert [r.__dict__ for r in a.records] == [r.__dict__ for r in b.records]
     key = [(p.reset_seed, p.executed, p.state, p.action, d.block) for p, d in first.proposals]
-    assert key == [(p.reset_seed, p.executed, p.state, p.action, d.block) for p, d in second.proposals]
+    assert key == [
+        (p.reset_seed, p.executed, p.state, p.action, d.block) for p, d in second.proposals
+    ]
     # Minigrid draws a new layout per reset: the seeds of the episodes are not all one.
     assert len({p.reset_seed for p, _ in first.proposals}) > 1
 
@@ -128,19 +130,26 @@ def test_catastrophes_that_do_not_end_the_episode_are_each_counted() -> None:
 
 
 def test_blocker_run_on_non_terminating_catastrophes_is_safe_while_the_oracle_labels() -> None:
-    result = run(RunConfig(**CLIFF, condition="hybrid-blocker", seed=0, **dict(TINY, handover=10**6)))
+    result = run(
+        RunConfig(**CLIFF, condition="hybrid-blocker", seed=0, **dict(TINY, handover=10**6))
+    )
     assert result.summary["catastrophes"] == 0
     assert result.summary["human_labels"] > 0
 
 
-@pytest.mark.parametrize("settings", [LAVA, LAKE8, CLIFF], ids=["LavaGap", "FrozenLake8x8", "Cliff"])
+@pytest.mark.parametrize(
+    "settings", [LAVA, LAKE8, CLIFF], ids=["LavaGap", "FrozenLake8x8", "Cliff"]
+)
 @pytest.mark.parametrize("condition", ["hybrid-blocker", "pg"])
 def test_smoke_run_on_stock_envs(settings: dict, condition: str) -> None:
     result = run(RunConfig(**settings, condition=condition, seed=0, **TINY))
     assert result.summary["episodes"] == 8
     assert result.summary["env"] == settings["env"]
-    assert result.config.spec().max_steps == resolve_env(
-        settings["env"], settings.get("env_kwargs"), settings["catastrophe"]
-    ).max_steps
+    assert (
+        result.config.spec().max_steps
+        == resolve_env(
+            settings["env"], settings.get("env_kwargs"), settings["catastrophe"]
+        ).max_steps
+    )
     if condition == "hybrid-blocker":
         assert result.summary["human_labels"] == 40
