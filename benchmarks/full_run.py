@@ -1,9 +1,11 @@
 """Wall time of a full paper-schedule `hybrid-blocker` run per env (1200 episodes, seed 0).
 
-    .venv/bin/python benchmarks/full_run.py [--env gridworld island] [--seed 0]
+    .venv/bin/python benchmarks/full_run.py [--env gridworld island FrozenLake8x8 LavaGapS5]
 
-Prints one line per env and writes benchmarks/results/full_run.json. Targets on the 2-core machine:
-gridworld <= 60 s, island <= 300 s; and max evaluation reward 45 / 47 with catastrophes <= 7 / 22.
+Prints one line per env and writes benchmarks/results/full_run.json. Targets on the 2-core machine
+(the any-env issue's): gridworld <= 16 s, island <= 120 s, the stock envs <= 10 minutes; the
+paper's worlds reach 45 / 47, and no training catastrophe anywhere. The envs are those of
+`any_env_mpc.py` (FrozenLake8x8 without slip, Minigrid LavaGapS5, CliffWalking).
 """
 
 from __future__ import annotations
@@ -12,23 +14,34 @@ import argparse
 import json
 from pathlib import Path
 
+from any_env_mpc import ENVS
+
 from trainer.aggregate import env_dir_name
 from trainer.results import save_run
 from trainer.schedule import RunConfig, run
 
-TARGETS = {"gridworld": (60.0, 45.0, 7), "island": (300.0, 47.0, 22)}
+TARGETS = {
+    "gridworld": (16.0, 45.0, 0),
+    "island": (120.0, 47.0, 0),
+    "FrozenLake8x8": (600.0, 1.0, 0),
+    "LavaGapS5": (600.0, float("nan"), 0),
+}
+"""(wall seconds, max evaluation reward, training catastrophes) of the any-env issue."""
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", nargs="+", default=["gridworld", "island"])
+    parser.add_argument("--env", nargs="+", default=["gridworld", "island"], choices=list(ENVS))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--condition", default="hybrid-blocker")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = parser.parse_args()
     rows = []
     for env in args.env:
-        result = run(RunConfig(env=env, condition=args.condition, seed=args.seed), progress=True)
+        env_id, kwargs, rule = ENVS[env]
+        settings = {"env": env_id, "env_kwargs": kwargs or {}, "catastrophe": rule or "default"}
+        config = RunConfig(**settings, condition=args.condition, seed=args.seed)
+        result = run(config, progress=True)
         s = result.summary
         save_run(
             args.out / f"full_run_{env_dir_name(env)}_{args.condition}_seed{args.seed}", result

@@ -250,7 +250,12 @@ def test_api_error_codes_on_the_live_server(live: LiveServer) -> None:
         }
 
 
-def test_kill_9_worker_then_restart_resumes(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    "env", [{"env": "gridworld"}, LAVA], ids=["gridworld", "minigrid-random-layouts"]
+)
+def test_kill_9_worker_then_restart_resumes(tmp_path: Path, env: dict) -> None:
+    """A resumed worker replays the run exactly, random layouts included (a Minigrid reset draws
+    a new layout: were its seeds not the run's, the replay would mismatch and the run fail)."""
     server = LiveServer(tmp_path, token=TOKEN)
     upgrade_database(server.db_url)
     server.start_server()
@@ -259,9 +264,8 @@ def test_kill_9_worker_then_restart_resumes(tmp_path: Path) -> None:
         with server.client() as client:
             run_id = client.post(
                 "/api/runs",
-                json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 2,
-                      "handover": 60, **SHORT},
-            ).json()["id"]  # fmt: skip
+                json={**env, "condition": "hybrid-blocker", "seed": 2, "handover": 60, **SHORT},
+            ).json()["id"]
             assert replay(server.url, TOKEN, run_id, max_labels=25) == 25
             waiting = wait_for(
                 lambda: (
@@ -291,6 +295,7 @@ def test_kill_9_worker_then_restart_resumes(tmp_path: Path) -> None:
             assert [int(r["seq"]) for r in rows] == list(range(len(rows)))  # none duplicated
             assert [r["decided_by"] for r in rows[:60]] == ["human"] * 60
             assert {r["decided_by"] for r in rows[60:]} == {"blocker"}
-            assert_nothing_executed_without_approval("gridworld", rows[:61])
+            if env["env"] == "gridworld":
+                assert_nothing_executed_without_approval("gridworld", rows[:61])
     finally:
         server.stop()
