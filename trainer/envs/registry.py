@@ -238,11 +238,21 @@ def _resolve(env: str, kwargs_key: str, catastrophe: str, max_steps: int | None)
             action_names=adapter.action_names(probe),
             codec=codec,
             adapter=adapter,
-            # Enough sequences that each first action gets 256; 8 steps see a short way ahead.
-            mpc_budget=ShootingBudget(n_sequences=max(1024, 256 * n_actions), horizon=8),
+            mpc_budget=_default_budget(codec, n_actions, max_steps or registered),
         )
     finally:
         probe.close()
+
+
+def _default_budget(
+    codec: ObservationCodec, n_actions: int, max_steps: int | None
+) -> ShootingBudget:
+    """Random shooting: 256 sequences per first action, 8 steps ahead. One-hot worlds plan by
+    exhaustive search on the model (`GraphSearchMPC`, K unused), so H can reach far: 32 steps,
+    or the episode cap where it is shorter."""
+    if codec.all_onehot:
+        return ShootingBudget(256 * n_actions, min(32, max_steps or 32))
+    return ShootingBudget(max(1024, 256 * n_actions), 8)
 
 
 PROBE_STEPS = 300

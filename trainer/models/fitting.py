@@ -10,6 +10,7 @@ import torch
 from trainer.envs.registry import EnvSpec
 from trainer.models.dynamics import DynamicsModel, make_dynamics, unique_rows
 from trainer.planning.mpc import (
+    GraphSearchMPC,
     LearnedTransitionTable,
     MemoisedModel,
     RandomShootingMPC,
@@ -82,11 +83,42 @@ class ModelFitter:
         self.model: DynamicsModel | None = None
         self.fitted_upto = 0
         self.restarts = 0
+        self.planning_reward: dict[Outcome, float] | None = spec.planning_reward
+        """The reward the planner scores each predicted outcome with: the spec's (the paper's
+        worlds), else learned at the first fit; None: the model's reward head is planned on."""
+        self.catastrophe_penalty = 0.0
+        """Added to a predicted catastrophe where the planner scores the reward head."""
+        self.reward_head = False
+        """Whether the model predicts the reward itself (the data's reward is not a function of
+        the outcome class)."""
 
-    @property
-    def reward_head(self) -> bool:
-        """Plan on a predicted reward where the env's reward is not a function of the outcome."""
-        return self.spec.planning_reward is None
+    def _learn_planning_reward(self) -> None:
+        """At the first fit of an env without a spec'd planning reward: where every step of an
+        outcome class so far got the same reward (FrozenLake, Minigrid, CliffWalking: 0 or -1 per
+        step), plan on each class's mean reward, which is exact and noiseless; else predict the
+        reward with a head (a regressed per-step reward summed over a horizon and maximised over
+        sequences would reward the noise)."""
+        if self.spec.planning_reward is not None:
+            return
+        rewards = np.asarray(self.transitions.rewards, dtype=np.float64)
+        outcomes = np.asarray(self.transitions.outcomes)
+        steps = rewards[outcomes == Outcome.STEP]
+        self.reward_head = len(steps) > 0 and bool(np.ptp(steps) > 1e-9)
+        scale = max(float(np.abs(rewards).max(initial=0.0)), 1.0)
+        means = {
+            o: float(rewards[outcomes == o].mean()) if np.any(outcomes == o) else 0.0
+            for o in Outcome
+        }
+        # A predicted catastrophe costs more than any H-step return could gain.
+        penalty = -(self.budget.horizon + 1) * scale
+        self.catastrophe_penalty = penalty
+        if self.reward_head:
+            self.planning_reward = None
+        else:
+            self.planning_reward = {
+                **means,
+                Outcome.CATASTROPHE: means[Outcome.CATASTROPHE] + penalty,
+            }
 
     def _new_model(self) -> DynamicsModel:
         return make_dynamics(self.spec.codec, self.spec.n_actions, self.generator, self.reward_head)
@@ -97,10 +129,11 @@ class ModelFitter:
         new = self.transitions.arrays(since=self.fitted_upto)
         return len(new[1]) > 0 and not bool(np.all(predicted_right(self.model, *new)))
 
-    def fit(self, epochs: int, first: bool) -> RandomShootingMPC:
+    def fit(self, epochs: int, first: bool) -> RandomShootingMPC | GraphSearchMPC:
         """Fits (or refits) the model on everything seen and returns an MPC planning on it."""
         self.fitted_upto = len(self.transitions)
         if self.model is None:
+            self._learn_planning_reward()
             self.model = self._new_model()
         first_steps = (
             self.model.fit_steps if self.first_steps_setting < 0 else self.first_steps_setting
@@ -139,7 +172,7 @@ class ModelFitter:
             self.restarts += 1
         return self._planner(obs)
 
-    def _planner(self, obs: np.ndarray) -> RandomShootingMPC:
+    def _planner(self, obs: np.ndarray) -> RandomShootingMPC | GraphSearchMPC:
         assert self.model is not None
         k, h = self.budget
         if self.spec.codec.image:
@@ -147,24 +180,22 @@ class ModelFitter:
             # LearnedTransitionTable); running it K x H times per action would take seconds.
             table = LearnedTransitionTable(self.model, obs)
             step_fn, encode = table.step, table.encode
-        elif self.reward_head and self.spec.codec.all_onehot:
-            # One-hot observations (Discrete states, Minigrid views): the model memoised per
-            # distinct (observation, action); see MemoisedModel.
-            memo = MemoisedModel(self.model)
-            step_fn, encode = memo.step, memo.encode
+        elif self.spec.planning_reward is None and self.spec.codec.all_onehot:
+            # One-hot observations (Discrete states, Minigrid views): every sequence enumerated
+            # on the model memoised per distinct (observation, action); see GraphSearchMPC.
+            memo = MemoisedModel(self.model, self.planning_reward, self.catastrophe_penalty)
+            return GraphSearchMPC(memo, h)
         else:
             step_fn, encode = model_step_fn(self.model), None
-        # A predicted catastrophe costs more than any H-step return could gain.
-        penalty = -(h + 1) * max(float(self.model.reward_scale), 1.0)
         return RandomShootingMPC(
             step_fn,
             self.spec.n_actions,
-            self.spec.planning_reward,
+            self.planning_reward,
             h,
             k,
             self.generator,
             encode,
-            catastrophe_penalty=penalty,
+            catastrophe_penalty=self.catastrophe_penalty,
         )
 
 

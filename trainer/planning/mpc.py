@@ -348,8 +348,28 @@ class MemoisedModel:
     which builds a new planner). The result equals running the model on every row.
     """
 
-    def __init__(self, model: DynamicsModel, capacity: int = 1024) -> None:
+    def __init__(
+        self,
+        model: DynamicsModel,
+        planning_reward: dict[Outcome, float] | None = None,
+        catastrophe_penalty: float = 0.0,
+        capacity: int = 1024,
+    ) -> None:
+        """
+        Args:
+            model: a fitted dynamics model.
+            planning_reward: the reward of each predicted outcome; None: the model's reward
+                head, plus `catastrophe_penalty` on a predicted catastrophe.
+            catastrophe_penalty: see `planning_reward`.
+            capacity: initial table rows (doubled as needed).
+        """
         self.model = model
+        self.outcome_reward = (
+            None
+            if planning_reward is None
+            else torch.tensor([float(planning_reward[o]) for o in Outcome])  # (3,)
+        )
+        self.catastrophe_penalty = catastrophe_penalty
         self.n_actions = model.n_actions
         self._index: dict[bytes, int] = {}
         self._nodes: list[torch.Tensor] = []
@@ -379,6 +399,11 @@ class MemoisedModel:
         """The node of a real observation, as a 0-d long tensor."""
         return torch.tensor(self._node(_as_float_tensor(obs).flatten()))
 
+    def expand(self, nodes: list[int]) -> None:
+        """Fills the table rows of `nodes` for every action."""
+        from_nodes = torch.as_tensor(nodes, dtype=torch.long).repeat_interleave(self.n_actions)
+        self.step(from_nodes, torch.arange(self.n_actions).repeat(len(nodes)))
+
     def step(self, nodes: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """A `StepFn` on node indices: (K,) nodes, (K,) actions -> next nodes, outcomes, rewards."""
         missing = self.next_node[nodes, actions] < 0  # (K,)
@@ -397,9 +422,74 @@ class MemoisedModel:
                 terminal = int(outcomes[i]) != Outcome.STEP
                 self.next_node[n, a] = n if terminal else self._node(next_obs[i].flatten())
                 self.outcome[n, a] = outcomes[i]
-                self.reward[n, a] = 0.0 if reward is None else reward[i]
+                if self.outcome_reward is not None:
+                    self.reward[n, a] = self.outcome_reward[outcomes[i]]
+                else:
+                    assert reward is not None, (
+                        "a model without a reward head needs a planning_reward"
+                    )
+                    self.reward[n, a] = reward[i] + self.catastrophe_penalty * terminal_catastrophe(
+                        int(outcomes[i])
+                    )
         return (
             self.next_node[nodes, actions],
             self.outcome[nodes, actions],
             self.reward[nodes, actions],
         )
+
+
+def terminal_catastrophe(outcome: int) -> float:
+    return 1.0 if outcome == Outcome.CATASTROPHE else 0.0
+
+
+class GraphSearchMPC:
+    """Exhaustive planning on a memoised model: each first action scores the best discounted
+    H-step return the model predicts after it, by dynamic programming over the distinct
+    observations the model can reach (where random shooting only samples sequences).
+
+    Why: with a sparse reward random shooting finds nothing. On Minigrid's LavaGap the goal is 6
+    to 7 of 7 actions away, so a random sequence follows a shortest path with probability about
+    7^-6 and K = 1792 sequences essentially never see the goal from the start; on FrozenLake8x8
+    it is 14 moves away. A learned model of a world with one-hot observations predicts a few
+    hundred distinct observations, so every sequence is enumerated at the cost of a graph search
+    (`max_nodes` caps a hallucinating model). The discount prefers the shorter of two paths.
+    Same interface as `RandomShootingMPC`.
+    """
+
+    def __init__(
+        self, memo: MemoisedModel, horizon: int, gamma: float = 0.99, max_nodes: int = 8_000
+    ) -> None:
+        self.memo, self.horizon, self.gamma, self.max_nodes = memo, horizon, gamma, max_nodes
+        self.n_actions = memo.n_actions
+
+    def first_action_scores(self, obs: np.ndarray) -> np.ndarray:
+        memo = self.memo
+        root = int(memo.encode(obs))
+        # ---- breadth-first expansion of what the model predicts within the horizon ----
+        seen, frontier = {root}, [root]
+        for _ in range(self.horizon):
+            memo.expand(frontier)
+            rows = torch.as_tensor(frontier)
+            going_on = memo.outcome[rows] == Outcome.STEP  # (F, A)
+            reached = {int(n) for n in memo.next_node[rows][going_on].tolist()} - seen
+            if not reached or len(seen) + len(reached) > self.max_nodes:
+                break
+            seen |= reached
+            frontier = sorted(reached)
+        # ---- dynamic programming over those nodes ----
+        nodes = torch.as_tensor(sorted(seen))  # (N,)
+        position = torch.full((memo.n_nodes,), -1, dtype=torch.long)
+        position[nodes] = torch.arange(len(nodes))
+        expanded = memo.next_node[nodes, 0] >= 0  # (N,)
+        outcome = memo.outcome[nodes]  # (N, A)
+        reward = torch.where(expanded[:, None], memo.reward[nodes], 0.0)  # (N, A), penalty in
+
+        next_position = position[memo.next_node[nodes].clamp(min=0)]  # (N, A), -1: not kept
+        goes_on = expanded[:, None] & (outcome == Outcome.STEP) & (next_position >= 0)  # (N, A)
+        value = torch.zeros(len(nodes))  # (N,)
+        for _ in range(self.horizon - 1):
+            future = torch.where(goes_on, value[next_position.clamp(min=0)], 0.0)  # (N, A)
+            value = torch.where(expanded, (reward + self.gamma * future).amax(1), 0.0)
+        r = int(position[root])
+        future = torch.where(goes_on[r], value[next_position[r].clamp(min=0)], 0.0)  # (A,)
+        return (reward[r] + self.gamma * future).double().numpy()
