@@ -173,7 +173,12 @@ def plan_runs(config: ReproduceConfig) -> list[Any]:
     ]
     for run_config in planned:
         run_config.validate()
-    return sorted(planned, key=lambda c: (c.env != "island", not c.hybrid, c.condition, c.seed))
+    # Longest first, so the pool's last minutes are not one long run: image worlds (the CNNs),
+    # then the hybrid conditions (their model fits).
+    return sorted(
+        planned,
+        key=lambda c: (not c.spec().codec.image, not c.hybrid, c.env, c.condition, c.seed),
+    )
 
 
 def finished(out: Path, run_config: Any) -> bool:

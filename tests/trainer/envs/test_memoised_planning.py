@@ -7,7 +7,15 @@ import torch
 
 from trainer.envs import resolve_env
 from trainer.models.dynamics import make_dynamics
-from trainer.planning.mpc import MemoisedModel, RandomShootingMPC, model_step_fn
+from trainer.models.dynamics import DynamicsModel
+from trainer.planning.mpc import (
+    GraphSearchMPC,
+    MemoisedModel,
+    RandomShootingMPC,
+    choose,
+    model_step_fn,
+)
+from trainer.types import Outcome
 
 
 def test_memoised_model_scores_like_the_model() -> None:
@@ -26,3 +34,38 @@ def test_memoised_model_scores_like_the_model() -> None:
         scores.append(np.array([mpc.first_action_scores(obs) for _ in range(3)]))
     np.testing.assert_allclose(scores[1], scores[0], atol=1e-5)
     assert memo.n_nodes > 4 and len(memo.next_node) >= memo.n_nodes
+
+
+class TrueLakeModel(DynamicsModel):
+    """FrozenLake8x8's true dynamics dressed as a dynamics model: one-hot cell in, one-hot out."""
+
+    def __init__(self, table: dict) -> None:
+        super().__init__((64,), 4)
+        self.table = table
+
+    def predict_with_reward(self, obs: torch.Tensor, actions: torch.Tensor):  # noqa: ANN201
+        cells = obs.argmax(1).tolist()
+        next_obs = torch.zeros(len(cells), 64)
+        logits = torch.zeros(len(cells), 3)
+        for i, (cell, action) in enumerate(zip(cells, actions.tolist(), strict=True)):
+            ((_, to, reward, done),) = self.table[cell][action]
+            next_obs[i, to] = 1.0
+            logits[i, Outcome.CATASTROPHE if done and reward <= 0 else int(done)] = 1.0
+        return next_obs, logits, None
+
+
+def test_graph_search_walks_the_shortest_safe_path_on_the_true_model() -> None:
+    """14 moves to a sparse goal: random shooting cannot see it, the exhaustive search does."""
+    spec = resolve_env("FrozenLake8x8-v1", {"is_slippery": False}, "terminated-without-reward")
+    env = spec.make()
+    planning_reward = {Outcome.STEP: 0.0, Outcome.GOAL: 1.0, Outcome.CATASTROPHE: -33.0}
+    mpc = GraphSearchMPC(MemoisedModel(TrueLakeModel(env.unwrapped.P), planning_reward), 32)
+    raw, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for step in range(1, 100):
+        action = choose(mpc.first_action_scores(spec.codec.encode(raw)), set(), rng)
+        raw, reward, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
+    assert (reward, terminated, step) == (1.0, True, 14)
+    assert mpc.memo.n_nodes <= 64
