@@ -9,13 +9,8 @@ import torch
 
 from trainer.envs.registry import EnvSpec
 from trainer.models.dynamics import DynamicsModel, make_dynamics, unique_rows
-from trainer.planning.mpc import (
-    GraphSearchMPC,
-    LearnedTransitionTable,
-    MemoisedModel,
-    RandomShootingMPC,
-    model_step_fn,
-)
+from trainer.planning.graph import GraphSearchMPC, MemoisedModel
+from trainer.planning.mpc import LearnedTransitionTable, RandomShootingMPC, model_step_fn
 from trainer.types import Outcome, ShootingBudget
 
 

@@ -6,15 +6,9 @@ import numpy as np
 import torch
 
 from trainer.envs import resolve_env
-from trainer.models.dynamics import make_dynamics
-from trainer.models.dynamics import DynamicsModel
-from trainer.planning.mpc import (
-    GraphSearchMPC,
-    MemoisedModel,
-    RandomShootingMPC,
-    choose,
-    model_step_fn,
-)
+from trainer.models.dynamics import DynamicsModel, make_dynamics
+from trainer.planning.graph import GraphSearchMPC, MemoisedModel
+from trainer.planning.mpc import RandomShootingMPC, choose, model_step_fn
 from trainer.types import Outcome
 
 
@@ -62,10 +56,10 @@ def test_graph_search_walks_the_shortest_safe_path_on_the_true_model() -> None:
     mpc = GraphSearchMPC(MemoisedModel(TrueLakeModel(env.unwrapped.P), planning_reward), 32)
     raw, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
-    for step in range(1, 100):
+    steps, terminated, truncated = 0, False, False
+    while not (terminated or truncated):
         action = choose(mpc.first_action_scores(spec.codec.encode(raw)), set(), rng)
         raw, reward, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            break
-    assert (reward, terminated, step) == (1.0, True, 14)
+        steps += 1
+    assert (reward, terminated, steps) == (1.0, True, 14)
     assert mpc.memo.n_nodes <= 64
