@@ -103,7 +103,7 @@ def compare_context(session: Session, run_ids: Sequence[int]) -> dict[str, Any]:
         "Evaluation reward",
         x_max,
         live.reward_range(
-            [services.run_spec(run).optimum for run in runs], [v for p in rewards for _, v in p]
+            [services.run_spec(run) for run in runs], [v for p in rewards for _, v in p]
         ),
         chart_id="chart-reward",
     )

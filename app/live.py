@@ -15,6 +15,7 @@ from app import services
 from app.charts import line_chart
 from app.models import Decision, EpisodeMetric, Proposal, Run
 from app.templating import templates
+from trainer.envs.registry import EnvSpec
 
 FRAME_WIDTH = 512
 
@@ -86,22 +87,24 @@ def catastrophe_points(metrics: Sequence[EpisodeMetric]) -> list[tuple[float, fl
     return [(m.episode, m.cumulative_catastrophes) for m in metrics]
 
 
-def reward_range(
-    optima: Iterable[float | None], values: Sequence[float]
-) -> tuple[float, float] | None:
-    """A reward axis from -100 (or lower data) up to the envs' best return (or higher data).
+def reward_range(specs: Iterable[EnvSpec], values: Sequence[float]) -> tuple[float, float] | None:
+    """A reward axis from the envs' worst return up to their best (or further, where the data
+    lies beyond).
 
     Fixed ends keep the curves of one run, or of several, comparable as they grow; None (the
     data's own range) when there is no evaluation yet.
 
     Args:
-        optima: each run's `EnvSpec.optimum`; None where it is not known (then 0 stands in).
+        specs: each run's env; an unknown optimum or worst return is 0 (a return in [0, 1], as
+            on FrozenLake and Minigrid, is then drawn on its own scale, not squashed under -100).
         values: the evaluation returns on the chart.
     """
     if not values:
         return None
-    top = max((0.0 if best is None else best for best in optima), default=0.0)
-    return min([*values, -100.0]), max([*values, top])
+    specs = list(specs)
+    top = max((spec.optimum or 0.0 for spec in specs), default=0.0)
+    bottom = min((spec.worst_return or 0.0 for spec in specs), default=0.0)
+    return min([*values, bottom]), max([*values, top])
 
 
 def catastrophe_range(counts: Iterable[int]) -> tuple[float, float]:
@@ -117,7 +120,7 @@ def chart_context(session: Session, run: Run) -> dict[str, Any]:
             "Evaluation reward",
             run.total_episodes,
             colour="#1f6fb2",
-            y_range=reward_range([services.run_spec(run).optimum], [v for _, v in evals]),
+            y_range=reward_range([services.run_spec(run)], [v for _, v in evals]),
             chart_id="chart-reward",
         ),
         "catastrophe_chart": line_chart(

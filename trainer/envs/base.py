@@ -157,4 +157,5 @@ class DiscreteGridEnv(gym.Env[np.ndarray, np.int64], Generic[StateT]):
             start_state=cls.start_state,
             states=states,
             known_optimum=optimum,
+            worst_return=-float(max_steps),
         )

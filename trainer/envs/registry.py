@@ -71,6 +71,9 @@ class EnvSpec:
     states: Callable[[], Iterable[State]] | None = None
     """Built-in worlds only: every non-terminal native state."""
     known_optimum: float | None = field(default=None, repr=False)
+    worst_return: float | None = None
+    """The lowest return an episode can get, where known (the paper's worlds: -100, a whole
+    episode of -1 steps); the reward chart's floor."""
 
     @property
     def n_actions(self) -> int:
