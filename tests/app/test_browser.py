@@ -43,6 +43,19 @@ def live(tmp_path: Path) -> Iterator[LiveServer]:
     yield from serve_live(tmp_path)
 
 
+def start_short_run(page, mpc_episodes: int, pg_episodes: int) -> None:  # noqa: ANN001
+    """Fills the new-run form's phase lengths (2 random episodes, handover at 4) and starts it."""
+    from playwright.sync_api import expect
+
+    page.click("#new-run summary")
+    page.fill("input[name=random_episodes]", "2")
+    page.fill("input[name=mpc_episodes]", str(mpc_episodes))
+    page.fill("input[name=pg_episodes]", str(pg_episodes))
+    page.fill("input[name=handover]", "4")
+    page.click("#start-run")
+    expect(page).to_have_url(re.compile(r"/runs/\d+$"))
+
+
 def test_sign_in_start_run_block_and_approve_with_keys(live: LiveServer, browser) -> None:  # noqa: ANN001
     from playwright.sync_api import expect
 
@@ -56,13 +69,7 @@ def test_sign_in_start_run_block_and_approve_with_keys(live: LiveServer, browser
 
     page.fill("input[name=env]", "gridworld")
     page.select_option("select[name=condition]", "hybrid-blocker")
-    page.click("#new-run summary")
-    page.fill("input[name=random_episodes]", "2")
-    page.fill("input[name=mpc_episodes]", "2")
-    page.fill("input[name=pg_episodes]", "3")
-    page.fill("input[name=handover]", "4")
-    page.click("#start-run")
-    expect(page).to_have_url(re.compile(r"/runs/\d+$"))
+    start_short_run(page, mpc_episodes=2, pg_episodes=3)
 
     # A frame arrives over the stream, with a proposal waiting for a decision.
     expect(page.locator("#frame")).to_have_attribute(
@@ -176,13 +183,7 @@ def test_oversee_a_minigrid_run_started_from_the_form(live: LiveServer, browser)
     page.fill("input[name=env]", LAVA["env"])
     page.fill("input[name=catastrophe]", LAVA["catastrophe"])
     page.fill("input[name=max_steps]", "20")
-    page.click("#new-run summary")
-    page.fill("input[name=random_episodes]", "2")
-    page.fill("input[name=mpc_episodes]", "1")
-    page.fill("input[name=pg_episodes]", "2")
-    page.fill("input[name=handover]", "4")
-    page.click("#start-run")
-    expect(page).to_have_url(re.compile(r"/runs/\d+$"))
+    start_short_run(page, mpc_episodes=1, pg_episodes=2)
     expect(page.locator("h1 small")).to_have_text(f"{LAVA['env']} · hybrid-blocker · seed 0")
 
     # Block, approve, block, approve: each proposal's frame is Minigrid's board, drawn 4x.
