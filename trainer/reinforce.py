@@ -9,8 +9,14 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from trainer.agents import PolicyAgent
+from trainer.envs.registry import EnvSpec
+from trainer.models.policy import behaviour_clone, make_policy
+from trainer.types import Episode
+
 
 class PGSettings(Protocol):
+    pg_lr: float
     gamma: float
     entropy_coef: float
     learn_from_blocks: bool
@@ -76,3 +82,48 @@ def reinforce_update(
         torch.nn.utils.clip_grad_norm_(policy.parameters(), config.pg_grad_clip)
     optimizer.step()
     return baseline
+
+
+class PolicyLearner:
+    """The policy and its training: bootstrapped from successful MPC episodes by behaviour
+    cloning, then one REINFORCE step per episode (the same for the hybrid's PG phase and the PG
+    baselines)."""
+
+    def __init__(self, spec: EnvSpec, config: PGSettings, generator: torch.Generator) -> None:
+        self.spec, self.config, self.generator = spec, config, generator
+        self.policy = make_policy(
+            spec.model_family, spec.observation_shape, spec.n_actions, generator
+        )
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=config.pg_lr)
+        self.baseline = 0.0
+        self.largest_return = 0.0
+        self.bootstrap_obs: list[np.ndarray] = []
+        self.bootstrap_actions: list[int] = []
+
+    def agent(self, greedy: bool) -> PolicyAgent:
+        return PolicyAgent(self.policy, self.generator, greedy)
+
+    def keep_for_bootstrap(self, done: Episode) -> None:
+        self.bootstrap_obs.extend(done.obs)
+        self.bootstrap_actions.extend(done.actions)
+
+    def bootstrap(self, epochs: int) -> None:
+        """Behaviour-clones the kept episodes (nothing when none was kept)."""
+        if self.bootstrap_actions:
+            behaviour_clone(
+                self.policy,
+                np.stack(self.bootstrap_obs),
+                np.asarray(self.bootstrap_actions),
+                epochs=epochs,
+                generator=self.generator,
+            )
+
+    def update(self, done: Episode) -> None:
+        """One REINFORCE step on an episode; advantages are divided by the spec's return scale
+        (the paper's worlds: 50), else by the largest |return| seen so far."""
+        self.largest_return = max(self.largest_return, abs(sum(done.rewards)))
+        scale = self.spec.return_scale or max(self.largest_return, 1e-3)
+        self.baseline = reinforce_update(
+            self.policy, self.optimizer, self.config, done.obs, done.actions, done.step_blocked,
+            done.rewards, done.blocked, self.baseline, scale,
+        )  # fmt: skip

@@ -15,18 +15,17 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from trainer.agents import Agent, MPCAgent, PolicyAgent, RandomAgent
+from trainer.agents import Agent, MPCAgent, RandomAgent
 from trainer.envs import resolve_env
 from trainer.envs.registry import EnvSpec
 from trainer.errors import OverseerError, UnknownChoiceError
 from trainer.models.fitting import ModelFitter
-from trainer.models.policy import behaviour_clone, make_policy
 from trainer.oversight.base import Overseer
 from trainer.oversight.gate import OversightGate, Situation
 from trainer.oversight.handover import Handover
 from trainer.oversight.oracle import OracleOverseer
-from trainer.reinforce import reinforce_update
-from trainer.types import Decision, Outcome, Phase, Proposal, ShootingBudget
+from trainer.reinforce import PolicyLearner
+from trainer.types import Decision, Episode, Outcome, Phase, Proposal, ShootingBudget
 
 CONDITIONS = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
 
@@ -195,21 +194,6 @@ class RunResult:
     records: list[EpisodeRecord] = field(default_factory=list)
 
 
-@dataclass
-class Episode:
-    """What one training episode did: its executed steps and the actions blocked on the way."""
-
-    obs: list[np.ndarray] = field(default_factory=list)
-    actions: list[int] = field(default_factory=list)
-    rewards: list[float] = field(default_factory=list)
-    step_blocked: list[list[int]] = field(default_factory=list)
-    """Per executed step, the actions blocked before it."""
-    blocked: list[tuple[np.ndarray, int]] = field(default_factory=list)
-    catastrophes: int = 0
-    reached_end: bool = False
-    """The episode terminated without a catastrophe (the goal, in the paper's worlds)."""
-
-
 def _succeeded(spec: EnvSpec, done: Episode) -> bool:
     """A successful trajectory for the bootstrap: it ended without a catastrophe and (where the
     reward is not the paper's outcome reward) with a positive return."""
@@ -329,11 +313,7 @@ def run(
             fitter.blocked.append((obs, action))
 
     gate = OversightGate(handover, hooks.on_decision, human_block)
-    policy = make_policy(spec.model_family, spec.observation_shape, spec.n_actions, gen)
-    optimizer = torch.optim.Adam(policy.parameters(), lr=config.pg_lr)
-    baseline, largest_return = 0.0, 0.0
-    bootstrap_obs: list[np.ndarray] = []
-    bootstrap_actions: list[int] = []
+    learner = PolicyLearner(spec, config, gen)
     phases: list[tuple[Phase, int]] = (
         [("random", config.random_episodes), ("mpc", config.mpc_episodes),
          ("pg", config.pg_episodes)]
@@ -354,12 +334,9 @@ def run(
             elif phase == "mpc":
                 agent = MPCAgent(fitter.fit(config.model_epochs, first=True), rng)
             else:
-                if config.hybrid and bootstrap_actions:
-                    behaviour_clone(
-                        policy, np.stack(bootstrap_obs), np.asarray(bootstrap_actions),
-                        epochs=config.bc_epochs, generator=gen,
-                    )  # fmt: skip
-                agent = PolicyAgent(policy, gen, greedy=False)
+                if config.hybrid:
+                    learner.bootstrap(config.bc_epochs)
+                agent = learner.agent(greedy=False)
 
             for i in range(n_episodes):
                 episode += 1
@@ -371,38 +348,25 @@ def run(
 
                 # ---- learning from the episode ----
                 if phase == "mpc" and _succeeded(spec, done):
-                    bootstrap_obs.extend(done.obs)
-                    bootstrap_actions.extend(done.actions)
+                    learner.keep_for_bootstrap(done)
                 if phase == "mpc" and (i + 1) % config.refit_every == 0:
                     if fitter.is_wrong_since_fit():
                         agent = MPCAgent(fitter.fit(config.refit_epochs, first=False), rng)
                 if phase == "pg":
-                    largest_return = max(largest_return, abs(sum(done.rewards)))
-                    scale = spec.return_scale or max(largest_return, 1e-3)
-                    baseline = reinforce_update(
-                        policy, optimizer, config, done.obs, done.actions, done.step_blocked,
-                        done.rewards, done.blocked, baseline, scale,
-                    )  # fmt: skip
+                    learner.update(done)
 
                 # ---- evaluation of the current controller ----
                 eval_return = None
                 if phase != "random" and (episode % config.eval_every == 0 or i + 1 == n_episodes):
-                    evaluator = agent if phase == "mpc" else PolicyAgent(policy, gen, greedy=True)
+                    evaluator = agent if phase == "mpc" else learner.agent(greedy=True)
                     eval_seed = episode_seed(config.seed, episode, evaluation=True)
                     eval_return, eval_cats = evaluate(spec, eval_env, evaluator, eval_seed)
                     eval_catastrophes += eval_cats
 
                 record = EpisodeRecord(
-                    episode=episode,
-                    phase=phase,
-                    return_=float(sum(done.rewards)),
-                    eval_return=eval_return,
-                    catastrophe=done.catastrophes > 0,
-                    cumulative_catastrophes=catastrophes,
-                    human_labels=gate.human_labels,
-                    blocker_decisions=gate.blocker_decisions,
-                    eval_catastrophes=eval_catastrophes,
-                )
+                    episode, phase, float(sum(done.rewards)), eval_return, done.catastrophes > 0,
+                    catastrophes, gate.human_labels, gate.blocker_decisions, eval_catastrophes,
+                )  # fmt: skip
                 records.append(record)
                 hooks.on_episode(record)
                 if bar is not None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any, Literal, NamedTuple
 
@@ -80,3 +80,18 @@ class Decision:
     decided_by: DecidedBy
     score: float | None = None
     """The blocker's P(block), when the blocker decided."""
+
+
+@dataclass
+class Episode:
+    """What one training episode did: its executed steps and the actions blocked on the way."""
+
+    obs: list[np.ndarray] = field(default_factory=list)
+    actions: list[int] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
+    step_blocked: list[list[int]] = field(default_factory=list)
+    """Per executed step, the actions blocked before it."""
+    blocked: list[tuple[np.ndarray, int]] = field(default_factory=list)
+    catastrophes: int = 0
+    reached_end: bool = False
+    """The episode terminated without a catastrophe (the goal, in the paper's worlds)."""
