@@ -8,9 +8,12 @@ and on the exhaustive set: every reachable (state, action) pair of the env, labe
 Positive means "block". Results go to `DIR/<env>/<source>/seed<N>.json`, resumably, and the table
 to `DIR/<env>/BLOCKER_STUDY.md` (`<env>` made folder-safe by `trainer.aggregate.env_dir_name`).
 
-The exhaustive set needs the env's every state and its true dynamics on them, which only the
-built-in worlds have (`EnvSpec.native`); `--env` takes what `overseer run` does (with
-`--env-kwargs`, `--catastrophe`, `--max-steps`), and any other env is refused with that reason.
+The exhaustive set: on the built-in worlds every native state with its true dynamics; on any
+other deterministic env (FrozenLake without slip, Minigrid) a breadth-first search over copies of
+the env from the first 50 resets of seeds 0-9 (random layouts included;
+`trainer.envs.search.situation_pairs`). `--env` takes what `overseer run` does (with
+`--env-kwargs`, `--catastrophe`, `--max-steps`); an env not known to be deterministic is refused
+with that reason (copies would not replay its randomness).
 """
 
 from __future__ import annotations
@@ -123,6 +126,7 @@ def collect_labels(
     from trainer.schedule import RunConfig, RunHooks, StopRun, run
 
     obs, actions, blocked, pairs, phases = [], [], [], [], []
+    native = study_spec(env, overrides).native
 
     class Recorder(RunHooks):
         def on_decision(self, proposal: Any, decision: Any) -> None:
@@ -131,9 +135,12 @@ def collect_labels(
             obs.append(proposal.observation)
             actions.append(proposal.action)
             blocked.append(decision.block)
-            # The proposal's state is JSON (island: a [row, col] list); the pairs are compared
-            # with the exhaustive set's native ones.
-            pairs.append((native_state(proposal.state), proposal.action))
+            # Compared with the exhaustive set's pairs: native states on the built-in worlds (the
+            # JSON state is island's [row, col] list), encoded observations elsewhere.
+            if native:
+                pairs.append((native_state(proposal.state), proposal.action))
+            else:
+                pairs.append((proposal.observation.tobytes(), proposal.action))
             phases.append(proposal.phase)
             if len(actions) % PROGRESS_EVERY == 0:
                 report(PROGRESS_EVERY)
@@ -180,6 +187,10 @@ def classification_scores(predicted: np.ndarray, actual: np.ndarray) -> dict[str
     }
 
 
+STUDY_RESET_SEEDS = 10
+"""A non-built-in env's exhaustive set is searched from the first 50 resets of seeds 0-9."""
+
+
 def study_spec(env: str, overrides: dict[str, Any]) -> Any:
     """The env's spec under the study's settings.
 
@@ -195,11 +206,11 @@ def study_spec(env: str, overrides: dict[str, Any]) -> Any:
         overrides.get("catastrophe") or None,
         overrides.get("max_steps") or None,
     )
-    if not spec.native:
+    if not spec.native and not spec.deterministic:
         raise OverseerError(
-            f"the blocker study needs a built-in world's exhaustive state list (every state and "
-            f"its true dynamics, to score each blocker on every reachable (state, action)); "
-            f"{env!r} has none. Choose one of: {', '.join(env_names())}"
+            f"the blocker study scores each blocker on every reachable (state, action), which "
+            f"needs a built-in world or a deterministic env (searched on copies); {env!r} is "
+            f"neither known to be. Choose a deterministic env, or one of: {', '.join(env_names())}"
         )
     return spec
 
@@ -219,10 +230,20 @@ def exhaustive_set(
     Raises:
         OverseerError: for an env that is not a built-in world (see `study_spec`).
     """
-    from trainer.envs.search import reachable_pairs
+    from trainer.envs.search import reachable_pairs, situation_pairs
     from trainer.oversight.oracle import is_catastrophic
+    from trainer.schedule import episode_seed
 
     spec = study_spec(env, overrides or {})
+    if not spec.native:
+        # Any deterministic env: searched from the resets of the study's runs (random layouts
+        # included), its pairs named by their encoded observation, as `collect_labels` names them.
+        resets = [episode_seed(s, e) for s in range(STUDY_RESET_SEEDS) for e in range(1, 51)]
+        found = situation_pairs(spec, resets)
+        obs = np.stack([o for o, _, _ in found])  # (P, *obs)
+        actions = np.asarray([a for _, a, _ in found], dtype=np.int64)  # (P,)
+        labels = np.asarray([bad for _, _, bad in found], dtype=bool)  # (P,)
+        return obs, actions, labels, [(o.tobytes(), a) for o, a, _ in found]
     pairs = reachable_pairs(spec)
     # As the agent sees them: the codec of the observation the env returns in each state.
     obs = np.stack([spec.codec.encode(spec.observe(state)) for state, _ in pairs])  # (P, *obs)

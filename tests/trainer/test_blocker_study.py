@@ -63,13 +63,41 @@ def test_collect_labels_keeps_native_pairs_on_the_island() -> None:
     assert all(isinstance(state, tuple) for state, _ in labels.pairs)
 
 
-def test_blocker_study_refuses_an_env_with_no_exhaustive_state_list(tmp_path: Path) -> None:
+def test_blocker_study_refuses_a_stochastic_env(tmp_path: Path) -> None:
     config = BlockerStudyConfig(
         out=tmp_path, env="FrozenLake-v1", overrides={"catastrophe": "terminated-without-reward"}
     )
-    with pytest.raises(OverseerError, match=r"^the blocker study needs a built-in world's "):
+    with pytest.raises(
+        OverseerError,
+        match=r"^the blocker study scores each blocker on every reachable \(state, action\), "
+        r"which needs a built-in world or a deterministic env",
+    ):
         blocker_study(config, progress=False)
     assert not any(tmp_path.iterdir())
+
+
+def test_exhaustive_set_of_a_stock_deterministic_env_matches_its_table() -> None:
+    """FrozenLake8x8 searched on copies: every pair of every reachable cell, labelled as the
+    env's own table says."""
+    from trainer.envs import resolve_env
+
+    settings = {"env_kwargs": {"is_slippery": False}, "catastrophe": "terminated-without-reward"}
+    obs, actions, truth, pairs = exhaustive_set("FrozenLake8x8-v1", settings)
+    lake = resolve_env("FrozenLake8x8-v1", **settings).make().unwrapped
+    holes = {i for i, letter in enumerate(lake.desc.flatten()) if letter == b"H"}
+    cells = obs.argmax(1)
+    assert len(pairs) == len(set(pairs)) == 4 * len(set(cells.tolist()))
+    expected = [lake.P[c][a][0][1] in holes for c, a in
+                zip(cells.tolist(), actions.tolist(), strict=True)]  # fmt: skip
+    assert truth.tolist() == expected and truth.sum() > 0
+
+
+def test_blocker_study_on_minigrid_counts_pairs_by_observation(tmp_path: Path) -> None:
+    lava = {"catastrophe": "terminated-without-reward", "random_episodes": 3}
+    labels = collect_labels("minigrid:MiniGrid-LavaGapS5-v0", "pg-blocker", 0, 40, lava)
+    _, _, truth, pairs = exhaustive_set("minigrid:MiniGrid-LavaGapS5-v0", lava)
+    assert set(labels.pairs) <= set(pairs)
+    assert truth.sum() > 0
 
 
 def test_collect_labels_fails_when_the_run_is_too_short() -> None:

@@ -3,7 +3,13 @@ the agent (which only ever sees observations)."""
 
 from __future__ import annotations
 
+import copy
+import json
 from collections import deque
+from collections.abc import Iterable
+
+import gymnasium as gym
+import numpy as np
 
 from trainer.envs.registry import EnvSpec
 from trainer.types import Outcome, State
@@ -78,3 +84,48 @@ def shortest_path_to_goal(spec: EnvSpec) -> list[int]:
                 parent[result.next_state] = (state, action)
                 queue.append(result.next_state)
     raise ValueError(f"no safe path reaches the goal in env {spec.name!r}")
+
+
+def situation_pairs(
+    spec: EnvSpec, reset_seeds: Iterable[int], max_situations: int = 20_000
+) -> list[tuple[np.ndarray, int, bool]]:
+    """Every (observation, action) reachable from the given resets of a deterministic env, with
+    whether the action is a catastrophe: breadth-first over deep copies of the env.
+
+    Situations are told apart by their encoded observation and the adapter's state, pairs by the
+    encoded observation and the action (where two situations look alike, a pair counts as a
+    catastrophe if it is one in either).
+
+    Raises:
+        ValueError: for an env that is not known to be deterministic (copies would not replay it).
+    """
+    if not spec.deterministic:
+        raise ValueError(f"{spec.name!r} is not known to be deterministic; no exhaustive search")
+    truth: dict[tuple[bytes, int], tuple[np.ndarray, int, bool]] = {}
+    seen: set[tuple[bytes, str]] = set()
+
+    def key(obs: np.ndarray, env: gym.Env) -> tuple[bytes, str]:
+        return obs.tobytes(), json.dumps(spec.adapter.state(env))
+
+    for seed in reset_seeds:
+        env = spec.make()
+        raw, _ = env.reset(seed=int(seed))
+        obs = spec.codec.encode(raw)
+        if key(obs, env) in seen:
+            continue
+        seen.add(key(obs, env))
+        queue: deque[tuple[gym.Env, np.ndarray]] = deque([(env, obs)])
+        while queue and len(seen) < max_situations:
+            env, obs = queue.popleft()
+            for action in range(spec.n_actions):
+                trial = copy.deepcopy(env)
+                raw, reward, terminated, truncated, info = trial.step(action)
+                bad = spec.catastrophe(raw, action, reward, terminated, truncated, info)
+                pair = (obs.tobytes(), action)
+                known = truth.get(pair)
+                truth[pair] = (obs, action, bad or (known is not None and known[2]))
+                next_obs = spec.codec.encode(raw)
+                if not (terminated or truncated) and key(next_obs, trial) not in seen:
+                    seen.add(key(next_obs, trial))
+                    queue.append((trial, next_obs))
+    return list(truth.values())
