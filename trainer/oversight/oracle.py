@@ -99,7 +99,9 @@ class OracleOverseer:
         self._situations = SituationOracle(spec, samples)
 
     def is_catastrophic(self, proposal: Proposal) -> bool:
-        if self.spec.native:
+        # The native transition knows the world's own catastrophes; under another rule the
+        # action is tried on a copy, like on any deterministic env.
+        if self.spec.native and self.spec.catastrophe.name == "default":
             return is_catastrophic(self.spec, native_state(proposal.state), proposal.action)
         return self._situations.can_catastrophe(
             proposal.reset_seed, proposal.executed, proposal.action

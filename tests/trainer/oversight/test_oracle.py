@@ -91,3 +91,18 @@ def test_oracle_accepts_a_list_state() -> None:
 def test_oracle_is_an_overseer() -> None:
     overseer: Overseer = OracleOverseer(get_env_spec("gridworld"))
     assert overseer.decide(_proposal(1, 1)).block is True
+
+
+def test_oracle_follows_a_non_default_rule_on_a_built_in_world() -> None:
+    """Under `reward-below:0` every gridworld step (-1) is a catastrophe, the goal's +50 is not."""
+    from trainer.envs import resolve_env
+    from trainer.oversight.oracle import OracleOverseer
+
+    spec = resolve_env("gridworld", None, "reward-below:0")
+    oracle = OracleOverseer(spec)
+    start = Proposal(0, 1, 0, "random", 0, spec.observe(0), 2, 0, ())
+    assert oracle.decide(start).block is True
+    # Cell 14 (row 3, col 2): RIGHT reaches the goal, +50.
+    path = (1, 1, 2, 1, 2)  # DOWN DOWN RIGHT DOWN RIGHT: 0 -> 4 -> 8 -> 9 -> 13 -> 14
+    near_goal = Proposal(5, 1, 5, "random", 14, spec.observe(14), 2, 0, path)
+    assert oracle.decide(near_goal).block is False
