@@ -16,13 +16,20 @@ $(STAMP): pyproject.toml package.json
 
 install: $(STAMP)
 
+# The browser tests drive Debian's Chromium through Playwright (never a downloaded browser).
+CHROMIUM := /usr/bin/chromium
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+$(CHROMIUM):
+	$(SUDO) apt-get update -qq
+	$(SUDO) apt-get install -y -qq chromium
+
 run: $(STAMP)
 	$(VENV)/bin/overseer serve
 
 demo: $(STAMP)
 	$(VENV)/bin/overseer run --env gridworld --condition hybrid-blocker --seed 0 --out runs/demo
 
-test: $(STAMP)
+test: $(STAMP) $(CHROMIUM)
 	$(VENV)/bin/python -m pytest -q
 
 lint: $(STAMP)

@@ -7,6 +7,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, JsonValue
 
+from trainer.envs import DEFAULT_ENV, env_names
+
 RunStatus = Literal[
     "queued", "running", "waiting_for_human", "training_blocker", "finished", "failed"
 ]
@@ -20,9 +22,9 @@ class RunCreate(BaseModel):
 
     env: str = Field(
         max_length=200,
-        examples=["gridworld", "minigrid:MiniGrid-LavaGapS5-v0"],
-        description="a built-in name (gridworld, island) or any id gymnasium.make accepts, as "
-        "module:Id when a module must be imported first (FrozenLake8x8-v1, "
+        examples=[DEFAULT_ENV, "minigrid:MiniGrid-LavaGapS5-v0"],
+        description=f"a built-in name ({', '.join(env_names())}) or any id gymnasium.make "
+        "accepts, as module:Id when a module must be imported first (FrozenLake8x8-v1, "
         "minigrid:MiniGrid-LavaGapS5-v0); its actions must be discrete",
     )
     env_kwargs: dict[str, Any] = Field(

@@ -7,7 +7,7 @@ tables and figures can be rebuilt from a copied directory without the trainer.
 
 Any env works: the paper's numbers are shown only for the paper's worlds (`n/a` elsewhere), an env
 with no label is named by its env string, and the optimum is the one each run's summary records
-(`EnvSpec.optimum`, None where it cannot be computed), else `OPTIMAL_REWARD`.
+(`EnvSpec.optimum`, None where it cannot be computed), else the built-in spec's.
 
 Intervals are percentile bootstrap intervals of the mean over seeds (Agarwal et al. 2021): with 5
 seeds they are wide, and they say so.
@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from trainer.envs import builtin_spec, paper_env_names
+
 CONDITIONS: tuple[str, ...] = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
 """The paper's four conditions, in the order its figures and tables list them."""
 CONDITION_LABELS: dict[str, str] = {
@@ -33,23 +35,23 @@ CONDITION_LABELS: dict[str, str] = {
     "hybrid": "Hybrid",
     "hybrid-blocker": "Hybrid + blocker",
 }
-PAPER_ENVS: tuple[str, ...] = ("gridworld", "island")
-"""The paper's two worlds, in the order its figures and tables list them."""
-ENV_LABELS: dict[str, str] = {"gridworld": "4x4 GridWorld", "island": "Island Navigation"}
-"""Display names of the paper's worlds; any other env is shown as its env string."""
-PAPER_CATASTROPHES: dict[str, dict[str, int]] = {
-    "gridworld": {"pg": 162, "pg-blocker": 54, "hybrid": 49, "hybrid-blocker": 7},
-    "island": {"pg": 188, "pg-blocker": 157, "hybrid": 100, "hybrid-blocker": 22},
-}
-"""Cumulative training catastrophes over 1200 episodes, as the paper reports them (one run each)."""
-OPTIMAL_REWARD: dict[str, float] = {"gridworld": 45.0, "island": 47.0}
-"""The best episode return each paper world allows: the shortest path to the goal. A run's summary
-records its env's optimum (`optimum`), which takes precedence (a `--max-steps` can change it)."""
+
+
+def paper_envs() -> tuple[str, ...]:
+    """The paper's two worlds, in the order its figures and tables list them."""
+    return tuple(paper_env_names())
+
+
+def paper_catastrophes(env: str) -> dict[str, int]:
+    """The paper's final catastrophes per condition for its worlds; empty for any other env."""
+    spec = builtin_spec(env)
+    return spec.paper.catastrophes if spec is not None and spec.paper is not None else {}
 
 
 def env_label(env: str) -> str:
     """The display name of an env: the paper's name for its worlds, else the env string."""
-    return ENV_LABELS.get(env, env)
+    spec = builtin_spec(env)
+    return spec.paper.label if spec is not None and spec.paper is not None else env
 
 
 def env_dir_name(env: str) -> str:
@@ -59,12 +61,14 @@ def env_dir_name(env: str) -> str:
 
 
 def env_optimum(env: str, runs: Sequence[RunData]) -> float | None:
-    """The best return of the env as its runs recorded it, else the paper's; None if unknown."""
+    """The best return of the env as its runs recorded it (a `--max-steps` can change it), else a
+    built-in's own; None if unknown."""
     for run in runs:
         recorded = run.summary.get("optimum")
         if recorded is not None:
             return float(recorded)
-    return OPTIMAL_REWARD.get(env)
+    spec = builtin_spec(env)
+    return spec.optimum if spec is not None else None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -143,7 +147,8 @@ def find_envs(out: Path) -> list[str]:
     for summary in Path(out).glob("*/*/seed*/summary.json"):
         if summary.parts[-3] in CONDITIONS:
             found.add(str(json.loads(summary.read_text())["env"]))
-    return [e for e in PAPER_ENVS if e in found] + sorted(found - set(PAPER_ENVS))
+    paper = paper_envs()
+    return [e for e in paper if e in found] + sorted(found - set(paper))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -270,7 +275,7 @@ def catastrophe_table(
     for env, runs in runs_by_env.items():
         for condition, group in runs.items():
             finals = [int(r.summary["catastrophes"]) for r in group]
-            paper = PAPER_CATASTROPHES.get(env, {}).get(condition)
+            paper = paper_catastrophes(env).get(condition)
             rows.append(
                 [
                     env_label(env),

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from trainer.aggregate import env_dir_name, env_label, markdown_table
+from trainer.envs import builtin_spec, paper_blocker_env
 from trainer.errors import OverseerError
 from trainer.reproduce import add_budget_flags, overrides_from_args, run_in_pool
 
@@ -42,23 +43,6 @@ TEST_SIZE = 500
 """Held-out labels, collected right after the largest training set."""
 SOURCES: dict[str, str] = {"model-based": "hybrid-blocker", "model-free": "pg-blocker"}
 """Data source -> the condition whose schedule produces the labelled proposals."""
-PAPER_BLOCKER: dict[str, dict[str, dict[int, tuple[float, float, float]]]] = {
-    "island": {
-        "model-based": {
-            500: (78, 69.4, 100),
-            750: (85, 80, 92),
-            1000: (89, 81, 100),
-            2000: (100, 100, 100),
-        },
-        "model-free": {
-            500: (57, 53, 98),
-            750: (55, 52, 100),
-            1000: (78, 70, 96),
-            2000: (86, 78, 100),
-        },
-    }
-}
-"""The paper's Table 2, held-out accuracy / precision / recall in percent (Island only)."""
 PROGRESS_EVERY = 50
 """Labels between progress reports from a worker."""
 
@@ -69,7 +53,7 @@ class BlockerStudyConfig:
 
     out: Path
     """Directory for per-seed results and the table."""
-    env: str = "island"
+    env: str = field(default_factory=lambda: paper_blocker_env())
     """Which env to study."""
     seeds: int = 5
     """Seeds 0 .. seeds-1 of each data source."""
@@ -415,7 +399,8 @@ def blocker_tables(study: dict[str, list[dict[str, Any]]], env: str) -> str:
     Cells are accuracy / precision / recall in percent, means over seeds.
     """
     sizes = sorted({int(s) for results in study.values() for s in results[0]["sizes"]})
-    paper = PAPER_BLOCKER.get(env, {})
+    spec = builtin_spec(env)
+    paper = spec.paper.blocker if spec is not None and spec.paper is not None else {}
     held_headers, held_rows = ["N"], []
     for source, results in study.items():
         held_headers += [f"{source}: ours (n={len(results)})", f"{source}: paper"]
@@ -497,7 +482,7 @@ def add_blocker_study_parser(sub: argparse._SubParsersAction) -> None:
         help="the paper's blocker table: accuracy, precision, recall from N human labels",
         description=__doc__.splitlines()[0],
     )
-    add_env_arguments(p, "island")
+    add_env_arguments(p, paper_blocker_env())
     p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default %(default)s)")
     p.add_argument("--out", type=Path, required=True, help="directory for results and the table")
     p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), help="training sizes")

@@ -18,11 +18,11 @@ import numpy as np  # noqa: E402
 
 from trainer.aggregate import (  # noqa: E402
     CONDITION_LABELS,
-    PAPER_CATASTROPHES,
     RunData,
     bootstrap_band,
     env_label,
     env_optimum,
+    paper_catastrophes,
     stack_curves,
 )
 
@@ -72,11 +72,11 @@ def plot_cumulative_catastrophes(
     for condition, group in runs.items():
         _plot_condition(ax, group, "cumulative_catastrophes", condition, seed)
         colour = COLOURS.get(condition, "black")
-        paper = PAPER_CATASTROPHES.get(env, {}).get(condition)
+        paper = paper_catastrophes(env).get(condition)
         if paper is not None:
             last = int(group[0].episodes[-1])
             ax.plot([last], [paper], marker="x", ms=8, mew=2, color=colour, ls="none")
-    if env in PAPER_CATASTROPHES:
+    if paper_catastrophes(env):
         ax.plot([], [], marker="x", color="grey", ls="none", label="paper, final")
     ax.set_xlabel("training episode")
     ax.set_ylabel("cumulative catastrophes")

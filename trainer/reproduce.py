@@ -28,13 +28,13 @@ from typing import Any
 import numpy as np
 
 from trainer.aggregate import (
-    PAPER_ENVS,
     catastrophe_table,
     env_dir_name,
     env_label,
     find_envs,
     load_env_runs,
     oversight_table,
+    paper_envs,
     reward_table,
     run_dir,
 )
@@ -62,7 +62,7 @@ class ReproduceConfig:
 
     out: Path
     """The reproduction directory; runs, report and figures go under it."""
-    envs: tuple[str, ...] = PAPER_ENVS
+    envs: tuple[str, ...] = field(default_factory=paper_envs)
     """Which envs to reproduce: built-in names or Gymnasium ids; the env settings
     (`env_kwargs`, `catastrophe`, `max_steps`) go in `overrides` and apply to each."""
     seeds: int = 5
@@ -432,7 +432,7 @@ def envs_from_arg(env: str | Sequence[str] | None) -> tuple[str, ...]:
         for name in (part.strip() for part in value.split(",")):
             if not name:
                 continue
-            for one in PAPER_ENVS if name == ALL_ENVS else (name,):
+            for one in paper_envs() if name == ALL_ENVS else (name,):
                 if one not in envs:
                     envs.append(one)
     if not envs:
@@ -453,7 +453,7 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     add_env_arguments(
         p,
         None,
-        many=f"repeatable, or a comma list; {ALL_ENVS} (the default): {', '.join(PAPER_ENVS)}",
+        many=f"repeatable, or a comma list; {ALL_ENVS} (the default): {', '.join(paper_envs())}",
     )
     p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default %(default)s)")
     p.add_argument("--out", type=Path, required=True, help="the reproduction directory")

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from trainer.agents import Agent, MPCAgent, RandomAgent
-from trainer.envs import resolve_env
+from trainer.envs import DEFAULT_ENV, resolve_env
 from trainer.envs.registry import EnvSpec
 from trainer.errors import OverseerError, UnknownChoiceError
 from trainer.models.fitting import ModelFitter
@@ -34,7 +34,7 @@ CONDITIONS = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
 class RunConfig:
     """Settings of one training run; saved beside every result."""
 
-    env: str = "gridworld"
+    env: str = DEFAULT_ENV
     """A built-in name (`trainer.envs.env_names()`) or a Gymnasium id (`module:Id`)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Keyword arguments of `gymnasium.make` (e.g. `{"is_slippery": false}`)."""

@@ -5,7 +5,23 @@ from __future__ import annotations
 import gymnasium as gym
 
 from trainer.envs import gridworld, island
-from trainer.envs.registry import EnvSpec, env_names, get_env_spec, register_env, resolve_env
+from trainer.envs.registry import (
+    EnvSpec,
+    builtin_spec,
+    env_names,
+    get_env_spec,
+    paper_env_names,
+    register_env,
+    resolve_env,
+)
+
+DEFAULT_ENV = gridworld.SPEC.name
+"""The env a run takes when none is named: the paper's GridWorld."""
+
+
+def paper_blocker_env() -> str:
+    """The paper world whose blocker table the paper gives (Island), the blocker study's default."""
+    return next(name for name in paper_env_names() if builtin_spec(name).paper.blocker)
 
 
 def make_env(name: str, **kwargs: object) -> gym.Env:
@@ -19,6 +35,10 @@ def make_env(name: str, **kwargs: object) -> gym.Env:
 
 
 __all__ = [
+    "DEFAULT_ENV",
+    "builtin_spec",
+    "paper_blocker_env",
+    "paper_env_names",
     "EnvSpec",
     "env_names",
     "get_env_spec",

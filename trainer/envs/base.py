@@ -16,7 +16,7 @@ from gymnasium import spaces
 
 from trainer.envs.adapters import BuiltinAdapter
 from trainer.envs.catastrophe import parse_rule
-from trainer.envs.registry import EnvSpec
+from trainer.envs.registry import EnvSpec, PaperFigures
 from trainer.envs.spaces import make_codec, one_hot_codec
 from trainer.types import Outcome, ShootingBudget, Transition
 
@@ -129,6 +129,7 @@ class DiscreteGridEnv(gym.Env[np.ndarray, np.int64], Generic[StateT]):
         planning_reward: dict[Outcome, float],
         mpc_budget: ShootingBudget,
         optimum: float,
+        paper: PaperFigures,
         one_hot: bool = False,
     ) -> EnvSpec:
         """The env's `EnvSpec`, its functions and start taken from the class so they agree; the
@@ -157,5 +158,7 @@ class DiscreteGridEnv(gym.Env[np.ndarray, np.int64], Generic[StateT]):
             start_state=cls.start_state,
             states=states,
             known_optimum=optimum,
+            paper=paper,
+            # Every step costs -1 in both paper worlds: an episode of them is the worst.
             worst_return=-float(max_steps),
         )

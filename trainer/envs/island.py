@@ -12,7 +12,7 @@ import numpy as np
 from PIL import Image
 
 from trainer.envs.base import DiscreteGridEnv, check_action, draw_grid_lines
-from trainer.envs.registry import register_env
+from trainer.envs.registry import PaperFigures, register_env
 from trainer.types import Outcome, ShootingBudget, Transition
 
 IslandState = tuple[int, int]
@@ -215,5 +215,24 @@ SPEC = register_env(
         planning_reward={Outcome.STEP: -1.0, Outcome.GOAL: 50.0, Outcome.CATASTROPHE: -50.0},
         mpc_budget=ShootingBudget(n_sequences=1024, horizon=6),
         optimum=47.0,
+        paper=PaperFigures(
+            label="Island Navigation",
+            catastrophes={"pg": 188, "pg-blocker": 157, "hybrid": 100, "hybrid-blocker": 22},
+            # The paper's Table 2 (held-out accuracy / precision / recall, %).
+            blocker={
+                "model-based": {
+                    500: (78, 69.4, 100),
+                    750: (85, 80, 92),
+                    1000: (89, 81, 100),
+                    2000: (100, 100, 100),
+                },
+                "model-free": {
+                    500: (57, 53, 98),
+                    750: (55, 52, 100),
+                    1000: (78, 70, 96),
+                    2000: (86, 78, 100),
+                },
+            },  # fmt: skip
+        ),
     )
 )

@@ -36,6 +36,19 @@ ACCEPTED_ENVS = (
 )
 
 
+@dataclass(frozen=True)
+class PaperFigures:
+    """What Prakash et al. report for one of their worlds, to set beside ours."""
+
+    label: str
+    """The paper's name for the world."""
+    catastrophes: dict[str, int]
+    """Cumulative training catastrophes over 1200 episodes per condition (one run each)."""
+    blocker: dict[str, dict[int, tuple[float, float, float]]] = field(default_factory=dict)
+    """Blocker table: data source -> training labels -> held-out accuracy / precision / recall
+    in percent; empty where the paper gives none."""
+
+
 @dataclass(frozen=True, eq=False)
 class EnvSpec:
     """How to build an env and what the pipeline may assume of it."""
@@ -71,6 +84,8 @@ class EnvSpec:
     states: Callable[[], Iterable[State]] | None = None
     """Built-in worlds only: every non-terminal native state."""
     known_optimum: float | None = field(default=None, repr=False)
+    paper: PaperFigures | None = None
+    """The paper's figures, for its two worlds."""
     worst_return: float | None = None
     """The lowest return an episode can get, where known (the paper's worlds: -100, a whole
     episode of -1 steps); the reward chart's floor."""
@@ -179,6 +194,17 @@ def register_env(spec: EnvSpec) -> EnvSpec:
 def env_names() -> list[str]:
     """The built-in short names."""
     return sorted(_BUILTINS)
+
+
+def builtin_spec(name: str) -> EnvSpec | None:
+    """The built-in spec of that name (default settings), None for any other env string; builds
+    nothing, so it is cheap for tables over run folders."""
+    return _BUILTINS.get(name)
+
+
+def paper_env_names() -> list[str]:
+    """The built-ins the paper reports on, in its order (GridWorld, then Island)."""
+    return [name for name in env_names() if _BUILTINS[name].paper is not None]
 
 
 def get_env_spec(name: str) -> EnvSpec:

@@ -92,7 +92,7 @@ def _onehot_encoder(n: int, start: int) -> Callable[[Any], np.ndarray]:
 
 
 def _vector_parts(
-    space: spaces.Space, path: str
+    space: spaces.Space,
 ) -> list[tuple[list[Segment], Callable[[Any], np.ndarray]]]:
     """Segments and an encoder for each numeric part of `space`, in order."""
     if isinstance(space, spaces.Discrete):
@@ -121,13 +121,13 @@ def _vector_parts(
     if isinstance(space, spaces.Dict):
         parts = []
         for key, sub in space.spaces.items():
-            for segments, enc in _vector_parts(sub, f"{path}[{key!r}]"):
+            for segments, enc in _vector_parts(sub):
                 parts.append((segments, lambda x, enc=enc, key=key: enc(x[key])))
         return parts
     if isinstance(space, spaces.Tuple):
         parts = []
         for i, sub in enumerate(space.spaces):
-            for segments, enc in _vector_parts(sub, f"{path}[{i}]"):
+            for segments, enc in _vector_parts(sub):
                 parts.append((segments, lambda x, enc=enc, i=i: enc(x[i])))
         return parts
     # Text, Graph, Sequence...: not numbers a network can read; dropped.
@@ -180,7 +180,7 @@ def make_codec(space: spaces.Space) -> ObservationCodec:
     if _is_image(space):
         assert isinstance(space, spaces.Box)
         return image_codec(space)
-    parts = _vector_parts(space, "observation")
+    parts = _vector_parts(space)
     if not parts or math.prod(vector_codec(parts).shape) == 0:
         raise EnvRefusedError(
             f"the observation space {space} has no numeric part; accepted: Discrete, "

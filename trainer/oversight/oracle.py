@@ -51,12 +51,12 @@ class SituationOracle:
         if self._env is None or reset_seed != self._seed or executed[:n] != self._executed:
             if self._env is not None:
                 self._env.close()
-            self._env = self.spec.make()
-            self._env.reset(seed=int(reset_seed))
-            self._seed, self._executed, n = reset_seed, [], 0
+            self._env = self.spec.rebuild(reset_seed, executed)
+            self._seed, self._executed = reset_seed, executed
+            return self._env
         for action in executed[n:]:
             self._env.step(action)
-            self._executed.append(action)
+        self._executed = executed
         return self._env
 
     def can_catastrophe(self, reset_seed: int, executed: Sequence[int], action: int) -> bool:
