@@ -1,9 +1,13 @@
-"""The database engine and sessions.
+"""The database engine and sessions, on SQLite (the embedded default) or PostgreSQL.
 
-The server and the worker processes share SQLite, so every connection runs in WAL mode (readers
-never wait for the writer) with a busy timeout (a writer waits for the lock instead of failing), and
-write transactions start with `BEGIN IMMEDIATE` (they take the write lock up front, so two writers
-never deadlock upgrading a read lock). Reads start with a plain, deferred `BEGIN`.
+On SQLite the server and the worker processes share one file, so every connection runs in WAL mode
+(readers never wait for the writer) with a busy timeout (a writer waits for the lock instead of
+failing), and write transactions start with `BEGIN IMMEDIATE` (they take the write lock up front, so
+two writers never deadlock upgrading a read lock). Reads start with a plain, deferred `BEGIN`.
+On PostgreSQL (`postgresql+psycopg://...`) transactions are READ COMMITTED; the statements that
+must not race lock their rows (`SELECT ... FOR UPDATE SKIP LOCKED`) or update conditionally.
+
+Leases are timed by the database's clock (`db_time`), so workers on several hosts agree on it.
 """
 
 from __future__ import annotations
@@ -14,7 +18,12 @@ from functools import lru_cache
 from pathlib import Path
 
 from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.sql.expression import FunctionElement
+from sqlalchemy.sql.visitors import InternalTraversal
+
+from app.models import UTCDateTime
 
 BUSY_TIMEOUT_MS = 10_000
 MIGRATIONS_DIR = Path(__file__).resolve().parents[1] / "migrations"
@@ -42,6 +51,29 @@ def _install_sqlite_hooks(engine: Engine) -> None:
         connection.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
 
 
+class db_time(FunctionElement):  # noqa: N801 - reads as a SQL function
+    """The database's current time plus `offset_s` seconds, as a SQL expression."""
+
+    type = UTCDateTime()
+    inherit_cache = True
+    _traverse_internals = [("offset_s", InternalTraversal.dp_plain_obj)]  # in the cache key
+
+    def __init__(self, offset_s: float = 0.0) -> None:
+        self.offset_s = float(offset_s)
+        super().__init__()
+
+
+@compiles(db_time, "sqlite")
+def _db_time_sqlite(element: db_time, compiler, **kw) -> str:  # noqa: ANN001
+    # In the text format SQLAlchemy stores datetimes in (microseconds; SQLite's %f has millis).
+    return f"strftime('%Y-%m-%d %H:%M:%f000', 'now', '{element.offset_s:+.3f} seconds')"
+
+
+@compiles(db_time, "postgresql")
+def _db_time_postgresql(element: db_time, compiler, **kw) -> str:  # noqa: ANN001
+    return f"(clock_timestamp() + interval '{element.offset_s:.3f} seconds')"
+
+
 @lru_cache
 def get_engine(url: str) -> Engine:
     """One engine per database URL per process."""
@@ -49,7 +81,7 @@ def get_engine(url: str) -> Engine:
         engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 10})
         _install_sqlite_hooks(engine)
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=20)
 
 
 @lru_cache

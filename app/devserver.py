@@ -1,4 +1,4 @@
-"""Real server and worker processes on one SQLite file, for the tests and the benchmarks."""
+"""Real server and worker processes on one database, for the tests and the benchmarks."""
 
 from __future__ import annotations
 
@@ -23,10 +23,12 @@ def free_port() -> int:
 
 @dataclass
 class LiveServer:
-    """A real uvicorn server and worker processes on one SQLite file (logs in `tmp`)."""
+    """A real uvicorn server and worker processes on one database (logs in `tmp`)."""
 
     tmp: Path
     token: str = "local-token-0123456789abcdef"
+    database_url: str | None = None
+    """SQLAlchemy URL; a SQLite file under `tmp` when None."""
     stream_interval_s: float = 0.03
     port: int = field(default_factory=free_port)
     server: subprocess.Popen | None = None
@@ -34,7 +36,7 @@ class LiveServer:
 
     @property
     def db_url(self) -> str:
-        return f"sqlite:///{self.tmp / 'overseer.sqlite'}"
+        return self.database_url or f"sqlite:///{self.tmp / 'overseer.sqlite'}"
 
     @property
     def url(self) -> str:

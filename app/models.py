@@ -20,8 +20,13 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
-RUN_STATUSES = ("queued", "running", "waiting_for_human", "training_blocker", "finished", "failed")
+RUN_STATUSES = (
+    "queued", "running", "waiting_for_human", "training_blocker", "finished", "failed", "cancelled",
+)  # fmt: skip
 ACTIVE_STATUSES = ("running", "waiting_for_human", "training_blocker")
+"""A worker holds the run (its lease may have expired: then any worker may reclaim it)."""
+ROLES = ("admin", "overseer")
+"""An admin starts and cancels runs and manages overseers, and does all an overseer does: decide."""
 PHASES = ("random", "mpc", "pg", "done")
 
 
@@ -46,6 +51,11 @@ class UTCDateTime(TypeDecorator[datetime]):
         return value.replace(tzinfo=UTC)
 
 
+Id = BigInteger().with_variant(Integer, "sqlite")
+"""A 64-bit key (SQLite's INTEGER PRIMARY KEY is 64-bit already, and only that spelling is its
+rowid)."""
+
+
 class Base(DeclarativeBase):
     pass
 
@@ -55,7 +65,7 @@ class Run(Base):
 
     __tablename__ = "runs"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(Id, primary_key=True)
     env: Mapped[str] = mapped_column(String(200))
     """A built-in name or a Gymnasium id (`module:Id`); its kwargs, catastrophe rule and step cap
     are in `config`."""
@@ -82,12 +92,34 @@ class Run(Base):
     started_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     worker_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
-    """`host:pid` of the worker that holds the run."""
+    """The worker that holds (or last held) the run: a unique id per worker, never reused."""
+    lease_expires_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    """Until when the holder's lease runs (the database's clock); after it any worker may take
+    the run over. Renewed by the holder's heartbeat and by each of its writes."""
     heartbeat_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     """How many times a worker has claimed the run (1 + resumes)."""
 
+    cancelled_by: Mapped[str | None] = mapped_column(String(64), nullable=True)
+
     proposals: Mapped[list[Proposal]] = relationship(back_populates="run")
+
+
+class Lease(Base):
+    """One worker's hold on one run, from its claim to its end: the history that shows no run was
+    ever held by two workers at once."""
+
+    __tablename__ = "leases"
+
+    id: Mapped[int] = mapped_column(Id, primary_key=True)
+    run_id: Mapped[int] = mapped_column(Id, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    worker_id: Mapped[str] = mapped_column(String(128))
+    acquired_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    expires_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    """The lease's last renewal plus its length: the holder wrote nothing after it."""
+    ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    outcome: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    """finished, failed, cancelled, released (the worker shut down) or expired (taken over)."""
 
 
 class Proposal(Base):
@@ -96,8 +128,8 @@ class Proposal(Base):
     __tablename__ = "proposals"
     __table_args__ = (UniqueConstraint("run_id", "seq", name="uq_proposals_run_seq"),)
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    id: Mapped[int] = mapped_column(Id, primary_key=True)
+    run_id: Mapped[int] = mapped_column(Id, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
     seq: Mapped[int] = mapped_column(Integer)
     episode: Mapped[int] = mapped_column(Integer)
     step: Mapped[int] = mapped_column(Integer)
@@ -122,11 +154,11 @@ class Decision(Base):
 
     __tablename__ = "decisions"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(Id, primary_key=True)
     proposal_id: Mapped[int] = mapped_column(
-        ForeignKey("proposals.id", ondelete="CASCADE"), unique=True
+        Id, ForeignKey("proposals.id", ondelete="CASCADE"), unique=True
     )
-    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    run_id: Mapped[int] = mapped_column(Id, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
     decision: Mapped[str] = mapped_column(String(8))
     """`approve` or `block`."""
     decided_by: Mapped[str] = mapped_column(String(8))
@@ -147,8 +179,8 @@ class EpisodeMetric(Base):
     __tablename__ = "episodes"
     __table_args__ = (UniqueConstraint("run_id", "episode", name="uq_episodes_run_episode"),)
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    id: Mapped[int] = mapped_column(Id, primary_key=True)
+    run_id: Mapped[int] = mapped_column(Id, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
     episode: Mapped[int] = mapped_column(Integer)
     phase: Mapped[str] = mapped_column(String(16))
     return_: Mapped[float] = mapped_column("return", Float)
@@ -160,6 +192,20 @@ class EpisodeMetric(Base):
     eval_catastrophes: Mapped[int] = mapped_column(Integer)
 
 
+class Overseer(Base):
+    """A person with their own token; `OVERSEER_TOKEN` is the admin's, and has no row."""
+
+    __tablename__ = "overseers"
+
+    id: Mapped[int] = mapped_column(Id, primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    role: Mapped[str] = mapped_column(String(16), default="overseer")
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    """SHA-256 of the token (the token itself is shown once and never stored)."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    revoked_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+
+
 class OverseerSession(Base):
     """A signed-in overseer's browser session (the cookie holds `id`)."""
 
@@ -168,6 +214,11 @@ class OverseerSession(Base):
     id: Mapped[str] = mapped_column(String(64), primary_key=True)
     overseer: Mapped[str] = mapped_column(String(64))
     csrf_token: Mapped[str] = mapped_column(String(64))
+    role: Mapped[str] = mapped_column(String(16), default="overseer", server_default="admin")
     token_fingerprint: Mapped[str] = mapped_column(String(64))
-    """A hash of the overseer token it was opened with: a new token signs every session out."""
+    """A hash of the token it was opened with: a new admin token or a revoked overseer signs the
+    session out."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    expires_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    """The server forgets the session after this (None: a session from before expiry existed,
+    treated as expired)."""

@@ -28,9 +28,10 @@ class Settings(BaseSettings):
     idle_poll_s: float = Field(0.5, gt=0)
     """How often an idle worker looks for a queued run."""
     heartbeat_s: float = Field(2.0, gt=0)
-    """How often a busy worker marks its run as alive."""
-    stale_after_s: float = Field(15.0, gt=0)
-    """A run whose worker has not beaten for this long is reclaimed by another worker."""
+    """How often a busy worker renews its lease on its run (each of its writes renews it too)."""
+    lease_s: float = Field(15.0, gt=0)
+    """How long a worker's hold on a run lasts past its last renewal: a run whose worker has not
+    renewed for this long (killed, or cut off from the database) is taken over by another."""
     stream_interval_s: float = Field(0.03, gt=0)
     """How often the live stream looks for a new frame (caps the page at about 1/interval fps)."""
 

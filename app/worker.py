@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import socket
 import threading
 import time
 from dataclasses import dataclass, field
@@ -23,8 +21,9 @@ from dataclasses import dataclass, field
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
-from app.db import read_session, write_session
-from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run, utcnow
+from app.db import db_time, read_session
+from app.lease import Heartbeat, Lease, RunLostError, claim_run, new_worker_id
+from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run
 from app.settings import Settings
 from trainer.errors import ReplayMismatchError
 from trainer.schedule import EpisodeRecord, RunConfig, RunHooks, run
@@ -37,14 +36,8 @@ log = logging.getLogger("overseer.worker")
 FLUSH_EVERY_S = 0.03
 """The blocker decides thousands of proposals a second: store them in batches this often."""
 FLUSH_MAX = 500
-
-
-class RunLostError(Exception):
-    """Another worker took the run over (this one's heartbeat went stale): stop without a trace."""
-
-
-def worker_id() -> str:
-    return f"{socket.gethostname()}:{os.getpid()}"
+HOLDER_CHECK_S = 0.25
+"""How often a worker waiting for a person checks that the run is still its own (not cancelled)."""
 
 
 def _as_stored(state: JsonState) -> JsonState:
@@ -78,88 +71,16 @@ def _differences(stored: Proposal, proposal: TrainerProposal) -> list[tuple[str,
     return [(name, old, new) for name, old, new in pairs if old != new]
 
 
-def _holder_is_dead(holder: str | None, me: str) -> bool:
-    """Whether the worker named `holder` (`host:pid`) is known dead: on this host, no such pid."""
-    if holder is None:
-        return True
-    host, _, pid = holder.rpartition(":")
-    if host != socket.gethostname() or not pid.isdigit():
-        return False
-    if holder == me:  # a previous process with our pid (a restarted container): it is gone
-        return True
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return True
-    except PermissionError:
-        return False
-    return False
-
-
-def claim_run(settings: Settings, me: str) -> int | None:
-    """Atomically takes the oldest orphaned run (its worker died), else the oldest queued one."""
-    with write_session(settings.database_url) as session:
-        now = utcnow()
-        orphan = None
-        for candidate in session.scalars(
-            select(Run).where(Run.status.in_(ACTIVE_STATUSES)).order_by(Run.id)
-        ):
-            stale = (
-                candidate.heartbeat_at is None
-                or (now - candidate.heartbeat_at).total_seconds() > settings.stale_after_s
-            )
-            if stale or _holder_is_dead(candidate.worker_id, me):
-                orphan = candidate
-                break
-        chosen = (
-            orphan
-            or session.scalars(
-                select(Run).where(Run.status == "queued").order_by(Run.id).limit(1)
-            ).first()
-        )
-        if chosen is None:
-            return None
-        if orphan is not None:
-            log.info("resuming run %s (worker %s is gone)", chosen.id, chosen.worker_id)
-        chosen.status = "running"
-        chosen.worker_id = me
-        chosen.heartbeat_at = now
-        chosen.attempts += 1
-        chosen.started_at = chosen.started_at or now
-        return chosen.id
-
-
-class Heartbeat(threading.Thread):
-    """Marks the run alive every `interval` seconds; notices when another worker took it."""
-
-    def __init__(self, url: str, run_id: int, me: str, interval: float) -> None:
-        super().__init__(daemon=True, name=f"heartbeat-{run_id}")
-        self.url, self.run_id, self.me, self.interval = url, run_id, me, interval
-        self.stopped = threading.Event()
-        self.lost = threading.Event()
-
-    def run(self) -> None:
-        while not self.stopped.wait(self.interval):
-            with write_session(self.url) as session:
-                result = session.execute(
-                    update(Run)
-                    .where(Run.id == self.run_id, Run.worker_id == self.me)
-                    .values(heartbeat_at=utcnow())
-                )
-            if result.rowcount == 0:
-                self.lost.set()
-                return
-
-
 class DatabaseOverseer:
     """The pipeline's human: a person deciding through the web app, via the database.
 
     `decide` blocks until a decision is stored; nothing approves by timeout.
     """
 
-    def __init__(self, url: str, run_id: int, poll_s: float, heartbeat: Heartbeat) -> None:
-        self.url, self.run_id, self.poll_s, self.heartbeat = url, run_id, poll_s, heartbeat
-        self._reader = read_session(url)
+    def __init__(self, lease: Lease, poll_s: float, heartbeat: Heartbeat) -> None:
+        self.lease, self.poll_s, self.heartbeat = lease, poll_s, heartbeat
+        self.run_id = lease.run_id
+        self._reader = read_session(lease.url)
 
     def decide(self, proposal: TrainerProposal) -> TrainerDecision:
         stored = self._reader.scalars(
@@ -186,7 +107,7 @@ class DatabaseOverseer:
         return self._wait(proposal_id)
 
     def _store(self, proposal: TrainerProposal) -> int:
-        with write_session(self.url) as session:
+        with self.lease.write() as session:
             row = _proposal_row(self.run_id, proposal)
             session.add(row)
             session.execute(
@@ -196,21 +117,28 @@ class DatabaseOverseer:
             return row.id
 
     def _set_waiting(self) -> None:
-        with write_session(self.url) as session:
+        with self.lease.write() as session:
             session.execute(
                 update(Run).where(Run.id == self.run_id).values(status="waiting_for_human")
             )
 
     def _wait(self, proposal_id: int) -> TrainerDecision:
         query = select(Decision.decision).where(Decision.proposal_id == proposal_id)
-        started = time.monotonic()
+        holder = select(Run.worker_id).where(
+            Run.id == self.run_id, Run.status.in_(ACTIVE_STATUSES)
+        )
+        started = checked = time.monotonic()
         while True:
             verdict = self._reader.scalar(query)
+            if verdict is None and time.monotonic() - checked > HOLDER_CHECK_S:
+                # A cancelled run stops within a second, not at the next heartbeat.
+                checked = time.monotonic()
+                if self._reader.scalar(holder) != self.lease.worker_id:
+                    raise RunLostError(f"run {self.run_id} is no longer held by this worker")
             self._reader.rollback()  # end the read transaction so the next poll sees new rows
             if verdict is not None:
                 return TrainerDecision(block=verdict == "block", decided_by="human")
-            if self.heartbeat.lost.is_set():
-                raise RunLostError(f"run {self.run_id} was taken over by another worker")
+            self.heartbeat.check()
             # Poll fast at first (a scripted overseer answers within milliseconds), then at the
             # configured pace, then slowly: a person takes seconds, and 20 ms more is unnoticeable.
             waited = time.monotonic() - started
@@ -221,20 +149,19 @@ class DatabaseOverseer:
 class DbHooks(RunHooks):
     """Stores what the pipeline reports: blocker decisions (batched), metrics, phase and status."""
 
-    url: str
-    run_id: int
+    lease: Lease
     heartbeat: Heartbeat
     _pending: list[tuple[TrainerProposal, TrainerDecision]] = field(default_factory=list)
     _flushed_at: float = 0.0
     _blocker_decisions: int = 0
 
-    def _check_alive(self) -> None:
-        if self.heartbeat.lost.is_set():
-            raise RunLostError(f"run {self.run_id} was taken over by another worker")
+    @property
+    def run_id(self) -> int:
+        return self.lease.run_id
 
     def _set(self, **values: object) -> None:
-        self._check_alive()
-        with write_session(self.url) as session:
+        self.heartbeat.check()
+        with self.lease.write() as session:
             self._flush(session)
             session.execute(update(Run).where(Run.id == self.run_id).values(**values))
 
@@ -255,13 +182,13 @@ class DbHooks(RunHooks):
         self._pending.append((proposal, decision))
         now = time.monotonic()
         if len(self._pending) >= FLUSH_MAX or now - self._flushed_at >= FLUSH_EVERY_S:
-            self._check_alive()
-            with write_session(self.url) as session:
+            self.heartbeat.check()
+            with self.lease.write() as session:
                 self._flush(session)
 
     def on_episode(self, record: EpisodeRecord) -> None:
-        self._check_alive()
-        with write_session(self.url) as session:
+        self.heartbeat.check()
+        with self.lease.write() as session:
             self._flush(session)
             row = session.scalars(
                 select(EpisodeMetric).where(
@@ -291,7 +218,7 @@ class DbHooks(RunHooks):
                 )
 
     def flush(self) -> None:
-        with write_session(self.url) as session:
+        with self.lease.write() as session:
             self._flush(session)
 
     def _flush(self, session: Session) -> None:
@@ -329,44 +256,49 @@ class DbHooks(RunHooks):
         self._pending.clear()
 
 
-def process_run(settings: Settings, run_id: int, me: str) -> str:
-    """Drives one claimed run to its end; returns its final status."""
-    url = settings.database_url
-    with read_session(url) as session:
-        row = session.get(Run, run_id)
+def process_run(settings: Settings, lease: Lease) -> str:
+    """Drives one claimed run to its end; returns how its hold ended."""
+    with read_session(lease.url) as session:
+        row = session.get(Run, lease.run_id)
         assert row is not None
         config = RunConfig.from_dict(row.config)
-    heartbeat = Heartbeat(url, run_id, me, settings.heartbeat_s)
+    heartbeat = Heartbeat(lease, settings.heartbeat_s)
     heartbeat.start()
-    hooks = DbHooks(url, run_id, heartbeat)
-    human = DatabaseOverseer(url, run_id, settings.worker_poll_s, heartbeat)
+    hooks = DbHooks(lease, heartbeat)
+    human = DatabaseOverseer(lease, settings.worker_poll_s, heartbeat)
     try:
         result = run(config, human=human, hooks=hooks)
-        hooks.flush()
-        with write_session(url) as session:
-            session.execute(
-                update(Run)
-                .where(Run.id == run_id)
-                .values(
-                    status="finished",
-                    phase="done",
-                    summary=result.summary,
-                    max_eval_reward=result.summary.get("max_eval_reward"),
-                    finished_at=utcnow(),
-                )
+        with lease.write() as session:
+            hooks._flush(session)
+            lease.end(
+                session,
+                "finished",
+                status="finished",
+                phase="done",
+                summary=result.summary,
+                max_eval_reward=result.summary.get("max_eval_reward"),
+                finished_at=db_time(),
             )
         return "finished"
     except RunLostError as exc:
         log.warning("%s", exc)
-        return "lost"
+        with read_session(lease.url) as session:
+            cancelled = session.get(Run, lease.run_id).status == "cancelled"
+        if cancelled:
+            lease.close_cancelled()
+        return "cancelled" if cancelled else "lost"
+    except (KeyboardInterrupt, SystemExit):
+        lease.release()  # shutting down: another worker resumes the run at once
+        raise
     except Exception as exc:
-        log.exception("run %s failed", run_id)
-        with write_session(url) as session:
-            session.execute(
-                update(Run)
-                .where(Run.id == run_id)
-                .values(status="failed", error=f"{type(exc).__name__}: {exc}", finished_at=utcnow())
-            )
+        log.exception("run %s failed", lease.run_id)
+        error = f"{type(exc).__name__}: {exc}"
+        try:
+            with lease.write() as session:
+                lease.end(session, "failed", status="failed", error=error, finished_at=db_time())
+        except RunLostError as lost:
+            log.warning("%s", lost)
+            return "lost"
         return "failed"
     finally:
         heartbeat.stopped.set()
@@ -376,13 +308,13 @@ def process_run(settings: Settings, run_id: int, me: str) -> str:
 def run_worker(settings: Settings, stop: threading.Event | None = None) -> None:
     """Claims and drives runs, one at a time, until `stop` is set (or forever)."""
     stop = stop or threading.Event()
-    me = worker_id()
+    me = new_worker_id()
     log.info("worker %s polling %s", me, settings.database_url)
     while not stop.is_set():
-        run_id = claim_run(settings, me)
-        if run_id is None:
+        lease = claim_run(settings.database_url, me, settings.lease_s)
+        if lease is None:
             stop.wait(settings.idle_poll_s)
             continue
-        log.info("worker %s claimed run %s", me, run_id)
-        status = process_run(settings, run_id, me)
-        log.info("run %s: %s", run_id, status)
+        log.info("worker %s claimed run %s", me, lease.run_id)
+        outcome = process_run(settings, lease)
+        log.info("run %s: %s", lease.run_id, outcome)

@@ -103,9 +103,9 @@ def add_episodes(
             )
 
 
-def serve_live(tmp: Path) -> Iterator[LiveServer]:
-    """A real server and one worker on a SQLite file under `tmp`, stopped afterwards."""
-    server = LiveServer(tmp, token=TOKEN)
+def serve_live(tmp: Path, db_url: str) -> Iterator[LiveServer]:
+    """A real server and one worker on the database at `db_url`, stopped afterwards."""
+    server = LiveServer(tmp, token=TOKEN, database_url=db_url)
     upgrade_database(server.db_url)
     server.start_server()
     server.start_worker()

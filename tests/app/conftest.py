@@ -12,14 +12,42 @@ from fastapi.testclient import TestClient
 from app.db import upgrade_database
 from app.devserver import LiveServer
 from app.main import create_app
+from app.pgserver import PostgresServer
 from app.settings import Settings
+
+ENGINES = ("sqlite", "postgresql")
+"""Every test of the web app and the worker runs on a real SQLite file and a real PostgreSQL."""
+
+
+@pytest.fixture(scope="session")
+def postgres() -> Iterator[PostgresServer]:
+    """One throwaway PostgreSQL cluster for the whole test session, started when first needed."""
+    server = PostgresServer().start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def fresh_database(request: pytest.FixtureRequest, engine: str, tmp: Path) -> str:
+    """The URL of an empty, migrated database on `engine`."""
+    if engine == "sqlite":
+        url = f"sqlite:///{tmp / 'overseer.sqlite'}"
+    else:
+        url = request.getfixturevalue("postgres").new_database()
+    upgrade_database(url)
+    return url
 
 
 @pytest.fixture
-def db_url(tmp_path: Path) -> str:
-    url = f"sqlite:///{tmp_path / 'overseer.sqlite'}"
-    upgrade_database(url)
-    return url
+def sqlite_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    """For the tests of what only SQLite has (pragmas, BEGIN IMMEDIATE)."""
+    return fresh_database(request, "sqlite", tmp_path)
+
+
+@pytest.fixture(params=ENGINES)
+def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    return fresh_database(request, request.param, tmp_path)
 
 
 @pytest.fixture
@@ -38,10 +66,11 @@ def anon(db_url: str) -> Iterator[TestClient]:
         yield c
 
 
-@pytest.fixture(scope="module")
-def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    """A live server shared by a test module."""
-    yield from serve_live(tmp_path_factory.mktemp("live"))
+@pytest.fixture(scope="module", params=ENGINES)
+def live(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
+    """A live server and worker shared by a test module, on each engine."""
+    tmp = tmp_path_factory.mktemp("live")
+    yield from serve_live(tmp, fresh_database(request, request.param, tmp))
 
 
 @pytest.hookimpl(hookwrapper=True)

@@ -37,10 +37,10 @@ def browser() -> Iterator[object]:
 
 
 @pytest.fixture
-def live(tmp_path: Path) -> Iterator[LiveServer]:
+def live(tmp_path: Path, db_url: str) -> Iterator[LiveServer]:
     """A live server of its own per test: a test that fails mid-run leaves its run waiting for a
     human, which would hold the one worker and fail the next test too."""
-    yield from serve_live(tmp_path)
+    yield from serve_live(tmp_path, db_url)
 
 
 def start_short_run(page, mpc_episodes: int, pg_episodes: int) -> None:  # noqa: ANN001

@@ -8,20 +8,21 @@ from alembic import command
 from alembic.autogenerate import compare_metadata
 from alembic.config import Config
 from alembic.migration import MigrationContext
-from sqlalchemy import event, text
+from sqlalchemy import event, inspect, text
 
 from app.db import MIGRATIONS_DIR, get_engine, read_session, upgrade_database, write_session
-from app.models import Base
+from app.models import Base, Proposal, Run
 
 
-def test_sqlite_runs_in_wal_mode_with_a_busy_timeout(db_url: str) -> None:
-    with get_engine(db_url).connect() as conn:
+def test_sqlite_runs_in_wal_mode_with_a_busy_timeout(sqlite_url: str) -> None:
+    with get_engine(sqlite_url).connect() as conn:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == 10_000
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
 
 
-def test_writes_begin_immediate_and_reads_deferred(db_url: str) -> None:
+def test_writes_begin_immediate_and_reads_deferred(sqlite_url: str) -> None:
+    db_url = sqlite_url
     statements: list[str] = []
     engine = get_engine(db_url)
 
@@ -39,20 +40,37 @@ def test_writes_begin_immediate_and_reads_deferred(db_url: str) -> None:
     assert statements == ["BEGIN IMMEDIATE", "SELECT 1", "BEGIN", "SELECT 2"]
 
 
-def test_migrations_give_the_schema_the_models_describe(tmp_path: Path) -> None:
-    url = f"sqlite:///{tmp_path / 'empty.sqlite'}"
-    upgrade_database(url)
-    with get_engine(url).connect() as conn:
+def test_migrations_give_the_schema_the_models_describe(db_url: str) -> None:
+    """`db_url` was migrated from empty: the same migrations give each engine the models' schema."""
+    with get_engine(db_url).connect() as conn:
         diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
-        tables = {row[0] for row in conn.exec_driver_sql("SELECT name FROM sqlite_master")}
+        tables = set(inspect(conn).get_table_names())
     assert diff == []
-    assert {"runs", "proposals", "decisions", "episodes", "sessions", "alembic_version"} <= tables
+    assert {
+        "runs", "proposals", "decisions", "episodes", "sessions", "overseers", "leases",
+        "alembic_version",
+    } <= tables  # fmt: skip
+
+
+def test_keys_are_64_bit(db_url: str) -> None:
+    """PostgreSQL's INTEGER is 32-bit: a run or proposal id past 2**31 must still fit."""
+    big = 2**62
+    with write_session(db_url) as session:
+        session.add(
+            Run(id=big, env="gridworld", condition="pg", seed=0, config={}, total_episodes=1,
+                handover=1, created_by="t")
+        )  # fmt: skip
+    with write_session(db_url) as session:
+        session.add(Proposal(id=big + 1, run_id=big, seq=0, episode=1, step=0, phase="random",
+                             state=None, action=0))  # fmt: skip
+    with read_session(db_url) as session:
+        assert session.get(Proposal, big + 1).run_id == big
 
 
 def test_upgrade_twice_is_a_no_op(db_url: str) -> None:
     upgrade_database(db_url)
     with get_engine(db_url).connect() as conn:
-        assert conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar() == "0002"
+        assert conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar() == "0003"
 
 
 def test_upgrade_keeps_old_proposals_with_reset_seed_0_nothing_executed(tmp_path: Path) -> None:

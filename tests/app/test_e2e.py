@@ -15,7 +15,6 @@ import httpx
 import pytest
 from apptools import LAVA, SHORT, TOKEN, wait_for, wait_for_run
 
-from app.db import upgrade_database
 from app.devserver import REPO, LiveServer
 from app.replay import replay, trainer_proposal
 from trainer.envs import get_env_spec, resolve_env
@@ -253,11 +252,10 @@ def test_api_error_codes_on_the_live_server(live: LiveServer) -> None:
 @pytest.mark.parametrize(
     "env", [{"env": "gridworld"}, LAVA], ids=["gridworld", "minigrid-random-layouts"]
 )
-def test_kill_9_worker_then_restart_resumes(tmp_path: Path, env: dict) -> None:
+def test_kill_9_worker_then_restart_resumes(tmp_path: Path, db_url: str, env: dict) -> None:
     """A resumed worker replays the run exactly, random layouts included (a Minigrid reset draws
     a new layout: were its seeds not the run's, the replay would mismatch and the run fail)."""
-    server = LiveServer(tmp_path, token=TOKEN)
-    upgrade_database(server.db_url)
+    server = LiveServer(tmp_path, token=TOKEN, database_url=db_url)
     server.start_server()
     worker = server.start_worker()
     try:
