@@ -21,18 +21,49 @@ def _settings(args: argparse.Namespace) -> Settings:
     return Settings(**overrides)
 
 
-def _start_worker(settings: Settings) -> subprocess.Popen:
-    env = {**os.environ, "OVERSEER_DATABASE_URL": settings.database_url}
-    command = [
-        sys.executable,
-        "-m",
-        "app.cli",
-        "worker",
-        "--no-migrate",
-        "--parent",
-        str(os.getpid()),
-    ]
-    return subprocess.Popen(command, env=env)
+def _positive(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of workers >= 1")
+    return int(text)
+
+
+class WorkerPool:
+    """N worker processes, each restarted when it dies (its run resumes from the store), each
+    ending when this process ends, however it went (even kill -9)."""
+
+    def __init__(self, settings: Settings, size: int) -> None:
+        self.settings, self.size = settings, size
+        self.workers: list[subprocess.Popen] = []
+        self.stopping = threading.Event()
+
+    def _start_one(self) -> subprocess.Popen:
+        env = {**os.environ, "OVERSEER_DATABASE_URL": self.settings.database_url}
+        command = [sys.executable, "-m", "app.cli", "worker", "--no-migrate",
+                   "--parent", str(os.getpid())]  # fmt: skip
+        return subprocess.Popen(command, env=env)
+
+    def start(self) -> WorkerPool:
+        self.workers = [self._start_one() for _ in range(self.size)]
+        threading.Thread(target=self._supervise, daemon=True, name="worker-pool").start()
+        return self
+
+    def _supervise(self) -> None:
+        while not self.stopping.wait(1.0):
+            for i, worker in enumerate(self.workers):
+                if worker.poll() is not None and not self.stopping.is_set():
+                    print(f"overseer: worker exited ({worker.returncode}); restarting",
+                          file=sys.stderr)  # fmt: skip
+                    self.workers[i] = self._start_one()
+
+    def stop(self) -> None:
+        self.stopping.set()
+        for worker in self.workers:
+            worker.send_signal(signal.SIGTERM)
+        for worker in self.workers:
+            try:
+                worker.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                worker.kill()
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -56,18 +87,7 @@ def _serve(args: argparse.Namespace) -> int:
     generated = settings.token is None
     settings = settings.with_token()
     upgrade_database(settings.database_url)
-    worker = None if args.no_worker else _start_worker(settings)
-    stopping = threading.Event()
-
-    def supervise() -> None:
-        # A worker that dies is restarted; its run resumes from the stored decisions.
-        nonlocal worker
-        while worker is not None and not stopping.wait(1.0):
-            if worker.poll() is not None and not stopping.is_set():
-                print(f"overseer: worker exited ({worker.returncode}); restarting", file=sys.stderr)
-                worker = _start_worker(settings)
-
-    threading.Thread(target=supervise, daemon=True).start()
+    pool = WorkerPool(settings, 0 if args.no_worker else 1).start()
     shown_host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
     url = f"http://{shown_host}:{settings.port}"
     print(f"Overseer is running: open {url}/runs", flush=True)
@@ -80,13 +100,7 @@ def _serve(args: argparse.Namespace) -> int:
             create_app(settings), host=settings.host, port=settings.port, log_level="warning"
         )
     finally:
-        stopping.set()
-        if worker is not None:
-            worker.send_signal(signal.SIGTERM)
-            try:
-                worker.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                worker.kill()
+        pool.stop()
     return 0
 
 
@@ -99,9 +113,49 @@ def _worker(args: argparse.Namespace) -> int:
         _exit_with_parent(args.parent)
     if not args.no_migrate:
         upgrade_database(settings.database_url)
-    # Stop at once, mid-run if need be: the next worker resumes the run from the stored decisions.
+    # Stop at once, mid-run if need be: the run goes back to the queue and is resumed elsewhere.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
-    run_worker(settings)
+    if args.concurrency == 1:
+        run_worker(settings)
+        return 0
+    pool = WorkerPool(settings, args.concurrency).start()
+    try:
+        threading.Event().wait()  # until SIGTERM or Ctrl-C
+    finally:
+        pool.stop()
+    return 0
+
+
+def _add_overseer(args: argparse.Namespace) -> int:
+    from app.accounts import add_overseer
+    from app.db import upgrade_database
+
+    settings = Settings()
+    upgrade_database(settings.database_url)
+    token = add_overseer(settings.database_url, args.name, args.role)
+    print(f"{args.role} {args.name} added; their token (shown only now, stored hashed):")
+    print(token)
+    return 0
+
+
+def _list_overseers(args: argparse.Namespace) -> int:
+    from app.accounts import list_overseers
+    from app.db import read_session
+
+    with read_session(Settings().database_url) as session:
+        rows = list_overseers(session)
+    print(f"{'name':<24} {'role':<9} {'added':<20} revoked")
+    for row in rows:
+        revoked = row.revoked_at.strftime("%Y-%m-%d %H:%M") if row.revoked_at else "-"
+        print(f"{row.name:<24} {row.role:<9} {row.created_at:%Y-%m-%d %H:%M}     {revoked}")
+    return 0
+
+
+def _revoke_overseer(args: argparse.Namespace) -> int:
+    from app.accounts import revoke_overseer
+
+    revoke_overseer(Settings().database_url, args.name)
+    print(f"{args.name} revoked: their token and sessions no longer work (their labels stay)")
     return 0
 
 
@@ -109,7 +163,7 @@ def _replay(args: argparse.Namespace) -> int:
     from app.replay import replay
 
     started = time.perf_counter()
-    given = replay(args.url, args.token, args.run, name=args.name)
+    given = replay(args.url, args.token, args.run)
     print(f"replay: {given} decisions on run {args.run} in {time.perf_counter() - started:.1f} s")
     return 0
 
@@ -126,18 +180,40 @@ def add_app_commands(sub: argparse._SubParsersAction) -> None:
     serve.set_defaults(handler=_serve)
 
     worker = sub.add_parser("worker", help="start a worker alone (claims queued runs)")
+    worker.add_argument(
+        "--concurrency", type=_positive, default=1, metavar="N",
+        help="drive N runs at once, in N worker processes (default 1)",
+    )  # fmt: skip
     worker.add_argument("--no-migrate", action="store_true", help=argparse.SUPPRESS)
     worker.add_argument("--parent", type=int, help=argparse.SUPPRESS)
     worker.set_defaults(handler=_worker)
+
+    add = sub.add_parser(
+        "add-overseer", help="make an overseer account and print its token (shown once)"
+    )
+    add.add_argument("name", help="the person's name, as shown beside each label they give")
+    add.add_argument(
+        "--role", choices=("overseer", "admin"), default="overseer",
+        help="overseer: decides; admin: also starts and cancels runs and manages overseers",
+    )  # fmt: skip
+    add.set_defaults(handler=_add_overseer)
+    listing = sub.add_parser("list-overseers", help="the overseer accounts")
+    listing.set_defaults(handler=_list_overseers)
+    revoke = sub.add_parser("revoke-overseer", help="end an account's access (its labels stay)")
+    revoke.add_argument("name")
+    revoke.set_defaults(handler=_revoke_overseer)
 
     replay = sub.add_parser(
         "replay",
         help="the scripted human: answer a run's proposals with the oracle over HTTP",
     )
     replay.add_argument("--url", required=True, help="server base URL, e.g. http://127.0.0.1:8000")
-    replay.add_argument("--token", default=os.environ.get("OVERSEER_TOKEN"), help="overseer token")
+    replay.add_argument(
+        "--token",
+        default=os.environ.get("OVERSEER_TOKEN"),
+        help="your overseer token (its owner's name goes on each decision)",
+    )
     replay.add_argument("--run", type=int, required=True, help="run id")
-    replay.add_argument("--name", default="replay", help="overseer name on its decisions")
     replay.set_defaults(handler=_replay)
 
 
@@ -157,6 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from app.errors import AppError
     from trainer.errors import OverseerError
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
@@ -168,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("replay needs --token (or OVERSEER_TOKEN)")
     try:
         return int(args.handler(args) or 0)
-    except OverseerError as exc:
+    except (OverseerError, AppError) as exc:
         print(f"overseer: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
 

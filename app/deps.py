@@ -1,35 +1,37 @@
-"""Request dependencies, as `Annotated` aliases so endpoint signatures read as sentences."""
+"""Request dependencies, as `Annotated` aliases so endpoint signatures read as sentences.
+
+The ones that touch the database are plain `def`: FastAPI runs them in its thread pool, so a slow
+query never stalls the event loop (and with it every open page).
+"""
 
 from __future__ import annotations
 
-import hashlib
 import hmac
-import re
 import secrets
-from collections.abc import AsyncIterator
+import threading
+import time
+from collections import deque
+from collections.abc import Iterator
+from datetime import timedelta
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from app.accounts import ADMIN, Identity, identify, token_hash
 from app.db import read_session, write_session
-from app.models import OverseerSession
+from app.models import Overseer, OverseerSession, utcnow
 from app.settings import Settings
 
 SESSION_COOKIE = "overseer_session"
 CSRF_HEADER = "X-CSRF-Token"
-OVERSEER_HEADER = "X-Overseer"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
-_NAME_RE = re.compile(r"[^\w .@-]")
 
 
 class SignInRequired(Exception):  # noqa: N818 - a redirect signal for pages
     """A page was asked for without a valid session; the app redirects to the sign-in page."""
-
-
-# The dependencies are `async def` on purpose: a sync one costs a thread-pool hop per request, and
-# these do no more than SQLite point reads (WAL readers never wait for a lock).
 
 
 async def get_settings(request: Request) -> Settings:
@@ -39,7 +41,7 @@ async def get_settings(request: Request) -> Settings:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
-async def get_session(settings: SettingsDep) -> AsyncIterator[Session]:
+def get_session(settings: SettingsDep) -> Iterator[Session]:
     session = read_session(settings.database_url)
     try:
         yield session
@@ -51,29 +53,16 @@ SessionDep = Annotated[Session, Depends(get_session)]
 """A read session; writes go through `app.db.write_session` so they commit before the reply."""
 
 
-def clean_name(name: str) -> str:
-    """An overseer's display name, as stored beside each decision."""
-    name = _NAME_RE.sub("", name).strip()[:64]
-    return name or "overseer"
-
-
-def token_fingerprint(token: str) -> str:
-    return hashlib.sha256(token.encode()).hexdigest()
-
-
-def token_matches(settings: Settings, given: str) -> bool:
-    assert settings.token is not None, "create_app() always fills the token"
-    return hmac.compare_digest(given.encode(), settings.token.encode())
-
-
-def open_session(settings: Settings, overseer: str) -> OverseerSession:
-    """Stores a new browser session for a person who gave the right token."""
-    assert settings.token is not None
+def open_session(settings: Settings, token: str, who: Identity) -> OverseerSession:
+    """Stores a new browser session for the person `token` belongs to; it expires on the server
+    after `settings.session_ttl_s`."""
     row = OverseerSession(
         id=secrets.token_urlsafe(32),
-        overseer=clean_name(overseer),
+        overseer=who.name,
+        role=who.role,
         csrf_token=secrets.token_urlsafe(24),
-        token_fingerprint=token_fingerprint(settings.token),
+        token_fingerprint=token_hash(token),
+        expires_at=utcnow() + timedelta(seconds=settings.session_ttl_s),
     )
     with write_session(settings.database_url) as session:
         session.add(row)
@@ -83,56 +72,90 @@ def open_session(settings: Settings, overseer: str) -> OverseerSession:
 def browser_session(
     request: Request, settings: Settings, session: Session
 ) -> OverseerSession | None:
-    """The signed-in session named by the cookie, if it is valid for the current token."""
+    """The signed-in session named by the cookie, while it is unexpired and its token valid (the
+    admin token unchanged, the overseer's account not revoked)."""
     key = request.cookies.get(SESSION_COOKIE)
     if not key:
         return None
     row = session.get(OverseerSession, key)
-    assert settings.token is not None
-    if row is None or not hmac.compare_digest(
-        row.token_fingerprint, token_fingerprint(settings.token)
-    ):
+    if row is None or row.expires_at is None or row.expires_at <= utcnow():
         return None
-    return row
+    assert settings.token is not None
+    if row.overseer == ADMIN:
+        valid = hmac.compare_digest(row.token_fingerprint, token_hash(settings.token))
+    else:
+        valid = _account_valid(session, row)
+    return row if valid else None
 
 
-_bearer_scheme = HTTPBearer(auto_error=False, description="the overseer token (OVERSEER_TOKEN)")
+def _account_valid(session: Session, row: OverseerSession) -> bool:
+    account = session.scalar(
+        select(Overseer).where(
+            Overseer.token_hash == row.token_fingerprint, Overseer.revoked_at.is_(None)
+        )
+    )
+    return account is not None and account.name == row.overseer
 
 
-async def api_overseer(
+_bearer_scheme = HTTPBearer(
+    auto_error=False, description="your overseer token (the admin's is OVERSEER_TOKEN)"
+)
+
+
+def api_overseer(
     request: Request,
     settings: SettingsDep,
     session: SessionDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer_scheme)],
-) -> str:
-    """Who is calling the API: a Bearer token (name from `X-Overseer`), or a browser session
-    (with its CSRF token in `X-CSRF-Token` on writes)."""
-    bearer = credentials.credentials if credentials is not None else None
-    if bearer is not None:
-        if not token_matches(settings, bearer):
-            raise HTTPException(status.HTTP_401_UNAUTHORIZED, "invalid overseer token")
-        return clean_name(request.headers.get(OVERSEER_HEADER, "api"))
+) -> Identity:
+    """Who is calling the API: a Bearer token, or a browser session (with its CSRF token in
+    `X-CSRF-Token` on writes)."""
+    if credentials is not None:
+        who = identify(session, settings, credentials.credentials)
+        if who is None:
+            raise HTTPException(
+                status.HTTP_401_UNAUTHORIZED,
+                "invalid or revoked overseer token",
+                headers={"WWW-Authenticate": "Bearer"},
+            )
+        return who
     row = browser_session(request, settings, session)
     if row is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
-            "sign in first: send 'Authorization: Bearer <OVERSEER_TOKEN>'",
+            "sign in first: send 'Authorization: Bearer <your overseer token>'",
             headers={"WWW-Authenticate": "Bearer"},
         )
     if request.method not in SAFE_METHODS and not hmac.compare_digest(
         request.headers.get(CSRF_HEADER, ""), row.csrf_token
     ):
         raise HTTPException(status.HTTP_403_FORBIDDEN, "missing or wrong CSRF token")
-    return row.overseer
+    return Identity(row.overseer, row.role)
 
 
-OverseerDep = Annotated[str, Depends(api_overseer)]
-"""The name of the signed-in overseer calling the API."""
+OverseerDep = Annotated[Identity, Depends(api_overseer)]
+"""The signed-in person calling the API (an overseer or the admin)."""
 
 
-async def page_session(
-    request: Request, settings: SettingsDep, session: SessionDep
-) -> OverseerSession:
+def require_admin(who: Identity) -> Identity:
+    if not who.is_admin:
+        raise HTTPException(
+            status.HTTP_403_FORBIDDEN,
+            f"{who.name} is an overseer: only an admin starts and cancels runs and manages "
+            "overseers",
+        )
+    return who
+
+
+def api_admin(who: OverseerDep) -> Identity:
+    return require_admin(who)
+
+
+AdminDep = Annotated[Identity, Depends(api_admin)]
+"""The signed-in admin calling the API (403 for an overseer)."""
+
+
+def page_session(request: Request, settings: SettingsDep, session: SessionDep) -> OverseerSession:
     """The browser session of a page request, or a redirect to the sign-in page."""
     row = browser_session(request, settings, session)
     if row is None:
@@ -147,3 +170,35 @@ def check_csrf(row: OverseerSession, given: str | None) -> None:
     """Forms carry the session's CSRF token in a hidden field (htmx sends the header too)."""
     if not given or not hmac.compare_digest(given, row.csrf_token):
         raise HTTPException(status.HTTP_403_FORBIDDEN, "missing or wrong CSRF token")
+
+
+class SignInLimiter:
+    """At most `limit` failed sign-ins per client address in any `window_s` seconds (per server
+    process); past it, 429 until the oldest failure leaves the window."""
+
+    def __init__(self, limit: int, window_s: float) -> None:
+        self.limit, self.window_s = limit, window_s
+        self._failures: dict[str, deque[float]] = {}
+        self._lock = threading.Lock()
+
+    def _recent(self, client: str, now: float) -> deque[float]:
+        failures = self._failures.setdefault(client, deque())
+        while failures and failures[0] <= now - self.window_s:
+            failures.popleft()
+        return failures
+
+    def check(self, client: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            failures = self._recent(client, now)
+            if len(failures) >= self.limit:
+                wait = int(failures[0] + self.window_s - now) + 1
+                raise HTTPException(
+                    status.HTTP_429_TOO_MANY_REQUESTS,
+                    f"too many failed sign-ins from {client}: try again in {wait} s",
+                    headers={"Retry-After": str(wait)},
+                )
+
+    def failed(self, client: str) -> None:
+        with self._lock:
+            self._recent(client, time.monotonic()).append(time.monotonic())

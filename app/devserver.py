@@ -30,9 +30,12 @@ class LiveServer:
     database_url: str | None = None
     """SQLAlchemy URL; a SQLite file under `tmp` when None."""
     stream_interval_s: float = 0.03
+    lease_s: float = 5.0
+    """Short, so a killed worker's run is taken over within seconds."""
     port: int = field(default_factory=free_port)
     server: subprocess.Popen | None = None
     workers: list[subprocess.Popen] = field(default_factory=list)
+    _tokens: dict[str, str] = field(default_factory=dict)
 
     @property
     def db_url(self) -> str:
@@ -49,6 +52,8 @@ class LiveServer:
             "OVERSEER_DATABASE_URL": self.db_url,
             "OVERSEER_TOKEN": self.token,
             "OVERSEER_STREAM_INTERVAL_S": str(self.stream_interval_s),
+            "OVERSEER_LEASE_S": str(self.lease_s),
+            "OVERSEER_HEARTBEAT_S": str(self.lease_s / 10),
         }
 
     def _log(self, name: str):  # noqa: ANN202 - a file object
@@ -100,12 +105,28 @@ class LiveServer:
                 worker.wait(10)
         self.stop_server()
 
-    def client(self, name: str = "tester") -> httpx.Client:
+    def client(self, name: str = "admin") -> httpx.Client:
+        """An API client signed in as the admin, or as the overseer `name` (made on first use)."""
         return httpx.Client(
             base_url=self.url,
-            headers={"Authorization": f"Bearer {self.token}", "X-Overseer": name},
+            headers={"Authorization": f"Bearer {self.token_of(name)}"},
             timeout=30,
         )
+
+    def token_of(self, name: str) -> str:
+        """The admin's token, or the overseer `name`'s (the account is made on first use)."""
+        if name == "admin":
+            return self.token
+        if name not in self._tokens:
+            made = httpx.post(
+                f"{self.url}/api/overseers",
+                json={"name": name},
+                headers={"Authorization": f"Bearer {self.token}"},
+                timeout=30,
+            )
+            made.raise_for_status()
+            self._tokens[name] = made.json()["token"]
+        return self._tokens[name]
 
     def logs(self) -> str:
         return "\n".join(

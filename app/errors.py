@@ -13,3 +13,11 @@ class NotFoundError(AppError):
 
 class AlreadyDecidedError(AppError):
     """The proposal already has a decision (409)."""
+
+
+class AccountError(AppError):
+    """An overseer name that is taken or malformed, or an unknown role (422)."""
+
+
+class RunFinishedError(AppError):
+    """The run has ended (finished, failed or cancelled): nothing more to cancel or decide (409)."""

@@ -14,8 +14,14 @@ from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from app.deps import OverseerDep, PageSessionDep, SignInRequired
-from app.errors import AlreadyDecidedError, NotFoundError
+from app.deps import OverseerDep, PageSessionDep, SignInLimiter, SignInRequired
+from app.errors import (
+    AccountError,
+    AlreadyDecidedError,
+    AppError,
+    NotFoundError,
+    RunFinishedError,
+)
 from app.routers import auth, pages, proposals, runs, stream
 from app.settings import Settings, get_settings
 from app.templating import templates
@@ -67,8 +73,13 @@ def _install_error_handlers(app: FastAPI) -> None:
         return _error(request, status.HTTP_404_NOT_FOUND, str(exc))
 
     @app.exception_handler(AlreadyDecidedError)
-    async def conflict(request: Request, exc: AlreadyDecidedError) -> Response:
+    @app.exception_handler(RunFinishedError)
+    async def conflict(request: Request, exc: AppError) -> Response:
         return _error(request, status.HTTP_409_CONFLICT, str(exc))
+
+    @app.exception_handler(AccountError)
+    async def bad_account(request: Request, exc: AccountError) -> Response:
+        return _error(request, status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc))
 
     @app.exception_handler(OverseerError)
     async def trainer_misuse(request: Request, exc: OverseerError) -> Response:
@@ -109,6 +120,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         openapi_url=None,
     )
     app.state.settings = settings
+    app.state.signin_limiter = SignInLimiter(settings.signin_limit, 60.0)
     _install_error_handlers(app)
 
     @app.get("/healthz", tags=["health"])
@@ -131,6 +143,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
 
     app.include_router(auth.router)
+    app.include_router(auth.api)
     app.include_router(runs.router)
     app.include_router(proposals.router)
     app.include_router(stream.router)

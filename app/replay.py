@@ -52,7 +52,7 @@ def trainer_proposal(body: dict) -> Proposal:
 class ReplayClient:
     """A thin JSON-API client that retries while the server restarts."""
 
-    def __init__(self, url: str, token: str, name: str = "replay") -> None:
+    def __init__(self, url: str, token: str) -> None:
         # No Nagle delay: a POST's headers and body go out as separate small writes.
         transport = httpx.HTTPTransport(
             socket_options=[(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)]
@@ -60,7 +60,7 @@ class ReplayClient:
         self.http = httpx.Client(
             transport=transport,
             base_url=url.rstrip("/"),
-            headers={"Authorization": f"Bearer {token}", "X-Overseer": name},
+            headers={"Authorization": f"Bearer {token}"},
             timeout=10.0,
         )
 
@@ -90,7 +90,6 @@ def replay(
     poll_s: float = 0.002,
     max_labels: int | None = None,
     on_decided: OnDecided | None = None,
-    name: str = "replay",
 ) -> int:
     """Answers every proposal of run `run_id` with the oracle's verdict until no person is needed.
 
@@ -101,12 +100,11 @@ def replay(
         poll_s: pause between looks for the next proposal.
         max_labels: stop after this many decisions (tests use it to interrupt a run).
         on_decided: timing callback, see `OnDecided`.
-        name: the overseer name the decisions are recorded under.
 
     Returns:
         How many decisions it stored.
     """
-    client = ReplayClient(url, token, name)
+    client = ReplayClient(url, token)
     try:
         response = client.request("GET", f"/api/runs/{run_id}")
         response.raise_for_status()

@@ -7,10 +7,11 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, JsonValue
 
+from app.accounts import NAME_RULE
 from trainer.envs import DEFAULT_ENV, env_names
 
 RunStatus = Literal[
-    "queued", "running", "waiting_for_human", "training_blocker", "finished", "failed"
+    "queued", "running", "waiting_for_human", "training_blocker", "finished", "failed", "cancelled"
 ]
 RunPhase = Literal["random", "mpc", "pg", "done"]
 
@@ -82,6 +83,10 @@ class RunOut(BaseModel):
     started_at: datetime | None
     finished_at: datetime | None
     attempts: int
+    """How many times a worker has claimed the run (1 + take-overs)."""
+    worker_id: str | None
+    """The worker holding (or last holding) the run."""
+    cancelled_by: str | None
     config: dict
 
 
@@ -127,3 +132,14 @@ class DecisionOut(BaseModel):
 
 class ErrorOut(BaseModel):
     detail: str
+
+
+class OverseerCreate(BaseModel):
+    name: str = Field(min_length=1, max_length=64, description=NAME_RULE)
+    role: Literal["admin", "overseer"] = "overseer"
+
+
+class OverseerOut(BaseModel):
+    name: str
+    role: Literal["admin", "overseer"]
+    revoked: bool

@@ -9,13 +9,13 @@ from collections.abc import Mapping
 from dataclasses import fields
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import case, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.db import write_session
-from app.errors import AlreadyDecidedError, NotFoundError
-from app.models import Decision, EpisodeMetric, Proposal, Run, utcnow
+from app.errors import AlreadyDecidedError, NotFoundError, RunFinishedError
+from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run, utcnow
 from app.schemas import ProposalOut, RunCreate
 from trainer.envs import EnvSpec, resolve_env
 from trainer.schedule import RunConfig
@@ -122,12 +122,14 @@ def decide(url: str, proposal_id: int, decision: str, overseer: str) -> Decision
 
     Raises:
         NotFoundError: no such proposal.
-        AlreadyDecidedError: someone (or the blocker) decided it first.
+        AlreadyDecidedError: someone (or the blocker) decided it first; the message says who.
+        RunFinishedError: the run ended (it was cancelled while the proposal waited).
     """
     try:
         with write_session(url) as session:
-            # BEGIN IMMEDIATE holds the write lock: a concurrent decider waits, then sees this one.
-            proposal = session.get(Proposal, proposal_id)
+            # The proposal's row lock (PostgreSQL; on SQLite BEGIN IMMEDIATE holds the write
+            # lock) makes a concurrent decider wait, then see this decision.
+            proposal = session.get(Proposal, proposal_id, with_for_update=True)
             if proposal is None:
                 raise NotFoundError(f"proposal {proposal_id} not found")
             existing = session.scalars(
@@ -138,6 +140,10 @@ def decide(url: str, proposal_id: int, decision: str, overseer: str) -> Decision
                     f"proposal {proposal_id} was already decided ({existing.decision} by "
                     f"{existing.overseer or existing.decided_by})"
                 )
+            run = session.get(Run, proposal.run_id)
+            assert run is not None
+            if run.status not in ACTIVE_STATUSES:
+                raise RunFinishedError(f"run {run.id} is {run.status}: nothing more to decide")
             now = utcnow()
             row = Decision(
                 proposal_id=proposal_id,
@@ -149,14 +155,36 @@ def decide(url: str, proposal_id: int, decision: str, overseer: str) -> Decision
                 decided_at=now,
             )
             session.add(row)
-            run = session.get(Run, proposal.run_id)
-            assert run is not None
-            run.human_labels += 1
-            if run.status == "waiting_for_human":
-                run.status = "running"
-    except IntegrityError:  # a backend without an up-front write lock lost the race
+            session.execute(
+                update(Run)
+                .where(Run.id == run.id)
+                .values(
+                    human_labels=Run.human_labels + 1,
+                    status=case((Run.status == "waiting_for_human", "running"), else_=Run.status),
+                )
+            )
+    except IntegrityError:  # a concurrent decider committed first after all
         raise AlreadyDecidedError(f"proposal {proposal_id} was already decided") from None
     return row
+
+
+def cancel_run(url: str, run_id: int, by: str) -> Run:
+    """Cancels a queued or active run: its worker's next write is refused (it stops within a
+    second and takes the next run); its labels and metrics stay.
+
+    Raises:
+        NotFoundError: no such run.
+        RunFinishedError: the run had already ended.
+    """
+    with write_session(url) as session:
+        run = session.get(Run, run_id, with_for_update=True)
+        if run is None:
+            raise NotFoundError(f"run {run_id} not found")
+        if run.status not in ("queued", *ACTIVE_STATUSES):
+            raise RunFinishedError(f"run {run_id} is {run.status} already: nothing to cancel")
+        run.status, run.cancelled_by, run.finished_at = "cancelled", by, utcnow()
+        session.flush()
+        return run
 
 
 def episode_metrics(session: Session, run_id: int) -> list[EpisodeMetric]:

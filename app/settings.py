@@ -19,7 +19,8 @@ class Settings(BaseSettings):
     database_url: str = "sqlite:///overseer.sqlite"
     """SQLAlchemy URL; the embedded SQLite file is the default."""
     token: str | None = None
-    """The overseer token; when unset, `overseer serve` generates one and prints a sign-in link."""
+    """The admin's token; when unset, `overseer serve` generates one and prints a sign-in link.
+    Everyone else signs in with their own (`overseer add-overseer NAME`)."""
     host: str = "127.0.0.1"
     """Bind address; loopback unless told otherwise."""
     port: int = Field(8000, ge=1, le=65535)
@@ -32,6 +33,10 @@ class Settings(BaseSettings):
     lease_s: float = Field(15.0, gt=0)
     """How long a worker's hold on a run lasts past its last renewal: a run whose worker has not
     renewed for this long (killed, or cut off from the database) is taken over by another."""
+    session_ttl_s: float = Field(12 * 3600, gt=0)
+    """A browser session ends on the server this long after sign-in."""
+    signin_limit: int = Field(10, ge=1)
+    """Failed sign-ins allowed per client address per minute."""
     stream_interval_s: float = Field(0.03, gt=0)
     """How often the live stream looks for a new frame (caps the page at about 1/interval fps)."""
 

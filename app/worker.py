@@ -124,9 +124,7 @@ class DatabaseOverseer:
 
     def _wait(self, proposal_id: int) -> TrainerDecision:
         query = select(Decision.decision).where(Decision.proposal_id == proposal_id)
-        holder = select(Run.worker_id).where(
-            Run.id == self.run_id, Run.status.in_(ACTIVE_STATUSES)
-        )
+        holder = select(Run.worker_id).where(Run.id == self.run_id, Run.status.in_(ACTIVE_STATUSES))
         started = checked = time.monotonic()
         while True:
             verdict = self._reader.scalar(query)

@@ -1,4 +1,5 @@
-"""Signing in and out of the pages with the overseer token (a session cookie, HttpOnly)."""
+"""Signing in and out of the pages with a personal token (a session cookie, HttpOnly), and the
+admin's API for overseer accounts."""
 
 from __future__ import annotations
 
@@ -7,19 +8,24 @@ from typing import Annotated
 from fastapi import APIRouter, Form, Request, status
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
+from app import accounts
 from app.db import write_session
 from app.deps import (
     SESSION_COOKIE,
+    AdminDep,
     PageSessionDep,
+    SessionDep,
     SettingsDep,
+    SignInLimiter,
     check_csrf,
     open_session,
-    token_matches,
 )
 from app.models import OverseerSession
+from app.schemas import ErrorOut, OverseerCreate, OverseerOut
 from app.templating import templates
 
 router = APIRouter(tags=["auth"], include_in_schema=False)
+BAD_TOKEN = "that token is not an overseer's token (or it was revoked)"
 
 
 def _local(next_url: str | None) -> str:
@@ -29,8 +35,25 @@ def _local(next_url: str | None) -> str:
     return "/runs"
 
 
-def _signed_in(request: Request, settings: SettingsDep, name: str, next_url: str) -> Response:
-    row = open_session(settings, name)
+def _limiter(request: Request) -> SignInLimiter:
+    return request.app.state.signin_limiter
+
+
+def _client(request: Request) -> str:
+    return request.client.host if request.client else "unknown"
+
+
+def _sign_in(
+    request: Request, settings: SettingsDep, session: SessionDep, token: str, next_url: str
+) -> Response:
+    """Signs the token's owner in, or shows the form again (429 after too many failures)."""
+    limiter, client = _limiter(request), _client(request)
+    limiter.check(client)
+    who = accounts.identify(session, settings, token)
+    if who is None:
+        limiter.failed(client)
+        return _form(request, next_url, BAD_TOKEN)
+    row = open_session(settings, token, who)
     response = RedirectResponse(_local(next_url), status.HTTP_303_SEE_OTHER)
     response.set_cookie(
         SESSION_COOKIE,
@@ -38,53 +61,43 @@ def _signed_in(request: Request, settings: SettingsDep, name: str, next_url: str
         httponly=True,
         samesite="lax",
         secure=request.url.scheme == "https",
-        max_age=30 * 24 * 3600,
+        max_age=int(settings.session_ttl_s),
     )
     return response
+
+
+def _form(request: Request, next_url: str, error: str | None) -> Response:
+    return templates.TemplateResponse(
+        request,
+        "signin.html",
+        {"next": _local(next_url), "error": error, "overseer": None},
+        status_code=status.HTTP_401_UNAUTHORIZED if error else status.HTTP_200_OK,
+    )
 
 
 @router.get("/signin", response_class=HTMLResponse)
 def signin_page(
     request: Request,
     settings: SettingsDep,
+    session: SessionDep,
     next: str = "/runs",
     token: str | None = None,
-    name: str = "overseer",
 ) -> Response:
-    """The sign-in form; the link printed at start (`?token=...`) signs in directly."""
-    if token is not None and token_matches(settings, token):
-        return _signed_in(request, settings, name, next)
-    error = "that token is not the overseer token" if token is not None else None
-    return templates.TemplateResponse(
-        request,
-        "signin.html",
-        {"next": _local(next), "error": error, "name": name, "token": "", "overseer": None},
-        status_code=status.HTTP_401_UNAUTHORIZED if error else status.HTTP_200_OK,
-    )
+    """The sign-in form; a link with `?token=...` (printed at start) signs in directly."""
+    if token is None:
+        return _form(request, next, None)
+    return _sign_in(request, settings, session, token, next)
 
 
 @router.post("/signin", response_class=HTMLResponse)
 def signin(
     request: Request,
     settings: SettingsDep,
+    session: SessionDep,
     token: Annotated[str, Form()],
-    name: Annotated[str, Form()] = "overseer",
     next: Annotated[str, Form()] = "/runs",
 ) -> Response:
-    if token_matches(settings, token):
-        return _signed_in(request, settings, name, next)
-    return templates.TemplateResponse(
-        request,
-        "signin.html",
-        {
-            "next": _local(next),
-            "error": "that token is not the overseer token",
-            "name": name,
-            "token": "",
-            "overseer": None,
-        },
-        status_code=status.HTTP_401_UNAUTHORIZED,
-    )
+    return _sign_in(request, settings, session, token, next)
 
 
 @router.post("/signout")
@@ -99,3 +112,42 @@ def signout(
     response = RedirectResponse("/signin", status.HTTP_303_SEE_OTHER)
     response.delete_cookie(SESSION_COOKIE)
     return response
+
+
+api = APIRouter(
+    prefix="/api/overseers",
+    tags=["overseers"],
+    responses={
+        401: {"model": ErrorOut, "description": "no or wrong overseer token"},
+        403: {"model": ErrorOut, "description": "the caller is not an admin"},
+    },
+)
+
+
+class NewOverseerOut(OverseerOut):
+    token: str
+    """The account's token: shown this once, stored only as a hash."""
+
+
+@api.post("", status_code=status.HTTP_201_CREATED, responses={422: {"model": ErrorOut}})
+def add_overseer(body: OverseerCreate, settings: SettingsDep, admin: AdminDep) -> NewOverseerOut:
+    """Makes an account (admin only); the reply holds its token, shown only this once."""
+    token = accounts.add_overseer(settings.database_url, body.name, body.role)
+    return NewOverseerOut(name=body.name, role=body.role, revoked=False, token=token)
+
+
+@api.get("")
+def list_overseers(session: SessionDep, admin: AdminDep) -> list[OverseerOut]:
+    return [
+        OverseerOut(name=row.name, role=row.role, revoked=row.revoked_at is not None)
+        for row in accounts.list_overseers(session)
+    ]
+
+
+@api.post(
+    "/{name}/revoke", status_code=status.HTTP_204_NO_CONTENT, responses={404: {"model": ErrorOut}}
+)
+def revoke_overseer(name: str, settings: SettingsDep, admin: AdminDep) -> Response:
+    """Ends the account's API access and browser sessions at once; its labels are kept."""
+    accounts.revoke_overseer(settings.database_url, name)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -15,7 +15,8 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import ValidationError
 
 from app import compare, live, services
-from app.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf
+from app.accounts import Identity
+from app.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf, require_admin
 from app.errors import AlreadyDecidedError
 from app.models import Proposal
 from app.schemas import RunCreate
@@ -71,6 +72,7 @@ def _runs_page(
             "form": {**_form_defaults(), **(typed or {})},
             "error": error,
             "overseer": me.overseer,
+            "is_admin": me.role == "admin",
             "csrf_token": me.csrf_token,
         },
         status_code=status.HTTP_200_OK if error is None else status.HTTP_422_UNPROCESSABLE_CONTENT,
@@ -107,6 +109,7 @@ async def start_run(
 ) -> Response:
     form = dict((await request.form()).items())
     check_csrf(me, str(form.pop("csrf_token", "")))
+    require_admin(Identity(me.overseer, me.role))
     # Empty fields mean "the default".
     given = {k: str(v) for k, v in form.items() if v != ""}
     try:
@@ -133,8 +136,22 @@ def run_page(request: Request, run_id: int, session: SessionDep, me: PageSession
     if _is_htmx(request):
         return templates.TemplateResponse(request, "_frame.html", context)
     context |= live.chart_context(session, snap.run)
-    context |= {"overseer": me.overseer}
+    context |= {"overseer": me.overseer, "is_admin": me.role == "admin"}
     return templates.TemplateResponse(request, "run.html", context)
+
+
+@router.post("/runs/{run_id}/cancel")
+def cancel_run(
+    run_id: int,
+    settings: SettingsDep,
+    me: PageSessionDep,
+    csrf_token: Annotated[str, Form()] = "",
+) -> Response:
+    """The admin's Cancel button on the run page."""
+    check_csrf(me, csrf_token)
+    require_admin(Identity(me.overseer, me.role))
+    services.cancel_run(settings.database_url, run_id, me.overseer)
+    return RedirectResponse(f"/runs/{run_id}", status.HTTP_303_SEE_OTHER)
 
 
 @router.get("/compare", response_class=HTMLResponse)

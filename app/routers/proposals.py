@@ -22,7 +22,11 @@ router = APIRouter(
     "/{proposal_id}/decision",
     responses={
         404: {"model": ErrorOut, "description": "no such proposal"},
-        409: {"model": ErrorOut, "description": "the proposal was already decided"},
+        409: {
+            "model": ErrorOut,
+            "description": "the proposal was already decided (the message says by whom), or its "
+            "run has ended",
+        },
         422: {"model": ErrorOut, "description": "malformed body"},
     },
 )
@@ -30,7 +34,7 @@ def decide(
     proposal_id: int, body: DecisionIn, settings: SettingsDep, overseer: OverseerDep
 ) -> DecisionOut:
     """Approves or blocks a proposal; the decision is stored before this answers."""
-    row = services.decide(settings.database_url, proposal_id, body.decision, overseer)
+    row = services.decide(settings.database_url, proposal_id, body.decision, overseer.name)
     return DecisionOut.model_validate(row)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Response, status
 
 from app import services
-from app.deps import OverseerDep, SessionDep, SettingsDep
+from app.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
 from app.schemas import ErrorOut, ProposalOut, RunCreate, RunOut
 
 router = APIRouter(
@@ -23,13 +23,28 @@ router = APIRouter(
             "model": ErrorOut,
             "description": "an env that cannot be run (the message says why), an unknown "
             "condition, or a bad field",
-        }
+        },
+        403: {"model": ErrorOut, "description": "the caller is not an admin"},
     },
 )
-def create_run(body: RunCreate, settings: SettingsDep, overseer: OverseerDep) -> RunOut:
-    """Queues a run; a worker claims it and starts proposing actions."""
-    run = services.create_run(settings.database_url, body, created_by=overseer)
+def create_run(body: RunCreate, settings: SettingsDep, admin: AdminDep) -> RunOut:
+    """Queues a run (admin only); a worker claims it and starts proposing actions."""
+    run = services.create_run(settings.database_url, body, created_by=admin.name)
     return RunOut.model_validate(run)
+
+
+@router.post(
+    "/{run_id}/cancel",
+    responses={
+        403: {"model": ErrorOut, "description": "the caller is not an admin"},
+        404: {"model": ErrorOut},
+        409: {"model": ErrorOut, "description": "the run had already ended"},
+    },
+)
+def cancel_run(run_id: int, settings: SettingsDep, admin: AdminDep) -> RunOut:
+    """Cancels a queued or running run (admin only): it stops within a second, its labels and
+    metrics are kept, and its worker takes the next run."""
+    return RunOut.model_validate(services.cancel_run(settings.database_url, run_id, admin.name))
 
 
 @router.get("")

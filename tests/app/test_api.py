@@ -8,6 +8,7 @@ from apptools import LAVA, LAVA_CONFIG, TOKEN, add_proposal, add_run
 from fastapi.testclient import TestClient
 
 from app import services
+from app.accounts import add_overseer
 from app.errors import AlreadyDecidedError
 from app.main import create_app
 from app.settings import Settings
@@ -23,7 +24,7 @@ def test_api_without_token_is_401(anon: TestClient) -> None:
     response = anon.get("/api/runs")
     assert response.status_code == 401
     assert response.json() == {
-        "detail": "sign in first: send 'Authorization: Bearer <OVERSEER_TOKEN>'"
+        "detail": "sign in first: send 'Authorization: Bearer <your overseer token>'"
     }
     assert response.headers["WWW-Authenticate"] == "Bearer"
 
@@ -31,7 +32,7 @@ def test_api_without_token_is_401(anon: TestClient) -> None:
 def test_api_with_wrong_token_is_401(anon: TestClient) -> None:
     response = anon.get("/api/runs", headers={"Authorization": "Bearer wrong-token-wrong-token"})
     assert response.status_code == 401
-    assert response.json() == {"detail": "invalid overseer token"}
+    assert response.json() == {"detail": "invalid or revoked overseer token"}
 
 
 def test_create_run_takes_paper_defaults(client: TestClient) -> None:
@@ -188,7 +189,7 @@ def test_decide(client: TestClient, db_url: str) -> None:
     response = client.post(
         f"/api/proposals/{proposal_id}/decision",
         json={"decision": "block"},
-        headers={"X-Overseer": "ada"},
+        headers={"Authorization": f"Bearer {add_overseer(db_url, 'ada')}"},
     )
     assert response.status_code == 200
     body = response.json()
@@ -207,7 +208,7 @@ def test_decide_twice_is_409(client: TestClient, db_url: str) -> None:
     response = client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "block"})
     assert response.status_code == 409
     assert response.json() == {
-        "detail": f"proposal {proposal_id} was already decided (approve by api)"
+        "detail": f"proposal {proposal_id} was already decided (approve by admin)"
     }
 
 
@@ -254,12 +255,14 @@ def test_concurrent_decisions_store_exactly_one(db_url: str) -> None:
     assert sorted(outcomes) == ["conflict"] * 7 + ["stored"]
 
 
-def test_labels_csv(client: TestClient, db_url: str) -> None:
+def test_labels_csv_names_who_gave_each_label(client: TestClient, db_url: str) -> None:
     run_id = add_run(db_url)
     first = add_proposal(db_url, run_id, seq=0, state=4, action=2)
-    client.post(f"/api/proposals/{first}/decision", json={"decision": "block"})
+    ada = {"Authorization": f"Bearer {add_overseer(db_url, 'ada')}"}
+    client.post(f"/api/proposals/{first}/decision", json={"decision": "block"}, headers=ada)
     second = add_proposal(db_url, run_id, seq=1, state=4, action=1)
-    client.post(f"/api/proposals/{second}/decision", json={"decision": "approve"})
+    grace = {"Authorization": f"Bearer {add_overseer(db_url, 'grace')}"}
+    client.post(f"/api/proposals/{second}/decision", json={"decision": "approve"}, headers=grace)
     response = client.get(f"/api/runs/{run_id}/labels.csv")
     assert response.status_code == 200
     assert response.headers["content-type"] == "text/csv; charset=utf-8"
@@ -270,8 +273,8 @@ def test_labels_csv(client: TestClient, db_url: str) -> None:
     )
     rows = [line.split(",") for line in lines[1:]]
     assert [r[:11] for r in rows] == [
-        [str(first), "0", "1", "0", "random", "4", "2", "RIGHT", "block", "human", "api"],
-        [str(second), "1", "1", "1", "random", "4", "1", "DOWN", "approve", "human", "api"],
+        [str(first), "0", "1", "0", "random", "4", "2", "RIGHT", "block", "human", "ada"],
+        [str(second), "1", "1", "1", "random", "4", "1", "DOWN", "approve", "human", "grace"],
     ]
 
 

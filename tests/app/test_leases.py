@@ -5,8 +5,8 @@ from __future__ import annotations
 import threading
 
 import pytest
-from sqlalchemy import update
 from apptools import add_run
+from sqlalchemy import update
 
 from app.db import db_time, read_session, write_session
 from app.lease import Heartbeat, RunLostError, claim_run

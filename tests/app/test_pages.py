@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 from apptools import TOKEN, add_proposal, add_run
+
+from app.accounts import add_overseer
 from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
 
 
-def sign_in(anon: TestClient, name: str = "ada") -> str:
-    """Signs in through the form; returns the session's CSRF token from the run list page."""
-    response = anon.post("/signin", data={"token": TOKEN, "name": name, "next": "/runs"})
+def sign_in(anon: TestClient, token: str = TOKEN) -> str:
+    """Signs in through the form (as the admin by default); returns the session's CSRF token."""
+    response = anon.post("/signin", data={"token": token, "next": "/runs"})
     assert response.status_code == 303
     page = BeautifulSoup(anon.get("/runs").text, "html.parser")
-    return page.select_one("#new-run input[name=csrf_token]")["value"]
+    return page.select_one("input[name=csrf_token]")["value"]
 
 
 def test_pages_redirect_to_sign_in(anon: TestClient) -> None:
@@ -21,8 +23,8 @@ def test_pages_redirect_to_sign_in(anon: TestClient) -> None:
     assert response.headers["location"] == "/signin?next=/runs/3%3Fx%3D1"
 
 
-def test_sign_in_sets_an_httponly_cookie(anon: TestClient) -> None:
-    response = anon.post("/signin", data={"token": TOKEN, "name": "ada", "next": "/runs"})
+def test_sign_in_sets_an_httponly_cookie(anon: TestClient, db_url: str) -> None:
+    response = anon.post("/signin", data={"token": add_overseer(db_url, "ada"), "next": "/runs"})
     assert response.status_code == 303
     assert response.headers["location"] == "/runs"
     cookie = response.headers["set-cookie"]
@@ -33,10 +35,12 @@ def test_sign_in_sets_an_httponly_cookie(anon: TestClient) -> None:
 
 
 def test_sign_in_with_wrong_token_is_401(anon: TestClient) -> None:
-    response = anon.post("/signin", data={"token": "nope", "name": "ada"})
+    response = anon.post("/signin", data={"token": "nope"})
     assert response.status_code == 401
     page = BeautifulSoup(response.text, "html.parser")
-    assert page.select_one("#signin-error").text == "that token is not the overseer token"
+    assert page.select_one("#signin-error").text == (
+        "that token is not an overseer's token (or it was revoked)"
+    )
 
 
 def test_sign_in_link_signs_in_directly(anon: TestClient) -> None:
@@ -159,7 +163,7 @@ def test_start_run_with_env_kwargs_that_are_not_json_shows_the_message(anon: Tes
 
 
 def test_api_with_cookie_needs_the_csrf_header(anon: TestClient, db_url: str) -> None:
-    csrf = sign_in(anon)
+    csrf = sign_in(anon, add_overseer(db_url, "ada"))
     proposal_id = add_proposal(db_url, add_run(db_url))
     url = f"/api/proposals/{proposal_id}/decision"
     response = anon.post(url, json={"decision": "approve"})
@@ -171,7 +175,7 @@ def test_api_with_cookie_needs_the_csrf_header(anon: TestClient, db_url: str) ->
 
 
 def test_run_page_shows_the_waiting_proposal_and_decides(anon: TestClient, db_url: str) -> None:
-    csrf = sign_in(anon, "grace")
+    csrf = sign_in(anon, add_overseer(db_url, "grace"))
     run_id = add_run(db_url)
     proposal_id = add_proposal(db_url, run_id, state=4, action=2)
     page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
