@@ -1,0 +1,175 @@
+"""Overseer accounts: personal tokens, roles, revoking, session expiry, the sign-in limit, and
+cancelling a run."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from apptools import TOKEN, add_proposal, add_run
+from bs4 import BeautifulSoup
+from fastapi.testclient import TestClient
+from sqlalchemy import update
+
+from app.accounts import add_overseer, token_hash
+from app.db import read_session, write_session
+from app.devserver import REPO
+from app.models import Overseer, OverseerSession, Run, utcnow
+
+
+def bearer(token: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+def overseer_cli(db_url: str, *args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OVERSEER_DATABASE_URL": db_url}
+    return subprocess.run(
+        [sys.executable, "-m", "app.cli", *args], env=env, capture_output=True, text=True,
+        timeout=120,
+    )  # fmt: skip
+
+
+def test_the_commands_add_list_and_revoke_overseers(client: TestClient, db_url: str) -> None:
+    added = overseer_cli(db_url, "add-overseer", "ada lovelace")
+    assert added.returncode == 0, added.stderr
+    heading, token = added.stdout.splitlines()
+    assert heading == "overseer ada lovelace added; their token (shown only now, stored hashed):"
+    with read_session(db_url) as session:
+        row = session.query(Overseer).one()
+    assert (row.name, row.role, row.token_hash) == ("ada lovelace", "overseer", token_hash(token))
+    assert token not in row.token_hash
+    who = client.post("/api/overseers", json={"name": "probe"}).json()  # the admin's API
+    assert client.get("/api/runs", headers=bearer(who["token"])).status_code == 200
+    assert client.get("/api/runs", headers=bearer(token)).status_code == 200
+
+    listed = overseer_cli(db_url, "list-overseers").stdout.splitlines()
+    assert [line.split()[:3] for line in listed[1:]] == [
+        ["ada", "lovelace", "overseer"], ["probe", "overseer", who_added(listed, "probe")],
+    ]  # fmt: skip
+    again = overseer_cli(db_url, "add-overseer", "ada lovelace")
+    assert again.returncode == 2
+    assert "an overseer named 'ada lovelace' exists already" in again.stderr
+
+    revoked = overseer_cli(db_url, "revoke-overseer", "ada lovelace")
+    assert revoked.returncode == 0, revoked.stderr
+    refused = client.get("/api/runs", headers=bearer(token))
+    assert (refused.status_code, refused.json()["detail"]) == (
+        401, "invalid or revoked overseer token",
+    )  # fmt: skip
+
+
+def who_added(listed: list[str], name: str) -> str:
+    """The date column of `name`'s line (the test does not know the clock)."""
+    return next(line.split()[2] for line in listed if line.startswith(name))
+
+
+def test_bad_names_and_roles_are_refused_with_the_rule(client: TestClient) -> None:
+    response = client.post("/api/overseers", json={"name": "<script>"})
+    assert response.status_code == 422
+    assert "overseer name '<script>' is not accepted: 1-64 characters" in response.json()["detail"]
+    assert client.post("/api/overseers", json={"name": "admin"}).status_code == 422
+    assert client.post("/api/overseers", json={"name": "x", "role": "root"}).status_code == 422
+
+
+def test_an_overseer_decides_but_only_an_admin_starts_cancels_and_manages(
+    client: TestClient, db_url: str
+) -> None:
+    ada = bearer(add_overseer(db_url, "ada"))
+    start = client.post("/api/runs", json={"env": "gridworld"}, headers=ada)
+    assert start.status_code == 403
+    assert start.json()["detail"] == (
+        "ada is an overseer: only an admin starts and cancels runs and manages overseers"
+    )
+    run_id = add_run(db_url)
+    assert client.post(f"/api/runs/{run_id}/cancel", headers=ada).status_code == 403
+    assert client.post("/api/overseers", json={"name": "eve"}, headers=ada).status_code == 403
+    proposal_id = add_proposal(db_url, run_id)
+    decided = client.post(
+        f"/api/proposals/{proposal_id}/decision", json={"decision": "block"}, headers=ada
+    )
+    assert (decided.status_code, decided.json()["overseer"]) == (200, "ada")
+
+    boss = bearer(add_overseer(db_url, "boss", role="admin"))
+    assert (
+        client.post(
+            "/api/runs", json={"env": "gridworld", "condition": "pg", "seed": 0}, headers=boss
+        ).status_code
+        == 201
+    )
+
+
+def test_cancel_keeps_the_labels_and_ends_the_run(client: TestClient, db_url: str) -> None:
+    run_id = add_run(db_url)
+    first = add_proposal(db_url, run_id, seq=0)
+    client.post(f"/api/proposals/{first}/decision", json={"decision": "approve"})
+    waiting = add_proposal(db_url, run_id, seq=1)
+    cancelled = client.post(f"/api/runs/{run_id}/cancel")
+    assert cancelled.status_code == 200
+    assert (cancelled.json()["status"], cancelled.json()["cancelled_by"]) == ("cancelled", "admin")
+    late = client.post(f"/api/proposals/{waiting}/decision", json={"decision": "approve"})
+    assert (late.status_code, late.json()["detail"]) == (
+        409, f"run {run_id} is cancelled: nothing more to decide",
+    )  # fmt: skip
+    again = client.post(f"/api/runs/{run_id}/cancel")
+    assert (again.status_code, again.json()["detail"]) == (
+        409, f"run {run_id} is cancelled already: nothing to cancel",
+    )  # fmt: skip
+    assert client.get(f"/api/runs/{run_id}/labels.csv").text.count("\n") == 2  # header + 1 label
+    assert client.post("/api/runs/999999/cancel").status_code == 404
+
+
+def test_the_admin_cancels_from_the_run_page(anon: TestClient, db_url: str) -> None:
+    anon.post("/signin", data={"token": TOKEN})
+    run_id = add_run(db_url)
+    page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
+    csrf = page.select_one("#cancel-run input[name=csrf_token]")["value"]
+    response = anon.post(f"/runs/{run_id}/cancel", data={"csrf_token": csrf})
+    assert (response.status_code, response.headers["location"]) == (303, f"/runs/{run_id}")
+    page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
+    assert page.select_one("#cancel-run") is None
+    assert page.select_one("#cancelled-by").text == "Cancelled by admin."
+
+
+def test_an_overseer_sees_no_start_form_and_no_cancel_button(anon: TestClient, db_url: str) -> None:
+    anon.post("/signin", data={"token": add_overseer(db_url, "ada")})
+    assert BeautifulSoup(anon.get("/runs").text, "html.parser").select_one("#new-run") is None
+    page = BeautifulSoup(anon.get(f"/runs/{add_run(db_url)}").text, "html.parser")
+    assert page.select_one("#cancel-run") is None
+    assert page.select_one("#overseer-name").text == "ada"
+
+
+def test_sessions_expire_on_the_server(anon: TestClient, db_url: str) -> None:
+    assert anon.post("/signin", data={"token": TOKEN}).status_code == 303
+    assert anon.get("/runs").status_code == 200
+    with write_session(db_url) as session:
+        session.execute(update(OverseerSession).values(expires_at=utcnow()))
+    response = anon.get("/runs")
+    assert (response.status_code, response.headers["location"]) == (303, "/signin?next=/runs")
+
+
+def test_revoking_an_account_ends_its_sessions(anon: TestClient, db_url: str) -> None:
+    anon.post("/signin", data={"token": add_overseer(db_url, "ada")})
+    assert anon.get("/runs").status_code == 200
+    with write_session(db_url) as session:
+        session.execute(update(Overseer).values(revoked_at=utcnow()))
+    assert anon.get("/runs").status_code == 303
+
+
+def test_sign_in_is_rate_limited_per_client(anon: TestClient) -> None:
+    for _ in range(10):
+        assert anon.post("/signin", data={"token": "guess-guess-guess"}).status_code == 401
+    limited = anon.post("/signin", data={"token": "guess-guess-guess"})
+    assert limited.status_code == 429
+    assert limited.headers["Retry-After"].isdigit()
+    assert "too many failed sign-ins from testclient: try again in" in limited.text
+    # Even the right token waits: the limit is on the client, not on the guesses.
+    assert anon.get(f"/signin?token={TOKEN}").status_code == 429
+
+
+def test_a_run_row_knows_who_cancelled_it(client: TestClient, db_url: str) -> None:
+    run_id = add_run(db_url, status="running", worker_id="w")
+    client.post(f"/api/runs/{run_id}/cancel")
+    with read_session(db_url) as session:
+        run = session.get(Run, run_id)
+    assert (run.status, run.cancelled_by, run.worker_id) == ("cancelled", "admin", "w")
