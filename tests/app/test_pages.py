@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 from apptools import TOKEN, add_proposal, add_run
-
-from app.accounts import add_overseer
 from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
+
+from app.accounts import add_overseer
 
 
 def sign_in(anon: TestClient, token: str = TOKEN) -> str:
