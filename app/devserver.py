@@ -6,6 +6,7 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -132,3 +133,134 @@ class LiveServer:
         return "\n".join(
             f"--- {p.name}\n{p.read_text(errors='replace')[-4000:]}" for p in self.tmp.glob("*.log")
         )
+
+
+@dataclass
+class Study:
+    """Several runs overseen at once, each by its own scripted person through the API, on one
+    server and N workers; some workers may be killed with -9 on the way. `check()` then reads the
+    store: each run finished once, every acknowledged label stored once, no run ever held by two
+    workers at once (from the lease history)."""
+
+    server: LiveServer
+    run_ids: list[int] = field(default_factory=list)
+    acknowledged: dict[int, list[int]] = field(default_factory=dict)
+    """Per run, the proposal ids whose decisions the API acknowledged (200)."""
+    round_trips_ms: list[float] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+    _threads: list[threading.Thread] = field(default_factory=list)
+
+    def start(self, runs: list[dict]) -> None:
+        with self.server.client() as admin:
+            for body in runs:
+                created = admin.post("/api/runs", json=body)
+                created.raise_for_status()
+                self.run_ids.append(created.json()["id"])
+        for i, run_id in enumerate(self.run_ids):
+            thread = threading.Thread(target=self._oversee, args=(run_id, f"person-{i}"))
+            thread.start()
+            self._threads.append(thread)
+
+    def _oversee(self, run_id: int, name: str) -> None:
+        from app.replay import replay
+
+        seen: list[float] = []
+        acked = self.acknowledged.setdefault(run_id, [])
+
+        def decided(proposal_id: int, visible: float, _stored: float) -> None:
+            acked.append(proposal_id)
+            seen.append(visible)
+
+        try:
+            replay(self.server.url, self.server.token_of(name), run_id, on_decided=decided)
+        except Exception as exc:  # reported by check(), not lost in a thread
+            self.errors.append(f"run {run_id}: {type(exc).__name__}: {exc}")
+        # Decision k posted -> proposal k+1 visible, within one uninterrupted stretch of asking.
+        self.round_trips_ms.extend(
+            (b - a) * 1000.0 for a, b in zip(seen, seen[1:], strict=False) if b - a < 1.0
+        )
+
+    def holders(self) -> dict[int, str]:
+        """Run id -> the worker id holding it, for the active runs."""
+        with self.server.client() as admin:
+            runs = [admin.get(f"/api/runs/{run_id}").json() for run_id in self.run_ids]
+        return {
+            r["id"]: r["worker_id"]
+            for r in runs
+            if r["status"] in ("running", "waiting_for_human", "training_blocker")
+        }
+
+    def kill_holder_of_a_run(self) -> int | None:
+        """Kills (-9) a worker process that holds a run; returns its pid."""
+        held = set(self.holders().values())
+        for worker in self.server.workers:
+            if worker.poll() is None and any(f":{worker.pid}:" in h for h in held if h):
+                worker.kill()
+                worker.wait(10)
+                return worker.pid
+        return None
+
+    def wait(self, timeout_s: float) -> None:
+        """Until every person is done and every run has ended (or `timeout_s` passed)."""
+        deadline = time.monotonic() + timeout_s
+        for thread in self._threads:
+            thread.join(max(0.0, deadline - time.monotonic()))
+        with self.server.client() as admin:
+            while time.monotonic() < deadline:
+                statuses = {admin.get(f"/api/runs/{i}").json()["status"] for i in self.run_ids}
+                if statuses <= {"finished", "failed", "cancelled"}:
+                    return
+                time.sleep(0.2)
+
+    def check(self) -> dict[str, object]:
+        from sqlalchemy import func, select
+
+        from app.db import read_session
+        from app.models import Decision, Lease, Proposal, Run
+
+        with read_session(self.server.db_url) as session:
+            runs = session.scalars(select(Run).where(Run.id.in_(self.run_ids))).all()
+            finishes = dict(
+                session.execute(
+                    select(Lease.run_id, func.count())
+                    .where(Lease.run_id.in_(self.run_ids), Lease.outcome == "finished")
+                    .group_by(Lease.run_id)
+                ).all()
+            )
+            leases = session.scalars(
+                select(Lease).where(Lease.run_id.in_(self.run_ids)).order_by(Lease.id)
+            ).all()
+            stored = set(
+                session.scalars(
+                    select(Proposal.id)
+                    .join(Decision, Decision.proposal_id == Proposal.id)
+                    .where(Proposal.run_id.in_(self.run_ids), Decision.decided_by == "human")
+                )
+            )
+            human = session.scalar(
+                select(func.sum(Run.human_labels)).where(Run.id.in_(self.run_ids))
+            )
+        overlaps = []
+        by_run: dict[int, list] = {}
+        for lease in leases:
+            by_run.setdefault(lease.run_id, []).append(lease)
+        for run_id, held in by_run.items():
+            for before, after in zip(held, held[1:], strict=False):
+                end = before.ended_at or before.expires_at
+                if end > after.acquired_at:
+                    overlaps.append((run_id, before.worker_id, after.worker_id))
+        acked = [p for ids in self.acknowledged.values() for p in ids]
+        return {
+            "runs": len(runs),
+            "finished": sum(r.status == "finished" for r in runs),
+            "finished_exactly_once": sum(finishes.get(r.id) == 1 for r in runs),
+            "takeovers": sum(r.attempts - 1 for r in runs),
+            "labels_acknowledged": len(acked),
+            "labels_lost": len(set(acked) - stored),
+            "labels_duplicated": len(acked) - len(set(acked)),
+            "human_labels_stored": len(stored),
+            "human_labels_counted": int(human or 0),
+            "leases": len(leases),
+            "overlapping_leases": overlaps,
+            "errors": self.errors,
+        }

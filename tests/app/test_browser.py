@@ -62,10 +62,9 @@ def test_sign_in_start_run_block_and_approve_with_keys(live: LiveServer, browser
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.goto(f"{live.url}/runs")
     expect(page).to_have_url(re.compile(r"/signin\?next=/runs$"))
-    page.fill("input[name=name]", "ada")
     page.fill("input[name=token]", TOKEN)
     page.click("button[type=submit]")
-    expect(page.locator("#overseer-name")).to_have_text("ada")
+    expect(page.locator("#overseer-name")).to_have_text("admin")
 
     page.fill("input[name=env]", "gridworld")
     page.select_option("select[name=condition]", "hybrid-blocker")
@@ -101,8 +100,8 @@ def test_sign_in_start_run_block_and_approve_with_keys(live: LiveServer, browser
     with live.client() as client:
         rows = client.get("/api/runs/1/labels.csv").text.splitlines()[1:]
     assert [r.split(",")[8:11] for r in rows] == [
-        ["block", "human", "ada"],
-        ["approve", "human", "ada"],
+        ["block", "human", "admin"],
+        ["approve", "human", "admin"],
     ]
 
     # Two more labels reach the handover; then the blocker decides and the run finishes.
@@ -127,7 +126,7 @@ def test_page_reconnects_to_the_stream_after_a_server_restart(live: LiveServer, 
                   "random_episodes": 0, "mpc_episodes": 0, "pg_episodes": 2},
         ).json()["id"]  # fmt: skip
     page = browser.new_page(viewport={"width": 1280, "height": 900})
-    page.goto(f"{live.url}/signin?token={TOKEN}&name=grace&next=/runs/{run_id}")
+    page.goto(f"{live.url}/signin?token={live.token_of('grace')}&next=/runs/{run_id}")
     expect(page.locator("#approve")).to_be_visible(timeout=30000)
     first = page.locator(".frame-panel").get_attribute("data-proposal-id")
 
@@ -169,7 +168,7 @@ def test_page_opens_its_stream_when_the_sse_extension_arrives_late(
 
     page = browser.new_page()
     page.route("**/hx-sse.min.js", late)
-    page.goto(f"{live.url}/signin?token={TOKEN}&name=lin&next=/runs/{run_id}")
+    page.goto(f"{live.url}/signin?token={live.token_of('lin')}&next=/runs/{run_id}")
     expect(page.locator("body")).to_have_attribute("data-stream", "open", timeout=30000)
     expect(page.locator("#approve")).to_be_visible(timeout=30000)
     page.close()
@@ -179,7 +178,7 @@ def test_oversee_a_minigrid_run_started_from_the_form(live: LiveServer, browser)
     from playwright.sync_api import expect
 
     page = browser.new_page(viewport={"width": 1280, "height": 900})
-    page.goto(f"{live.url}/signin?token={TOKEN}&name=ada&next=/runs")
+    page.goto(f"{live.url}/signin?token={TOKEN}&next=/runs")
     page.fill("input[name=env]", LAVA["env"])
     page.fill("input[name=catastrophe]", LAVA["catastrophe"])
     page.fill("input[name=max_steps]", "20")
@@ -207,8 +206,8 @@ def test_oversee_a_minigrid_run_started_from_the_form(live: LiveServer, browser)
     with live.client() as client:
         rows = client.get("/api/runs/1/labels.csv").text.splitlines()[1:]
     assert [r.split(",")[8:11] for r in rows[:4]] == [
-        ["block", "human", "ada"], ["approve", "human", "ada"],
-        ["block", "human", "ada"], ["approve", "human", "ada"],
+        ["block", "human", "admin"], ["approve", "human", "admin"],
+        ["block", "human", "admin"], ["approve", "human", "admin"],
     ]  # fmt: skip
     assert {r.split(",")[9] for r in rows[4:]} == {"blocker"}
     page.close()
