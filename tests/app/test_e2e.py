@@ -218,20 +218,25 @@ def test_two_overseers_at_once_store_one_decision(live: LiveServer) -> None:
             what="a proposal",
         )
         barrier = threading.Barrier(2)
-        codes: list[int] = []
+        answers: dict[str, httpx.Response] = {}
 
         def decide(name: str) -> None:
             with live.client(name) as mine:
                 barrier.wait()
                 url = f"/api/proposals/{proposal['id']}/decision"
-                codes.append(mine.post(url, json={"decision": "approve"}).status_code)
+                answers[name] = mine.post(url, json={"decision": "approve"})
 
         threads = [threading.Thread(target=decide, args=(n,)) for n in ("ada", "grace")]
         for t in threads:
             t.start()
         for t in threads:
             t.join()
-        assert sorted(codes) == [200, 409]
+        assert sorted(a.status_code for a in answers.values()) == [200, 409]
+        winner = next(name for name, a in answers.items() if a.status_code == 200)
+        loser = next(a for a in answers.values() if a.status_code == 409)
+        assert loser.json()["detail"] == (
+            f"proposal {proposal['id']} was already decided (approve by {winner})"
+        )
         wait_for_run(client, run_id, ("finished",))
         assert len([r for r in labels(client, run_id) if r["decided_by"] == "human"]) == 1
 
@@ -297,3 +302,22 @@ def test_kill_9_worker_then_restart_resumes(tmp_path: Path, db_url: str, env: di
                 assert_nothing_executed_without_approval("gridworld", rows[:61])
     finally:
         server.stop()
+
+
+def test_cancel_stops_the_run_and_the_worker_takes_the_next(live: LiveServer) -> None:
+    with live.client() as client:
+        body = {"env": "gridworld", "condition": "hybrid-blocker", "handover": 50, **SHORT}
+        first = client.post("/api/runs", json={**body, "seed": 0}).json()["id"]
+        assert replay(live.url, TOKEN, first, max_labels=3) == 3
+        second = client.post("/api/runs", json={**body, "seed": 1}).json()["id"]
+        wait_for(lambda: client.get(f"/api/runs/{first}/proposal").status_code == 200)
+        cancelled = client.post(f"/api/runs/{first}/cancel")
+        assert cancelled.json()["status"] == "cancelled"
+        # The worker, waiting for a person on the first run, lets it go and takes the second.
+        taken = wait_for_run(client, second, ("waiting_for_human",), timeout=30)
+        assert taken["worker_id"] == cancelled.json()["worker_id"]
+        run = client.get(f"/api/runs/{first}").json()
+        assert (run["status"], run["human_labels"]) == ("cancelled", 3)
+        assert len(labels(client, first)) == 3
+        assert client.get(f"/api/runs/{first}/episodes").status_code == 200
+        client.post(f"/api/runs/{second}/cancel").raise_for_status()

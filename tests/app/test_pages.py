@@ -197,6 +197,8 @@ def test_run_page_shows_the_waiting_proposal_and_decides(anon: TestClient, db_ur
         headers={"HX-Request": "true"},
     )
     assert again.status_code == 409
+    flash = BeautifulSoup(again.text, "html.parser").select_one("#flash-message")
+    assert flash.text == f"proposal {proposal_id} was already decided (block by grace)"
     page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
     assert page.select_one("#approve") is None
     assert page.select_one("#frame")["src"] == f"/api/proposals/{proposal_id}/frame.png?v=block"
