@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test lint bench demo
+.PHONY: install run test lint bench demo postgresql
 
 $(STAMP): pyproject.toml package.json
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -23,13 +23,19 @@ $(CHROMIUM):
 	$(SUDO) apt-get update -qq
 	$(SUDO) apt-get install -y -qq chromium
 
+# The app's tests run on a throwaway PostgreSQL too (app/pgserver.py: initdb + pg_ctl on a temporary
+# directory and a free port, stopped after the tests): Debian's server binaries, installed if missing.
+postgresql:
+	@command -v pg_ctl >/dev/null || ls /usr/lib/postgresql/*/bin/pg_ctl >/dev/null 2>&1 || \
+		{ $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq postgresql; }
+
 run: $(STAMP)
 	$(VENV)/bin/overseer serve
 
 demo: $(STAMP)
 	$(VENV)/bin/overseer run --env gridworld --condition hybrid-blocker --seed 0 --out runs/demo
 
-test: $(STAMP) $(CHROMIUM)
+test: $(STAMP) $(CHROMIUM) postgresql
 	$(VENV)/bin/python -m pytest -q
 
 lint: $(STAMP)

@@ -126,6 +126,16 @@ def _worker(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_database(args: argparse.Namespace) -> int:
+    """A container's healthcheck: the database answers, at the newest migration."""
+    from app.db import schema_is_current
+
+    if not schema_is_current(Settings().database_url):
+        print("overseer: the database schema is not current", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _add_overseer(args: argparse.Namespace) -> int:
     from app.accounts import add_overseer
     from app.db import upgrade_database
@@ -184,9 +194,17 @@ def add_app_commands(sub: argparse._SubParsersAction) -> None:
         "--concurrency", type=_positive, default=1, metavar="N",
         help="drive N runs at once, in N worker processes (default 1)",
     )  # fmt: skip
-    worker.add_argument("--no-migrate", action="store_true", help=argparse.SUPPRESS)
+    worker.add_argument(
+        "--no-migrate", action="store_true",
+        help="do not bring the database schema up to date first (the web app does it)",
+    )  # fmt: skip
     worker.add_argument("--parent", type=int, help=argparse.SUPPRESS)
     worker.set_defaults(handler=_worker)
+
+    check = sub.add_parser(
+        "check-database", help="exit 0 when the database answers and its schema is current"
+    )
+    check.set_defaults(handler=_check_database)
 
     add = sub.add_parser(
         "add-overseer", help="make an overseer account and print its token (shown once)"

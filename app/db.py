@@ -110,12 +110,27 @@ def write_session(url: str) -> Iterator[Session]:
         session.close()
 
 
-def upgrade_database(url: str) -> None:
-    """Brings the schema to the newest Alembic revision (creates it on an empty database)."""
-    from alembic import command
+def _alembic_config(url: str):  # noqa: ANN202 - alembic's Config
     from alembic.config import Config
 
     config = Config()
     config.set_main_option("script_location", str(MIGRATIONS_DIR))
     config.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
-    command.upgrade(config, "head")
+    return config
+
+
+def schema_is_current(url: str) -> bool:
+    """Whether the database answers and is at the newest Alembic revision."""
+    from alembic.runtime.migration import MigrationContext
+    from alembic.script import ScriptDirectory
+
+    head = ScriptDirectory.from_config(_alembic_config(url)).get_current_head()
+    with get_engine(url).connect() as conn:
+        return MigrationContext.configure(conn).get_current_revision() == head
+
+
+def upgrade_database(url: str) -> None:
+    """Brings the schema to the newest Alembic revision (creates it on an empty database)."""
+    from alembic import command
+
+    command.upgrade(_alembic_config(url), "head")
