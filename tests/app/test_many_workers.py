@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 from apptools import SHORT, TOKEN, wait_for
 
-from app.devserver import LiveServer, Study
+from app.devserver import REPO, LiveServer, Study
 
 
 @pytest.fixture
@@ -50,3 +53,31 @@ def test_killed_workers_lose_nothing_and_no_run_has_two_holders(server: LiveServ
     assert report["takeovers"] >= 2
     assert report["labels_acknowledged"] == report["human_labels_stored"] == 5 * 40
     assert report["human_labels_counted"] == 5 * 40
+
+
+@pytest.mark.slow
+def test_one_worker_command_drives_n_runs_at_once(server: LiveServer) -> None:
+    """`overseer worker --concurrency 2`: two runs held at once by two workers of one command;
+    SIGTERM stops both, and their runs go back to the queue at once (no lease to wait out)."""
+    command = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "worker", "--concurrency", "2"],
+        env=server.env(), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        with server.client() as admin:
+            body = {"env": "gridworld", "condition": "hybrid-blocker", "handover": 50, **SHORT}
+            ids = [admin.post("/api/runs", json={**body, "seed": s}).json()["id"] for s in (0, 1)]
+
+            def both_waiting() -> list[dict] | None:
+                runs = [admin.get(f"/api/runs/{i}").json() for i in ids]
+                return runs if all(r["status"] == "waiting_for_human" for r in runs) else None
+
+            runs = wait_for(both_waiting, timeout=120, what="both runs waiting for a person")
+            assert len({run["worker_id"] for run in runs}) == 2
+            command.send_signal(signal.SIGTERM)
+            assert command.wait(30) == 0
+            after = [admin.get(f"/api/runs/{i}").json() for i in ids]
+        assert [run["status"] for run in after] == ["queued", "queued"]
+    finally:
+        if command.poll() is None:
+            command.kill()
