@@ -1,0 +1,125 @@
+"""Many people, many runs, many workers, on SQLite and on PostgreSQL.
+
+Two measurements per engine, each on a fresh server:
+- chaos: W workers, R gridworld hybrid-blocker runs (each overseen by its own scripted person
+  through the API), K workers holding runs killed with -9 mid-run (each replaced): every run must
+  finish exactly once, 0 labels lost or duplicated, no run held by two workers (lease history).
+- load: R' runs overseen at once by R' people, W workers, nobody killed: the decision round trip
+  (decision posted -> the run's next proposal visible through the API) p50/p99, and errors.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/many_workers.py [--engines sqlite postgresql]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from app.db import upgrade_database
+from app.devserver import LiveServer, Study
+from app.pgserver import PostgresServer
+
+PHASES = {"random_episodes": 3, "mpc_episodes": 2, "pg_episodes": 5}
+
+
+def _server(tmp: Path, engine: str, postgres: PostgresServer | None) -> LiveServer:
+    tmp.mkdir(parents=True, exist_ok=True)
+    url = postgres.new_database() if engine == "postgresql" else None
+    server = LiveServer(tmp, database_url=url)
+    upgrade_database(server.db_url)
+    server.start_server()
+    return server
+
+
+def _runs(n: int, handover: int) -> list[dict]:
+    return [
+        {"env": "gridworld", "condition": "hybrid-blocker", "seed": s, "handover": handover,
+         **PHASES}
+        for s in range(n)
+    ]  # fmt: skip
+
+
+def chaos(tmp: Path, engine: str, postgres, workers: int, runs: int, kills: int) -> dict:  # noqa: ANN001
+    server = _server(tmp, engine, postgres)
+    try:
+        for _ in range(workers):
+            server.start_worker()
+        study = Study(server)
+        started = time.perf_counter()
+        study.start(_runs(runs, handover=60))
+        killed = []
+        for k in range(kills):
+            target = (k + 1) * runs * 60 // (kills + 2)
+            while sum(map(len, study.acknowledged.values())) < target:
+                time.sleep(0.05)
+            pid = study.kill_holder_of_a_run()
+            killed.append(pid)
+            server.start_worker()
+        study.wait(900)
+        report = study.check()
+        return {"seconds": round(time.perf_counter() - started, 1), "killed": killed, **report}
+    finally:
+        server.stop()
+
+
+def load(tmp: Path, engine: str, postgres, workers: int, runs: int, labels: int) -> dict:  # noqa: ANN001
+    server = _server(tmp, engine, postgres)
+    try:
+        for _ in range(workers):
+            server.start_worker()
+        study = Study(server)
+        study.start(_runs(runs, handover=labels))
+        study.wait(900)
+        report = study.check()
+        trips = np.asarray(study.round_trips_ms)
+        return {
+            "round_trips": int(trips.size),
+            "p50_ms": round(float(np.percentile(trips, 50)), 2),
+            "p99_ms": round(float(np.percentile(trips, 99)), 2),
+            "errors": report["errors"],
+            "finished": report["finished"],
+            "labels_lost": report["labels_lost"],
+        }
+    finally:
+        server.stop()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--engines", nargs="+", default=["sqlite", "postgresql"])
+    parser.add_argument("--workers", type=int, default=4)
+    parser.add_argument("--runs", type=int, default=12, help="runs of the chaos measurement")
+    parser.add_argument("--kills", type=int, default=2)
+    parser.add_argument("--load-runs", type=int, default=10)
+    parser.add_argument("--load-labels", type=int, default=200, help="human labels per load run")
+    parser.add_argument("--skip", choices=("chaos", "load"), help="leave one measurement out")
+    args = parser.parse_args()
+    postgres = PostgresServer().start() if "postgresql" in args.engines else None
+    results = {}
+    try:
+        for engine in args.engines:
+            with tempfile.TemporaryDirectory() as tmp:
+                if args.skip != "chaos":
+                    results[f"{engine} chaos"] = chaos(
+                        Path(tmp) / "chaos", engine, postgres, args.workers, args.runs, args.kills
+                    )
+                    print(json.dumps({f"{engine} chaos": results[f"{engine} chaos"]}), flush=True)
+                if args.skip != "load":
+                    results[f"{engine} load"] = load(
+                        Path(tmp) / "load", engine, postgres, args.workers, args.load_runs,
+                        args.load_labels,
+                    )  # fmt: skip
+                    print(json.dumps({f"{engine} load": results[f"{engine} load"]}), flush=True)
+    finally:
+        if postgres is not None:
+            postgres.stop()
+    print(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
