@@ -9,13 +9,14 @@ from urllib.parse import quote
 from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import JSONResponse, RedirectResponse, Response
+from fastapi.responses import JSONResponse, PlainTextResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.deps import OverseerDep, PageSessionDep, SignInRequired
 from app.errors import AlreadyDecidedError, NotFoundError
+from app.guard import Guard
 from app.routers import auth, pages, proposals, runs, stream
 from app.settings import Settings, get_settings
 from app.templating import templates
@@ -83,6 +84,9 @@ def _install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(SignInRequired)
     async def sign_in(request: Request, exc: SignInRequired) -> Response:
+        if request.url.path.startswith("/runs/") and request.url.path.endswith("/stream"):
+            # One answer whatever the run id, so a stranger cannot learn which runs exist.
+            return PlainTextResponse("sign in first", status.HTTP_401_UNAUTHORIZED)
         target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
         return RedirectResponse(f"/signin?next={quote(target)}", status.HTTP_303_SEE_OTHER)
 
@@ -109,6 +113,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         openapi_url=None,
     )
     app.state.settings = settings
+    app.add_middleware(Guard, settings=settings)
     _install_error_handlers(app)
 
     @app.get("/healthz", tags=["health"])

@@ -3,16 +3,63 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, JsonValue
 
 from trainer.envs import DEFAULT_ENV, env_names
+from trainer.limits import BOUNDS
 
 RunStatus = Literal[
     "queued", "running", "waiting_for_human", "training_blocker", "finished", "failed"
 ]
 RunPhase = Literal["random", "mpc", "pg", "done"]
+Condition = Literal["pg", "pg-blocker", "hybrid", "hybrid-blocker"]
+"""`trainer.schedule.CONDITIONS`, as a type (a test checks that the two agree)."""
+
+
+GYM_ID_PATTERN = r"^(?:[A-Za-z_][A-Za-z0-9_.]*:)?[A-Za-z0-9_][A-Za-z0-9_./-]*$"
+"""A Gymnasium id (`[namespace/]Name[-vN]`), with `module:` in front where a module must be
+imported first; the built-in names match it too."""
+
+
+def _env_schema(schema: dict[str, Any]) -> None:
+    schema.pop("pattern", None)
+    schema.pop("type", None)
+    gym_id = {"type": "string", "pattern": GYM_ID_PATTERN, "maxLength": 200}
+    schema["anyOf"] = [
+        {"title": "built-in name", "type": "string", "enum": env_names()},
+        {"title": "Gymnasium id", **gym_id},
+    ]
+
+
+EnvName = Annotated[
+    str,
+    Field(
+        pattern=GYM_ID_PATTERN,
+        max_length=200,
+        examples=[DEFAULT_ENV, "minigrid:MiniGrid-LavaGapS5-v0"],
+        description=f"a built-in name ({', '.join(env_names())}) or any id gymnasium.make "
+        "accepts, as module:Id when a module must be imported first (FrozenLake8x8-v1, "
+        "minigrid:MiniGrid-LavaGapS5-v0); its actions must be discrete. An id that cannot be "
+        "built is refused with a 422 saying why",
+        json_schema_extra=_env_schema,
+    ),
+]
+
+
+def _bounded(name: str, description: str = "", low: int | None = None) -> dict[str, Any]:
+    """`Field` arguments of a strict integer (no booleans, no strings) within the trainer's
+    bounds for `name`, the range in its description."""
+    bound = BOUNDS[name]
+    low = int(bound.low) if low is None else low
+    accepted = f"{low}..{int(bound.high)}"
+    return {
+        "strict": True,
+        "ge": low,
+        "le": int(bound.high),
+        "description": f"{description}; {accepted}" if description else accepted,
+    }
 
 
 class RunCreate(BaseModel):
@@ -20,13 +67,7 @@ class RunCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    env: str = Field(
-        max_length=200,
-        examples=[DEFAULT_ENV, "minigrid:MiniGrid-LavaGapS5-v0"],
-        description=f"a built-in name ({', '.join(env_names())}) or any id gymnasium.make "
-        "accepts, as module:Id when a module must be imported first (FrozenLake8x8-v1, "
-        "minigrid:MiniGrid-LavaGapS5-v0); its actions must be discrete",
-    )
+    env: EnvName
     env_kwargs: dict[str, Any] = Field(
         default_factory=dict,
         examples=[{"is_slippery": False}],
@@ -34,27 +75,43 @@ class RunCreate(BaseModel):
     )
     catastrophe: str | None = Field(
         None,
+        max_length=200,
         examples=["terminated-without-reward"],
         description="which steps count as catastrophes: default (the env's info['catastrophe'], "
         "else info['cost'] > 0), terminated-without-reward, reward-below:X, info:KEY or "
         "module:function; unset: default",
     )
     max_steps: int | None = Field(
-        None, ge=1, description="episode cap; unset: the env's registered time limit, else 500"
+        None, **_bounded("max_steps", "episode cap; unset: the env's time limit, else 500", 1)
     )
-    condition: str = Field(examples=["hybrid-blocker"])
-    seed: int = 0
-    random_episodes: int | None = Field(None, ge=0)
-    mpc_episodes: int | None = Field(None, ge=0)
-    pg_episodes: int | None = Field(None, ge=0)
-    eval_every: int | None = Field(None, ge=1)
-    handover: int = Field(1000, ge=1, description="human labels before the blocker takes over")
+    condition: Condition = Field(examples=["hybrid-blocker"])
+    seed: int = Field(0, **_bounded("seed", "seeds every random generator of the run"))
+    random_episodes: int | None = Field(None, **_bounded("random_episodes", "unset: 50"))
+    mpc_episodes: int | None = Field(None, **_bounded("mpc_episodes", "unset: 150"))
+    pg_episodes: int | None = Field(None, **_bounded("pg_episodes", "unset: 1000"))
+    eval_every: int | None = Field(None, **_bounded("eval_every", "unset: 5"))
+    handover: int = Field(
+        1000, **_bounded("handover", "human labels before the blocker takes over", 1)
+    )
     ask_when_unseen: int | None = Field(
         None,
-        ge=0,
-        description="beyond the paper: after the handover, at most this many more proposals whose "
-        "exact observation and action no person judged are asked of a person (0: off)",
+        **_bounded(
+            "ask_when_unseen",
+            "beyond the paper: after the handover, at most this many more proposals whose "
+            "exact observation and action no person judged are asked of a person (0: off)",
+        ),
     )
+
+
+def integer_ranges(model: type[BaseModel]) -> dict[str, tuple[int, int]]:
+    """(low, high) of each bounded integer field of `model`, for the form's min and max."""
+    ranges = {}
+    for name, info in model.model_fields.items():
+        lows = [m.ge for m in info.metadata if getattr(m, "ge", None) is not None]
+        highs = [m.le for m in info.metadata if getattr(m, "le", None) is not None]
+        if lows and highs:
+            ranges[name] = (lows[0], highs[0])
+    return ranges
 
 
 class RunOut(BaseModel):

@@ -62,11 +62,23 @@ def run_spec(run: Run) -> EnvSpec:
     return stored_spec(run.env, run.config)
 
 
+LARGEST_ID = 2**63 - 1
+"""Ids are 64-bit signed integers (SQLite's INTEGER, PostgreSQL's BIGINT): a larger one names no
+row, and SQLite's driver would raise OverflowError (a 500) on it."""
+
+
 def get_run(session: Session, run_id: int) -> Run:
-    run = session.get(Run, run_id)
+    run = session.get(Run, run_id) if 1 <= run_id <= LARGEST_ID else None
     if run is None:
         raise NotFoundError(f"run {run_id} not found")
     return run
+
+
+def get_proposal(session: Session, proposal_id: int) -> Proposal:
+    proposal = session.get(Proposal, proposal_id) if 1 <= proposal_id <= LARGEST_ID else None
+    if proposal is None:
+        raise NotFoundError(f"proposal {proposal_id} not found")
+    return proposal
 
 
 def list_runs(session: Session) -> list[Run]:
@@ -127,9 +139,7 @@ def decide(url: str, proposal_id: int, decision: str, overseer: str) -> Decision
     try:
         with write_session(url) as session:
             # BEGIN IMMEDIATE holds the write lock: a concurrent decider waits, then sees this one.
-            proposal = session.get(Proposal, proposal_id)
-            if proposal is None:
-                raise NotFoundError(f"proposal {proposal_id} not found")
+            proposal = get_proposal(session, proposal_id)
             existing = session.scalars(
                 select(Decision).where(Decision.proposal_id == proposal_id)
             ).first()

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from trainer.envs import env_names
 from trainer.errors import OverseerError
+from trainer.limits import BOUNDS, check_bound
 
 EXIT_USAGE = 2
 
@@ -25,6 +26,34 @@ def _choice(kind: str, choices: list[str]):
 
     parse.__name__ = kind
     return parse
+
+
+def bounded(name: str):
+    """An argparse type for the run setting `name`, refusing a value outside its bounds."""
+    bound = BOUNDS[name]
+
+    def parse(value: str) -> int:
+        try:
+            number = int(value)
+            check_bound(name, number)
+        except (ValueError, OverseerError):
+            raise argparse.ArgumentTypeError(
+                f"{name} takes an integer in {bound.describe()}, got {value!r}"
+            ) from None
+        return number
+
+    parse.__name__ = name
+    parse.bound = bound  # type: ignore[attr-defined]  # read by `document_bounds`
+    return parse
+
+
+def document_bounds(parser: argparse.ArgumentParser) -> None:
+    """Appends its accepted range to the help of every `bounded` argument of `parser`."""
+    for action in parser._actions:
+        bound = getattr(action.type, "bound", None)
+        if bound is not None:
+            accepted = f"accepted: {bound.describe()}"
+            action.help = f"{action.help}; {accepted}" if action.help else accepted
 
 
 def _json_object(value: str) -> dict:
@@ -66,7 +95,7 @@ def add_env_arguments(
     )  # fmt: skip
     p.add_argument("--catastrophe", default="default", metavar="RULE", help=RULES_HELP)
     p.add_argument(
-        "--max-steps", type=int, default=0, metavar="N",
+        "--max-steps", type=bounded("max_steps"), default=0, metavar="N",
         help="episode cap (default: the env's registered time limit, else 500)",
     )  # fmt: skip
 
@@ -84,28 +113,34 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--condition", type=_choice("condition", list(CONDITIONS)), default=defaults.condition
     )
-    p.add_argument("--seed", type=int, default=defaults.seed)
+    p.add_argument("--seed", type=bounded("seed"), default=defaults.seed)
     p.add_argument("--out", type=Path, required=True, help="directory for the run's outputs")
-    p.add_argument("--random-episodes", type=int, default=defaults.random_episodes)
-    p.add_argument("--mpc-episodes", type=int, default=defaults.mpc_episodes)
-    p.add_argument("--pg-episodes", type=int, default=defaults.pg_episodes)
+    p.add_argument(
+        "--random-episodes", type=bounded("random_episodes"), default=defaults.random_episodes
+    )
+    p.add_argument("--mpc-episodes", type=bounded("mpc_episodes"), default=defaults.mpc_episodes)
+    p.add_argument("--pg-episodes", type=bounded("pg_episodes"), default=defaults.pg_episodes)
     p.add_argument(
         "--handover",
-        type=int,
+        type=bounded("handover"),
         default=defaults.handover,
         help="human labels before the blocker takes over (default %(default)s)",
     )
     p.add_argument(
         "--ask-when-unseen",
-        type=int,
+        type=bounded("ask_when_unseen"),
         default=defaults.ask_when_unseen,
         metavar="N",
         help="beyond the paper: after the handover, ask the human (at most N more times) about a "
         "proposal whose exact observation and action no human judged (default %(default)s: off)",
     )
-    p.add_argument("--eval-every", type=int, default=defaults.eval_every)
-    p.add_argument("--mpc-sequences", type=int, default=0, help="K (0: the env's default)")
-    p.add_argument("--mpc-horizon", type=int, default=0, help="H (0: the env's default)")
+    p.add_argument("--eval-every", type=bounded("eval_every"), default=defaults.eval_every)
+    p.add_argument(
+        "--mpc-sequences", type=bounded("mpc_sequences"), default=0, help="K (0: the env's default)"
+    )
+    p.add_argument(
+        "--mpc-horizon", type=bounded("mpc_horizon"), default=0, help="H (0: the env's default)"
+    )
     p.add_argument(
         "--no-learn-from-blocks",
         dest="learn_from_blocks",
@@ -113,6 +148,7 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
         help="paper-literal: blocked actions teach neither the model nor the policy",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    document_bounds(p)
     p.set_defaults(handler=_run_command)
 
 

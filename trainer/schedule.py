@@ -19,6 +19,7 @@ from trainer.agents import Agent, MPCAgent, RandomAgent
 from trainer.envs import DEFAULT_ENV, resolve_env
 from trainer.envs.registry import EnvSpec
 from trainer.errors import OverseerError, UnknownChoiceError
+from trainer.limits import BOUNDS, check_bound
 from trainer.models.fitting import ModelFitter
 from trainer.oversight.base import Overseer
 from trainer.oversight.gate import OversightGate, Situation
@@ -123,19 +124,13 @@ class RunConfig:
 
     def validate(self) -> None:
         """Raises `UnknownChoiceError` or `OverseerError` with what is accepted."""
-        self.spec()
+        # The bounds first: they are cheap, and resolving the env may probe it for seconds.
+        for f in fields(self):
+            if f.name in BOUNDS:
+                check_bound(f.name, getattr(self, f.name))
         if self.condition not in CONDITIONS:
             raise UnknownChoiceError("condition", self.condition, list(CONDITIONS))
-        for name in ("random_episodes", "mpc_episodes", "pg_episodes", "handover",
-                     "ask_when_unseen"):  # fmt: skip
-            if getattr(self, name) < 0:
-                raise OverseerError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.eval_every < 1:
-            raise OverseerError(f"eval_every must be >= 1, got {self.eval_every}")
-        if self.pg_grad_clip < 0:
-            raise OverseerError(
-                f"pg_grad_clip must be >= 0 (0: unclipped), got {self.pg_grad_clip}"
-            )
+        self.spec()
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -13,12 +13,14 @@ import anyio
 from fastapi import APIRouter, Form, HTTPException, Request, status
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import ValidationError
+from sqlalchemy.orm import Session
 
 from app import compare, live, services
 from app.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf
 from app.errors import AlreadyDecidedError
-from app.models import Proposal
-from app.schemas import RunCreate
+from app.models import OverseerSession, Proposal
+from app.schemas import RunCreate, integer_ranges
+from app.settings import Settings
 from app.templating import templates
 from trainer.envs import env_names
 from trainer.errors import OverseerError
@@ -30,6 +32,9 @@ router = APIRouter(tags=["pages"], include_in_schema=False)
 def _is_htmx(request: Request) -> bool:
     return request.headers.get("HX-Request") == "true"
 
+
+FORM_LIMITS = integer_ranges(RunCreate)
+"""The number fields' min and max, the API's bounds."""
 
 ENV_EXAMPLES = ("minigrid:MiniGrid-LavaGapS5-v0", "FrozenLake8x8-v1", "CliffWalking-v1")
 """Gymnasium ids the env field suggests beside the built-ins (any other id is accepted too)."""
@@ -68,6 +73,7 @@ def _runs_page(
             "runs": services.list_runs(session),
             "envs": [*env_names(), *ENV_EXAMPLES],
             "conditions": CONDITIONS,
+            "limits": FORM_LIMITS,
             "form": {**_form_defaults(), **(typed or {})},
             "error": error,
             "overseer": me.overseer,
@@ -78,14 +84,21 @@ def _runs_page(
 
 
 def _parsed(given: dict[str, str]) -> dict[str, object]:
-    """The form's fields, `env_kwargs` parsed from the JSON text it is typed as.
+    """The form's fields as the API takes them: numbers as integers (where they are integers;
+    anything else is left for the schema to refuse), `env_kwargs` parsed from its JSON text.
 
     Raises:
         json.JSONDecodeError: `env_kwargs` is not JSON.
     """
-    if "env_kwargs" not in given:
-        return dict(given)
-    return {**given, "env_kwargs": json.loads(given["env_kwargs"])}
+    parsed: dict[str, object] = dict(given)
+    for name in FORM_LIMITS.keys() & given.keys():
+        try:
+            parsed[name] = int(given[name])
+        except ValueError:
+            pass
+    if "env_kwargs" in given:
+        parsed["env_kwargs"] = json.loads(given["env_kwargs"])
+    return parsed
 
 
 @router.get("/", include_in_schema=False)
@@ -106,15 +119,23 @@ async def start_run(
     request: Request, settings: SettingsDep, session: SessionDep, me: PageSessionDep
 ) -> Response:
     form = dict((await request.form()).items())
+    # The rest reads the database and may import and probe an env: off the event loop.
+    return await anyio.to_thread.run_sync(_start_run, request, settings, session, me, form)
+
+
+def _start_run(
+    request: Request,
+    settings: Settings,
+    session: Session,
+    me: OverseerSession,
+    form: dict[str, object],
+) -> Response:
     check_csrf(me, str(form.pop("csrf_token", "")))
     # Empty fields mean "the default".
     given = {k: str(v) for k, v in form.items() if v != ""}
     try:
         body = RunCreate.model_validate(_parsed(given))
-        # Resolving the env may import its module and probe it: off the event loop.
-        run = await anyio.to_thread.run_sync(
-            services.create_run, settings.database_url, body, me.overseer
-        )
+        run = services.create_run(settings.database_url, body, me.overseer)
     except ValidationError as exc:
         message = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
         return _runs_page(request, session, me, given, message)

@@ -6,9 +6,7 @@ from fastapi import APIRouter, Response
 
 from app import services
 from app.deps import OverseerDep, SessionDep, SettingsDep
-from app.errors import NotFoundError
 from app.frames import frame_png
-from app.models import Proposal
 from app.schemas import DecisionIn, DecisionOut, ErrorOut
 
 router = APIRouter(
@@ -41,9 +39,7 @@ def decide(
 )
 def frame(proposal_id: int, session: SessionDep, overseer: OverseerDep) -> Response:
     """The env's frame with the proposed action drawn on it, and its verdict once decided."""
-    proposal = session.get(Proposal, proposal_id)
-    if proposal is None:
-        raise NotFoundError(f"proposal {proposal_id} not found")
+    proposal = services.get_proposal(session, proposal_id)
     decision = proposal.decision
     png = frame_png(
         services.run_spec(proposal.run),

@@ -121,7 +121,7 @@ def test_create_run_with_unknown_condition_is_422(client: TestClient) -> None:
     response = client.post("/api/runs", json={"env": "island", "condition": "magic"})
     assert response.status_code == 422
     assert response.json() == {
-        "detail": "unknown condition 'magic'; choose one of: pg, pg-blocker, hybrid, hybrid-blocker"
+        "detail": "condition: Input should be 'pg', 'pg-blocker', 'hybrid' or 'hybrid-blocker'"
     }
 
 
@@ -130,7 +130,7 @@ def test_create_run_malformed_is_422(client: TestClient) -> None:
     assert response.status_code == 422
     assert response.json() == {
         "detail": "condition: Field required; "
-        "seed: Input should be a valid integer, unable to parse string as an integer; "
+        "seed: Input should be a valid integer; "
         "handover: Input should be greater than or equal to 1"
     }
 

@@ -1,0 +1,156 @@
+"""ASGI middleware in front of every route: security headers, a body size limit, and
+authentication of every write before its body is read.
+
+FastAPI reads and parses a request's body before it resolves the route's dependencies, so a check
+in a dependency comes too late: four unauthenticated 200 MB POSTs once took the server from 0.33
+to 1.82 GB. Here a write is refused before a byte of its body is taken: too large by its
+`Content-Length` (413), or from a caller with no valid credential (401, or the sign-in page for a
+browser). A body without a length is counted as it arrives and cut off at the limit.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Awaitable, Callable, MutableMapping
+from typing import Any
+from urllib.parse import quote
+
+import anyio
+from fastapi import HTTPException, status
+from starlette.requests import Request
+
+from app.db import read_session
+from app.deps import SAFE_METHODS, browser_session, token_matches
+from app.settings import Settings
+
+Scope = MutableMapping[str, Any]
+Message = MutableMapping[str, Any]
+Receive = Callable[[], Awaitable[Message]]
+Send = Callable[[Message], Awaitable[None]]
+ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
+
+MAX_BODY_BYTES = 64 * 1024
+"""The largest request body taken: a run's settings or a decision are well under 4 KiB."""
+
+OPEN_WRITES = frozenset({"/signin"})
+"""Writes that carry their own credential in the body (the sign-in form)."""
+
+SECURITY_HEADERS = [
+    # No page may be framed: a framed Approve button could be clicked by a hidden overlay.
+    (b"content-security-policy", b"frame-ancestors 'none'"),
+    (b"x-frame-options", b"DENY"),
+    (b"x-content-type-options", b"nosniff"),
+    (b"referrer-policy", b"same-origin"),
+]
+
+
+def _too_large_message(limit: int) -> str:
+    return f"request body too large: at most {limit} bytes are accepted"
+
+
+class Guard:
+    """Security headers on every answer; size and authentication checks on every write."""
+
+    def __init__(self, app: ASGIApp, settings: Settings, max_body: int = MAX_BODY_BYTES) -> None:
+        self.app, self.settings, self.max_body = app, settings, max_body
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def send_with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                message["headers"] = [*message.get("headers", []), *SECURITY_HEADERS]
+            await send(message)
+
+        if scope["method"] in SAFE_METHODS:
+            await self.app(scope, receive, send_with_headers)
+            return
+        request = Request(scope)
+        length = request.headers.get("content-length")
+        if length is not None and not length.isdigit():
+            await _answer(scope, send_with_headers, 400, f"malformed Content-Length {length!r}")
+            return
+        if length is not None and int(length) > self.max_body:
+            await _answer(scope, send_with_headers, 413, _too_large_message(self.max_body))
+            return
+        if scope["path"] not in OPEN_WRITES and not await self._authenticated(request):
+            await self._refuse(request, scope, send_with_headers)
+            return
+        await self.app(scope, self._limited(receive), send_with_headers)
+
+    def _limited(self, receive: Receive) -> Receive:
+        taken = 0
+
+        async def limited_receive() -> Message:
+            nonlocal taken
+            message = await receive()
+            if message["type"] == "http.request":
+                taken += len(message.get("body", b""))
+                if taken > self.max_body:
+                    # FastAPI passes an HTTPException from reading the body through as it is.
+                    raise HTTPException(
+                        status.HTTP_413_CONTENT_TOO_LARGE, _too_large_message(self.max_body)
+                    )
+            return message
+
+        return limited_receive
+
+    async def _authenticated(self, request: Request) -> bool:
+        """A valid Bearer token, else a valid browser session (the routes then check the
+        session's CSRF token, and everything else, as before)."""
+        scheme, _, credentials = request.headers.get("authorization", "").partition(" ")
+        if scheme.lower() == "bearer" and credentials:
+            return token_matches(self.settings, credentials)
+
+        def lookup() -> bool:
+            with read_session(self.settings.database_url) as session:
+                return browser_session(request, self.settings, session) is not None
+
+        return await anyio.to_thread.run_sync(lookup)
+
+    async def _refuse(self, request: Request, scope: Scope, send: Send) -> None:
+        if _is_api(scope["path"]):
+            bearer = request.headers.get("authorization", "").lower().startswith("bearer ")
+            message = (
+                "invalid overseer token"
+                if bearer
+                else "sign in first: send 'Authorization: Bearer <OVERSEER_TOKEN>'"
+            )
+            await _answer(scope, send, 401, message, [(b"www-authenticate", b"Bearer")])
+            return
+        target = quote(scope["path"])
+        await _answer(scope, send, 303, "", [(b"location", f"/signin?next={target}".encode())])
+
+
+def _is_api(path: str) -> bool:
+    return path.startswith("/api") or path == "/healthz"
+
+
+async def _answer(
+    scope: Scope,
+    send: Send,
+    code: int,
+    message: str,
+    headers: list[tuple[bytes, bytes]] | None = None,
+) -> None:
+    """A complete answer without reading the request: JSON for the API, text for pages."""
+    if _is_api(scope["path"]):
+        body, kind = json.dumps({"detail": message}).encode(), b"application/json"
+    else:
+        body, kind = message.encode(), b"text/plain; charset=utf-8"
+    await send(
+        {
+            "type": "http.response.start",
+            "status": code,
+            "headers": [
+                (b"content-type", kind),
+                (b"content-length", str(len(body)).encode()),
+                # The unread body must not be taken as the next request on this connection.
+                (b"connection", b"close"),
+                *(headers or []),
+            ],
+        }
+    )
+    await send({"type": "http.response.body", "body": body})
