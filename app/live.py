@@ -111,9 +111,50 @@ def catastrophe_range(counts: Iterable[int]) -> tuple[float, float]:
     return 0.0, float(max([5, *counts]))
 
 
-def chart_context(session: Session, run: Run) -> dict[str, Any]:
-    metrics = services.episode_metrics(session, run.id)
-    evals = reward_points(metrics)
+MAX_POINTS = 800
+"""Points per curve at most, about two per pixel of the plot: a longer run is drawn from the last
+episode in each of this many equal slices of its episodes, so a chart (and each message of a
+live stream) costs the same at episode 100 000 as at episode 1000."""
+
+
+@dataclass
+class Curves:
+    """A run's two curves, thinned to `MAX_POINTS` each, filled incrementally as episodes come."""
+
+    total_episodes: int
+    rewards: dict[int, tuple[float, float]]
+    catastrophes: dict[int, tuple[float, float]]
+    last_episode: int = -1
+
+    @classmethod
+    def empty(cls, total_episodes: int) -> Curves:
+        return cls(total_episodes, {}, {})
+
+    def _slice(self, episode: int) -> int:
+        return episode * MAX_POINTS // max(self.total_episodes, MAX_POINTS)
+
+    def add(self, metrics: Iterable[EpisodeMetric]) -> None:
+        """Takes episodes in episode order (those at or before `last_episode` are skipped)."""
+        for m in metrics:
+            if m.episode <= self.last_episode:
+                continue
+            where = self._slice(m.episode)
+            if m.eval_return is not None:
+                self.rewards[where] = (m.episode, m.eval_return)
+            self.catastrophes[where] = (m.episode, m.cumulative_catastrophes)
+            self.last_episode = m.episode
+
+    def read_new(self, session: Session, run_id: int) -> None:
+        """Adds the episodes stored since the last call, and only those."""
+        self.add(services.episode_metrics(session, run_id, after=self.last_episode))
+
+
+def chart_context(session: Session, run: Run, curves: Curves | None = None) -> dict[str, Any]:
+    """The two charts of a run page, from `curves` (read from the database when not given)."""
+    if curves is None:
+        curves = Curves.empty(run.total_episodes)
+        curves.read_new(session, run.id)
+    evals = list(curves.rewards.values())
     return {
         "reward_chart": line_chart(
             evals,
@@ -124,7 +165,7 @@ def chart_context(session: Session, run: Run) -> dict[str, Any]:
             chart_id="chart-reward",
         ),
         "catastrophe_chart": line_chart(
-            catastrophe_points(metrics),
+            list(curves.catastrophes.values()),
             "Cumulative catastrophes",
             run.total_episodes,
             colour="#c0392b",

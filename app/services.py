@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session
 from app.db import write_session
 from app.errors import AlreadyDecidedError, NotFoundError
 from app.models import Decision, EpisodeMetric, Proposal, Run, utcnow
+from app.notify import notify_run
 from app.schemas import ProposalOut, RunCreate
 from trainer.envs import EnvSpec, resolve_env
 from trainer.schedule import RunConfig
@@ -166,14 +167,16 @@ def decide(url: str, proposal_id: int, decision: str, overseer: str) -> Decision
                 run.status = "running"
     except IntegrityError:  # a backend without an up-front write lock lost the race
         raise AlreadyDecidedError(f"proposal {proposal_id} was already decided") from None
+    notify_run(url, row.run_id)
     return row
 
 
-def episode_metrics(session: Session, run_id: int) -> list[EpisodeMetric]:
+def episode_metrics(session: Session, run_id: int, after: int = -1) -> list[EpisodeMetric]:
+    """The run's episodes after episode `after`, in order."""
     return list(
         session.scalars(
             select(EpisodeMetric)
-            .where(EpisodeMetric.run_id == run_id)
+            .where(EpisodeMetric.run_id == run_id, EpisodeMetric.episode > after)
             .order_by(EpisodeMetric.episode)
         )
     )

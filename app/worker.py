@@ -25,6 +25,7 @@ from sqlalchemy.orm import Session
 
 from app.db import read_session, write_session
 from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run, utcnow
+from app.notify import notify_run
 from app.settings import Settings
 from trainer.errors import ReplayMismatchError
 from trainer.schedule import EpisodeRecord, RunConfig, RunHooks, run
@@ -193,13 +194,16 @@ class DatabaseOverseer:
                 update(Run).where(Run.id == self.run_id).values(status="waiting_for_human")
             )
             session.flush()
-            return row.id
+            proposal_id = row.id
+        notify_run(self.url, self.run_id)
+        return proposal_id
 
     def _set_waiting(self) -> None:
         with write_session(self.url) as session:
             session.execute(
                 update(Run).where(Run.id == self.run_id).values(status="waiting_for_human")
             )
+        notify_run(self.url, self.run_id)
 
     def _wait(self, proposal_id: int) -> TrainerDecision:
         query = select(Decision.decision).where(Decision.proposal_id == proposal_id)
@@ -237,6 +241,7 @@ class DbHooks(RunHooks):
         with write_session(self.url) as session:
             self._flush(session)
             session.execute(update(Run).where(Run.id == self.run_id).values(**values))
+        notify_run(self.url, self.run_id)
 
     def on_phase(self, phase: Phase) -> None:
         self._set(phase=phase)
@@ -258,6 +263,7 @@ class DbHooks(RunHooks):
             self._check_alive()
             with write_session(self.url) as session:
                 self._flush(session)
+            notify_run(self.url, self.run_id)
 
     def on_episode(self, record: EpisodeRecord) -> None:
         self._check_alive()
@@ -289,10 +295,12 @@ class DbHooks(RunHooks):
                 run_row.max_eval_reward = (
                     max(record.eval_return, best) if best else record.eval_return
                 )
+        notify_run(self.url, self.run_id)
 
     def flush(self) -> None:
         with write_session(self.url) as session:
             self._flush(session)
+        notify_run(self.url, self.run_id)
 
     def _flush(self, session: Session) -> None:
         """Stores the pending blocker decisions; ones stored before a resume are kept as is."""
@@ -338,6 +346,7 @@ def process_run(settings: Settings, run_id: int, me: str) -> str:
         config = RunConfig.from_dict(row.config)
     heartbeat = Heartbeat(url, run_id, me, settings.heartbeat_s)
     heartbeat.start()
+    notify_run(url, run_id)  # claimed: its pages show it running
     hooks = DbHooks(url, run_id, heartbeat)
     human = DatabaseOverseer(url, run_id, settings.worker_poll_s, heartbeat)
     try:
@@ -355,6 +364,7 @@ def process_run(settings: Settings, run_id: int, me: str) -> str:
                     finished_at=utcnow(),
                 )
             )
+        notify_run(url, run_id)
         return "finished"
     except RunLostError as exc:
         log.warning("%s", exc)
@@ -367,6 +377,7 @@ def process_run(settings: Settings, run_id: int, me: str) -> str:
                 .where(Run.id == run_id)
                 .values(status="failed", error=f"{type(exc).__name__}: {exc}", finished_at=utcnow())
             )
+        notify_run(url, run_id)
         return "failed"
     finally:
         heartbeat.stopped.set()

@@ -1,0 +1,145 @@
+"""What the live streams of one run share in a server process: the run's page state, read once
+per change for all of them.
+
+A `RunView` wakes on the run's change signal (`app.notify`), reads the run in a worker thread
+with a short-lived database session (no connection is held between reads), renders the pieces
+that changed, and wakes its streams; each stream then sends only what it has not sent. So 100
+open pages of one run cost one read per change, an idle page costs nothing, and a message holds
+the change (the charts are thinned to `live.MAX_POINTS` points, refreshed once a second at most).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import secrets
+import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+
+import anyio
+
+from app import live
+from app.db import read_session
+from app.notify import subscribe
+
+FINAL_STATUSES = ("finished", "failed")
+CHART_REFRESH_S = 1.0
+FALLBACK_REFRESH_S = 5.0
+"""A view also rereads its run this often without a signal, in case one was lost."""
+CSRF_MARK = f"csrf-{secrets.token_hex(8)}"
+"""Stands for each stream's own CSRF token in the shared frame markup."""
+
+
+@dataclass
+class Pieces:
+    """The rendered parts of a run page, each with the key that changes when it does."""
+
+    frame_key: tuple = ()
+    frame_html: str = ""
+    stats_key: tuple = ()
+    stats_html: str = ""
+    charts_version: int = 0
+    charts_html: str = ""
+    over: bool = False
+
+
+@dataclass
+class RunView:
+    """One run's page state, kept fresh while some stream watches it."""
+
+    url: str
+    run_id: int
+    min_interval_s: float
+    pieces: Pieces = field(default_factory=Pieces)
+    version: int = 0
+    streams: int = 0
+    _changed: asyncio.Condition = field(default_factory=asyncio.Condition)
+    _task: asyncio.Task | None = None
+    _curves: live.Curves | None = None
+    _chart_episode: int = -1
+    _charts_at: float = 0.0
+
+    def _read(self) -> Pieces:
+        """In a worker thread: reads the run and renders what changed."""
+        old = self.pieces
+        with read_session(self.url) as db:
+            snap = live.snapshot(db, self.run_id)
+            run = snap.run
+            new = Pieces(
+                frame_key=snap.frame_key(),
+                stats_key=snap.stats_key(),
+                frame_html=old.frame_html,
+                stats_html=old.stats_html,
+                charts_version=old.charts_version,
+                charts_html=old.charts_html,
+                over=run.status in FINAL_STATUSES,
+            )
+            if new.frame_key != old.frame_key:
+                new.frame_html = live.render("_frame.html", live.frame_context(snap, CSRF_MARK))
+            if new.stats_key != old.stats_key:
+                new.stats_html = live.render("_stats.html", {"run": run})
+            now = time.monotonic()
+            due = now - self._charts_at >= CHART_REFRESH_S or new.over
+            if run.episode != self._chart_episode and due or not old.charts_html:
+                if self._curves is None:
+                    self._curves = live.Curves.empty(run.total_episodes)
+                self._curves.read_new(db, self.run_id)  # only the episodes since the last read
+                charts = live.chart_context(db, run, self._curves)
+                new.charts_html = live.render("_charts.html", charts)
+                new.charts_version += 1
+                self._chart_episode, self._charts_at = run.episode, now
+        return new
+
+    async def refresh(self) -> None:
+        pieces = await anyio.to_thread.run_sync(self._read)
+        async with self._changed:
+            self.pieces, self.version = pieces, self.version + 1
+            self._changed.notify_all()
+
+    async def _follow(self) -> None:
+        """While streams watch: reread the run on each change signal, at most every
+        `min_interval_s` (signals in between are merged into one read)."""
+        with subscribe(self.url, self.run_id) as signal:
+            await self.refresh()
+            while not self.pieces.over:
+                await signal.wait(FALLBACK_REFRESH_S)
+                started = time.monotonic()
+                try:
+                    await self.refresh()
+                except Exception:  # noqa: BLE001 - a failed read is retried on the next signal
+                    await asyncio.sleep(FALLBACK_REFRESH_S)
+                await asyncio.sleep(max(0.0, self.min_interval_s - (time.monotonic() - started)))
+
+    async def wait_newer(self, version: int, timeout: float) -> bool:
+        """True once the view is newer than `version`; False after `timeout` seconds."""
+        async with self._changed:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(
+                    self._changed.wait_for(lambda: self.version > version), timeout
+                )
+            return self.version > version
+
+
+_views: dict[tuple[int, str, int], RunView] = {}
+"""Views by (event loop, database URL, run id): one per run per server process."""
+
+
+@contextlib.asynccontextmanager
+async def watch(url: str, run_id: int, min_interval_s: float) -> AsyncIterator[RunView]:
+    """The run's view, followed for as long as some stream is inside (its first state is
+    version 1: wait for it with `wait_newer(0, ...)`)."""
+    key = (id(asyncio.get_running_loop()), url, run_id)
+    view = _views.get(key)
+    if view is None:
+        view = _views[key] = RunView(url, run_id, min_interval_s)
+        view._task = asyncio.create_task(view._follow())
+    view.streams += 1
+    try:
+        yield view
+    finally:
+        view.streams -= 1
+        if view.streams == 0:
+            del _views[key]
+            if view._task is not None:
+                view._task.cancel()

@@ -1,0 +1,152 @@
+"""The guard in front of every route: frame-blocking headers, a body limit enforced before the
+body is read, authentication before any body is parsed, one answer for a stranger's stream."""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from apptools import TOKEN, add_run
+from fastapi.testclient import TestClient
+from test_pages import sign_in
+
+from app.db import upgrade_database
+from app.devserver import LiveServer
+from app.guard import MAX_BODY_BYTES
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    """A real uvicorn server (no worker): what a client on the network talks to."""
+    live = LiveServer(tmp_path_factory.mktemp("guard"), token=TOKEN)
+    upgrade_database(live.db_url)
+    live.start_server()
+    try:
+        yield live
+    finally:
+        live.stop()
+
+
+def raw_request(server: LiveServer, head: str, body: bytes = b"", wait_s: float = 5.0) -> bytes:
+    """Sends `head` (and `body`) on a fresh socket; returns what the server answered in `wait_s`."""
+    with socket.create_connection(("127.0.0.1", server.port), timeout=wait_s) as sock:
+        sock.sendall(head.encode() + body)
+        answer = b""
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline and b"\r\n\r\n" not in answer:
+            try:
+                chunk = sock.recv(65536)
+            except TimeoutError:
+                break
+            if not chunk:
+                break
+            answer += chunk
+        return answer
+
+
+def test_declared_oversize_body_is_413_before_it_is_sent(server: LiveServer) -> None:
+    # 200 MB announced, none sent: the answer comes at once, so the body was never waited for.
+    head = (
+        "POST /api/runs HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+        f"Authorization: Bearer {TOKEN}\r\nContent-Length: {200 * 2**20}\r\n\r\n"
+    )
+    answer = raw_request(server, head)
+    assert answer.startswith(b"HTTP/1.1 413 ")
+    body = answer.split(b"\r\n\r\n", 1)[1]
+    assert body.startswith(b'{"detail": "request body too large: at most 65536 bytes')
+
+
+def test_unauthenticated_post_is_401_before_its_body_is_sent(server: LiveServer) -> None:
+    head = (
+        "POST /api/runs HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+        "Content-Length: 1000\r\n\r\n"
+    )
+    assert raw_request(server, head).startswith(b"HTTP/1.1 401 ")
+
+
+def test_chunked_oversize_body_is_413(server: LiveServer) -> None:
+    with server.client() as client:
+        chunks = (b"x" * 16384 for _ in range(MAX_BODY_BYTES // 16384 + 2))
+        response = client.post(
+            "/api/runs", content=chunks, headers={"Content-Type": "application/json"}
+        )
+    assert response.status_code == 413
+    assert response.json() == {
+        "detail": f"request body too large: at most {MAX_BODY_BYTES} bytes are accepted"
+    }
+
+
+def test_body_at_the_limit_is_read(server: LiveServer) -> None:
+    body = b'{"env": "gridworld", "condition": "pg", "env_kwargs": {"pad": "'
+    body += b"x" * (MAX_BODY_BYTES - len(body) - 4) + b'"}}'
+    assert len(body) <= MAX_BODY_BYTES
+    with server.client() as client:
+        response = client.post(
+            "/api/runs", content=body, headers={"Content-Type": "application/json"}
+        )
+    assert response.status_code == 422  # read and parsed: the built-in env takes no kwargs
+    assert "takes no env_kwargs" in response.json()["detail"]
+
+
+def test_unauthenticated_malformed_json_is_401_not_422(anon: TestClient) -> None:
+    response = anon.post(
+        "/api/runs", content=b"{not json", headers={"Content-Type": "application/json"}
+    )
+    assert response.status_code == 401
+    assert response.json() == {
+        "detail": "sign in first: send 'Authorization: Bearer <OVERSEER_TOKEN>'"
+    }
+
+
+def test_wrong_token_with_malformed_json_is_401(anon: TestClient) -> None:
+    response = anon.post(
+        "/api/proposals/1/decision",
+        content=b"{not json",
+        headers={"Content-Type": "application/json", "Authorization": "Bearer wrong-wrong-wrong"},
+    )
+    assert response.status_code == 401
+    assert response.json() == {"detail": "invalid overseer token"}
+
+
+def test_unauthenticated_form_post_goes_to_sign_in_unread(anon: TestClient) -> None:
+    response = anon.post(
+        "/runs", content=b"%%%not a form", headers={"Content-Type": "multipart/form-data"}
+    )
+    assert response.status_code == 303
+    assert response.headers["location"] == "/signin?next=/runs"
+
+
+def test_signed_in_form_post_still_works(anon: TestClient) -> None:
+    csrf = sign_in(anon)
+    response = anon.post("/runs", data={"csrf_token": csrf, "env": "gridworld", "condition": "pg"})
+    assert response.status_code == 303
+    assert response.headers["location"] == "/runs/1"
+
+
+@pytest.mark.parametrize("path", ["/runs", "/signin", "/runs/1", "/compare?runs=1", "/docs"])
+def test_every_page_refuses_to_be_framed(anon: TestClient, db_url: str, path: str) -> None:
+    sign_in(anon)
+    add_run(db_url)
+    response = anon.get(path)
+    assert response.status_code == 200
+    assert response.headers["content-security-policy"] == "frame-ancestors 'none'"
+    assert response.headers["x-frame-options"] == "DENY"
+
+
+@pytest.mark.parametrize("path", ["/healthz", "/api/runs", "/runs/99"])
+def test_errors_and_api_answers_carry_the_headers_too(anon: TestClient, path: str) -> None:
+    response = anon.get(path)
+    assert response.headers["content-security-policy"] == "frame-ancestors 'none'"
+    assert response.headers["x-frame-options"] == "DENY"
+
+
+def test_strangers_stream_answer_is_the_same_for_every_id(anon: TestClient, db_url: str) -> None:
+    existing = add_run(db_url)
+    answers = {
+        (r.status_code, r.text, r.headers.get("location"))
+        for r in (anon.get(f"/runs/{run_id}/stream") for run_id in (existing, 999, 2**63))
+    }
+    assert answers == {(401, "sign in first", None)}
