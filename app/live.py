@@ -131,7 +131,7 @@ class Curves:
         return cls(total_episodes, {}, {})
 
     def _slice(self, episode: int) -> int:
-        return episode * MAX_POINTS // max(self.total_episodes, MAX_POINTS)
+        return max(episode - 1, 0) * MAX_POINTS // max(self.total_episodes, MAX_POINTS)
 
     def add(self, metrics: Iterable[EpisodeMetric]) -> None:
         """Takes episodes in episode order (those at or before `last_episode` are skipped)."""

@@ -59,6 +59,8 @@ class RunView:
     _curves: live.Curves | None = None
     _chart_episode: int = -1
     _charts_at: float = 0.0
+    _charts_due: float | None = None
+    """When the charts lag behind the run: the time their next refresh is allowed."""
 
     def _read(self) -> Pieces:
         """In a worker thread: reads the run and renders what changed."""
@@ -81,7 +83,10 @@ class RunView:
                 new.stats_html = live.render("_stats.html", {"run": run})
             now = time.monotonic()
             due = now - self._charts_at >= CHART_REFRESH_S or new.over
-            if run.episode != self._chart_episode and due or not old.charts_html:
+            self._charts_due = None
+            if run.episode != self._chart_episode and not due:
+                self._charts_due = self._charts_at + CHART_REFRESH_S
+            elif run.episode != self._chart_episode or not old.charts_html:
                 if self._curves is None:
                     self._curves = live.Curves.empty(run.total_episodes)
                 self._curves.read_new(db, self.run_id)  # only the episodes since the last read
@@ -103,7 +108,8 @@ class RunView:
         with subscribe(self.url, self.run_id) as signal:
             await self.refresh()
             while not self.pieces.over:
-                await signal.wait(FALLBACK_REFRESH_S)
+                due = self._charts_due
+                await signal.wait(FALLBACK_REFRESH_S if due is None else due - time.monotonic())
                 started = time.monotonic()
                 try:
                     await self.refresh()

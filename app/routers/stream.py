@@ -12,11 +12,13 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from typing import Annotated
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Depends, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from app import services, watch
-from app.deps import PageSessionDep, SessionDep, SettingsDep
+from app.db import read_session
+from app.deps import SettingsDep, SignInRequired, browser_session
+from app.models import OverseerSession
 
 router = APIRouter(prefix="/runs", tags=["stream"], include_in_schema=False)
 
@@ -27,17 +29,36 @@ def _partial(target: str, html: str) -> str:
     return f'<hx-partial hx-target="#{target}" hx-swap="innerHTML">{html}</hx-partial>'
 
 
-def known_run(run_id: int, me: PageSessionDep, session: SessionDep) -> int:
+# No `SessionDep` here: a dependency's session stays open, holding a pooled connection, until
+# the response ends, and a stream's response lasts as long as the page is open (16 open pages
+# once took the pool's 15 connections and froze the server). Each check reads in its own
+# short-lived session instead. Plain `def`s: FastAPI runs them in its thread pool.
+
+
+def stream_session(request: Request, settings: SettingsDep) -> OverseerSession:
+    """The page's browser session, or the sign-in answer (the same for every run id)."""
+    with read_session(settings.database_url) as db:
+        row = browser_session(request, settings, db)
+    if row is None:
+        raise SignInRequired()
+    return row
+
+
+StreamSessionDep = Annotated[OverseerSession, Depends(stream_session)]
+
+
+def known_run(run_id: int, me: StreamSessionDep, settings: SettingsDep) -> int:
     """The run id, or 404 before the stream starts (the generator's body runs only once the
     response has begun, too late for a status code). The session is checked first, so a
-    stranger gets one answer whatever the id. A plain `def`: FastAPI runs it in a thread."""
-    services.get_run(session, run_id)
+    stranger gets one answer whatever the id."""
+    with read_session(settings.database_url) as db:
+        services.get_run(db, run_id)
     return run_id
 
 
 @router.get("/{run_id}/stream", response_class=EventSourceResponse)
 async def stream(
-    run_id: Annotated[int, Depends(known_run)], settings: SettingsDep, me: PageSessionDep
+    run_id: Annotated[int, Depends(known_run)], settings: SettingsDep, me: StreamSessionDep
 ) -> AsyncIterator[ServerSentEvent]:
     csrf = me.csrf_token
     sent = watch.Pieces()
