@@ -17,6 +17,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from app.deps import OverseerDep, PageSessionDep, SignInRequired
 from app.errors import AlreadyDecidedError, NotFoundError
 from app.guard import Guard
+from app.openapi import allowed_methods, documented_openapi
 from app.routers import auth, pages, proposals, runs, stream
 from app.settings import Settings, get_settings
 from app.templating import templates
@@ -57,6 +58,8 @@ def _install_error_handlers(app: FastAPI) -> None:
     async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
         response = _error(request, exc.status_code, str(exc.detail))
         response.headers.update(exc.headers or {})
+        if exc.status_code == status.HTTP_405_METHOD_NOT_ALLOWED:
+            response.headers["Allow"] = ", ".join(allowed_methods(request.app, request.url.path))
         return response
 
     @app.exception_handler(RequestValidationError)
@@ -124,6 +127,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.get("/openapi.json", include_in_schema=False)
     def openapi_schema(overseer: OverseerDep) -> dict:
         return app.openapi()
+
+    app.openapi = lambda: documented_openapi(app)  # type: ignore[method-assign]
 
     @app.get("/docs", include_in_schema=False)
     def docs(me: PageSessionDep) -> Response:

@@ -1,0 +1,104 @@
+"""The OpenAPI schema as the API behaves: every error answer documented with the body it sends.
+
+FastAPI documents a 422 whose `detail` is an array of validation errors, but this API sends one
+readable message (`ErrorOut`), and it does not know of the answers given before a route runs
+(`app.guard`: 400, 401, 413). Each operation gets them here, so a client generated from the
+schema, or schemathesis, sees what the server really sends.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+
+from app.guard import MAX_BODY_BYTES
+
+ERROR_REF = {"$ref": "#/components/schemas/ErrorOut"}
+ERRORS = {
+    "400": "a malformed body (its encoding or its Content-Length)",
+    "401": "no or wrong overseer token",
+    "404": "no such run or proposal (an id out of the database's range included)",
+    "413": f"a body over {MAX_BODY_BYTES} bytes, refused before it is read",
+    "422": "a value out of range or of the wrong type, or an env that cannot be run; "
+    "the message says which and what is accepted",
+}
+
+
+def _error(description: str) -> dict[str, Any]:
+    return {"description": description, "content": {"application/json": {"schema": ERROR_REF}}}
+
+
+def _document_errors(path: str, method: str, operation: dict[str, Any]) -> None:
+    responses = operation.setdefault("responses", {})
+    params = operation.get("parameters", [])
+    wanted = []
+    if operation.get("security"):
+        wanted.append("401")
+    if any(p["in"] == "path" for p in params):
+        wanted.append("404")
+    if params or "requestBody" in operation:
+        wanted.append("422")
+    if "requestBody" in operation:
+        wanted += ["400", "413"]
+    for code in wanted:
+        given = responses.get(code, {})
+        responses[code] = {**_error(ERRORS[code]), "description": given.get("description")}
+        if not responses[code]["description"]:
+            responses[code]["description"] = ERRORS[code]
+
+
+def _link(
+    schema: dict[str, Any], source: tuple[str, str, str], target: tuple[str, str], param: str
+) -> None:
+    """An OpenAPI link: the `id` in `source`'s answer is `param` of `target` (a client, or
+    schemathesis's stateful phase, follows a created run or a waiting proposal)."""
+    method, path, code = source
+    paths = schema.get("paths", {})
+    response = paths.get(path, {}).get(method, {}).get("responses", {}).get(code)
+    operation = paths.get(target[1], {}).get(target[0])
+    if response is None or operation is None:
+        return
+    name = operation["operationId"]
+    response.setdefault("links", {})[name] = {
+        "operationId": name,
+        "parameters": {param: "$response.body#/id"},
+    }
+
+
+def documented_openapi(app: FastAPI) -> dict[str, Any]:
+    """The app's schema (cached on the app, like FastAPI's own) with every error answer."""
+    if app.openapi_schema is None:
+        schema = get_openapi(
+            title=app.title,
+            version=app.version,
+            summary=app.summary,
+            routes=app.routes,
+        )
+        for path, operations in schema.get("paths", {}).items():
+            for method, operation in operations.items():
+                _document_errors(path, method, operation)
+        _link(schema, ("post", "/api/runs", "201"), ("get", "/api/runs/{run_id}"), "run_id")
+        _link(
+            schema,
+            ("get", "/api/runs/{run_id}/proposal", "200"),
+            ("post", "/api/proposals/{proposal_id}/decision"),
+            "proposal_id",
+        )
+        components = schema.setdefault("components", {}).setdefault("schemas", {})
+        # Nothing refers to FastAPI's validation error bodies any more.
+        for name in ("HTTPValidationError", "ValidationError"):
+            components.pop(name, None)
+        app.openapi_schema = schema
+    return app.openapi_schema
+
+
+def allowed_methods(app: FastAPI, path: str) -> list[str]:
+    """Every method some route serves at `path` (Starlette's 405 names only the first route's)."""
+    methods: set[str] = set()
+    for route in app.routes:
+        regex = getattr(route, "path_regex", None)
+        if regex is not None and getattr(route, "methods", None) and regex.match(path):
+            methods |= set(route.methods)
+    return sorted(methods)

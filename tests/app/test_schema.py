@@ -1,0 +1,68 @@
+"""Schema = behaviour: schemathesis, with every check, against a real server; 0 failures.
+
+Bounded and deterministic (`--generation-deterministic`, one worker, a fixed number of cases per
+operation), so it reads the same on every run; it covers whatever operations the schema lists.
+The longer run is `benchmarks/schema_fuzz.py`.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from apptools import TOKEN, add_proposal, add_run
+
+from app.db import upgrade_database
+from app.devserver import LiveServer
+
+CONFIG = Path(__file__).with_name("schemathesis.toml")
+CASES_PER_OPERATION = 60
+
+
+def schemathesis_command(server: LiveServer, cases: int, deterministic: bool = True) -> list[str]:
+    """The schemathesis CLI against `server`, every check, `cases` per operation."""
+    command = [
+        sys.executable, "-m", "schemathesis.cli", "--config-file", str(CONFIG), "--no-color",
+        "run", f"{server.url}/openapi.json", "-H", f"Authorization: Bearer {server.token}",
+        "--checks", "all", "--max-examples", str(cases), "--workers", "1",
+        "--request-timeout", "20",
+    ]  # fmt: skip
+    return [*command, "--generation-deterministic"] if deterministic else command
+
+
+def generated_and_failed(output: str) -> tuple[int, int]:
+    summary = re.search(r"(\d+) generated, (?:(\d+) found|(\d+) passed)", output)
+    assert summary is not None, output[-3000:]
+    failures = re.search(r"(\d+) failures?", output.splitlines()[-1])
+    return int(summary.group(1)), int(failures.group(1)) if failures else 0
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    """A real server (no worker) with runs that have proposals waiting, for the links to reach."""
+    live = LiveServer(tmp_path_factory.mktemp("schema"), token=TOKEN)
+    upgrade_database(live.db_url)
+    for seq in range(3):
+        add_proposal(live.db_url, add_run(live.db_url), seq=seq)
+    live.start_server()
+    try:
+        yield live
+    finally:
+        live.stop()
+
+
+def test_schemathesis_every_check_finds_nothing(server: LiveServer) -> None:
+    result = subprocess.run(
+        schemathesis_command(server, CASES_PER_OPERATION),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    output = result.stdout + result.stderr
+    generated, failed = generated_and_failed(output)
+    assert (result.returncode, failed) == (0, 0), output[-6000:]
+    assert generated >= 1000, output[-2000:]
