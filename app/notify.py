@@ -4,6 +4,8 @@ every server process, so a live page wakes when something changed instead of pol
 - `notify_run(url, run_id)`, called after a commit, from any process or thread.
 - `subscribe(url, run_id)`, in a server's event loop: a `Subscription` whose `wait` returns when
   the run changed (or on timeout).
+- `listener(url)`, in a plain thread (the worker waiting for a person's decision): a
+  `BlockingListener` whose `wait` returns the runs signalled.
 
 Two transports behind one interface (`Notifier`):
 - SQLite (every process on one host): each listening process binds a Unix datagram socket in a
@@ -23,8 +25,10 @@ import contextlib
 import hashlib
 import logging
 import os
+import select
 import socket
 import threading
+import time
 from collections import defaultdict
 from functools import lru_cache
 from pathlib import Path
@@ -104,6 +108,66 @@ class Notifier(Protocol):
     def subscribe(self, run_id: int) -> Subscription:
         """In a running event loop: a subscription to the run's changes."""
 
+    def listener(self) -> BlockingListener:
+        """For a thread outside any event loop (the worker): signals by blocking waits."""
+
+
+class BlockingListener:
+    """Signals for a plain thread: `wait` returns the run ids signalled, or none on timeout.
+
+    This base class receives nothing (a database no other process shares): `wait` sleeps.
+    """
+
+    def wait(self, timeout: float) -> set[int]:
+        time.sleep(max(timeout, 0.0))
+        return set()
+
+    def close(self) -> None:
+        """Stops receiving."""
+
+
+class _SocketListener(BlockingListener):
+    def __init__(self, folder: Path) -> None:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        self.path = folder / f"{os.getpid()}-t{threading.get_ident():x}.sock"
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(self.path))
+
+    def wait(self, timeout: float) -> set[int]:
+        ready, _, _ = select.select([self.sock], [], [], max(timeout, 0.0))
+        got: set[int] = set()
+        while ready:
+            data = self.sock.recv(64)
+            if data.isdigit():
+                got.add(int(data))
+            ready, _, _ = select.select([self.sock], [], [], 0)
+        return got
+
+    def close(self) -> None:
+        self.sock.close()
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()
+
+
+class _PostgresListener(BlockingListener):
+    def __init__(self, conninfo: str) -> None:
+        import psycopg
+
+        self.conn = psycopg.connect(conninfo, autocommit=True)
+        self.conn.execute(f"LISTEN {CHANNEL}")
+
+    def wait(self, timeout: float) -> set[int]:
+        got = set()
+        for note in self.conn.notifies(timeout=max(timeout, 0.0), stop_after=1):
+            if note.payload.isdigit():
+                got.add(int(note.payload))
+        return got
+
+    def close(self) -> None:
+        self.conn.close()
+
 
 class LocalNotifier:
     """Within one process only (an in-memory SQLite database), and the base of the others."""
@@ -136,11 +200,14 @@ class LocalNotifier:
     def subscribe(self, run_id: int) -> Subscription:
         return self._hub().add(run_id)
 
+    def listener(self) -> BlockingListener:
+        return BlockingListener()
+
 
 def signal_folder(database: Path) -> Path:
     """Where the listening processes of a SQLite database keep their sockets."""
     beside = database.with_name(database.name + ".notify")
-    if len(str(beside)) + 24 <= _MAX_SOCKET_PATH:
+    if len(str(beside)) + 40 <= _MAX_SOCKET_PATH:  # room for the socket names
         return beside
     digest = hashlib.sha256(str(database.resolve()).encode()).hexdigest()[:16]
     return Path("/tmp") / f"overseer-notify-{digest}"
@@ -176,6 +243,9 @@ class SocketNotifier(LocalNotifier):
 
         hub.loop.add_reader(receiver.fileno(), readable)
         hub.receiver = receiver  # type: ignore[attr-defined]  # kept open for the loop's life
+
+    def listener(self) -> BlockingListener:
+        return _SocketListener(self.folder)
 
     def notify(self, run_id: int) -> None:
         try:
@@ -216,6 +286,9 @@ class PostgresNotifier(LocalNotifier):
             except psycopg.Error as exc:
                 log.warning("NOTIFY for run %s failed: %s", run_id, exc)
                 self._conn = None
+
+    def listener(self) -> BlockingListener:
+        return _PostgresListener(self.conninfo)
 
     def _listen(self, hub: _Hub) -> None:
         hub.task = hub.loop.create_task(self._receive(hub))  # type: ignore[attr-defined]
@@ -265,3 +338,7 @@ def notify_run(url: str, run_id: int) -> None:
 
 def subscribe(url: str, run_id: int) -> Subscription:
     return get_notifier(url).subscribe(run_id)
+
+
+def listener(url: str) -> BlockingListener:
+    return get_notifier(url).listener()

@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session
 
 from app.db import read_session, write_session
 from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run, utcnow
-from app.notify import notify_run
+from app.notify import listener, notify_run
 from app.settings import Settings
 from trainer.errors import ReplayMismatchError
 from trainer.schedule import EpisodeRecord, RunConfig, RunHooks, run
@@ -161,6 +161,13 @@ class DatabaseOverseer:
     def __init__(self, url: str, run_id: int, poll_s: float, heartbeat: Heartbeat) -> None:
         self.url, self.run_id, self.poll_s, self.heartbeat = url, run_id, poll_s, heartbeat
         self._reader = read_session(url)
+        # A decision's commit signals the run: the wait below wakes at once instead of at its
+        # next look; the looks remain, for a signal that was lost.
+        self._signals = listener(url)
+
+    def close(self) -> None:
+        self._reader.close()
+        self._signals.close()
 
     def decide(self, proposal: TrainerProposal) -> TrainerDecision:
         stored = self._reader.scalars(
@@ -218,7 +225,7 @@ class DatabaseOverseer:
             # Poll fast at first (a scripted overseer answers within milliseconds), then at the
             # configured pace, then slowly: a person takes seconds, and 20 ms more is unnoticeable.
             waited = time.monotonic() - started
-            time.sleep(0.001 if waited < 0.05 else self.poll_s if waited < 2.0 else 0.02)
+            self._signals.wait(0.001 if waited < 0.05 else self.poll_s if waited < 2.0 else 0.02)
 
 
 @dataclass
@@ -381,7 +388,7 @@ def process_run(settings: Settings, run_id: int, me: str) -> str:
         return "failed"
     finally:
         heartbeat.stopped.set()
-        human._reader.close()
+        human.close()
 
 
 def run_worker(settings: Settings, stop: threading.Event | None = None) -> None:
