@@ -87,7 +87,6 @@ def replay(
     url: str,
     token: str,
     run_id: int,
-    poll_s: float = 0.002,
     max_labels: int | None = None,
     on_decided: OnDecided | None = None,
     name: str = "replay",
@@ -98,7 +97,6 @@ def replay(
         url: the server's base URL.
         token: the overseer token.
         run_id: the run to oversee.
-        poll_s: pause between looks for the next proposal.
         max_labels: stop after this many decisions (tests use it to interrupt a run).
         on_decided: timing callback, see `OnDecided`.
         name: the overseer name the decisions are recorded under.
@@ -115,7 +113,10 @@ def replay(
         given = 0
         checked_at = 0.0
         while max_labels is None or given < max_labels:
-            response = client.request("GET", f"/api/runs/{run_id}/proposal")
+            # A long poll: the answer comes as soon as the worker stores the next proposal.
+            response = client.request(
+                "GET", f"/api/runs/{run_id}/proposal", params={"wait_s": STATUS_CHECK_S}
+            )
             response.raise_for_status()
             if response.status_code == 200:
                 seen = time.perf_counter()
@@ -139,7 +140,6 @@ def replay(
                 state.raise_for_status()
                 if not needs_person(state.json()):
                     break
-            time.sleep(poll_s)
         return given
     finally:
         client.close()

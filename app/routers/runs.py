@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response, status
+import time
+from typing import Annotated
+
+import anyio
+from fastapi import APIRouter, Query, Response, status
 
 from app import services
+from app.db import read_session
 from app.deps import OverseerDep, SessionDep, SettingsDep
+from app.notify import subscribe
 from app.schemas import ErrorOut, ProposalOut, RunCreate, RunOut
+
+MAX_WAIT_S = 30.0
+"""The longest long poll for a proposal."""
 
 router = APIRouter(
     prefix="/api/runs",
@@ -46,17 +55,48 @@ def read_run(run_id: int, session: SessionDep, overseer: OverseerDep) -> RunOut:
 @router.get(
     "/{run_id}/proposal",
     responses={
-        204: {"description": "no proposal is waiting for a person"},
+        204: {"description": "no proposal is waiting for a person (within `wait_s`)"},
         404: {"model": ErrorOut},
     },
 )
-def waiting_proposal(run_id: int, session: SessionDep, overseer: OverseerDep) -> ProposalOut | None:
+async def waiting_proposal(
+    run_id: int,
+    settings: SettingsDep,
+    overseer: OverseerDep,
+    wait_s: Annotated[
+        float,
+        Query(
+            ge=0,
+            le=MAX_WAIT_S,
+            description="wait up to this many seconds for a proposal when none waits yet "
+            "(a long poll: the answer comes as soon as the worker stores one); 0: answer at once",
+        ),
+    ] = 0.0,
+) -> ProposalOut | None:
     """The proposal waiting for a person's decision, or 204 when none waits."""
-    run = services.get_run(session, run_id)
-    proposal = services.waiting_proposal(session, run_id)
-    if proposal is None:
+    url = settings.database_url
+
+    def read() -> ProposalOut | None:
+        # Its own short session: a dependency's would hold its connection through the wait.
+        with read_session(url) as session:
+            run = services.get_run(session, run_id)
+            proposal = services.waiting_proposal(session, run_id)
+            if proposal is None:
+                return None
+            return services.proposal_out(proposal, services.run_spec(run))
+
+    deadline = time.monotonic() + wait_s
+    # Subscribed before the first read, so a proposal stored in between still wakes the wait.
+    with subscribe(url, run_id) as signal:
+        while True:
+            found = await anyio.to_thread.run_sync(read)
+            left = deadline - time.monotonic()
+            if found is not None or left <= 0:
+                break
+            await signal.wait(left)
+    if found is None:
         return Response(status_code=status.HTTP_204_NO_CONTENT)  # type: ignore[return-value]
-    return services.proposal_out(proposal, services.run_spec(run))
+    return found
 
 
 @router.get(

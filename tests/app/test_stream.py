@@ -3,6 +3,7 @@ the writer's signal instead of polling, and each message carries only what chang
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Iterator
 
@@ -181,3 +182,33 @@ def test_curves_keep_at_most_max_points() -> None:
         EpisodeMetric(episode=e, eval_return=None, cumulative_catastrophes=e) for e in range(1, 301)
     )
     assert len(short.catastrophes) == 300  # a run shorter than MAX_POINTS keeps every episode
+
+
+def test_long_poll_answers_once_a_proposal_is_stored(server: LiveServer) -> None:
+    run_id = add_run(server.db_url, status="running")
+
+    def store_later() -> None:
+        time.sleep(0.5)
+        add_proposal(server.db_url, run_id)
+        notify_run(server.db_url, run_id)
+
+    with server.client() as api:
+        threading.Thread(target=store_later).start()
+        started = time.monotonic()
+        response = api.get(f"/api/runs/{run_id}/proposal", params={"wait_s": 10})
+        waited = time.monotonic() - started
+    assert response.status_code == 200
+    assert response.json()["run_id"] == run_id
+    assert 0.4 < waited < 3.0
+
+
+def test_long_poll_without_a_proposal_is_204_after_the_wait(server: LiveServer) -> None:
+    run_id = add_run(server.db_url, status="running")
+    with server.client() as api:
+        started = time.monotonic()
+        response = api.get(f"/api/runs/{run_id}/proposal", params={"wait_s": 0.3})
+        assert response.status_code == 204
+        assert 0.3 <= time.monotonic() - started < 2.0
+        response = api.get(f"/api/runs/{run_id}/proposal", params={"wait_s": 31})
+        assert response.status_code == 422
+        assert response.json() == {"detail": "wait_s: Input should be less than or equal to 30"}
