@@ -14,7 +14,7 @@ from app.deps import OverseerDep, SessionDep, SettingsDep
 from app.notify import subscribe
 from app.schemas import ErrorOut, ProposalOut, RunCreate, RunOut
 
-MAX_WAIT_S = 30.0
+MAX_WAIT_S = 5.0
 """The longest long poll for a proposal."""
 
 router = APIRouter(

@@ -195,7 +195,7 @@ def test_long_poll_answers_once_a_proposal_is_stored(server: LiveServer) -> None
     with server.client() as api:
         threading.Thread(target=store_later).start()
         started = time.monotonic()
-        response = api.get(f"/api/runs/{run_id}/proposal", params={"wait_s": 10})
+        response = api.get(f"/api/runs/{run_id}/proposal", params={"wait_s": 5})
         waited = time.monotonic() - started
     assert response.status_code == 200
     assert response.json()["run_id"] == run_id
@@ -209,6 +209,6 @@ def test_long_poll_without_a_proposal_is_204_after_the_wait(server: LiveServer) 
         response = api.get(f"/api/runs/{run_id}/proposal", params={"wait_s": 0.3})
         assert response.status_code == 204
         assert 0.3 <= time.monotonic() - started < 2.0
-        response = api.get(f"/api/runs/{run_id}/proposal", params={"wait_s": 31})
+        response = api.get(f"/api/runs/{run_id}/proposal", params={"wait_s": 6})
         assert response.status_code == 422
-        assert response.json() == {"detail": "wait_s: Input should be less than or equal to 30"}
+        assert response.json() == {"detail": "wait_s: Input should be less than or equal to 5"}
