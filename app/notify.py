@@ -76,6 +76,8 @@ class _Hub:
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
         self.loop = loop
         self.by_run: dict[int, set[Subscription]] = defaultdict(set)
+        self.listening = asyncio.Event()
+        """Set once signals from other processes arrive."""
 
     def add(self, run_id: int) -> Subscription:
         subscription = Subscription(self, run_id)
@@ -107,6 +109,9 @@ class Notifier(Protocol):
 
     def subscribe(self, run_id: int) -> Subscription:
         """In a running event loop: a subscription to the run's changes."""
+
+    async def listening(self) -> None:
+        """Returns once this event loop receives other processes' signals."""
 
     def listener(self) -> BlockingListener:
         """For a thread outside any event loop (the worker): signals by blocking waits."""
@@ -187,6 +192,7 @@ class LocalNotifier:
 
     def _listen(self, hub: _Hub) -> None:
         """Starts receiving other processes' signals into `hub` (nothing to do locally)."""
+        hub.listening.set()
 
     def _dispatch_local(self, run_id: int) -> None:
         with self._lock:
@@ -199,6 +205,11 @@ class LocalNotifier:
 
     def subscribe(self, run_id: int) -> Subscription:
         return self._hub().add(run_id)
+
+    async def listening(self) -> None:
+        """Returns once this loop receives other processes' signals (PostgreSQL's LISTEN
+        connects in the background; a signal sent before that reaches no one)."""
+        await self._hub().listening.wait()
 
     def listener(self) -> BlockingListener:
         return BlockingListener()
@@ -243,6 +254,7 @@ class SocketNotifier(LocalNotifier):
 
         hub.loop.add_reader(receiver.fileno(), readable)
         hub.receiver = receiver  # type: ignore[attr-defined]  # kept open for the loop's life
+        hub.listening.set()
 
     def listener(self) -> BlockingListener:
         return _SocketListener(self.folder)
@@ -302,6 +314,7 @@ class PostgresNotifier(LocalNotifier):
                     self.conninfo, autocommit=True
                 ) as conn:
                     await conn.execute(f"LISTEN {CHANNEL}")
+                    hub.listening.set()
                     # Signals sent while this connection was down are lost: wake everyone once.
                     for run_id in list(hub.by_run):
                         hub.dispatch(run_id)
