@@ -45,10 +45,15 @@ def token_hash(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
 
 
+def is_admin_token(settings: Settings, token: str) -> bool:
+    """Whether `token` is `OVERSEER_TOKEN` (compared in constant time)."""
+    assert settings.token is not None, "create_app() always fills the token"
+    return hmac.compare_digest(token.encode(), settings.token.encode())
+
+
 def identify(session: Session, settings: Settings, token: str) -> Identity | None:
     """The person a token belongs to, or None (unknown or revoked)."""
-    assert settings.token is not None, "create_app() always fills the token"
-    if hmac.compare_digest(token.encode(), settings.token.encode()):
+    if is_admin_token(settings, token):
         return Identity(ADMIN, "admin")
     row = session.scalar(
         select(Overseer).where(

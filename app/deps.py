@@ -28,6 +28,8 @@ from app.settings import Settings
 SESSION_COOKIE = "overseer_session"
 CSRF_HEADER = "X-CSRF-Token"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+INVALID_TOKEN = "invalid or revoked overseer token"
+SIGN_IN_FIRST = "sign in first: send 'Authorization: Bearer <your overseer token>'"
 
 
 class SignInRequired(Exception):  # noqa: N818 - a redirect signal for pages
@@ -115,7 +117,7 @@ def api_overseer(
         if who is None:
             raise HTTPException(
                 status.HTTP_401_UNAUTHORIZED,
-                "invalid or revoked overseer token",
+                INVALID_TOKEN,
                 headers={"WWW-Authenticate": "Bearer"},
             )
         return who
@@ -123,7 +125,7 @@ def api_overseer(
     if row is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
-            "sign in first: send 'Authorization: Bearer <your overseer token>'",
+            SIGN_IN_FIRST,
             headers={"WWW-Authenticate": "Bearer"},
         )
     if request.method not in SAFE_METHODS and not hmac.compare_digest(

@@ -9,7 +9,7 @@ from urllib.parse import quote
 from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import JSONResponse, RedirectResponse, Response
+from fastapi.responses import JSONResponse, PlainTextResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -22,6 +22,8 @@ from app.errors import (
     NotFoundError,
     RunFinishedError,
 )
+from app.guard import Guard
+from app.openapi import allowed_methods, documented_openapi
 from app.routers import auth, pages, proposals, runs, stream
 from app.settings import Settings, get_settings
 from app.templating import templates
@@ -62,6 +64,8 @@ def _install_error_handlers(app: FastAPI) -> None:
     async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
         response = _error(request, exc.status_code, str(exc.detail))
         response.headers.update(exc.headers or {})
+        if exc.status_code == status.HTTP_405_METHOD_NOT_ALLOWED:
+            response.headers["Allow"] = ", ".join(allowed_methods(request.app, request.url.path))
         return response
 
     @app.exception_handler(RequestValidationError)
@@ -94,6 +98,9 @@ def _install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(SignInRequired)
     async def sign_in(request: Request, exc: SignInRequired) -> Response:
+        if request.url.path.startswith("/runs/") and request.url.path.endswith("/stream"):
+            # One answer whatever the run id, so a stranger cannot learn which runs exist.
+            return PlainTextResponse("sign in first", status.HTTP_401_UNAUTHORIZED)
         target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
         return RedirectResponse(f"/signin?next={quote(target)}", status.HTTP_303_SEE_OTHER)
 
@@ -121,6 +128,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.signin_limiter = SignInLimiter(settings.signin_limit, 60.0)
+    app.add_middleware(Guard, settings=settings)
     _install_error_handlers(app)
 
     @app.get("/healthz", tags=["health"])
@@ -131,6 +139,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.get("/openapi.json", include_in_schema=False)
     def openapi_schema(overseer: OverseerDep) -> dict:
         return app.openapi()
+
+    app.openapi = lambda: documented_openapi(app)  # type: ignore[method-assign]
 
     @app.get("/docs", include_in_schema=False)
     def docs(me: PageSessionDep) -> Response:

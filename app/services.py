@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session
 from app.db import write_session
 from app.errors import AlreadyDecidedError, NotFoundError, RunFinishedError
 from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run, utcnow
+from app.notify import notify_run
 from app.schemas import ProposalOut, RunCreate
 from trainer.envs import EnvSpec, resolve_env
 from trainer.schedule import RunConfig
@@ -62,11 +63,29 @@ def run_spec(run: Run) -> EnvSpec:
     return stored_spec(run.env, run.config)
 
 
-def get_run(session: Session, run_id: int) -> Run:
-    run = session.get(Run, run_id)
+LARGEST_ID = 2**63 - 1
+"""Ids are 64-bit signed integers (SQLite's INTEGER, PostgreSQL's BIGINT): a larger one names no
+row, and SQLite's driver would raise OverflowError (a 500) on it."""
+
+
+def get_run(session: Session, run_id: int, lock: bool = False) -> Run:
+    """The run, its row locked for this transaction when `lock` (PostgreSQL)."""
+    run = session.get(Run, run_id, with_for_update=lock) if 1 <= run_id <= LARGEST_ID else None
     if run is None:
         raise NotFoundError(f"run {run_id} not found")
     return run
+
+
+def get_proposal(session: Session, proposal_id: int, lock: bool = False) -> Proposal:
+    """The proposal, its row locked for this transaction when `lock` (PostgreSQL)."""
+    proposal = (
+        session.get(Proposal, proposal_id, with_for_update=lock)
+        if 1 <= proposal_id <= LARGEST_ID
+        else None
+    )
+    if proposal is None:
+        raise NotFoundError(f"proposal {proposal_id} not found")
+    return proposal
 
 
 def list_runs(session: Session) -> list[Run]:
@@ -129,9 +148,7 @@ def decide(url: str, proposal_id: int, decision: str, overseer: str) -> Decision
         with write_session(url) as session:
             # The proposal's row lock (PostgreSQL; on SQLite BEGIN IMMEDIATE holds the write
             # lock) makes a concurrent decider wait, then see this decision.
-            proposal = session.get(Proposal, proposal_id, with_for_update=True)
-            if proposal is None:
-                raise NotFoundError(f"proposal {proposal_id} not found")
+            proposal = get_proposal(session, proposal_id, lock=True)
             existing = session.scalars(
                 select(Decision).where(Decision.proposal_id == proposal_id)
             ).first()
@@ -165,6 +182,7 @@ def decide(url: str, proposal_id: int, decision: str, overseer: str) -> Decision
             )
     except IntegrityError:  # a concurrent decider committed first after all
         raise AlreadyDecidedError(f"proposal {proposal_id} was already decided") from None
+    notify_run(url, row.run_id)
     return row
 
 
@@ -177,21 +195,21 @@ def cancel_run(url: str, run_id: int, by: str) -> Run:
         RunFinishedError: the run had already ended.
     """
     with write_session(url) as session:
-        run = session.get(Run, run_id, with_for_update=True)
-        if run is None:
-            raise NotFoundError(f"run {run_id} not found")
+        run = get_run(session, run_id, lock=True)
         if run.status not in ("queued", *ACTIVE_STATUSES):
             raise RunFinishedError(f"run {run_id} is {run.status} already: nothing to cancel")
         run.status, run.cancelled_by, run.finished_at = "cancelled", by, utcnow()
         session.flush()
-        return run
+    notify_run(url, run_id)
+    return run
 
 
-def episode_metrics(session: Session, run_id: int) -> list[EpisodeMetric]:
+def episode_metrics(session: Session, run_id: int, after: int = -1) -> list[EpisodeMetric]:
+    """The run's episodes after episode `after`, in order."""
     return list(
         session.scalars(
             select(EpisodeMetric)
-            .where(EpisodeMetric.run_id == run_id)
+            .where(EpisodeMetric.run_id == run_id, EpisodeMetric.episode > after)
             .order_by(EpisodeMetric.episode)
         )
     )

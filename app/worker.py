@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session
 from app.db import db_time, read_session
 from app.lease import Heartbeat, Lease, RunLostError, claim_run, new_worker_id
 from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run
+from app.notify import listener, notify_run
 from app.settings import Settings
 from trainer.errors import ReplayMismatchError
 from trainer.schedule import EpisodeRecord, RunConfig, RunHooks, run
@@ -79,8 +80,15 @@ class DatabaseOverseer:
 
     def __init__(self, lease: Lease, poll_s: float, heartbeat: Heartbeat) -> None:
         self.lease, self.poll_s, self.heartbeat = lease, poll_s, heartbeat
-        self.run_id = lease.run_id
+        self.url, self.run_id = lease.url, lease.run_id
         self._reader = read_session(lease.url)
+        # A decision's commit signals the run: the wait below wakes at once instead of at its
+        # next look; the looks remain, for a signal that was lost.
+        self._signals = listener(lease.url)
+
+    def close(self) -> None:
+        self._reader.close()
+        self._signals.close()
 
     def decide(self, proposal: TrainerProposal) -> TrainerDecision:
         stored = self._reader.scalars(
@@ -114,13 +122,16 @@ class DatabaseOverseer:
                 update(Run).where(Run.id == self.run_id).values(status="waiting_for_human")
             )
             session.flush()
-            return row.id
+            proposal_id = row.id
+        notify_run(self.url, self.run_id)
+        return proposal_id
 
     def _set_waiting(self) -> None:
         with self.lease.write() as session:
             session.execute(
                 update(Run).where(Run.id == self.run_id).values(status="waiting_for_human")
             )
+        notify_run(self.url, self.run_id)
 
     def _wait(self, proposal_id: int) -> TrainerDecision:
         query = select(Decision.decision).where(Decision.proposal_id == proposal_id)
@@ -140,7 +151,7 @@ class DatabaseOverseer:
             # Poll fast at first (a scripted overseer answers within milliseconds), then at the
             # configured pace, then slowly: a person takes seconds, and 20 ms more is unnoticeable.
             waited = time.monotonic() - started
-            time.sleep(0.001 if waited < 0.05 else self.poll_s if waited < 2.0 else 0.02)
+            self._signals.wait(0.001 if waited < 0.05 else self.poll_s if waited < 2.0 else 0.02)
 
 
 @dataclass
@@ -157,11 +168,16 @@ class DbHooks(RunHooks):
     def run_id(self) -> int:
         return self.lease.run_id
 
+    @property
+    def url(self) -> str:
+        return self.lease.url
+
     def _set(self, **values: object) -> None:
         self.heartbeat.check()
         with self.lease.write() as session:
             self._flush(session)
             session.execute(update(Run).where(Run.id == self.run_id).values(**values))
+        notify_run(self.url, self.run_id)
 
     def on_phase(self, phase: Phase) -> None:
         self._set(phase=phase)
@@ -183,6 +199,7 @@ class DbHooks(RunHooks):
             self.heartbeat.check()
             with self.lease.write() as session:
                 self._flush(session)
+            notify_run(self.url, self.run_id)
 
     def on_episode(self, record: EpisodeRecord) -> None:
         self.heartbeat.check()
@@ -214,10 +231,12 @@ class DbHooks(RunHooks):
                 run_row.max_eval_reward = (
                     max(record.eval_return, best) if best else record.eval_return
                 )
+        notify_run(self.url, self.run_id)
 
     def flush(self) -> None:
         with self.lease.write() as session:
             self._flush(session)
+        notify_run(self.url, self.run_id)
 
     def _flush(self, session: Session) -> None:
         """Stores the pending blocker decisions; ones stored before a resume are kept as is."""
@@ -262,6 +281,7 @@ def process_run(settings: Settings, lease: Lease) -> str:
         config = RunConfig.from_dict(row.config)
     heartbeat = Heartbeat(lease, settings.heartbeat_s)
     heartbeat.start()
+    notify_run(lease.url, lease.run_id)  # claimed: its pages show it running
     hooks = DbHooks(lease, heartbeat)
     human = DatabaseOverseer(lease, settings.worker_poll_s, heartbeat)
     try:
@@ -277,6 +297,7 @@ def process_run(settings: Settings, lease: Lease) -> str:
                 max_eval_reward=result.summary.get("max_eval_reward"),
                 finished_at=db_time(),
             )
+        notify_run(lease.url, lease.run_id)
         return "finished"
     except RunLostError as exc:
         log.warning("%s", exc)
@@ -287,6 +308,7 @@ def process_run(settings: Settings, lease: Lease) -> str:
         return "cancelled" if cancelled else "lost"
     except (KeyboardInterrupt, SystemExit):
         lease.release()  # shutting down: another worker resumes the run at once
+        notify_run(lease.url, lease.run_id)
         raise
     except Exception as exc:
         log.exception("run %s failed", lease.run_id)
@@ -297,10 +319,11 @@ def process_run(settings: Settings, lease: Lease) -> str:
         except RunLostError as lost:
             log.warning("%s", lost)
             return "lost"
+        notify_run(lease.url, lease.run_id)
         return "failed"
     finally:
         heartbeat.stopped.set()
-        human._reader.close()
+        human.close()
 
 
 def run_worker(settings: Settings, stop: threading.Event | None = None) -> None:
