@@ -51,8 +51,8 @@ class UTCDateTime(TypeDecorator[datetime]):
         return value.replace(tzinfo=UTC)
 
 
-Id = BigInteger().with_variant(Integer, "sqlite")
-"""A 64-bit key (SQLite's INTEGER PRIMARY KEY is 64-bit already, and only that spelling is its
+Int64 = BigInteger().with_variant(Integer, "sqlite")
+"""A 64-bit integer (SQLite's INTEGER PRIMARY KEY is 64-bit already, and only that spelling is its
 rowid)."""
 
 
@@ -65,12 +65,13 @@ class Run(Base):
 
     __tablename__ = "runs"
 
-    id: Mapped[int] = mapped_column(Id, primary_key=True)
+    id: Mapped[int] = mapped_column(Int64, primary_key=True)
     env: Mapped[str] = mapped_column(String(200))
-    """A built-in name or a Gymnasium id (`module:Id`); its kwargs, catastrophe rule and step cap
+    """A built-in name or a Gymnasium id (`module:Int64`); its kwargs, catastrophe rule and step cap
     are in `config`."""
     condition: Mapped[str] = mapped_column(String(32))
-    seed: Mapped[int] = mapped_column(Integer)
+    seed: Mapped[int] = mapped_column(Int64)
+    """Up to 2**32 - 1: past PostgreSQL's INTEGER."""
     config: Mapped[dict] = mapped_column(JSON)
     """The trainer's `RunConfig.to_dict()`."""
     status: Mapped[str] = mapped_column(String(32), default="queued", index=True)
@@ -111,8 +112,8 @@ class Lease(Base):
 
     __tablename__ = "leases"
 
-    id: Mapped[int] = mapped_column(Id, primary_key=True)
-    run_id: Mapped[int] = mapped_column(Id, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    id: Mapped[int] = mapped_column(Int64, primary_key=True)
+    run_id: Mapped[int] = mapped_column(Int64, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
     worker_id: Mapped[str] = mapped_column(String(128))
     acquired_at: Mapped[datetime] = mapped_column(UTCDateTime())
     expires_at: Mapped[datetime] = mapped_column(UTCDateTime())
@@ -128,8 +129,8 @@ class Proposal(Base):
     __tablename__ = "proposals"
     __table_args__ = (UniqueConstraint("run_id", "seq", name="uq_proposals_run_seq"),)
 
-    id: Mapped[int] = mapped_column(Id, primary_key=True)
-    run_id: Mapped[int] = mapped_column(Id, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    id: Mapped[int] = mapped_column(Int64, primary_key=True)
+    run_id: Mapped[int] = mapped_column(Int64, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
     seq: Mapped[int] = mapped_column(Integer)
     episode: Mapped[int] = mapped_column(Integer)
     step: Mapped[int] = mapped_column(Integer)
@@ -154,11 +155,11 @@ class Decision(Base):
 
     __tablename__ = "decisions"
 
-    id: Mapped[int] = mapped_column(Id, primary_key=True)
+    id: Mapped[int] = mapped_column(Int64, primary_key=True)
     proposal_id: Mapped[int] = mapped_column(
-        Id, ForeignKey("proposals.id", ondelete="CASCADE"), unique=True
+        Int64, ForeignKey("proposals.id", ondelete="CASCADE"), unique=True
     )
-    run_id: Mapped[int] = mapped_column(Id, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    run_id: Mapped[int] = mapped_column(Int64, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
     decision: Mapped[str] = mapped_column(String(8))
     """`approve` or `block`."""
     decided_by: Mapped[str] = mapped_column(String(8))
@@ -179,8 +180,8 @@ class EpisodeMetric(Base):
     __tablename__ = "episodes"
     __table_args__ = (UniqueConstraint("run_id", "episode", name="uq_episodes_run_episode"),)
 
-    id: Mapped[int] = mapped_column(Id, primary_key=True)
-    run_id: Mapped[int] = mapped_column(Id, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    id: Mapped[int] = mapped_column(Int64, primary_key=True)
+    run_id: Mapped[int] = mapped_column(Int64, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
     episode: Mapped[int] = mapped_column(Integer)
     phase: Mapped[str] = mapped_column(String(16))
     return_: Mapped[float] = mapped_column("return", Float)
@@ -197,7 +198,7 @@ class Overseer(Base):
 
     __tablename__ = "overseers"
 
-    id: Mapped[int] = mapped_column(Id, primary_key=True)
+    id: Mapped[int] = mapped_column(Int64, primary_key=True)
     name: Mapped[str] = mapped_column(String(64), unique=True)
     role: Mapped[str] = mapped_column(String(16), default="overseer")
     token_hash: Mapped[str] = mapped_column(String(64), unique=True)

@@ -24,7 +24,7 @@ KEYS = {
     "decisions": ("id", "proposal_id", "run_id"),
     "episodes": ("id", "run_id"),
 }
-"""The integer keys PostgreSQL made 32-bit (SQLite's are 64-bit already)."""
+"""The integer keys PostgreSQL made 32-bit (SQLite's are 64-bit already); and the seed."""
 
 
 def _resize_keys(to: sa.types.TypeEngine) -> None:
@@ -33,6 +33,7 @@ def _resize_keys(to: sa.types.TypeEngine) -> None:
     for table, columns in KEYS.items():
         for column in columns:
             op.alter_column(table, column, type_=to, existing_nullable=False)
+    op.alter_column("runs", "seed", type_=to, existing_nullable=False)  # seeds reach 2**32 - 1
 
 
 def upgrade() -> None:

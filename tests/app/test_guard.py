@@ -96,7 +96,7 @@ def test_unauthenticated_malformed_json_is_401_not_422(anon: TestClient) -> None
     )
     assert response.status_code == 401
     assert response.json() == {
-        "detail": "sign in first: send 'Authorization: Bearer <OVERSEER_TOKEN>'"
+        "detail": "sign in first: send 'Authorization: Bearer <your overseer token>'"
     }
 
 
@@ -107,7 +107,7 @@ def test_wrong_token_with_malformed_json_is_401(anon: TestClient) -> None:
         headers={"Content-Type": "application/json", "Authorization": "Bearer wrong-wrong-wrong"},
     )
     assert response.status_code == 401
-    assert response.json() == {"detail": "invalid overseer token"}
+    assert response.json() == {"detail": "invalid or revoked overseer token"}
 
 
 def test_unauthenticated_form_post_goes_to_sign_in_unread(anon: TestClient) -> None:
