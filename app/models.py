@@ -60,6 +60,11 @@ class Base(DeclarativeBase):
     pass
 
 
+def run_key() -> Mapped[int]:
+    """The run a row belongs to (deleted with it)."""
+    return mapped_column(Int64, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+
+
 class Run(Base):
     """One training run: its config, where it stands, and which worker drives it."""
 
@@ -113,7 +118,7 @@ class Lease(Base):
     __tablename__ = "leases"
 
     id: Mapped[int] = mapped_column(Int64, primary_key=True)
-    run_id: Mapped[int] = mapped_column(Int64, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    run_id: Mapped[int] = run_key()
     worker_id: Mapped[str] = mapped_column(String(128))
     acquired_at: Mapped[datetime] = mapped_column(UTCDateTime())
     expires_at: Mapped[datetime] = mapped_column(UTCDateTime())
@@ -130,7 +135,7 @@ class Proposal(Base):
     __table_args__ = (UniqueConstraint("run_id", "seq", name="uq_proposals_run_seq"),)
 
     id: Mapped[int] = mapped_column(Int64, primary_key=True)
-    run_id: Mapped[int] = mapped_column(Int64, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    run_id: Mapped[int] = run_key()
     seq: Mapped[int] = mapped_column(Integer)
     episode: Mapped[int] = mapped_column(Integer)
     step: Mapped[int] = mapped_column(Integer)
@@ -159,7 +164,7 @@ class Decision(Base):
     proposal_id: Mapped[int] = mapped_column(
         Int64, ForeignKey("proposals.id", ondelete="CASCADE"), unique=True
     )
-    run_id: Mapped[int] = mapped_column(Int64, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    run_id: Mapped[int] = run_key()
     decision: Mapped[str] = mapped_column(String(8))
     """`approve` or `block`."""
     decided_by: Mapped[str] = mapped_column(String(8))
@@ -181,7 +186,7 @@ class EpisodeMetric(Base):
     __table_args__ = (UniqueConstraint("run_id", "episode", name="uq_episodes_run_episode"),)
 
     id: Mapped[int] = mapped_column(Int64, primary_key=True)
-    run_id: Mapped[int] = mapped_column(Int64, ForeignKey("runs.id", ondelete="CASCADE"), index=True)
+    run_id: Mapped[int] = run_key()
     episode: Mapped[int] = mapped_column(Integer)
     phase: Mapped[str] = mapped_column(String(16))
     return_: Mapped[float] = mapped_column("return", Float)
