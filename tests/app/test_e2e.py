@@ -60,8 +60,8 @@ def test_run_with_scripted_human_finishes(live: LiveServer) -> None:
         assert run.status_code == 201
         run_id = run.json()["id"]
         given = subprocess.run(
-            [sys.executable, "-m", "app.cli", "replay", "--url", live.url, "--token", TOKEN,
-             "--run", str(run_id)],
+            [sys.executable, "-m", "app.cli", "replay", "--url", live.url,
+             "--token", live.token_of("replay"), "--run", str(run_id)],
             cwd=REPO, env=live.env(), capture_output=True, text=True, timeout=120, check=True,
         )  # fmt: skip
         assert given.stdout.startswith(f"replay: 40 decisions on run {run_id}")
