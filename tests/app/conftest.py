@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -21,11 +22,14 @@ ENGINES = ("sqlite", "postgresql")
 
 @pytest.fixture(scope="session")
 def postgres() -> Iterator[PostgresServer]:
-    """One throwaway PostgreSQL cluster for the whole test session, started when first needed."""
+    """One throwaway PostgreSQL cluster for the whole test session, started when first needed.
+    A SIGTERM to the test run still stops it (as an interrupt, so the teardown runs)."""
     server = PostgresServer().start()
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         yield server
     finally:
+        signal.signal(signal.SIGTERM, previous)
         server.stop()
 
 
