@@ -178,6 +178,8 @@ class Heartbeat(threading.Thread):
                 self.reason = str(exc)
                 self.lost.set()
                 return
+            except Exception as exc:  # the database away for a moment: try again next beat
+                log.warning("run %s: renewing the lease failed: %s", self.lease.run_id, exc)
 
     def check(self) -> None:
         if self.lost.is_set():
