@@ -123,6 +123,9 @@ class BlockingListener:
     This base class receives nothing (a database no other process shares): `wait` sleeps.
     """
 
+    receives = False
+    """Whether signals arrive at all (else a waiter must look for itself at its own pace)."""
+
     def wait(self, timeout: float) -> set[int]:
         time.sleep(max(timeout, 0.0))
         return set()
@@ -132,6 +135,8 @@ class BlockingListener:
 
 
 class _SocketListener(BlockingListener):
+    receives = True
+
     def __init__(self, folder: Path) -> None:
         folder.mkdir(mode=0o700, parents=True, exist_ok=True)
         self.path = folder / f"{os.getpid()}-t{threading.get_ident():x}.sock"
@@ -157,6 +162,8 @@ class _SocketListener(BlockingListener):
 
 
 class _PostgresListener(BlockingListener):
+    receives = True
+
     def __init__(self, conninfo: str) -> None:
         import psycopg
 

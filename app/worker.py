@@ -37,6 +37,9 @@ log = logging.getLogger("overseer.worker")
 FLUSH_EVERY_S = 0.03
 """The blocker decides thousands of proposals a second: store them in batches this often."""
 FLUSH_MAX = 500
+SIGNALLED_LOOK_S = 0.1
+"""How often a worker waiting for a person looks for the decision itself when signals arrive (a
+look is only for a lost signal)."""
 HOLDER_CHECK_S = 0.25
 """How often a worker waiting for a person checks that the run is still its own (not cancelled)."""
 
@@ -85,6 +88,7 @@ class DatabaseOverseer:
         # A decision's commit signals the run: the wait below wakes at once instead of at its
         # next look; the looks remain, for a signal that was lost.
         self._signals = listener(lease.url)
+        self.look_s = SIGNALLED_LOOK_S if self._signals.receives else poll_s
 
     def close(self) -> None:
         self._reader.close()
@@ -136,7 +140,7 @@ class DatabaseOverseer:
     def _wait(self, proposal_id: int) -> TrainerDecision:
         query = select(Decision.decision).where(Decision.proposal_id == proposal_id)
         holder = select(Run.worker_id).where(Run.id == self.run_id, Run.status.in_(ACTIVE_STATUSES))
-        started = checked = time.monotonic()
+        checked = time.monotonic()
         while True:
             verdict = self._reader.scalar(query)
             if verdict is None and time.monotonic() - checked > HOLDER_CHECK_S:
@@ -148,10 +152,9 @@ class DatabaseOverseer:
             if verdict is not None:
                 return TrainerDecision(block=verdict == "block", decided_by="human")
             self.heartbeat.check()
-            # Poll fast at first (a scripted overseer answers within milliseconds), then at the
-            # configured pace, then slowly: a person takes seconds, and 20 ms more is unnoticeable.
-            waited = time.monotonic() - started
-            self._signals.wait(0.001 if waited < 0.05 else self.poll_s if waited < 2.0 else 0.02)
+            # The decision's signal wakes the wait at once; the timeout is only for a lost signal
+            # (and for a database that has no listener: then the looks are the configured pace).
+            self._signals.wait(self.look_s)
 
 
 @dataclass
