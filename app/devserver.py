@@ -86,19 +86,29 @@ class LiveServer:
     def start_worker(self, wait_s: float = 120.0) -> subprocess.Popen:
         """Starts a worker and returns once it polls the database (imports take a while when the
         machine is loaded), so a test's timeouts measure the run, not the start-up."""
+        return self.start_workers(1, wait_s)[0]
+
+    def start_workers(self, n: int, wait_s: float | None = 120.0) -> list[subprocess.Popen]:
+        """Starts `n` workers at once and returns once every one polls the database (at once
+        when `wait_s` is None)."""
         log = self.tmp / "worker.log"
         seen = log.read_bytes().count(b" polling ") if log.exists() else 0
-        worker = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "worker"],
-            env=self.env(), cwd=REPO, stdout=self._log("worker"), stderr=subprocess.STDOUT,
-        )  # fmt: skip
-        self.workers.append(worker)
+        started = [
+            subprocess.Popen(
+                [sys.executable, "-m", "app.cli", "worker"],
+                env=self.env(), cwd=REPO, stdout=self._log("worker"), stderr=subprocess.STDOUT,
+            )  # fmt: skip
+            for _ in range(n)
+        ]
+        self.workers.extend(started)
+        if wait_s is None:
+            return started
         deadline = time.monotonic() + wait_s
-        while log.read_bytes().count(b" polling ") <= seen:
-            if worker.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"worker did not start:\n{log.read_text()[-3000:]}")
+        while log.read_bytes().count(b" polling ") < seen + n:
+            if any(w.poll() is not None for w in started) or time.monotonic() > deadline:
+                raise RuntimeError(f"a worker did not start:\n{log.read_text()[-3000:]}")
             time.sleep(0.05)
-        return worker
+        return started
 
     def stop(self) -> None:
         for worker in self.workers:

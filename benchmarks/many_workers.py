@@ -47,8 +47,7 @@ def _runs(n: int, handover: int) -> list[dict]:
 def chaos(tmp: Path, engine: str, postgres, workers: int, runs: int, kills: int) -> dict:  # noqa: ANN001
     server = _server(tmp, engine, postgres)
     try:
-        for _ in range(workers):
-            server.start_worker()
+        server.start_workers(workers)
         study = Study(server)
         started = time.perf_counter()
         study.start(_runs(runs, handover=60))
@@ -59,7 +58,7 @@ def chaos(tmp: Path, engine: str, postgres, workers: int, runs: int, kills: int)
                 time.sleep(0.05)
             pid = study.kill_holder_of_a_run()
             killed.append(pid)
-            server.start_worker()
+            server.start_workers(1, wait_s=None)
         study.wait(900)
         report = study.check()
         return {"seconds": round(time.perf_counter() - started, 1), "killed": killed, **report}
@@ -70,8 +69,7 @@ def chaos(tmp: Path, engine: str, postgres, workers: int, runs: int, kills: int)
 def load(tmp: Path, engine: str, postgres, workers: int, runs: int, labels: int) -> dict:  # noqa: ANN001
     server = _server(tmp, engine, postgres)
     try:
-        for _ in range(workers):
-            server.start_worker()
+        server.start_workers(workers)
         study = Study(server)
         study.start(_runs(runs, handover=labels))
         study.wait(900)
