@@ -222,10 +222,17 @@ class DatabaseOverseer:
                 return TrainerDecision(block=verdict == "block", decided_by="human")
             if self.heartbeat.lost.is_set():
                 raise RunLostError(f"run {self.run_id} was taken over by another worker")
-            # Poll fast at first (a scripted overseer answers within milliseconds), then at the
-            # configured pace, then slowly: a person takes seconds, and 20 ms more is unnoticeable.
+            # The decision's signal wakes this at once; without one (lost), look again at the
+            # configured pace at first, then slowly: a person takes seconds.
             waited = time.monotonic() - started
-            self._signals.wait(0.001 if waited < 0.05 else self.poll_s if waited < 2.0 else 0.02)
+            self._until_signalled(self.poll_s * 4 if waited < 2.0 else 0.1)
+
+    def _until_signalled(self, timeout: float) -> None:
+        """Sleeps until this run is signalled (other runs' signals are skipped) or `timeout`."""
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            if self.run_id in self._signals.wait(left):
+                return
 
 
 @dataclass
