@@ -103,6 +103,8 @@ def test_cli_help_names_the_bounds(capsys: pytest.CaptureFixture[str]) -> None:
 def test_form_inputs_carry_the_bounds(anon: TestClient) -> None:
     sign_in(anon)
     page = BeautifulSoup(anon.get("/runs").text, "html.parser")
+    assert integer_ranges(RunCreate)["seed"] == (0, SEED_MAX)
+    assert integer_ranges(RunCreate)["pg_episodes"] == (0, 100_000)
     for name, (low, high) in integer_ranges(RunCreate).items():
         field = page.select_one(f"#new-run input[name={name}]")
         if field is None:  # eval_every is not on the form
