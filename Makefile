@@ -40,3 +40,5 @@ bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/full_run.py
 	$(VENV)/bin/python benchmarks/api_roundtrip.py
 	$(VENV)/bin/python benchmarks/frames.py
+	$(VENV)/bin/python benchmarks/streams.py
+	$(VENV)/bin/python benchmarks/schema_fuzz.py
