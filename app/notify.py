@@ -21,6 +21,7 @@ merged signal costs at most a late refresh (the stream also refreshes on a slow 
 from __future__ import annotations
 
 import asyncio
+import atexit
 import contextlib
 import hashlib
 import logging
@@ -133,12 +134,8 @@ class BlockingListener:
 
 class _SocketListener(BlockingListener):
     def __init__(self, folder: Path) -> None:
-        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
         self.path = folder / f"{os.getpid()}-t{threading.get_ident():x}.sock"
-        with contextlib.suppress(FileNotFoundError):
-            self.path.unlink()
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(str(self.path))
+        self.sock = _bound_socket(self.path)
 
     def wait(self, timeout: float) -> set[int]:
         ready, _, _ = select.select([self.sock], [], [], max(timeout, 0.0))
@@ -152,8 +149,7 @@ class _SocketListener(BlockingListener):
 
     def close(self) -> None:
         self.sock.close()
-        with contextlib.suppress(FileNotFoundError):
-            self.path.unlink()
+        _remove_socket(self.path)
 
 
 class _PostgresListener(BlockingListener):
@@ -224,6 +220,31 @@ def signal_folder(database: Path) -> Path:
     return Path("/tmp") / f"overseer-notify-{digest}"
 
 
+def _bound_socket(path: Path) -> socket.socket:
+    """A datagram socket bound at `path` (its folder made; again if an exiting process removed
+    it in between)."""
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    with contextlib.suppress(FileNotFoundError):
+        path.unlink()
+    for attempt in range(3):
+        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        try:
+            sock.bind(str(path))
+            break
+        except FileNotFoundError:
+            if attempt == 2:
+                raise
+    atexit.register(_remove_socket, path)
+    return sock
+
+
+def _remove_socket(path: Path) -> None:
+    """At exit: this process's socket, and its folder once empty."""
+    with contextlib.suppress(OSError):
+        path.unlink()
+        path.parent.rmdir()
+
+
 class SocketNotifier(LocalNotifier):
     """SQLite: Unix datagram sockets in `signal_folder(database)`, one per listening process."""
 
@@ -235,13 +256,8 @@ class SocketNotifier(LocalNotifier):
         self._send_lock = threading.Lock()
 
     def _listen(self, hub: _Hub) -> None:
-        self.folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-        path = self.folder / f"{os.getpid()}-{id(hub):x}.sock"
-        with contextlib.suppress(FileNotFoundError):
-            path.unlink()
-        receiver = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        receiver = _bound_socket(self.folder / f"{os.getpid()}-{id(hub):x}.sock")
         receiver.setblocking(False)
-        receiver.bind(str(path))
 
         def readable() -> None:
             while True:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import secrets
 import time
 from collections.abc import AsyncIterator
@@ -22,6 +23,8 @@ import anyio
 from app import live
 from app.db import read_session
 from app.notify import subscribe
+
+log = logging.getLogger("overseer.watch")
 
 FINAL_STATUSES = ("finished", "failed")
 CHART_REFRESH_S = 1.0
@@ -106,16 +109,17 @@ class RunView:
         """While streams watch: reread the run on each change signal, at most every
         `min_interval_s` (signals in between are merged into one read)."""
         with subscribe(self.url, self.run_id) as signal:
-            await self.refresh()
-            while not self.pieces.over:
-                due = self._charts_due
-                await signal.wait(FALLBACK_REFRESH_S if due is None else due - time.monotonic())
+            while True:
                 started = time.monotonic()
                 try:
                     await self.refresh()
                 except Exception:  # noqa: BLE001 - a failed read is retried on the next signal
-                    await asyncio.sleep(FALLBACK_REFRESH_S)
+                    log.exception("run %s: reading the live view failed", self.run_id)
+                if self.pieces.over:
+                    return
                 await asyncio.sleep(max(0.0, self.min_interval_s - (time.monotonic() - started)))
+                due = self._charts_due
+                await signal.wait(FALLBACK_REFRESH_S if due is None else due - time.monotonic())
 
     async def wait_newer(self, version: int, timeout: float) -> bool:
         """True once the view is newer than `version`; False after `timeout` seconds."""

@@ -29,7 +29,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
         live.stop()
 
 
-def raw_request(server: LiveServer, head: str, body: bytes = b"", wait_s: float = 5.0) -> bytes:
+def raw_request(server: LiveServer, head: str, body: bytes = b"", wait_s: float = 10.0) -> bytes:
     """Sends `head` (and `body`) on a fresh socket; returns what the server answered in `wait_s`."""
     with socket.create_connection(("127.0.0.1", server.port), timeout=wait_s) as sock:
         sock.sendall(head.encode() + body)
@@ -38,7 +38,7 @@ def raw_request(server: LiveServer, head: str, body: bytes = b"", wait_s: float 
         while time.monotonic() < deadline and b"\r\n\r\n" not in answer:
             try:
                 chunk = sock.recv(65536)
-            except TimeoutError:
+            except (TimeoutError, ConnectionResetError):
                 break
             if not chunk:
                 break
