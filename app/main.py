@@ -59,7 +59,7 @@ def _install_error_handlers(app: FastAPI) -> None:
         response = _error(request, exc.status_code, str(exc.detail))
         response.headers.update(exc.headers or {})
         if exc.status_code == status.HTTP_405_METHOD_NOT_ALLOWED:
-            response.headers["Allow"] = ", ".join(allowed_methods(request.app, request.url.path))
+            response.headers["Allow"] = ", ".join(allowed_methods(request.app, request.scope))
         return response
 
     @app.exception_handler(RequestValidationError)

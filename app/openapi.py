@@ -12,6 +12,7 @@ from typing import Any
 
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
+from starlette.routing import Match
 
 from app.guard import MAX_BODY_BYTES
 
@@ -19,6 +20,7 @@ ERROR_REF = {"$ref": "#/components/schemas/ErrorOut"}
 ERRORS = {
     "400": "a malformed body (its encoding or its Content-Length)",
     "401": "no or wrong overseer token",
+    "403": "a write from a browser session without its CSRF token (X-CSRF-Token)",
     "404": "no such run or proposal (an id out of the database's range included)",
     "413": f"a body over {MAX_BODY_BYTES} bytes, refused before it is read",
     "422": "a value out of range or of the wrong type, or an env that cannot be run; "
@@ -36,6 +38,8 @@ def _document_errors(path: str, method: str, operation: dict[str, Any]) -> None:
     wanted = []
     if operation.get("security"):
         wanted.append("401")
+        if method not in ("get", "head", "options"):
+            wanted.append("403")
     if any(p["in"] == "path" for p in params):
         wanted.append("404")
     if params or "requestBody" in operation:
@@ -94,11 +98,15 @@ def documented_openapi(app: FastAPI) -> dict[str, Any]:
     return app.openapi_schema
 
 
-def allowed_methods(app: FastAPI, path: str) -> list[str]:
-    """Every method some route serves at `path` (Starlette's 405 names only the first route's)."""
-    methods: set[str] = set()
-    for route in app.routes:
-        regex = getattr(route, "path_regex", None)
-        if regex is not None and getattr(route, "methods", None) and regex.match(path):
-            methods |= set(route.methods)
-    return sorted(methods)
+METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
+
+
+def allowed_methods(app: FastAPI, scope: dict[str, Any]) -> list[str]:
+    """Every method some route serves at the request's path (Starlette's 405 names only the
+    first matching route's), found by asking each route whether it would take that method."""
+    allowed = []
+    for method in METHODS:
+        probe = {**scope, "method": method}
+        if any(route.matches(probe)[0] == Match.FULL for route in app.router.routes):
+            allowed.append(method)
+    return allowed

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from apptools import TOKEN, add_proposal, add_run
+from fastapi.testclient import TestClient
 
 from app.db import upgrade_database
 from app.devserver import LiveServer
@@ -66,3 +67,23 @@ def test_schemathesis_every_check_finds_nothing(server: LiveServer) -> None:
     generated, failed = generated_and_failed(output)
     assert (result.returncode, failed) == (0, 0), output[-6000:]
     assert generated >= 1000, output[-2000:]
+
+
+def test_every_error_answer_is_documented_as_sent(client: TestClient) -> None:
+    schema = client.get("/openapi.json").json()
+    assert "HTTPValidationError" not in schema["components"]["schemas"]
+    for path, operations in schema["paths"].items():
+        for method, operation in operations.items():
+            for code, response in operation["responses"].items():
+                if code.startswith(("4", "5")):
+                    body = response["content"]["application/json"]["schema"]
+                    assert body == {"$ref": "#/components/schemas/ErrorOut"}, (method, path, code)
+    create = schema["paths"]["/api/runs"]["post"]["responses"]
+    assert sorted(create) == ["201", "400", "401", "403", "413", "422"]
+
+
+def test_method_not_allowed_names_every_method_of_the_path(client: TestClient) -> None:
+    response = client.delete("/api/runs")
+    assert response.status_code == 405
+    assert response.headers["allow"] == "GET, POST"
+    assert response.json() == {"detail": "Method Not Allowed"}
