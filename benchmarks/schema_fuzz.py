@@ -86,6 +86,7 @@ def main() -> None:
                 ],  # fmt: skip
                 capture_output=True,
                 text=True,
+                cwd=tmp,  # schemathesis keeps a cache in its working folder
             )
         finally:
             server.stop()

@@ -56,12 +56,13 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
         live.stop()
 
 
-def test_schemathesis_every_check_finds_nothing(server: LiveServer) -> None:
+def test_schemathesis_every_check_finds_nothing(server: LiveServer, tmp_path: Path) -> None:
     result = subprocess.run(
         schemathesis_command(server, CASES_PER_OPERATION),
         capture_output=True,
         text=True,
         timeout=300,
+        cwd=tmp_path,  # schemathesis keeps a cache in its working folder
     )
     output = result.stdout + result.stderr
     generated, failed = generated_and_failed(output)
