@@ -54,6 +54,7 @@ def test_sqlite_signal_skips_a_dead_listener(tmp_path: Path) -> None:
     (folder / "999999-dead.sock").write_bytes(b"")  # a listener whose process is gone
     get_notifier(f"sqlite:///{database}").notify(3)
     assert not (folder / "999999-dead.sock").exists()
+    folder.rmdir()  # it may lie under /tmp (a long pytest path)
 
 
 def test_blocking_listener_wakes_on_a_signal(tmp_path: Path) -> None:
