@@ -154,7 +154,14 @@ class DatabaseOverseer:
             self.heartbeat.check()
             # The decision's signal wakes the wait at once; the timeout is only for a lost signal
             # (and for a database that has no listener: then the looks are the configured pace).
-            self._signals.wait(self.look_s)
+            self._until_signalled(self.look_s)
+
+    def _until_signalled(self, timeout: float) -> None:
+        """Sleeps until this run is signalled (other runs' signals are skipped) or `timeout`."""
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            if self.run_id in self._signals.wait(left):
+                return
 
 
 @dataclass
