@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 from apptools import TOKEN, add_proposal, add_run
+from conftest import ENGINES, fresh_database
 from fastapi.testclient import TestClient
 
-from app.db import upgrade_database
 from app.devserver import LiveServer
 
 CONFIG = Path(__file__).with_name("schemathesis.toml")
@@ -42,11 +42,13 @@ def generated_and_failed(output: str) -> tuple[int, int]:
     return int(summary.group(1)), int(failures.group(1)) if failures else 0
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+@pytest.fixture(scope="module", params=ENGINES)
+def server(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[LiveServer]:
     """A real server (no worker) with runs that have proposals waiting, for the links to reach."""
-    live = LiveServer(tmp_path_factory.mktemp("schema"), token=TOKEN)
-    upgrade_database(live.db_url)
+    tmp = tmp_path_factory.mktemp("schema")
+    live = LiveServer(tmp, token=TOKEN, database_url=fresh_database(request, request.param, tmp))
     for seq in range(3):
         add_proposal(live.db_url, add_run(live.db_url), seq=seq)
     live.start_server()
