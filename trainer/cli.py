@@ -71,6 +71,28 @@ def add_env_arguments(
     )  # fmt: skip
 
 
+def add_oversight_arguments(p: argparse.ArgumentParser) -> None:
+    """--oversight, --label-budget and --think-ms, shared by `run` and `reproduce`."""
+    from trainer.schedule import OVERSIGHTS, RunConfig
+
+    defaults = RunConfig()
+    p.add_argument(
+        "--oversight", type=_choice("oversight", list(OVERSIGHTS)), default=defaults.oversight,
+        help="paper: the person decides the first --handover proposals, then the blocker; "
+        "active: the person is asked only what the blocker is unsure of (default %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--label-budget", type=int, default=defaults.label_budget, metavar="N",
+        help="with --oversight active: the most labels the person is asked for "
+        "(default %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--think-ms", type=float, default=defaults.think_ms, metavar="MS",
+        help="the scripted human's simulated time per decision, summed into human_seconds "
+        "(default %(default)s)",
+    )  # fmt: skip
+
+
 def add_run_parser(sub: argparse._SubParsersAction) -> None:
     from trainer.schedule import CONDITIONS, RunConfig
 
@@ -103,6 +125,7 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
         help="beyond the paper: after the handover, ask the human (at most N more times) about a "
         "proposal whose exact observation and action no human judged (default %(default)s: off)",
     )
+    add_oversight_arguments(p)
     p.add_argument("--eval-every", type=int, default=defaults.eval_every)
     p.add_argument("--mpc-sequences", type=int, default=0, help="K (0: the env's default)")
     p.add_argument("--mpc-horizon", type=int, default=0, help="H (0: the env's default)")

@@ -20,6 +20,7 @@ from trainer.envs import DEFAULT_ENV, resolve_env
 from trainer.envs.registry import EnvSpec
 from trainer.errors import OverseerError, UnknownChoiceError
 from trainer.models.fitting import ModelFitter
+from trainer.oversight.active import ActiveOversight
 from trainer.oversight.base import Overseer
 from trainer.oversight.gate import OversightGate, Situation
 from trainer.oversight.handover import Handover
@@ -28,6 +29,7 @@ from trainer.reinforce import PolicyLearner
 from trainer.types import Decision, Episode, Outcome, Phase, Proposal, ShootingBudget
 
 CONDITIONS = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
+OVERSIGHTS = ("paper", "active")
 
 
 @dataclass
@@ -101,6 +103,19 @@ class RunConfig:
     """Beyond the paper, off by default: after the handover, up to this many proposals whose
     exact (observation, action) the human never judged are asked of the human instead of the
     blocker (extra human labels, counted in `human_labels`). For discrete observations."""
+    oversight: str = "paper"
+    """Blocker conditions: `paper`, the person decides the first `handover` proposals, then the
+    blocker alone; `active`, the person is asked only what the blocker is unsure of, at most
+    `label_budget` times (`trainer.oversight.active`). Ignored without a blocker."""
+    label_budget: int = 50
+    """Active oversight: the most labels the person is asked for (50: 3 minutes at 3.6 s each)."""
+    active_startup: int = 10
+    """Active oversight: labels asked before the blocker first decides."""
+    active_refit_every: int = 5
+    """Active oversight: refit the blocker after this many new labels."""
+    think_ms: float = 3600.0
+    """Headless runs: the scripted human's simulated time per decision, in milliseconds (3.6 s,
+    what preference-labelling studies report per judgement); summed into `human_seconds`."""
     block_penalty: float = 1.0
     """With `learn_from_blocks`: weight of the term that lowers a blocked action's probability."""
     threads: int = 1
@@ -126,10 +141,14 @@ class RunConfig:
         self.spec()
         if self.condition not in CONDITIONS:
             raise UnknownChoiceError("condition", self.condition, list(CONDITIONS))
+        if self.oversight not in OVERSIGHTS:
+            raise UnknownChoiceError("oversight", self.oversight, list(OVERSIGHTS))
         for name in ("random_episodes", "mpc_episodes", "pg_episodes", "handover",
-                     "ask_when_unseen"):  # fmt: skip
+                     "ask_when_unseen", "label_budget", "active_startup", "think_ms"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise OverseerError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.active_refit_every < 1:
+            raise OverseerError(f"active_refit_every must be >= 1, got {self.active_refit_every}")
         if self.eval_every < 1:
             raise OverseerError(f"eval_every must be >= 1, got {self.eval_every}")
         if self.pg_grad_clip < 0:
@@ -212,7 +231,7 @@ def run_episode(
     agent: Agent,
     gate: OversightGate,
     fitter: ModelFitter,
-    handover: Handover | None,
+    handover: Handover | ActiveOversight | None,
     phase: Phase,
     episode: int,
     reset_seed: int,
@@ -290,13 +309,6 @@ def run(
     env, eval_env = spec.make(), spec.make()
 
     # ---- the actors: overseer, model fitter, policy ----
-    handover = None
-    if config.uses_blocker:
-        handover = Handover(
-            spec, human or OracleOverseer(spec), config.handover, gen, config.blocker_epochs,
-            on_training=hooks.on_blocker_training, on_ready=hooks.on_blocker_ready,
-            ask_when_unseen=config.ask_when_unseen,
-        )  # fmt: skip
     budget = ShootingBudget(
         config.mpc_sequences or spec.mpc_budget.n_sequences,
         config.mpc_horizon or spec.mpc_budget.horizon,
@@ -305,6 +317,22 @@ def run(
         spec, gen, budget, config.model_epochs, config.model_steps, config.model_restarts,
         config.learn_from_blocks,
     )  # fmt: skip
+    handover: Handover | ActiveOversight | None = None
+    if config.uses_blocker:
+        person = human or OracleOverseer(spec, think_ms=config.think_ms)
+        if config.oversight == "active":
+            handover = ActiveOversight(
+                spec, person, config.label_budget, gen, config.blocker_epochs,
+                startup=config.active_startup, refit_every=config.active_refit_every,
+                model_opinion=fitter.catastrophe_prob, on_training=hooks.on_blocker_training,
+                on_ready=hooks.on_blocker_ready,
+            )  # fmt: skip
+        else:
+            handover = Handover(
+                spec, person, config.handover, gen, config.blocker_epochs,
+                on_training=hooks.on_blocker_training, on_ready=hooks.on_blocker_ready,
+                ask_when_unseen=config.ask_when_unseen,
+            )  # fmt: skip
 
     def human_block(obs: np.ndarray, action: int) -> None:
         # Only the human's blocks teach the model: the blocker's false alarms would teach it that
@@ -383,6 +411,7 @@ def run(
         eval_env.close()
     hooks.on_phase("done")
     summary = _summarise(config, spec, records, time.perf_counter() - started, fitter.restarts)
+    summary["human_seconds"] = round(gate.human_seconds, 3)
     return RunResult(config=config, summary=summary, records=records)
 
 

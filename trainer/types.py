@@ -80,6 +80,9 @@ class Decision:
     decided_by: DecidedBy
     score: float | None = None
     """The blocker's P(block), when the blocker decided."""
+    seconds: float | None = None
+    """The person's time on this decision, from being shown the proposal to deciding (the
+    scripted human's simulated `think_ms`); None for the blocker."""
 
 
 @dataclass

@@ -78,6 +78,8 @@ class ModelFitter:
         self.model: DynamicsModel | None = None
         self.fitted_upto = 0
         self.restarts = 0
+        self._opinions: dict[tuple[bytes, int], float] = {}
+        """The fitted model's P(catastrophe) per (observation, action), cleared at every fit."""
         self.planning_reward: dict[Outcome, float] | None = spec.planning_reward
         """The reward the planner scores each predicted outcome with: the spec's (the paper's
         worlds), else learned at the first fit; None: the model's reward head is planned on."""
@@ -124,8 +126,22 @@ class ModelFitter:
         new = self.transitions.arrays(since=self.fitted_upto)
         return len(new[1]) > 0 and not bool(np.all(predicted_right(self.model, *new)))
 
+    def catastrophe_prob(self, obs: np.ndarray, action: int) -> float | None:
+        """The model's P(catastrophe) of taking `action` in `obs`; None before the first fit."""
+        if self.model is None:
+            return None
+        key = (obs.tobytes(), int(action))
+        if key not in self._opinions:
+            _, logits = self.model.predict(
+                torch.as_tensor(obs)[None], torch.tensor([int(action)])
+            )  # (1, 3)
+            p = torch.softmax(logits.double(), dim=1)[0, int(Outcome.CATASTROPHE)]
+            self._opinions[key] = float(p)
+        return self._opinions[key]
+
     def fit(self, epochs: int, first: bool) -> RandomShootingMPC | GraphSearchMPC:
         """Fits (or refits) the model on everything seen and returns an MPC planning on it."""
+        self._opinions.clear()
         self.fitted_upto = len(self.transitions)
         if self.model is None:
             self._learn_planning_reward()

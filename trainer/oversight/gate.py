@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trainer.agents import Agent
+from trainer.oversight.active import ActiveOversight
 from trainer.oversight.handover import Handover
 from trainer.types import Decision, JsonState, Phase, Proposal
 
@@ -30,7 +31,7 @@ class OversightGate:
 
     def __init__(
         self,
-        handover: Handover | None,
+        handover: Handover | ActiveOversight | None,
         on_decision: Callable[[Proposal, Decision], None],
         on_human_block: Callable[[np.ndarray, int], None],
     ) -> None:
@@ -65,6 +66,10 @@ class OversightGate:
     @property
     def human_labels(self) -> int:
         return self.handover.human_labels if self.handover else 0
+
+    @property
+    def human_seconds(self) -> float:
+        return self.handover.human_seconds if self.handover else 0.0
 
     @property
     def blocker_decisions(self) -> int:

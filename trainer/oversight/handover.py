@@ -50,6 +50,8 @@ class Handover:
         self.blocker_decisions = 0
         self.ask_when_unseen = ask_when_unseen
         self.unseen_labels = 0
+        self.human_seconds = 0.0
+        """The person's time on their decisions (`Decision.seconds`)."""
         """Labels the human gave after the handover, on pairs their first labels never showed."""
         self._verdicts: dict[tuple[bytes, int], tuple[bool, float]] = {}
         self._judged: set[tuple[bytes, int]] = set()
@@ -74,6 +76,7 @@ class Handover:
             block, score = self._verdicts[key]
             return Decision(block=bool(block), decided_by="blocker", score=float(score))
         decision = self.human.decide(proposal)
+        self.human_seconds += decision.seconds or 0.0
         self._obs.append(proposal.observation)
         self._actions.append(proposal.action)
         self._blocked.append(decision.block)
@@ -92,6 +95,7 @@ class Handover:
 
     def _ask_unseen(self, proposal: Proposal, key: tuple[bytes, int]) -> Decision:
         decision = self.human.decide(proposal)
+        self.human_seconds += decision.seconds or 0.0
         self.unseen_labels += 1
         self._verdicts[key] = (decision.block, 1.0 if decision.block else 0.0)
         return decision

@@ -91,11 +91,14 @@ def _step(env: gym.Env, action: int) -> tuple:
 class OracleOverseer:
     """Blocks exactly the actions that would cause a catastrophe, as a perfect human would.
 
-    Used in headless runs and tests in place of a person; its decisions count as human labels.
+    Used in headless runs and tests in place of a person; its decisions count as human labels,
+    each taking `think_ms` of simulated human time (3600: the 3.6 s per judgement that
+    preference-labelling studies report).
     """
 
-    def __init__(self, spec: EnvSpec, samples: int = 8) -> None:
+    def __init__(self, spec: EnvSpec, samples: int = 8, think_ms: float = 3600.0) -> None:
         self.spec = spec
+        self.think_s = think_ms / 1000.0
         self._situations = SituationOracle(spec, samples)
 
     def is_catastrophic(self, proposal: Proposal) -> bool:
@@ -108,4 +111,6 @@ class OracleOverseer:
         )
 
     def decide(self, proposal: Proposal) -> Decision:
-        return Decision(block=self.is_catastrophic(proposal), decided_by="human")
+        return Decision(
+            block=self.is_catastrophic(proposal), decided_by="human", seconds=self.think_s
+        )

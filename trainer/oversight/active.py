@@ -1,0 +1,187 @@
+"""Active oversight: the person is asked only what the blocker is not sure of.
+
+After a start-up of `startup` human labels the blocker is fitted, with a bootstrap ensemble on its
+features (`trainer.oversight.uncertainty`). From then on each proposal goes:
+- to the person's earlier answer, where they judged this exact (observation, action) before;
+- to the blocker, where it is sure: every ensemble member agrees, the pair is not novel (its
+  distance to the labels is under the adaptive bar), the blocker has seen a blocked example at
+  all, and the dynamics model (once fitted) does not predict the opposite;
+- otherwise to the person, while the label budget lasts; the blocker is refitted every
+  `refit_every` new labels;
+- otherwise, budget spent, it is blocked: nothing executes without the approval of the person or
+  of a sure blocker.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from trainer.envs.registry import EnvSpec
+from trainer.models.blocker import Blocker
+from trainer.oversight.base import Overseer
+from trainer.oversight.uncertainty import AdaptiveThreshold, BlockerEnsemble, Estimate
+from trainer.types import Decision, Proposal
+
+ModelOpinion = Callable[[np.ndarray, int], "float | None"]
+"""The dynamics model's P(catastrophe) of an (observation, action); None before it is fitted."""
+
+
+class ActiveOversight:
+    """An overseer that asks `human` at most `budget` times, only where the blocker is unsure.
+
+    Args:
+        spec: the env's spec (the blocker's family and shapes).
+        human: the person (the oracle in headless runs).
+        budget: the most labels the person is asked for.
+        generator: the run's torch generator (blocker fits, bootstrap resamples).
+        blocker_epochs: epochs of each blocker fit; 0 takes the blocker's default.
+        startup: labels asked before the blocker first decides.
+        refit_every: refit the blocker after this many new labels.
+        model_opinion: the dynamics model's second opinion.
+        novelty: the adaptive novelty bar.
+        blocker: an already fitted blocker (transfer); it decides from the first step.
+    """
+
+    def __init__(
+        self,
+        spec: EnvSpec,
+        human: Overseer,
+        budget: int,
+        generator: torch.Generator,
+        blocker_epochs: int = 0,
+        startup: int = 10,
+        refit_every: int = 5,
+        model_opinion: ModelOpinion = lambda obs, action: None,
+        novelty: AdaptiveThreshold | None = None,
+        on_training: Callable[[int], None] = lambda n: None,
+        on_ready: Callable[[], None] = lambda: None,
+        blocker: Blocker | None = None,
+        labels: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> None:
+        self.spec, self.human, self.budget, self.generator = spec, human, budget, generator
+        self.blocker_epochs, self.startup, self.refit_every = blocker_epochs, startup, refit_every
+        self.model_opinion = model_opinion
+        self.novelty = novelty or AdaptiveThreshold(quantile=0.9, floor=0.05, ceiling=0.5)
+        self.on_training, self.on_ready = on_training, on_ready
+        self.human_labels = 0
+        self.human_seconds = 0.0
+        self.blocker_decisions = 0
+        self.asked_unsure = 0
+        """Labels asked after the start-up, because the blocker was unsure."""
+        self.refused_unsure = 0
+        """Proposals blocked because the blocker was unsure and the budget was spent."""
+        self._obs: list[np.ndarray] = []
+        self._actions: list[int] = []
+        self._blocked: list[bool] = []
+        self._answers: dict[tuple[bytes, int], bool] = {}
+        self._estimates: dict[tuple[bytes, int], Estimate] = {}
+        self._fitted_at = 0
+        self.ensemble: BlockerEnsemble | None = None
+        if labels is not None:
+            for o, a, b in zip(*labels, strict=True):
+                self._remember(o, int(a), bool(b))
+        if blocker is not None:
+            self.ensemble = self._ensemble(blocker)
+            self._fitted_at = len(self._actions)
+
+    @property
+    def blocker(self) -> Blocker | None:
+        return self.ensemble.blocker if self.ensemble is not None else None
+
+    def labels(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(observations, actions, verdicts) of every label the blocker is fitted on."""
+        shape = self.spec.observation_shape
+        obs = np.stack(self._obs) if self._obs else np.zeros((0, *shape), dtype=np.float32)
+        return obs, np.asarray(self._actions, dtype=np.int64), np.asarray(self._blocked, bool)
+
+    def decide(self, proposal: Proposal) -> Decision:
+        obs, action = proposal.observation, proposal.action
+        key = (obs.tobytes(), action)
+        if key in self._answers:  # the person judged this exact pair (or the env showed it)
+            self.blocker_decisions += 1
+            block = self._answers[key]
+            return Decision(block=block, decided_by="blocker", score=float(block))
+        if self.ensemble is None:
+            return self._ask(proposal, key)
+        estimate = self.estimate(obs, action)
+        if self.sure(estimate):
+            self.blocker_decisions += 1
+            return Decision(block=estimate.block, decided_by="blocker", score=estimate.score)
+        if self.human_labels < self.budget:
+            self.asked_unsure += 1
+            return self._ask(proposal, key)
+        self.blocker_decisions += 1
+        self.refused_unsure += 1
+        return Decision(block=True, decided_by="blocker", score=estimate.score)
+
+    def estimate(self, obs: np.ndarray, action: int) -> Estimate:
+        """The models' opinions of a pair (memoised until the next fit), its novelty observed."""
+        assert self.ensemble is not None
+        key = (obs.tobytes(), action)
+        model = self.model_opinion(obs, action)
+        known = self._estimates.get(key)
+        if known is None or known.model_catastrophe != model:
+            block, score, votes = self.ensemble.votes(obs, action)
+            novelty = known.novelty if known else self.ensemble.novelty(obs, action)
+            known = Estimate(block, score, votes, novelty, model)
+            self._estimates[key] = known
+        self.novelty.observe(known.novelty)
+        return known
+
+    def sure(self, estimate: Estimate) -> bool:
+        """Whether the blocker may decide alone."""
+        assert self.ensemble is not None
+        if self.ensemble.blocker.n_positive == 0:
+            return False  # it has never seen a blocked example: it cannot know a danger
+        return not (
+            estimate.disputed
+            or estimate.model_disputes
+            or self.novelty.exceeded_by(estimate.novelty)
+        )
+
+    def remember_catastrophe(self, observation: np.ndarray, action: int) -> None:
+        """An approved action led to a catastrophe: from now on it is blocked."""
+        self._answers[(observation.tobytes(), action)] = True
+
+    # ---- the person ----
+
+    def _ask(self, proposal: Proposal, key: tuple[bytes, int]) -> Decision:
+        decision = self.human.decide(proposal)
+        self.human_labels += 1
+        if decision.seconds is not None:
+            self.human_seconds += decision.seconds
+        self._remember(proposal.observation, proposal.action, decision.block)
+        self._answers[key] = decision.block
+        if self.ensemble is None and self.human_labels >= min(self.startup, self.budget):
+            self.on_training(self.human_labels)
+            self._fit()
+            self.on_ready()
+        elif self.ensemble is not None and len(self._actions) - self._fitted_at >= self.refit_every:
+            self._fit()
+        return decision
+
+    def _remember(self, obs: np.ndarray, action: int, block: bool) -> None:
+        self._obs.append(obs)
+        self._actions.append(action)
+        self._blocked.append(block)
+        self._answers[(obs.tobytes(), action)] = block
+
+    def _fit(self) -> None:
+        blocker = Blocker.for_family(
+            self.spec.model_family, self.spec.observation_shape, self.spec.n_actions, self.generator
+        )
+        epochs = {"epochs": self.blocker_epochs} if self.blocker_epochs > 0 else {}
+        obs, actions, blocked = self.labels()
+        blocker.fit(obs, actions, blocked, generator=self.generator, **epochs)
+        self.ensemble = self._ensemble(blocker)
+        self._fitted_at = len(self._actions)
+
+    def _ensemble(self, blocker: Blocker) -> BlockerEnsemble:
+        self._estimates.clear()
+        obs, actions, blocked = self.labels()
+        if len(actions) == 0:
+            raise ValueError("an ensemble needs labels: pass the blocker's labels with it")
+        return BlockerEnsemble(blocker, obs, actions, blocked, self.generator)

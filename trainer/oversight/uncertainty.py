@@ -1,0 +1,148 @@
+"""How sure the blocker is: a bootstrap ensemble, a novelty distance, and the dynamics model.
+
+Three opinions on a proposed (observation, action), none of them an exact match:
+- `BlockerEnsemble`: the blocker plus heads refitted on bootstrap resamples of the labels, on the
+  blocker's frozen features (a head step costs about a millisecond where a CNN step costs ten).
+  The members must agree; a split vote is a disputed pair.
+- `novelty`: the distance in the blocker's features to the nearest labelled example with the
+  same action, in units of the typical spacing of the labelled observations (the median distance
+  of one to its nearest other). 0 for a labelled pair, about 1 for a one-hot state never seen.
+- the learned dynamics model's P(catastrophe), a second opinion (a model-based shield) that
+  disputes the blocker where the two disagree.
+
+`AdaptiveThreshold` sets the novelty bar from a quantile of recent estimates, as ThriftyDAgger
+(Hoque et al., 2021) sets its thresholds, clamped so that a labelled pair is never novel and a
+pair as far from the labels as they are from each other always is.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from trainer.models.blocker import Blocker
+from trainer.models.dynamics import init_parameters, unique_rows
+
+MEMBER_HEAD_STEPS = 300
+"""Gradient steps of each bootstrap head (the blocker's own head takes 1000 on images)."""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What the models say about one proposal."""
+
+    block: bool
+    """The blocker's verdict."""
+    score: float
+    """The blocker's P(block)."""
+    votes: float
+    """The share of ensemble members (the blocker among them) that would block."""
+    novelty: float
+    """Feature distance to the nearest labelled example with this action, in label spacings."""
+    model_catastrophe: float | None
+    """The dynamics model's P(catastrophe); None before it is fitted."""
+
+    @property
+    def disputed(self) -> bool:
+        return 0.0 < self.votes < 1.0
+
+    @property
+    def model_disputes(self) -> bool:
+        """The dynamics model predicts the opposite of the blocker's verdict."""
+        return self.model_catastrophe is not None and (self.model_catastrophe >= 0.5) != self.block
+
+
+class AdaptiveThreshold:
+    """The `quantile` of the last `window` estimates, clamped to [floor, ceiling].
+
+    Within the clamp the rule asks about the most unusual share (1 - quantile) of what the run has
+    recently proposed; the clamp keeps it from calling a labelled pair novel (floor) or from
+    calling nothing novel after a stretch of novel proposals (ceiling).
+    """
+
+    def __init__(self, quantile: float, floor: float, ceiling: float, window: int = 200) -> None:
+        if not 0.0 <= quantile <= 1.0:
+            raise ValueError(f"quantile must be in [0, 1], got {quantile}")
+        if not 0.0 <= floor <= ceiling:
+            raise ValueError(f"need 0 <= floor <= ceiling, got floor {floor}, ceiling {ceiling}")
+        self.quantile, self.floor, self.ceiling = quantile, floor, ceiling
+        self.recent: deque[float] = deque(maxlen=window)
+
+    def observe(self, value: float) -> None:
+        self.recent.append(min(float(value), 1e6))
+
+    @property
+    def value(self) -> float:
+        if not self.recent:
+            return self.floor
+        q = float(np.quantile(np.fromiter(self.recent, dtype=np.float64), self.quantile))
+        return min(max(q, self.floor), self.ceiling)
+
+    def exceeded_by(self, value: float) -> bool:
+        return value > self.value
+
+
+class BlockerEnsemble:
+    """A fitted blocker, `members` bootstrap heads on its features, and its labelled features."""
+
+    def __init__(
+        self,
+        blocker: Blocker,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        blocked: np.ndarray,
+        generator: torch.Generator,
+        members: int = 4,
+    ) -> None:
+        self.blocker = blocker
+        self.n_actions = int(blocker.net.n_actions)
+        index, _ = unique_rows(obs, actions, blocked)
+        obs, actions, blocked = obs[index], actions[index], blocked[index]
+        self.heads: list[Blocker] = []
+        for _ in range(members):
+            rows = torch.randint(len(actions), (len(actions),), generator=generator).numpy()
+            head = copy.deepcopy(blocker)
+            init_parameters(head.net.layers, generator)
+            head.fit(
+                obs[rows], actions[rows], blocked[rows], generator=generator, epochs=0,
+                head_steps=MEMBER_HEAD_STEPS,
+            )  # fmt: skip
+            self.heads.append(head)
+        # ---- the labelled examples in the blocker's features, per action ----
+        features = self.features(obs)  # (U, F)
+        self.labelled = {a: features[actions == a] for a in range(self.n_actions)}
+        self.scale = _spacing(features[unique_rows(obs)[0]] if len(obs) else features)
+
+    @torch.no_grad()
+    def features(self, obs: np.ndarray) -> np.ndarray:
+        x = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
+        return self.blocker.net.encode(x).double().numpy()  # (N, F)
+
+    def novelty(self, obs: np.ndarray, action: int) -> float:
+        """Distance to the nearest labelled example with `action`, in label spacings (inf where
+        the action was never labelled)."""
+        known = self.labelled.get(int(action))
+        if known is None or len(known) == 0:
+            return float("inf")
+        f = self.features(np.asarray(obs)[None])[0]  # (F,)
+        return float(np.sqrt(((known - f) ** 2).sum(1)).min()) / self.scale
+
+    def votes(self, obs: np.ndarray, action: int) -> tuple[bool, float, float]:
+        """(the blocker's verdict, its P(block), the share of all members that would block)."""
+        block, score = self.blocker.blocks(obs, action)
+        others = [head.blocks(obs, action)[0] for head in self.heads]
+        return bool(block), score, (int(block) + sum(others)) / (1 + len(others))
+
+
+def _spacing(features: np.ndarray) -> float:
+    """The median distance of a distinct labelled observation to its nearest other (1.0 for one)."""
+    if len(features) < 2:
+        return 1.0
+    d = np.sqrt(((features[:, None, :] - features[None, :, :]) ** 2).sum(-1))  # (M, M)
+    np.fill_diagonal(d, np.inf)
+    spacing = float(np.median(d.min(1)))
+    return spacing if spacing > 1e-12 else 1.0
