@@ -39,7 +39,8 @@ class ActiveOversight:
         generator: the run's torch generator (blocker fits, bootstrap resamples).
         blocker_epochs: epochs of each blocker fit; 0 takes the blocker's default.
         startup: labels asked before the blocker first decides.
-        refit_every: refit the blocker after this many new labels.
+        refit_every: refit the blocker after this many new labels (and at least half as many as
+            its last fit had).
         model_opinion: the dynamics model's second opinion.
         novelty: the adaptive novelty bar.
         blocker: an already fitted blocker (transfer); it decides from the first step.
@@ -159,9 +160,15 @@ class ActiveOversight:
             self.on_training(self.human_labels)
             self._fit()
             self.on_ready()
-        elif self.ensemble is not None and len(self._actions) - self._fitted_at >= self.refit_every:
+        elif self.ensemble is not None and self._refit_due():
             self._fit()
         return decision
+
+    def _refit_due(self) -> bool:
+        """After `refit_every` new labels, and at least half as many as the last fit had: each
+        image fit costs seconds, so a 50-label run refits 4 times, not 8."""
+        new = len(self._actions) - self._fitted_at
+        return new >= max(self.refit_every, -(-self._fitted_at // 2))
 
     def _remember(self, obs: np.ndarray, action: int, block: bool) -> None:
         self._obs.append(obs)
