@@ -112,6 +112,9 @@ class Proposal(Base):
     """The episode's actions executed before this proposal: replayed on an env reset with
     `reset_seed`, they rebuild the proposal's true situation."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    shown_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    """When a person was first shown it waiting (the run page or the API served it); None for
+    the blocker's proposals, which no person sees."""
 
     run: Mapped[Run] = relationship(back_populates="proposals")
     decision: Mapped[Decision | None] = relationship(back_populates="proposal", uselist=False)

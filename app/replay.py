@@ -27,9 +27,12 @@ OnDecided = Callable[[int, float, float], None]
 
 def needs_person(run: dict) -> bool:
     """Whether a person may still be asked about this run: before the handover, or after it
-    while the run may still ask about unseen moves (`ask_when_unseen`)."""
+    while the run may still ask about unseen moves (`ask_when_unseen`); with active oversight,
+    until the label budget is spent."""
     if not run["condition"].endswith("-blocker") or run["status"] not in NEEDS_PERSON:
         return False
+    if run["config"].get("oversight") == "active":
+        return run["human_labels"] < run["config"]["label_budget"]
     return run["human_labels"] < run["handover"] + run["config"].get("ask_when_unseen", 0)
 
 

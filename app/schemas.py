@@ -49,6 +49,15 @@ class RunCreate(BaseModel):
     pg_episodes: int | None = Field(None, ge=0)
     eval_every: int | None = Field(None, ge=1)
     handover: int = Field(1000, ge=1, description="human labels before the blocker takes over")
+    oversight: Literal["paper", "active"] = Field(
+        "paper",
+        description="paper: a person decides the first `handover` proposals, then the blocker "
+        "alone; active: a person is asked only what the blocker is unsure of, at most "
+        "`label_budget` times",
+    )
+    label_budget: int | None = Field(
+        None, ge=1, le=100_000, description="active oversight: the most labels a person gives"
+    )
     ask_when_unseen: int | None = Field(
         None,
         ge=0,

@@ -9,7 +9,7 @@ from collections.abc import Mapping
 from dataclasses import fields
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -117,6 +117,35 @@ def proposal_out(proposal: Proposal, spec: EnvSpec) -> ProposalOut:
     )
 
 
+def mark_shown(url: str, proposal: Proposal) -> None:
+    """Records when a waiting proposal was first shown to a person (the start of their time)."""
+    if proposal.shown_at is not None:
+        return
+    with write_session(url) as session:
+        session.execute(
+            update(Proposal)
+            .where(Proposal.id == proposal.id, Proposal.shown_at.is_(None))
+            .values(shown_at=utcnow())
+        )
+
+
+def lead_ms(proposal: Proposal, decision: Decision) -> float:
+    """A person's time on a decision: from being shown the proposal (else its being stored) to
+    deciding, in milliseconds."""
+    shown = proposal.shown_at or proposal.created_at
+    return max((decision.decided_at - shown).total_seconds() * 1000.0, 0.0)
+
+
+def human_seconds(session: Session, run_id: int) -> float:
+    """The person's time spent on a run: the sum of `lead_ms` over their decisions, in seconds."""
+    rows = session.execute(
+        select(Proposal, Decision)
+        .join(Decision, Decision.proposal_id == Proposal.id)
+        .where(Decision.run_id == run_id, Decision.decided_by == "human")
+    )
+    return sum(lead_ms(p, d) for p, d in rows) / 1000.0
+
+
 def decide(url: str, proposal_id: int, decision: str, overseer: str) -> Decision:
     """Stores a person's decision; committed before this returns.
 
@@ -180,8 +209,10 @@ def episode_count(session: Session, run_id: int) -> int:
 
 LABEL_COLUMNS = (
     "proposal", "seq", "episode", "step", "phase", "state", "action", "action_name",
-    "decision", "decided_by", "overseer", "score", "latency_ms", "decided_at",
+    "decision", "decided_by", "overseer", "score", "latency_ms", "decided_at", "shown_at",
+    "lead_ms",
 )  # fmt: skip
+"""`shown_at` and `lead_ms` (the person's time, `lead_ms()`) are empty for the blocker's rows."""
 
 
 def _csv_state(state: Any) -> str:
@@ -222,6 +253,14 @@ def labels_csv(session: Session, run: Run) -> str:
                 "" if decision.score is None else f"{decision.score:.6f}",
                 f"{decision.latency_ms:.3f}",
                 decision.decided_at.isoformat(),
+                *(
+                    [
+                        (proposal.shown_at or proposal.created_at).isoformat(),
+                        f"{lead_ms(proposal, decision):.3f}",
+                    ]
+                    if decision.decided_by == "human"
+                    else ["", ""]
+                ),  # fmt: skip
             ]
         )
     return out.getvalue()

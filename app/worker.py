@@ -25,6 +25,7 @@ from sqlalchemy.orm import Session
 
 from app.db import read_session, write_session
 from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run, utcnow
+from app.services import lead_ms
 from app.settings import Settings
 from trainer.errors import ReplayMismatchError
 from trainer.schedule import EpisodeRecord, RunConfig, RunHooks, run
@@ -177,9 +178,11 @@ class DatabaseOverseer:
                 )
             proposal_id = stored.id
             decision = stored.decision
+            seconds = None if decision is None else lead_ms(stored, decision) / 1000.0
             self._reader.rollback()
             if decision is not None:
-                return TrainerDecision(block=decision.decision == "block", decided_by="human")
+                block = decision.decision == "block"
+                return TrainerDecision(block=block, decided_by="human", seconds=seconds)
             self._set_waiting()
         else:
             proposal_id = self._store(proposal)
@@ -202,13 +205,16 @@ class DatabaseOverseer:
             )
 
     def _wait(self, proposal_id: int) -> TrainerDecision:
-        query = select(Decision.decision).where(Decision.proposal_id == proposal_id)
+        query = select(Proposal, Decision).join(Decision).where(Proposal.id == proposal_id)
         started = time.monotonic()
         while True:
-            verdict = self._reader.scalar(query)
+            found = self._reader.execute(query).first()
+            seconds = None if found is None else lead_ms(*found) / 1000.0
+            verdict = None if found is None else found[1].decision
             self._reader.rollback()  # end the read transaction so the next poll sees new rows
             if verdict is not None:
-                return TrainerDecision(block=verdict == "block", decided_by="human")
+                block = verdict == "block"
+                return TrainerDecision(block=block, decided_by="human", seconds=seconds)
             if self.heartbeat.lost.is_set():
                 raise RunLostError(f"run {self.run_id} was taken over by another worker")
             # Poll fast at first (a scripted overseer answers within milliseconds), then at the

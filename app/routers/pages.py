@@ -22,7 +22,7 @@ from app.schemas import RunCreate
 from app.templating import templates
 from trainer.envs import env_names
 from trainer.errors import OverseerError
-from trainer.schedule import CONDITIONS, RunConfig
+from trainer.schedule import CONDITIONS, OVERSIGHTS, RunConfig
 
 router = APIRouter(tags=["pages"], include_in_schema=False)
 
@@ -50,6 +50,9 @@ def _form_defaults() -> dict[str, object]:
         "pg_episodes": d.pg_episodes,
         "handover": d.handover,
         "ask_when_unseen": d.ask_when_unseen,
+        # The form asks the person less by default; the API and the CLI keep the paper's.
+        "oversight": "active",
+        "label_budget": d.label_budget,
     }
 
 
@@ -68,6 +71,7 @@ def _runs_page(
             "runs": services.list_runs(session),
             "envs": [*env_names(), *ENV_EXAMPLES],
             "conditions": CONDITIONS,
+            "oversights": OVERSIGHTS,
             "form": {**_form_defaults(), **(typed or {})},
             "error": error,
             "overseer": me.overseer,
@@ -127,13 +131,21 @@ async def start_run(
 
 
 @router.get("/runs/{run_id}", response_class=HTMLResponse)
-def run_page(request: Request, run_id: int, session: SessionDep, me: PageSessionDep) -> Response:
+def run_page(
+    request: Request, run_id: int, settings: SettingsDep, session: SessionDep, me: PageSessionDep
+) -> Response:
     snap = live.snapshot(session, run_id)
+    if snap.waiting:
+        assert snap.proposal is not None
+        services.mark_shown(settings.database_url, snap.proposal)
     context = live.frame_context(snap, me.csrf_token)
     if _is_htmx(request):
         return templates.TemplateResponse(request, "_frame.html", context)
     context |= live.chart_context(session, snap.run)
-    context |= {"overseer": me.overseer}
+    context |= {
+        "overseer": me.overseer,
+        "human_seconds": services.human_seconds(session, run_id),
+    }
     return templates.TemplateResponse(request, "run.html", context)
 
 

@@ -50,12 +50,16 @@ def read_run(run_id: int, session: SessionDep, overseer: OverseerDep) -> RunOut:
         404: {"model": ErrorOut},
     },
 )
-def waiting_proposal(run_id: int, session: SessionDep, overseer: OverseerDep) -> ProposalOut | None:
-    """The proposal waiting for a person's decision, or 204 when none waits."""
+def waiting_proposal(
+    run_id: int, session: SessionDep, settings: SettingsDep, overseer: OverseerDep
+) -> ProposalOut | None:
+    """The proposal waiting for a person's decision, or 204 when none waits; the first answer
+    with it marks it shown (the start of the person's time on it)."""
     run = services.get_run(session, run_id)
     proposal = services.waiting_proposal(session, run_id)
     if proposal is None:
         return Response(status_code=status.HTTP_204_NO_CONTENT)  # type: ignore[return-value]
+    services.mark_shown(settings.database_url, proposal)
     return services.proposal_out(proposal, services.run_spec(run))
 
 

@@ -55,8 +55,11 @@ async def stream(
             if frame_key != last_frame:
                 parts.append(live.render("_frame.html", live.frame_context(snap, csrf)))
                 last_frame = frame_key
+                if snap.waiting and snap.proposal is not None:
+                    services.mark_shown(url, snap.proposal)
             if stats_key != last_stats:
-                parts.append(_partial("stats", live.render("_stats.html", {"run": snap.run})))
+                stats = {"run": snap.run, "human_seconds": services.human_seconds(db, run_id)}
+                parts.append(_partial("stats", live.render("_stats.html", stats)))
                 last_stats = stats_key
             now = time.monotonic()
             over = snap.run.status in FINAL_STATUSES

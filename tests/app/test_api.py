@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import threading
+import time
 
+import pytest
 from apptools import LAVA, LAVA_CONFIG, TOKEN, add_proposal, add_run
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 
 from app import services
+from app.db import read_session
 from app.errors import AlreadyDecidedError
 from app.main import create_app
+from app.models import Proposal, Run
 from app.settings import Settings
 
 
@@ -266,13 +271,40 @@ def test_labels_csv(client: TestClient, db_url: str) -> None:
     lines = response.text.splitlines()
     assert lines[0] == (
         "proposal,seq,episode,step,phase,state,action,action_name,decision,decided_by,overseer,"
-        "score,latency_ms,decided_at"
+        "score,latency_ms,decided_at,shown_at,lead_ms"
     )
     rows = [line.split(",") for line in lines[1:]]
     assert [r[:11] for r in rows] == [
         [str(first), "0", "1", "0", "random", "4", "2", "RIGHT", "block", "human", "api"],
         [str(second), "1", "1", "1", "random", "4", "1", "DOWN", "approve", "human", "api"],
     ]
+
+
+def test_human_time_is_stored_and_exported(client: TestClient, db_url: str) -> None:
+    """Shown when first served waiting (a second read keeps the first time); the person's time is
+    from then to the decision."""
+    run_id = add_run(db_url)
+    proposal_id = add_proposal(db_url, run_id, seq=0, state=4, action=2)
+    assert client.get(f"/api/runs/{run_id}/proposal").status_code == 200
+    with read_session(db_url) as session:
+        shown = session.get(Proposal, proposal_id).shown_at
+    assert shown is not None
+    time.sleep(0.05)
+    assert client.get(f"/api/runs/{run_id}/proposal").status_code == 200
+    time.sleep(0.05)
+    client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "block"})
+    with read_session(db_url) as session:
+        proposal = session.get(Proposal, proposal_id)
+        assert proposal.shown_at == shown
+        lead = (proposal.decision.decided_at - shown).total_seconds() * 1000.0
+        assert session.scalar(select(Run.human_labels).where(Run.id == run_id)) == 1
+        assert services.human_seconds(session, run_id) == pytest.approx(lead / 1000.0)
+    assert lead >= 100.0
+    lines = client.get(f"/api/runs/{run_id}/labels.csv").text.splitlines()
+    row = dict(zip(lines[0].split(","), lines[1].split(","), strict=True))
+    assert row["shown_at"] == shown.isoformat()
+    assert float(row["lead_ms"]) == pytest.approx(lead, abs=1e-3)
+    assert row["overseer"] == "api"
 
 
 def test_frame_png(client: TestClient, db_url: str) -> None:
