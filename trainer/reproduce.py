@@ -362,6 +362,15 @@ def add_budget_flags(parser: argparse.ArgumentParser) -> None:
         help="paper-literal: blocked actions teach neither the model nor the policy",
     )
     group.add_argument(
+        "--oversight", choices=["paper", "active"], default=None,
+        help="blocker conditions: paper (the default) or active (the person is asked only what "
+        "the blocker is unsure of)",
+    )  # fmt: skip
+    group.add_argument(
+        "--label-budget", type=int, default=None, metavar="N",
+        help="with --oversight active: the most labels the person is asked for",
+    )  # fmt: skip
+    group.add_argument(
         "--set",
         dest="settings",
         action="append",
@@ -414,6 +423,7 @@ def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
 
     defaults = RunConfig().to_dict()
     names = {name for name, _, _ in BUDGET_FLAGS} | {"learn_from_blocks", "blocker_epochs"}
+    names |= {"oversight", "label_budget", "think_ms"}
     given = {k: v for k, v in vars(args).items() if k in names and v is not None}
     env_settings = {
         k: getattr(args, k)

@@ -412,6 +412,9 @@ def run(
     hooks.on_phase("done")
     summary = _summarise(config, spec, records, time.perf_counter() - started, fitter.restarts)
     summary["human_seconds"] = round(gate.human_seconds, 3)
+    if isinstance(handover, ActiveOversight):
+        summary["asked_unsure"] = handover.asked_unsure
+        summary["refused_unsure"] = handover.refused_unsure
     return RunResult(config=config, summary=summary, records=records)
 
 
