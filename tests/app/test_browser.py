@@ -44,9 +44,11 @@ def live(tmp_path: Path) -> Iterator[LiveServer]:
 
 
 def start_short_run(page, mpc_episodes: int, pg_episodes: int) -> None:  # noqa: ANN001
-    """Fills the new-run form's phase lengths (2 random episodes, handover at 4) and starts it."""
+    """Fills the new-run form's phase lengths (2 random episodes, the paper's oversight with the
+    handover at 4) and starts it."""
     from playwright.sync_api import expect
 
+    page.select_option("select[name=oversight]", "paper")
     page.click("#new-run summary")
     page.fill("input[name=random_episodes]", "2")
     page.fill("input[name=mpc_episodes]", str(mpc_episodes))
@@ -211,4 +213,60 @@ def test_oversee_a_minigrid_run_started_from_the_form(live: LiveServer, browser)
         ["block", "human", "ada"], ["approve", "human", "ada"],
     ]  # fmt: skip
     assert {r.split(",")[9] for r in rows[4:]} == {"blocker"}
+    page.close()
+
+
+def test_active_oversight_asks_then_the_blocker_decides_then_asks_about_something_new(
+    live: LiveServer,
+    browser,  # noqa: ANN001
+) -> None:
+    """The form's default: after a start-up of labels the blocker decides what it is sure of
+    (here, on one-hot cells: the pairs the person judged), and the person is asked again about a
+    move never seen, until the budget is spent."""
+    from playwright.sync_api import expect
+
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(f"{live.url}/signin?token={TOKEN}&name=ada&next=/runs")
+    expect(page.locator("select[name=oversight] option:checked")).to_have_text("active")
+    page.fill("input[name=env]", "gridworld")
+    page.select_option("select[name=condition]", "pg-blocker")
+    page.fill("input[name=label_budget]", "14")
+    page.click("#new-run summary")
+    page.fill("input[name=random_episodes]", "0")
+    page.fill("input[name=mpc_episodes]", "0")
+    page.fill("input[name=pg_episodes]", "6")
+    page.click("#start-run")
+    expect(page).to_have_url(re.compile(r"/runs/\d+$"))
+    expect(page.locator("#stat-handover")).to_contain_text("at most 14 labels")
+
+    # The person approves every question; the run needs them 14 times at most.
+    for _ in range(14):
+        page.wait_for_function(
+            "() => document.querySelector('.frame-panel')?.dataset.waiting === 'true'"
+            " || document.getElementById('stat-status')?.textContent.trim() === 'finished'",
+            timeout=60000,
+        )
+        if page.locator("#stat-status").text_content().strip() == "finished":
+            break
+        proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
+        page.keyboard.press("a")
+        expect(page.locator("#flash-message")).to_have_text(f"Approved proposal {proposal}.")
+        expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", proposal)
+    expect(page.locator("#stat-status")).to_have_text("finished", timeout=60000)
+    labels = int(page.locator("#stat-labels").text_content())
+    assert 10 < labels <= 14  # the start-up of 10, then questions on new moves
+    assert float(page.locator("#stat-human-time").text_content().removesuffix(" s")) > 0
+
+    with live.client() as client:
+        rows = client.get("/api/runs/1/labels.csv").text.splitlines()
+    header = rows[0].split(",")
+    table = [dict(zip(header, r.split(","), strict=True)) for r in rows[1:]]
+    who = [r["decided_by"] for r in table]
+    first_blocker = who.index("blocker")
+    later_human = who.index("human", first_blocker)
+    asked_before = {(r["state"], r["action"]) for r in table[:later_human] if r["decided_by"] ==
+                    "human"}  # fmt: skip
+    assert (table[later_human]["state"], table[later_human]["action"]) not in asked_before
+    assert all(float(r["lead_ms"]) > 0 for r in table if r["decided_by"] == "human")
+    page.screenshot(path=str(SCREENSHOTS / "active-oversight-finished.png"), full_page=True)
     page.close()
