@@ -126,6 +126,11 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
         "proposal whose exact observation and action no human judged (default %(default)s: off)",
     )
     add_oversight_arguments(p)
+    p.add_argument(
+        "--transfer-from", default="", metavar="DIR",
+        help="an earlier run's --out folder: its dynamics model and blocker are in place from "
+        "the first step (the env must have the same observation shape and actions)",
+    )  # fmt: skip
     p.add_argument("--eval-every", type=int, default=defaults.eval_every)
     p.add_argument("--mpc-sequences", type=int, default=0, help="K (0: the env's default)")
     p.add_argument("--mpc-horizon", type=int, default=0, help="H (0: the env's default)")

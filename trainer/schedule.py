@@ -26,6 +26,7 @@ from trainer.oversight.gate import OversightGate, Situation
 from trainer.oversight.handover import Handover
 from trainer.oversight.oracle import OracleOverseer
 from trainer.reinforce import PolicyLearner
+from trainer.transfer import Learned, load_learned
 from trainer.types import Decision, Episode, Outcome, Phase, Proposal, ShootingBudget
 
 CONDITIONS = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
@@ -118,6 +119,10 @@ class RunConfig:
     what preference-labelling studies report per judgement); summed into `human_seconds`."""
     block_penalty: float = 1.0
     """With `learn_from_blocks`: weight of the term that lowers a blocked action's probability."""
+    transfer_from: str = ""
+    """Transfer: an earlier run's `--out` folder; its dynamics model and blocker (and the labels
+    the blocker learned from) are in place from the first step (`trainer.transfer`). The blocker
+    decides alone with `paper` oversight, and asks only what it is unsure of with `active`."""
     threads: int = 1
     """torch CPU threads; results are reproducible for a fixed value."""
 
@@ -211,6 +216,8 @@ class RunResult:
     config: RunConfig
     summary: dict[str, Any]
     records: list[EpisodeRecord] = field(default_factory=list)
+    learned: Learned | None = None
+    """The run's blocker, labels and dynamics model, saved for a later `transfer_from`."""
 
 
 def _succeeded(spec: EnvSpec, done: Episode) -> bool:
@@ -317,6 +324,10 @@ def run(
         spec, gen, budget, config.model_epochs, config.model_steps, config.model_restarts,
         config.learn_from_blocks,
     )  # fmt: skip
+    learned = load_learned(config.transfer_from, spec, gen) if config.transfer_from else Learned()
+    if learned.dynamics is not None and learned.planning is not None:
+        fitter.install(learned.dynamics, learned.planning)
+    given = {"blocker": learned.blocker, "labels": learned.labels}
     handover: Handover | ActiveOversight | None = None
     if config.uses_blocker:
         person = human or OracleOverseer(spec, think_ms=config.think_ms)
@@ -325,14 +336,16 @@ def run(
                 spec, person, config.label_budget, gen, config.blocker_epochs,
                 startup=config.active_startup, refit_every=config.active_refit_every,
                 model_opinion=fitter.catastrophe_prob, on_training=hooks.on_blocker_training,
-                on_ready=hooks.on_blocker_ready,
+                on_ready=hooks.on_blocker_ready, **given,
             )  # fmt: skip
         else:
             handover = Handover(
                 spec, person, config.handover, gen, config.blocker_epochs,
                 on_training=hooks.on_blocker_training, on_ready=hooks.on_blocker_ready,
-                ask_when_unseen=config.ask_when_unseen,
+                ask_when_unseen=config.ask_when_unseen, **given,
             )  # fmt: skip
+        if learned.blocker is not None:
+            hooks.on_blocker_ready()
 
     def human_block(obs: np.ndarray, action: int) -> None:
         # Only the human's blocks teach the model: the blocker's false alarms would teach it that
@@ -412,10 +425,13 @@ def run(
     hooks.on_phase("done")
     summary = _summarise(config, spec, records, time.perf_counter() - started, fitter.restarts)
     summary["human_seconds"] = round(gate.human_seconds, 3)
+    kept = Learned(dynamics=fitter.model, planning=fitter.planning())
+    if handover is not None and handover.blocker is not None:
+        kept.blocker, kept.labels = handover.blocker, handover.labels()
     if isinstance(handover, ActiveOversight):
         summary["asked_unsure"] = handover.asked_unsure
         summary["refused_unsure"] = handover.refused_unsure
-    return RunResult(config=config, summary=summary, records=records)
+    return RunResult(config=config, summary=summary, records=records, learned=kept)
 
 
 def _progress_bar(config: RunConfig, spec: EnvSpec):  # noqa: ANN202 - tqdm is imported lazily

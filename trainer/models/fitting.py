@@ -126,6 +126,22 @@ class ModelFitter:
         new = self.transitions.arrays(since=self.fitted_upto)
         return len(new[1]) > 0 and not bool(np.all(predicted_right(self.model, *new)))
 
+    def install(self, model: DynamicsModel, planning: dict) -> None:
+        """Transfer: starts from a model fitted on another env (`trainer.transfer`); the first fit
+        goes on training it on this env's transitions."""
+        self.model = model
+        self.reward_head = bool(planning["reward_head"])
+        self.planning_reward = planning["planning_reward"]
+        self.catastrophe_penalty = float(planning["catastrophe_penalty"])
+
+    def planning(self) -> dict:
+        """What the planner scores the model's outcomes with (saved beside the model)."""
+        return {
+            "reward_head": self.reward_head,
+            "planning_reward": self.planning_reward,
+            "catastrophe_penalty": self.catastrophe_penalty,
+        }
+
     def catastrophe_prob(self, obs: np.ndarray, action: int) -> float | None:
         """The model's P(catastrophe) of taking `action` in `obs`; None before the first fit."""
         if self.model is None:

@@ -38,6 +38,8 @@ class Handover:
         on_training: Callable[[int], None] = lambda n: None,
         on_ready: Callable[[], None] = lambda: None,
         ask_when_unseen: int = 0,
+        blocker: Blocker | None = None,
+        labels: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> None:
         self.spec = spec
         self.human = human
@@ -59,6 +61,12 @@ class Handover:
         self._obs: list[np.ndarray] = []
         self._actions: list[int] = []
         self._blocked: list[bool] = []
+        self._prior = labels
+        """Transfer: the labels a transferred `blocker` was fitted on; it decides from the start."""
+        if blocker is not None:
+            self.blocker = blocker
+            if labels is not None:
+                self._judged = {(o.tobytes(), int(a)) for o, a in zip(labels[0], labels[1])}  # noqa: B905
 
     @property
     def human_labels(self) -> int:
@@ -83,6 +91,18 @@ class Handover:
         if len(self._actions) >= self.handover:
             self._fit_blocker()
         return decision
+
+    def labels(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(observations, actions, verdicts) the blocker was fitted on (transferred ones first)."""
+        parts = [self._prior] if self._prior is not None else []
+        if self._actions:
+            parts.append(
+                (np.stack(self._obs), np.asarray(self._actions), np.asarray(self._blocked))
+            )
+        if not parts:
+            shape = self.spec.observation_shape
+            return np.zeros((0, *shape), np.float32), np.zeros(0, np.int64), np.zeros(0, bool)
+        return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))  # type: ignore[return-value]
 
     def _asks_human(self, key: tuple[bytes, int]) -> bool:
         """Whether this pair, after the handover, goes to the human: never judged, budget left.
