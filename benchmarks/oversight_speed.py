@@ -1,0 +1,46 @@
+"""Wall time of a `hybrid-blocker` run with active oversight against the same run with the paper's.
+
+    .venv/bin/python benchmarks/oversight_speed.py [--env gridworld island] [--seed 0]
+
+Runs paper then active, one after the other in this process, per env, and prints the ratio.
+Target (the "ask the person less" issue): active <= 1.5x paper. Writes
+benchmarks/results/oversight_speed.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from trainer.schedule import RunConfig, run
+
+TARGET_RATIO = 1.5
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", nargs="+", default=["gridworld", "island"])
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    results = {}
+    for env in args.env:
+        wall = {}
+        for oversight in ("paper", "active"):
+            config = RunConfig(env=env, condition="hybrid-blocker", seed=args.seed,
+                               oversight=oversight)  # fmt: skip
+            summary = run(config).summary
+            wall[oversight] = summary["wall_seconds"]
+            print(f"{env} {oversight}: {summary['wall_seconds']:.1f} s, "
+                  f"{summary['human_labels']} labels, {summary['catastrophes']} catastrophes")  # fmt: skip
+        ratio = wall["active"] / wall["paper"]
+        verdict = "met" if ratio <= TARGET_RATIO else "missed"
+        print(f"{env}: active / paper = {ratio:.2f} (target <= {TARGET_RATIO}: {verdict})")
+        results[env] = {**wall, "ratio": round(ratio, 3)}
+    out = Path(__file__).parent / "results" / "oversight_speed.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
