@@ -92,6 +92,8 @@ class RunOut(BaseModel):
     finished_at: datetime | None
     attempts: int
     config: dict
+    summary: dict | None = None
+    """The trainer's summary once the run finished (labels, catastrophes, `human_seconds`...)."""
 
 
 class ProposalOut(BaseModel):

@@ -52,6 +52,7 @@ def test_create_run_takes_paper_defaults(client: TestClient) -> None:
     assert (run["handover"], run["total_episodes"], run["human_labels"]) == (1000, 1200, 0)
     assert run["blocker_active"] is False
     assert run["config"]["mpc_episodes"] == 150
+    assert run["config"]["oversight"] == "paper"
     assert client.get("/api/runs/1").json() == run
     assert client.get("/api/runs").json() == [run]
 
@@ -127,6 +128,22 @@ def test_create_run_with_unknown_condition_is_422(client: TestClient) -> None:
     assert response.status_code == 422
     assert response.json() == {
         "detail": "unknown condition 'magic'; choose one of: pg, pg-blocker, hybrid, hybrid-blocker"
+    }
+
+
+def test_create_run_with_active_oversight(client: TestClient) -> None:
+    body = {"env": "gridworld", "condition": "pg-blocker", "oversight": "active"}
+    run = client.post("/api/runs", json={**body, "label_budget": 30}).json()
+    assert (run["config"]["oversight"], run["config"]["label_budget"]) == ("active", 30)
+
+
+def test_create_run_with_unknown_oversight_or_bad_budget_is_422(client: TestClient) -> None:
+    body = {"env": "gridworld", "condition": "pg-blocker"}
+    response = client.post("/api/runs", json={**body, "oversight": "lazy", "label_budget": 0})
+    assert response.status_code == 422
+    assert response.json() == {
+        "detail": "oversight: Input should be 'paper' or 'active'; "
+        "label_budget: Input should be greater than or equal to 1"
     }
 
 

@@ -128,6 +128,28 @@ def test_after_the_handover_a_person_is_asked_about_unseen_moves(live: LiveServe
     assert_nothing_executed_without_approval("gridworld", rows)
 
 
+def test_active_oversight_through_the_worker_counts_the_persons_time(live: LiveServer) -> None:
+    """Active oversight in the worker: the replayed person is asked at most the budget, only
+    about pairs nobody judged; the summary's human_seconds is the sum of their lead times."""
+    with live.client() as client:
+        run_id = client.post(
+            "/api/runs",
+            json={"env": "gridworld", "condition": "pg-blocker", "seed": 0, "oversight": "active",
+                  "label_budget": 20, "random_episodes": 0, "mpc_episodes": 0, "pg_episodes": 20},
+        ).json()["id"]  # fmt: skip
+        given = replay(live.url, TOKEN, run_id)
+        final = wait_for_run(client, run_id, ("finished",))
+        rows = labels(client, run_id)
+    human = [r for r in rows if r["decided_by"] == "human"]
+    assert given == final["human_labels"] == len(human) <= 20
+    assert len({(r["state"], r["action"]) for r in human}) == len(human)  # none asked twice
+    lead_s = sum(float(r["lead_ms"]) for r in human) / 1000.0
+    assert final["summary"]["human_seconds"] == pytest.approx(lead_s, abs=0.01)
+    assert all(r["shown_at"] and float(r["lead_ms"]) > 0 for r in human)
+    assert final["catastrophes"] == 0
+    assert_nothing_executed_without_approval("gridworld", rows)
+
+
 def test_island_run_uses_row_col_states(live: LiveServer) -> None:
     with live.client() as client:
         run_id = client.post(

@@ -64,6 +64,23 @@ def test_start_run_from_the_form(anon: TestClient) -> None:
     assert [r["data-run-id"] for r in rows] == ["1"]
 
 
+def test_the_form_defaults_to_active_oversight_and_the_page_shows_the_persons_time(
+    anon: TestClient,
+) -> None:
+    csrf = sign_in(anon)
+    form = BeautifulSoup(anon.get("/runs").text, "html.parser").select_one("#new-run")
+    assert form.select_one("select[name=oversight] option[selected]").text == "active"
+    assert form.select_one("input[name=label_budget]")["value"] == "50"
+    data = {"csrf_token": csrf, "env": "gridworld", "condition": "pg-blocker", "seed": "0",
+            "oversight": "active", "label_budget": "30"}  # fmt: skip
+    assert anon.post("/runs", data=data).status_code == 303
+    page = BeautifulSoup(anon.get("/runs/1").text, "html.parser")
+    assert page.select_one("#stat-handover").text == (
+        "active: asked only where the blocker is unsure, at most 30 labels"
+    )
+    assert page.select_one("#stat-human-time").text == "0.0 s"
+
+
 def test_start_run_that_asks_about_unseen_moves(anon: TestClient) -> None:
     csrf = sign_in(anon)
     form = {"csrf_token": csrf, "env": "gridworld", "condition": "pg-blocker", "seed": "0"}
