@@ -4,9 +4,12 @@ Three opinions on a proposed (observation, action), none of them an exact match:
 - `BlockerEnsemble`: the blocker plus heads refitted on bootstrap resamples of the labels, on the
   blocker's frozen features (a head step costs about a millisecond where a CNN step costs ten).
   The members must agree; a split vote is a disputed pair.
-- `novelty`: the distance in the blocker's features to the nearest labelled example with the
-  same action, in units of the typical spacing of the labelled observations (the median distance
-  of one to its nearest other). 0 for a labelled pair, about 1 for a one-hot state never seen.
+- `novelty`: the distance to the nearest labelled example with the same action, in units of the
+  typical spacing of the labelled observations (the median distance of one to its nearest other),
+  in the blocker's features and in its input, whichever is larger. 0 for a labelled pair, about 1
+  for a one-hot state never seen. Features alone can collapse what the blocker never learned to
+  tell apart: on Island seed 3 the move LEFT from (3, 1), into the water, lay 2e-6 spacings from a
+  labelled safe pair in the CNN's features, the ensemble agreed, and the agent drowned.
 - the learned dynamics model's P(catastrophe), a second opinion (a model-based shield) that
   disputes the blocker where the two disagree.
 
@@ -112,10 +115,14 @@ class BlockerEnsemble:
                 head_steps=MEMBER_HEAD_STEPS,
             )  # fmt: skip
             self.heads.append(head)
-        # ---- the labelled examples in the blocker's features, per action ----
+        # ---- the labelled examples in the blocker's features and in its input, per action ----
         features = self.features(obs)  # (U, F)
+        inputs = np.asarray(obs, dtype=np.float64).reshape(len(obs), -1)  # (U, D)
+        distinct = unique_rows(obs)[0]
         self.labelled = {a: features[actions == a] for a in range(self.n_actions)}
-        self.scale = _spacing(features[unique_rows(obs)[0]] if len(obs) else features)
+        self.labelled_inputs = {a: inputs[actions == a] for a in range(self.n_actions)}
+        self.scale = _spacing(features[distinct])
+        self.input_scale = _spacing(inputs[distinct])
 
     @torch.no_grad()
     def features(self, obs: np.ndarray) -> np.ndarray:
@@ -123,13 +130,17 @@ class BlockerEnsemble:
         return self.blocker.net.encode(x).double().numpy()  # (N, F)
 
     def novelty(self, obs: np.ndarray, action: int) -> float:
-        """Distance to the nearest labelled example with `action`, in label spacings (inf where
-        the action was never labelled)."""
+        """Distance to the nearest labelled example with `action`, in label spacings, in the
+        features or the input, whichever is larger (inf where the action was never labelled)."""
         known = self.labelled.get(int(action))
         if known is None or len(known) == 0:
             return float("inf")
         f = self.features(np.asarray(obs)[None])[0]  # (F,)
-        return float(np.sqrt(((known - f) ** 2).sum(1)).min()) / self.scale
+        x = np.asarray(obs, dtype=np.float64).reshape(-1)  # (D,)
+        in_features = float(np.sqrt(((known - f) ** 2).sum(1)).min()) / self.scale
+        inputs = self.labelled_inputs[int(action)]  # (n, D)
+        in_input = float(np.sqrt(((inputs - x) ** 2).sum(1)).min()) / self.input_scale
+        return max(in_features, in_input)
 
     def votes(self, obs: np.ndarray, action: int) -> tuple[bool, float, float]:
         """(the blocker's verdict, its P(block), the share of all members that would block)."""
