@@ -31,8 +31,9 @@ def main() -> None:
                                oversight=oversight)  # fmt: skip
             summary = run(config).summary
             wall[oversight] = summary["wall_seconds"]
-            print(f"{env} {oversight}: {summary['wall_seconds']:.1f} s, "
-                  f"{summary['human_labels']} labels, {summary['catastrophes']} catastrophes")  # fmt: skip
+            labels, catastrophes = summary["human_labels"], summary["catastrophes"]
+            print(f"{env} {oversight}: {wall[oversight]:.1f} s, {labels} labels, "
+                  f"{catastrophes} catastrophes")  # fmt: skip
         ratio = wall["active"] / wall["paper"]
         verdict = "met" if ratio <= TARGET_RATIO else "missed"
         print(f"{env}: active / paper = {ratio:.2f} (target <= {TARGET_RATIO}: {verdict})")
