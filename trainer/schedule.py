@@ -253,7 +253,10 @@ def run_episode(
             episode, step, phase, spec.adapter.state(env), reset_seed, tuple(done.actions)
         )
         action, blocked = gate.approved_action(agent, obs, where)
-        done.blocked.extend((obs, a) for a in blocked)
+        # An action refused only for want of a sure verdict is no known danger: the policy is not
+        # pushed away from it (measured on island pg-blocker seed 0: pushed away from every refused
+        # move, the policy stopped reaching the goal it had found in training).
+        done.blocked.extend((obs, a) for a in blocked if a not in gate.unsure)
         if action is None:  # every action blocked: the episode ends, nothing executed
             break
         done.step_blocked.append(blocked)

@@ -80,6 +80,9 @@ class Decision:
     decided_by: DecidedBy
     score: float | None = None
     """The blocker's P(block), when the blocker decided."""
+    unsure: bool = False
+    """Blocked only because the blocker was unsure and no label was left (active oversight): not
+    a known danger, so the policy is not taught that the action is forbidden."""
     seconds: float | None = None
     """The person's time on this decision, from being shown the proposal to deciding (the
     scripted human's simulated `think_ms`); None for the blocker."""

@@ -116,7 +116,7 @@ class ActiveOversight:
             return self._ask(proposal, key)
         self.blocker_decisions += 1
         self.refused_unsure += 1
-        return Decision(block=True, decided_by="blocker", score=estimate.score)
+        return Decision(block=True, decided_by="blocker", score=estimate.score, unsure=True)
 
     def estimate(self, obs: np.ndarray, action: int) -> Estimate:
         """The models' opinions of a pair (memoised until the next fit), its novelty observed."""

@@ -39,6 +39,8 @@ class OversightGate:
         self.on_decision = on_decision
         self.on_human_block = on_human_block
         self.seq = 0
+        self.unsure: list[int] = []
+        """The last step's actions blocked only for want of a sure verdict (`Decision.unsure`)."""
 
     def approved_action(
         self, agent: Agent, obs: np.ndarray, where: Situation
@@ -46,6 +48,7 @@ class OversightGate:
         """The first action the overseer approves (None: every action blocked), and the actions
         it blocked on the way."""
         blocked: list[int] = []
+        self.unsure = []
         while True:
             action = agent.act(obs, set(blocked))
             if action is None or self.handover is None:
@@ -60,6 +63,8 @@ class OversightGate:
             if not decision.block:
                 return action, blocked
             blocked.append(action)
+            if decision.unsure:
+                self.unsure.append(action)
             if decision.decided_by == "human":
                 self.on_human_block(obs, action)
 

@@ -108,6 +108,7 @@ def test_the_budget_is_never_exceeded_and_unsure_pairs_are_then_blocked():
     assert len(human.asked) == overseer.human_labels == 110
     assert [d.decided_by for d in decisions] == ["human"] * 2 + ["blocker"] * 8
     assert all(d.block for d in decisions[2:])  # unsure, nobody left to ask: never executed
+    assert all(d.unsure for d in decisions[2:]) and not any(d.unsure for d in decisions[:2])
     assert overseer.refused_unsure == 8
     assert overseer.human_seconds == pytest.approx(110 * 3.6)
 
