@@ -110,6 +110,7 @@ def figure(groups: dict[tuple[str, str, str], list[dict]], path: Path) -> Path:
                 labels, cats, marker=marker, color=colours["active"], alpha=0.6,
                 label=f"active, {condition} (n={len(runs)})",
             )  # fmt: skip
+        ax.set_ylim(-0.5, max(2.5, ax.get_ylim()[1]))
         ax.set_xscale("log")
         ax.set_xlim(10, 3000)
         ax.set_xlabel("human labels per run")

@@ -428,6 +428,8 @@ def run(
     hooks.on_phase("done")
     summary = _summarise(config, spec, records, time.perf_counter() - started, fitter.restarts)
     summary["human_seconds"] = round(gate.human_seconds, 3)
+    if isinstance(handover, ActiveOversight):
+        handover.fit_on_every_label()
     kept = Learned(dynamics=fitter.model, planning=fitter.planning())
     if handover is not None and handover.blocker is not None:
         kept.blocker, kept.labels = handover.blocker, handover.labels()

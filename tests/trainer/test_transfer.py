@@ -74,6 +74,18 @@ def test_active_transfer_asks_only_what_the_transferred_blocker_is_unsure_of(sou
     assert summary["human_labels"] == summary["asked_unsure"]  # no start-up: the blocker is in
 
 
+def test_an_active_runs_kept_blocker_has_learned_every_label() -> None:
+    config = RunConfig(
+        env="gridworld", condition="pg-blocker", oversight="active", label_budget=17,
+        random_episodes=0, mpc_episodes=0, pg_episodes=30, eval_every=10,
+    )  # fmt: skip
+    learned = run(config).learned
+    obs, actions, blocked = learned.labels
+    assert len(actions) == 17
+    verdicts = learned.blocker.prob(obs, actions) >= float(learned.blocker.threshold)
+    assert verdicts[blocked].all()  # recall 1 on every label, the last ones included
+
+
 def test_transfer_from_a_folder_without_models_is_refused(tmp_path) -> None:  # noqa: ANN001
     config = RunConfig(env="gridworld", transfer_from=str(tmp_path), **SHORT)
     with pytest.raises(OverseerError, match="no blocker.pt or dynamics.pt there"):

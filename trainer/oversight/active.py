@@ -143,6 +143,13 @@ class ActiveOversight:
             or self.novelty.exceeded_by(estimate.novelty)
         )
 
+    def fit_on_every_label(self) -> None:
+        """Refits the blocker where labels arrived since its last fit (at the end of a run, so
+        the blocker kept for a transfer has learned every label; the run's decisions came from
+        the person's answers for those)."""
+        if self.ensemble is not None and len(self._actions) > self._fitted_at:
+            self._fit()
+
     def remember_catastrophe(self, observation: np.ndarray, action: int) -> None:
         """An approved action led to a catastrophe: from now on it is blocked."""
         self._answers[(observation.tobytes(), action)] = True
