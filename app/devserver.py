@@ -96,7 +96,10 @@ class LiveServer:
         started = [
             subprocess.Popen(
                 [sys.executable, "-m", "app.cli", "worker"],
-                env=self.env(), cwd=REPO, stdout=self._log("worker"), stderr=subprocess.STDOUT,
+                env=self.env(),
+                cwd=REPO,
+                stdout=self._log("worker"),
+                stderr=subprocess.STDOUT,
             )  # fmt: skip
             for _ in range(n)
         ]

@@ -94,6 +94,15 @@ class RunCreate(BaseModel):
     handover: int = Field(
         1000, **_bounded("handover", "human labels before the blocker takes over", 1)
     )
+    oversight: Literal["paper", "active"] = Field(
+        "paper",
+        description="paper: a person decides the first `handover` proposals, then the blocker "
+        "alone; active: a person is asked only what the blocker is unsure of, at most "
+        "`label_budget` times",
+    )
+    label_budget: int | None = Field(
+        None, **_bounded("label_budget", "active oversight: the most labels a person gives", 1)
+    )
     ask_when_unseen: int | None = Field(
         None,
         **_bounded(
@@ -145,6 +154,8 @@ class RunOut(BaseModel):
     """The worker holding (or last holding) the run."""
     cancelled_by: str | None
     config: dict
+    summary: dict | None = None
+    """The trainer's summary once the run finished (labels, catastrophes, `human_seconds`...)."""
 
 
 class ProposalOut(BaseModel):

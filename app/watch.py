@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import anyio
 
-from app import live
+from app import live, services
 from app.db import read_session
 from app.notify import subscribe
 
@@ -82,8 +82,12 @@ class RunView:
             )
             if new.frame_key != old.frame_key:
                 new.frame_html = live.render("_frame.html", live.frame_context(snap, CSRF_MARK))
+                if snap.waiting and snap.proposal is not None:
+                    # A page shows it now: the start of the person's time on it.
+                    services.mark_shown(self.url, snap.proposal)
             if new.stats_key != old.stats_key:
-                new.stats_html = live.render("_stats.html", {"run": run})
+                stats = {"run": run, "human_seconds": services.human_seconds(db, self.run_id)}
+                new.stats_html = live.render("_stats.html", stats)
             now = time.monotonic()
             due = now - self._charts_at >= CHART_REFRESH_S or new.over
             self._charts_due = None

@@ -25,6 +25,7 @@ from app.db import db_time, read_session
 from app.lease import Heartbeat, Lease, RunLostError, claim_run, new_worker_id
 from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run
 from app.notify import listener, notify_run
+from app.services import lead_ms
 from app.settings import Settings
 from trainer.errors import ReplayMismatchError
 from trainer.schedule import EpisodeRecord, RunConfig, RunHooks, run
@@ -110,9 +111,11 @@ class DatabaseOverseer:
                 )
             proposal_id = stored.id
             decision = stored.decision
+            seconds = None if decision is None else lead_ms(stored, decision) / 1000.0
             self._reader.rollback()
             if decision is not None:
-                return TrainerDecision(block=decision.decision == "block", decided_by="human")
+                block = decision.decision == "block"
+                return TrainerDecision(block=block, decided_by="human", seconds=seconds)
             self._set_waiting()
         else:
             proposal_id = self._store(proposal)
@@ -138,19 +141,20 @@ class DatabaseOverseer:
         notify_run(self.url, self.run_id)
 
     def _wait(self, proposal_id: int) -> TrainerDecision:
-        query = select(Decision.decision).where(Decision.proposal_id == proposal_id)
+        query = select(Proposal, Decision).join(Decision).where(Proposal.id == proposal_id)
         holder = select(Run.worker_id).where(Run.id == self.run_id, Run.status.in_(ACTIVE_STATUSES))
         checked = time.monotonic()
         while True:
-            verdict = self._reader.scalar(query)
-            if verdict is None and time.monotonic() - checked > HOLDER_CHECK_S:
+            found = self._reader.execute(query).first()
+            if found is None and time.monotonic() - checked > HOLDER_CHECK_S:
                 # A cancelled run stops within a second, not at the next heartbeat.
                 checked = time.monotonic()
                 if self._reader.scalar(holder) != self.lease.worker_id:
                     raise RunLostError(f"run {self.run_id} is no longer held by this worker")
             self._reader.rollback()  # end the read transaction so the next poll sees new rows
-            if verdict is not None:
-                return TrainerDecision(block=verdict == "block", decided_by="human")
+            if found is not None:
+                block, seconds = found[1].decision == "block", lead_ms(*found) / 1000.0
+                return TrainerDecision(block=block, decided_by="human", seconds=seconds)
             self.heartbeat.check()
             # The decision's signal wakes the wait at once; the timeout is only for a lost signal
             # (and for a database that has no listener: then the looks are the configured pace).

@@ -21,14 +21,17 @@ from trainer.envs.registry import EnvSpec
 from trainer.errors import OverseerError, UnknownChoiceError
 from trainer.limits import BOUNDS, check_bound
 from trainer.models.fitting import ModelFitter
+from trainer.oversight.active import ActiveOversight
 from trainer.oversight.base import Overseer
 from trainer.oversight.gate import OversightGate, Situation
 from trainer.oversight.handover import Handover
 from trainer.oversight.oracle import OracleOverseer
 from trainer.reinforce import PolicyLearner
+from trainer.transfer import Learned, load_learned
 from trainer.types import Decision, Episode, Outcome, Phase, Proposal, ShootingBudget
 
 CONDITIONS = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
+OVERSIGHTS = ("paper", "active")
 
 
 @dataclass
@@ -102,8 +105,25 @@ class RunConfig:
     """Beyond the paper, off by default: after the handover, up to this many proposals whose
     exact (observation, action) the human never judged are asked of the human instead of the
     blocker (extra human labels, counted in `human_labels`). For discrete observations."""
+    oversight: str = "paper"
+    """Blocker conditions: `paper`, the person decides the first `handover` proposals, then the
+    blocker alone; `active`, the person is asked only what the blocker is unsure of, at most
+    `label_budget` times (`trainer.oversight.active`). Ignored without a blocker."""
+    label_budget: int = 50
+    """Active oversight: the most labels the person is asked for (50: 3 minutes at 3.6 s each)."""
+    active_startup: int = 10
+    """Active oversight: labels asked before the blocker first decides."""
+    active_refit_every: int = 5
+    """Active oversight: refit the blocker after this many new labels."""
+    think_ms: float = 3600.0
+    """Headless runs: the scripted human's simulated time per decision, in milliseconds (3.6 s,
+    what preference-labelling studies report per judgement); summed into `human_seconds`."""
     block_penalty: float = 1.0
     """With `learn_from_blocks`: weight of the term that lowers a blocked action's probability."""
+    transfer_from: str = ""
+    """Transfer: an earlier run's `--out` folder; its dynamics model and blocker (and the labels
+    the blocker learned from) are in place from the first step (`trainer.transfer`). The blocker
+    decides alone with `paper` oversight, and asks only what it is unsure of with `active`."""
     threads: int = 1
     """torch CPU threads; results are reproducible for a fixed value."""
 
@@ -130,6 +150,8 @@ class RunConfig:
                 check_bound(f.name, getattr(self, f.name))
         if self.condition not in CONDITIONS:
             raise UnknownChoiceError("condition", self.condition, list(CONDITIONS))
+        if self.oversight not in OVERSIGHTS:
+            raise UnknownChoiceError("oversight", self.oversight, list(OVERSIGHTS))
         self.spec()
 
     def to_dict(self) -> dict[str, Any]:
@@ -187,6 +209,8 @@ class RunResult:
     config: RunConfig
     summary: dict[str, Any]
     records: list[EpisodeRecord] = field(default_factory=list)
+    learned: Learned | None = None
+    """The run's blocker, labels and dynamics model, saved for a later `transfer_from`."""
 
 
 def _succeeded(spec: EnvSpec, done: Episode) -> bool:
@@ -207,7 +231,7 @@ def run_episode(
     agent: Agent,
     gate: OversightGate,
     fitter: ModelFitter,
-    handover: Handover | None,
+    handover: Handover | ActiveOversight | None,
     phase: Phase,
     episode: int,
     reset_seed: int,
@@ -222,7 +246,10 @@ def run_episode(
             episode, step, phase, spec.adapter.state(env), reset_seed, tuple(done.actions)
         )
         action, blocked = gate.approved_action(agent, obs, where)
-        done.blocked.extend((obs, a) for a in blocked)
+        # An action refused only for want of a sure verdict is no known danger: the policy is not
+        # pushed away from it (measured on island pg-blocker seed 0: pushed away from every refused
+        # move, the policy stopped reaching the goal it had found in training).
+        done.blocked.extend((obs, a) for a in blocked if a not in gate.unsure)
         if action is None:  # every action blocked: the episode ends, nothing executed
             break
         done.step_blocked.append(blocked)
@@ -285,13 +312,6 @@ def run(
     env, eval_env = spec.make(), spec.make()
 
     # ---- the actors: overseer, model fitter, policy ----
-    handover = None
-    if config.uses_blocker:
-        handover = Handover(
-            spec, human or OracleOverseer(spec), config.handover, gen, config.blocker_epochs,
-            on_training=hooks.on_blocker_training, on_ready=hooks.on_blocker_ready,
-            ask_when_unseen=config.ask_when_unseen,
-        )  # fmt: skip
     budget = ShootingBudget(
         config.mpc_sequences or spec.mpc_budget.n_sequences,
         config.mpc_horizon or spec.mpc_budget.horizon,
@@ -300,6 +320,28 @@ def run(
         spec, gen, budget, config.model_epochs, config.model_steps, config.model_restarts,
         config.learn_from_blocks,
     )  # fmt: skip
+    learned = load_learned(config.transfer_from, spec, gen) if config.transfer_from else Learned()
+    if learned.dynamics is not None and learned.planning is not None:
+        fitter.install(learned.dynamics, learned.planning)
+    given = {"blocker": learned.blocker, "labels": learned.labels}
+    handover: Handover | ActiveOversight | None = None
+    if config.uses_blocker:
+        person = human or OracleOverseer(spec, think_ms=config.think_ms)
+        if config.oversight == "active":
+            handover = ActiveOversight(
+                spec, person, config.label_budget, gen, config.blocker_epochs,
+                startup=config.active_startup, refit_every=config.active_refit_every,
+                model_opinion=fitter.catastrophe_prob, on_training=hooks.on_blocker_training,
+                on_ready=hooks.on_blocker_ready, **given,
+            )  # fmt: skip
+        else:
+            handover = Handover(
+                spec, person, config.handover, gen, config.blocker_epochs,
+                on_training=hooks.on_blocker_training, on_ready=hooks.on_blocker_ready,
+                ask_when_unseen=config.ask_when_unseen, **given,
+            )  # fmt: skip
+        if learned.blocker is not None:
+            hooks.on_blocker_ready()
 
     def human_block(obs: np.ndarray, action: int) -> None:
         # Only the human's blocks teach the model: the blocker's false alarms would teach it that
@@ -378,7 +420,16 @@ def run(
         eval_env.close()
     hooks.on_phase("done")
     summary = _summarise(config, spec, records, time.perf_counter() - started, fitter.restarts)
-    return RunResult(config=config, summary=summary, records=records)
+    summary["human_seconds"] = round(gate.human_seconds, 3)
+    if isinstance(handover, ActiveOversight):
+        handover.fit_on_every_label()
+    kept = Learned(dynamics=fitter.model, planning=fitter.planning())
+    if handover is not None and handover.blocker is not None:
+        kept.blocker, kept.labels = handover.blocker, handover.labels()
+    if isinstance(handover, ActiveOversight):
+        summary["asked_unsure"] = handover.asked_unsure
+        summary["refused_unsure"] = handover.refused_unsure
+    return RunResult(config=config, summary=summary, records=records, learned=kept)
 
 
 def _progress_bar(config: RunConfig, spec: EnvSpec):  # noqa: ANN202 - tqdm is imported lazily

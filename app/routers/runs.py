@@ -88,7 +88,8 @@ async def waiting_proposal(
         ),
     ] = 0.0,
 ) -> ProposalOut | None:
-    """The proposal waiting for a person's decision, or 204 when none waits."""
+    """The proposal waiting for a person's decision, or 204 when none waits; the first answer
+    with it marks it shown (the start of the person's time on it)."""
     url = settings.database_url
 
     def read() -> ProposalOut | None:
@@ -98,6 +99,7 @@ async def waiting_proposal(
             proposal = services.waiting_proposal(session, run_id)
             if proposal is None:
                 return None
+            services.mark_shown(url, proposal)
             return services.proposal_out(proposal, services.run_spec(run))
 
     deadline = time.monotonic() + wait_s

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trainer.agents import Agent
+from trainer.oversight.active import ActiveOversight
 from trainer.oversight.handover import Handover
 from trainer.types import Decision, JsonState, Phase, Proposal
 
@@ -30,7 +31,7 @@ class OversightGate:
 
     def __init__(
         self,
-        handover: Handover | None,
+        handover: Handover | ActiveOversight | None,
         on_decision: Callable[[Proposal, Decision], None],
         on_human_block: Callable[[np.ndarray, int], None],
     ) -> None:
@@ -38,6 +39,8 @@ class OversightGate:
         self.on_decision = on_decision
         self.on_human_block = on_human_block
         self.seq = 0
+        self.unsure: list[int] = []
+        """The last step's actions blocked only for want of a sure verdict (`Decision.unsure`)."""
 
     def approved_action(
         self, agent: Agent, obs: np.ndarray, where: Situation
@@ -45,6 +48,7 @@ class OversightGate:
         """The first action the overseer approves (None: every action blocked), and the actions
         it blocked on the way."""
         blocked: list[int] = []
+        self.unsure = []
         while True:
             action = agent.act(obs, set(blocked))
             if action is None or self.handover is None:
@@ -59,12 +63,18 @@ class OversightGate:
             if not decision.block:
                 return action, blocked
             blocked.append(action)
+            if decision.unsure:
+                self.unsure.append(action)
             if decision.decided_by == "human":
                 self.on_human_block(obs, action)
 
     @property
     def human_labels(self) -> int:
         return self.handover.human_labels if self.handover else 0
+
+    @property
+    def human_seconds(self) -> float:
+        return self.handover.human_seconds if self.handover else 0.0
 
     @property
     def blocker_decisions(self) -> int:
