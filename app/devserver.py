@@ -9,7 +9,9 @@ import subprocess
 import sys
 import threading
 import time
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
+from multiprocessing import get_context
 from pathlib import Path
 
 import httpx
@@ -96,7 +98,10 @@ class LiveServer:
         started = [
             subprocess.Popen(
                 [sys.executable, "-m", "app.cli", "worker"],
-                env=self.env(), cwd=REPO, stdout=self._log("worker"), stderr=subprocess.STDOUT,
+                env=self.env(),
+                cwd=REPO,
+                stdout=self._log("worker"),
+                stderr=subprocess.STDOUT,
             )  # fmt: skip
             for _ in range(n)
         ]
@@ -146,6 +151,24 @@ class LiveServer:
         )
 
 
+def oversee(
+    url: str, token: str, run_id: int, shared: dict[int, list[int]] | None = None
+) -> tuple[list[int], list[float]]:
+    """One scripted person on one run: the proposal ids their decisions were acknowledged for,
+    and when each proposal became visible to them. `shared` sees the ids as they come."""
+    from app.replay import replay
+
+    acked: list[int] = ({} if shared is None else shared).setdefault(run_id, [])
+    seen: list[float] = []
+
+    def decided(proposal_id: int, visible: float, _stored: float) -> None:
+        acked.append(proposal_id)
+        seen.append(visible)
+
+    replay(url, token, run_id, on_decided=decided)
+    return acked, seen
+
+
 @dataclass
 class Study:
     """Several runs overseen at once, each by its own scripted person through the API, on one
@@ -158,38 +181,43 @@ class Study:
     acknowledged: dict[int, list[int]] = field(default_factory=dict)
     """Per run, the proposal ids whose decisions the API acknowledged (200)."""
     round_trips_ms: list[float] = field(default_factory=list)
+    """Decision k posted -> the run's proposal k+1 visible, over every person."""
     errors: list[str] = field(default_factory=list)
     _threads: list[threading.Thread] = field(default_factory=list)
+    _pool: ProcessPoolExecutor | None = None
+    _futures: dict[int, Future] = field(default_factory=dict)
 
-    def start(self, runs: list[dict]) -> None:
+    def start(self, runs: list[dict], processes: bool = False) -> None:
+        """Queues the runs and sets a person on each: a thread apiece (their labels can be
+        counted while they work), or with `processes` a process apiece (no shared interpreter
+        lock between the people, for timings; their labels arrive at `wait()`)."""
         with self.server.client() as admin:
             for body in runs:
                 created = admin.post("/api/runs", json=body)
                 created.raise_for_status()
                 self.run_ids.append(created.json()["id"])
-        for i, run_id in enumerate(self.run_ids):
-            thread = threading.Thread(target=self._oversee, args=(run_id, f"person-{i}"))
+        people = [
+            (run_id, self.server.token_of(f"person-{i}")) for i, run_id in enumerate(self.run_ids)
+        ]
+        if processes:
+            self._pool = ProcessPoolExecutor(len(people), mp_context=get_context("spawn"))
+            for run_id, token in people:
+                self._futures[run_id] = self._pool.submit(oversee, self.server.url, token, run_id)
+            return
+        for run_id, token in people:
+            thread = threading.Thread(target=self._oversee, args=(run_id, token))
             thread.start()
             self._threads.append(thread)
 
-    def _oversee(self, run_id: int, name: str) -> None:
-        from app.replay import replay
-
-        seen: list[float] = []
-        acked = self.acknowledged.setdefault(run_id, [])
-
-        def decided(proposal_id: int, visible: float, _stored: float) -> None:
-            acked.append(proposal_id)
-            seen.append(visible)
-
+    def _oversee(self, run_id: int, token: str) -> None:
         try:
-            replay(self.server.url, self.server.token_of(name), run_id, on_decided=decided)
+            self._record(run_id, *oversee(self.server.url, token, run_id, self.acknowledged))
         except Exception as exc:  # reported by check(), not lost in a thread
             self.errors.append(f"run {run_id}: {type(exc).__name__}: {exc}")
-        # Decision k posted -> proposal k+1 visible, within one uninterrupted stretch of asking.
-        self.round_trips_ms.extend(
-            (b - a) * 1000.0 for a, b in zip(seen, seen[1:], strict=False) if b - a < 1.0
-        )
+
+    def _record(self, run_id: int, acked: list[int], seen: list[float]) -> None:
+        self.acknowledged[run_id] = acked
+        self.round_trips_ms.extend((b - a) * 1000.0 for a, b in zip(seen, seen[1:], strict=False))
 
     def holders(self) -> dict[int, str]:
         """Run id -> the worker id holding it, for the active runs."""
@@ -216,6 +244,13 @@ class Study:
         deadline = time.monotonic() + timeout_s
         for thread in self._threads:
             thread.join(max(0.0, deadline - time.monotonic()))
+        for run_id, future in self._futures.items():
+            try:
+                self._record(run_id, *future.result(max(0.0, deadline - time.monotonic())))
+            except Exception as exc:
+                self.errors.append(f"run {run_id}: {type(exc).__name__}: {exc}")
+        if self._pool is not None:
+            self._pool.shutdown()
         with self.server.client() as admin:
             while time.monotonic() < deadline:
                 statuses = {admin.get(f"/api/runs/{i}").json()["status"] for i in self.run_ids}

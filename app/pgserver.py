@@ -10,6 +10,7 @@ from __future__ import annotations
 import glob
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 from dataclasses import dataclass, field
@@ -73,8 +74,14 @@ class PostgresServer:
         return self
 
     def stop(self) -> None:
-        if (self.data / "postmaster.pid").exists():
-            self._run("pg_ctl", "stop", "-D", str(self.data), "-m", "immediate")
+        pidfile = self.data / "postmaster.pid"
+        if pidfile.exists():
+            try:
+                self._run("pg_ctl", "stop", "-D", str(self.data), "-m", "immediate", "-t", "10")
+            except RuntimeError:  # not down in 10 s: the postmaster and its backends go at once
+                postmaster = int(pidfile.read_text().split()[0])
+                subprocess.run(["pkill", "-KILL", "-P", str(postmaster)], check=False)
+                os.kill(postmaster, signal.SIGKILL)
         shutil.rmtree(self.root, ignore_errors=True)
 
     def url(self, database: str = "postgres") -> str:

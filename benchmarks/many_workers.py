@@ -4,8 +4,10 @@ Two measurements per engine, each on a fresh server:
 - chaos: W workers, R gridworld hybrid-blocker runs (each overseen by its own scripted person
   through the API), K workers holding runs killed with -9 mid-run (each replaced): every run must
   finish exactly once, 0 labels lost or duplicated, no run held by two workers (lease history).
-- load: R' runs overseen at once by R' people, W workers, nobody killed: the decision round trip
-  (decision posted -> the run's next proposal visible through the API) p50/p99, and errors.
+- load: R' runs overseen at once by R' people (a process each), W workers, nobody killed: the
+  decision round trip (decision posted -> the run's next proposal visible through the API) p50/p99
+  over every decision, and errors. Every label of a load run falls in its random-exploration phase
+  (the handover comes before the model is fitted), so a round trip is the system's, not a fit's.
 
     PYTHONPATH=. .venv/bin/python benchmarks/many_workers.py [--engines sqlite postgresql]
 """
@@ -25,6 +27,7 @@ from app.devserver import LiveServer, Study
 from app.pgserver import PostgresServer
 
 PHASES = {"random_episodes": 3, "mpc_episodes": 2, "pg_episodes": 5}
+EXPLORATION_ONLY = {"random_episodes": 200, "mpc_episodes": 0, "pg_episodes": 0}
 
 
 def _server(tmp: Path, engine: str, postgres: PostgresServer | None) -> LiveServer:
@@ -36,10 +39,10 @@ def _server(tmp: Path, engine: str, postgres: PostgresServer | None) -> LiveServ
     return server
 
 
-def _runs(n: int, handover: int) -> list[dict]:
+def _runs(n: int, handover: int, phases: dict[str, int] = PHASES) -> list[dict]:
     return [
         {"env": "gridworld", "condition": "hybrid-blocker", "seed": s, "handover": handover,
-         **PHASES}
+         **phases}
         for s in range(n)
     ]  # fmt: skip
 
@@ -71,7 +74,7 @@ def load(tmp: Path, engine: str, postgres, workers: int, runs: int, labels: int)
     try:
         server.start_workers(workers)
         study = Study(server)
-        study.start(_runs(runs, handover=labels))
+        study.start(_runs(runs, labels, EXPLORATION_ONLY), processes=True)
         study.wait(900)
         report = study.check()
         trips = np.asarray(study.round_trips_ms)
