@@ -324,7 +324,7 @@ def test_human_time_is_stored_and_exported(client: TestClient, db_url: str) -> N
     row = dict(zip(lines[0].split(","), lines[1].split(","), strict=True))
     assert row["shown_at"] == shown.isoformat()
     assert float(row["lead_ms"]) == pytest.approx(lead, abs=1e-3)
-    assert row["overseer"] == "api"
+    assert row["overseer"] == "admin"
 
 
 def test_frame_png(client: TestClient, db_url: str) -> None:
