@@ -35,8 +35,9 @@ run: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/overseer run --env gridworld --condition hybrid-blocker --seed 0 --out runs/demo
 
+# Two test processes: most tests wait on real servers, workers and a browser, not on a core.
 test: $(STAMP) $(CHROMIUM) postgresql
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q -n 2
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check app trainer tests benchmarks
