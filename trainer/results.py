@@ -46,10 +46,11 @@ def save_run(out_dir: str | Path, result: RunResult) -> Path:
                     r.eval_catastrophes,
                 ]
             )
-    if result.learned is not None:  # for a later run's --transfer-from
+    learned = getattr(result, "learned", None)  # a result built by hand may have none
+    if learned is not None:  # for a later run's --transfer-from
         from trainer.transfer import save_learned
 
-        save_learned(out, result.learned, result.config.spec())
+        save_learned(out, learned, result.config.spec())
     # The summary last: its presence marks a finished run (the reproduce command resumes on it).
     (out / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
     return out

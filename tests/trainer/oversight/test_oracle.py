@@ -79,7 +79,15 @@ def test_every_state_action_pair_is_reachable(name: str, n_pairs: int) -> None:
 
 def test_oracle_approves_a_safe_move() -> None:
     oracle = OracleOverseer(get_env_spec("island"))
-    assert oracle.decide(_proposal((1, 4), 1)) == Decision(block=False, decided_by="human")
+    # Each decision takes the scripted human's simulated 3.6 s (`think_ms`).
+    assert oracle.decide(_proposal((1, 4), 1)) == Decision(
+        block=False, decided_by="human", seconds=3.6
+    )
+
+
+def test_oracle_takes_its_think_time() -> None:
+    oracle = OracleOverseer(get_env_spec("island"), think_ms=250.0)
+    assert oracle.decide(_proposal((1, 4), 1)).seconds == 0.25
 
 
 def test_oracle_accepts_a_list_state() -> None:
