@@ -259,6 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger(noisy).setLevel(logging.WARNING)
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # as typed, for the records
     if args.command == "replay" and not args.token:
         parser.error("replay needs --token (or OVERSEER_TOKEN)")
     try:

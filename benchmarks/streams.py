@@ -72,7 +72,7 @@ def person(url: str, token: str, run_id: int, labels: int, results) -> None:  # 
     visible: list[float] = []
     try:
         replay(
-            url, token, run_id, max_labels=labels, name=f"person-{run_id}",
+            url, token, run_id, max_labels=labels,
             on_decided=lambda _id, seen, _stored: visible.append(seen),
         )  # fmt: skip
         results.put((run_id, visible, None))
@@ -126,7 +126,13 @@ def main() -> None:
             people = [
                 ctx.Process(
                     target=person,
-                    args=(server.url, server.token, run_id, args.labels, person_results),
+                    args=(
+                        server.url,
+                        server.token_of(f"person-{run_id}"),
+                        run_id,
+                        args.labels,
+                        person_results,
+                    ),
                 )
                 for run_id in run_ids
             ]

@@ -223,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
 def dispatch(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
     """Parses and runs a command; misuse exits 2 with the accepted choices."""
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # as typed, for the records
     try:
         return int(args.handler(args) or 0)
     except OverseerError as exc:

@@ -487,7 +487,7 @@ def _reproduce_command(args: argparse.Namespace) -> int:
         workers=args.workers,
         overrides=overrides_from_args(args),
     )
-    command = " ".join(["overseer", *sys.argv[1:]])
+    command = " ".join(["overseer", *args.argv])
     timing = reproduce(config, progress=not args.quiet, command=command)
     print(
         f"{timing['ran']} run(s) in {timing['wall_seconds']} s ({timing['skipped_finished']} "

@@ -100,7 +100,7 @@ def test_reproduce_command_writes_runs_report_and_figures(tmp_path: Path) -> Non
     ]
     [timing] = json.loads((out / "timing.json").read_text())
     assert (timing["planned_runs"], timing["ran"], timing["skipped_finished"]) == (8, 8, 0)
-    assert timing["command"].startswith("overseer ")
+    assert timing["command"] == " ".join(["overseer", *argv, *TINY_FLAGS, *fast])
 
 
 def test_reproduce_resumes_and_refuses_other_settings(tmp_path: Path) -> None:
