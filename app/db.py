@@ -17,7 +17,7 @@ from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
 
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Engine, Float, create_engine, event
 from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.sql.expression import FunctionElement
@@ -72,6 +72,28 @@ def _db_time_sqlite(element: db_time, compiler, **kw) -> str:  # noqa: ANN001
 @compiles(db_time, "postgresql")
 def _db_time_postgresql(element: db_time, compiler, **kw) -> str:  # noqa: ANN001
     return f"(clock_timestamp() + interval '{element.offset_s:.3f} seconds')"
+
+
+class elapsed_ms(FunctionElement):  # noqa: N801 - reads as a SQL function
+    """Milliseconds from the datetime expression `earlier` to `later`, at least 0, in SQL."""
+
+    type = Float()
+    inherit_cache = True
+
+    def __init__(self, later, earlier) -> None:  # noqa: ANN001 - column expressions
+        super().__init__(later, earlier)
+
+
+@compiles(elapsed_ms, "sqlite")
+def _elapsed_ms_sqlite(element: elapsed_ms, compiler, **kw) -> str:  # noqa: ANN001
+    later, earlier = (compiler.process(c, **kw) for c in element.clauses)
+    return f"max((julianday({later}) - julianday({earlier})) * 86400000.0, 0.0)"
+
+
+@compiles(elapsed_ms, "postgresql")
+def _elapsed_ms_postgresql(element: elapsed_ms, compiler, **kw) -> str:  # noqa: ANN001
+    later, earlier = (compiler.process(c, **kw) for c in element.clauses)
+    return f"greatest(extract(epoch from ({later} - {earlier})) * 1000.0, 0.0)"
 
 
 @lru_cache

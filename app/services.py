@@ -13,7 +13,7 @@ from sqlalchemy import case, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.db import write_session
+from app.db import elapsed_ms, write_session
 from app.errors import AlreadyDecidedError, NotFoundError, RunFinishedError
 from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run, utcnow
 from app.notify import notify_run
@@ -156,13 +156,21 @@ def lead_ms(proposal: Proposal, decision: Decision) -> float:
 
 
 def human_seconds(session: Session, run_id: int) -> float:
-    """The person's time spent on a run: the sum of `lead_ms` over their decisions, in seconds."""
-    rows = session.execute(
-        select(Proposal, Decision)
-        .join(Decision, Decision.proposal_id == Proposal.id)
+    """The person's time spent on a run: the sum of `lead_ms` over their decisions, in seconds
+    (summed by the database: a live page asks after every decision)."""
+    total = session.scalar(
+        select(
+            func.sum(
+                elapsed_ms(
+                    Decision.decided_at, func.coalesce(Proposal.shown_at, Proposal.created_at)
+                )
+            )
+        )
+        .select_from(Decision)
+        .join(Proposal, Decision.proposal_id == Proposal.id)
         .where(Decision.run_id == run_id, Decision.decided_by == "human")
     )
-    return sum(lead_ms(p, d) for p, d in rows) / 1000.0
+    return (total or 0.0) / 1000.0
 
 
 def decide(url: str, proposal_id: int, decision: str, overseer: str) -> Decision:

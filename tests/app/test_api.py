@@ -318,7 +318,8 @@ def test_human_time_is_stored_and_exported(client: TestClient, db_url: str) -> N
         assert proposal.shown_at == shown
         lead = (proposal.decision.decided_at - shown).total_seconds() * 1000.0
         assert session.scalar(select(Run.human_labels).where(Run.id == run_id)) == 1
-        assert services.human_seconds(session, run_id) == pytest.approx(lead / 1000.0)
+        # Summed by the database, to the millisecond (SQLite keeps julian days in milliseconds).
+        assert services.human_seconds(session, run_id) == pytest.approx(lead / 1000.0, abs=1e-3)
     assert lead >= 100.0
     lines = client.get(f"/api/runs/{run_id}/labels.csv").text.splitlines()
     row = dict(zip(lines[0].split(","), lines[1].split(","), strict=True))
