@@ -77,6 +77,19 @@ def live(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactor
     yield from serve_live(tmp, fresh_database(request, request.param, tmp))
 
 
+@pytest.fixture(scope="module", params=ENGINES)
+def server(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
+    """A real uvicorn server and no worker, shared by a test module, on each engine: what a client
+    on the network talks to (the test writes rows and signals as a worker would)."""
+    tmp = tmp_path_factory.mktemp("server")
+    live = LiveServer(tmp, token=TOKEN, database_url=fresh_database(request, request.param, tmp))
+    live.start_server()
+    try:
+        yield live
+    finally:
+        live.stop()
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):  # noqa: ANN201
     """A failing test that used a live server reports the server's and the workers' logs."""

@@ -5,28 +5,14 @@ from __future__ import annotations
 
 import socket
 import time
-from collections.abc import Iterator
 
 import pytest
 from apptools import TOKEN, add_run
 from fastapi.testclient import TestClient
 from test_pages import sign_in
 
-from app.db import upgrade_database
 from app.devserver import LiveServer
 from app.guard import MAX_BODY_BYTES
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    """A real uvicorn server (no worker): what a client on the network talks to."""
-    live = LiveServer(tmp_path_factory.mktemp("guard"), token=TOKEN)
-    upgrade_database(live.db_url)
-    live.start_server()
-    try:
-        yield live
-    finally:
-        live.stop()
 
 
 def raw_request(server: LiveServer, head: str, body: bytes = b"", wait_s: float = 10.0) -> bytes:
@@ -35,7 +21,7 @@ def raw_request(server: LiveServer, head: str, body: bytes = b"", wait_s: float 
         sock.sendall(head.encode() + body)
         answer = b""
         deadline = time.monotonic() + wait_s
-        while time.monotonic() < deadline and b"\r\n\r\n" not in answer:
+        while time.monotonic() < deadline and not _complete(answer):
             try:
                 chunk = sock.recv(65536)
             except (TimeoutError, ConnectionResetError):
@@ -44,6 +30,18 @@ def raw_request(server: LiveServer, head: str, body: bytes = b"", wait_s: float 
                 break
             answer += chunk
         return answer
+
+
+def _complete(answer: bytes) -> bool:
+    """Whether the head and as much body as its Content-Length says have arrived."""
+    head, found, body = answer.partition(b"\r\n\r\n")
+    if not found:
+        return False
+    for line in head.split(b"\r\n")[1:]:
+        name, _, value = line.partition(b":")
+        if name.strip().lower() == b"content-length":
+            return len(body) >= int(value)
+    return True
 
 
 def test_declared_oversize_body_is_413_before_it_is_sent(server: LiveServer) -> None:

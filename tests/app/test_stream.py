@@ -5,14 +5,12 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator
 
 import httpx
-import pytest
 from apptools import TOKEN, add_episodes, add_proposal, add_run
 from bs4 import BeautifulSoup
 
-from app.db import upgrade_database, write_session
+from app.db import write_session
 from app.devserver import LiveServer, StreamReader, cpu_seconds
 from app.live import MAX_POINTS, Curves
 from app.models import EpisodeMetric, Run
@@ -20,18 +18,6 @@ from app.notify import notify_run
 
 STREAMS = 20
 """More than the database pool's 15 connections: each stream once held one for its whole life."""
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    """A real server, no worker: this test process writes rows and signals as a worker would."""
-    live = LiveServer(tmp_path_factory.mktemp("stream"), token=TOKEN)
-    upgrade_database(live.db_url)
-    live.start_server()
-    try:
-        yield live
-    finally:
-        live.stop()
 
 
 def open_streams(server: LiveServer, run_id: int, n: int) -> list[StreamReader]:
