@@ -30,6 +30,8 @@ CSRF_HEADER = "X-CSRF-Token"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 INVALID_TOKEN = "invalid or revoked overseer token"
 SIGN_IN_FIRST = "sign in first: send 'Authorization: Bearer <your overseer token>'"
+BEARER_IDENTITY = "bearer_identity"
+"""Where `app.guard` leaves the owner of a write's Bearer token in the request's state."""
 
 
 class SignInRequired(Exception):  # noqa: N818 - a redirect signal for pages
@@ -113,7 +115,9 @@ def api_overseer(
     """Who is calling the API: a Bearer token, or a browser session (with its CSRF token in
     `X-CSRF-Token` on writes)."""
     if credentials is not None:
-        who = identify(session, settings, credentials.credentials)
+        who = getattr(request.state, BEARER_IDENTITY, None) or identify(
+            session, settings, credentials.credentials
+        )
         if who is None:
             raise HTTPException(
                 status.HTTP_401_UNAUTHORIZED,

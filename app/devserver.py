@@ -19,6 +19,21 @@ import httpx
 REPO = Path(__file__).resolve().parents[1]
 
 
+def percentiles(samples_ms: list[float], target_ms: float | None = None) -> dict[str, float]:
+    """Count, p50 and p99 of latencies in milliseconds (and p99 over `target_ms`, if given)."""
+    import numpy as np
+
+    a = np.asarray(samples_ms)
+    summary = {
+        "n": int(a.size),
+        "p50_ms": round(float(np.percentile(a, 50)), 2),
+        "p99_ms": round(float(np.percentile(a, 99)), 2),
+    }
+    if target_ms is not None:
+        summary["p99_over_target"] = round(summary["p99_ms"] / target_ms, 3)
+    return summary
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -21,7 +21,7 @@ from starlette.requests import Request
 
 from app.accounts import identify, is_admin_token
 from app.db import read_session
-from app.deps import INVALID_TOKEN, SAFE_METHODS, SIGN_IN_FIRST, browser_session
+from app.deps import BEARER_IDENTITY, INVALID_TOKEN, SAFE_METHODS, SIGN_IN_FIRST, browser_session
 from app.settings import Settings
 
 Scope = MutableMapping[str, Any]
@@ -100,18 +100,21 @@ class Guard:
 
     async def _authenticated(self, request: Request) -> bool:
         """A valid Bearer token, else a valid browser session (the routes then check the
-        session's CSRF token, and everything else, as before)."""
+        session's CSRF token, and everything else, as before). The token's owner is kept in the
+        request's state (`BEARER_IDENTITY`), so the route does not look the token up again."""
         scheme, _, credentials = request.headers.get("authorization", "").partition(" ")
         bearer = scheme.lower() == "bearer" and bool(credentials)
-        if bearer and is_admin_token(self.settings, credentials):
-            return True
 
         def lookup() -> bool:
             with read_session(self.settings.database_url) as session:
                 if bearer:
-                    return identify(session, self.settings, credentials) is not None
+                    who = identify(session, self.settings, credentials)
+                    setattr(request.state, BEARER_IDENTITY, who)
+                    return who is not None
                 return browser_session(request, self.settings, session) is not None
 
+        if bearer and is_admin_token(self.settings, credentials):
+            return lookup()  # no database read for the admin's token
         return await anyio.to_thread.run_sync(lookup)
 
     async def _refuse(self, request: Request, scope: Scope, send: Send) -> None:

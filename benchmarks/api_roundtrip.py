@@ -19,20 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from app.db import upgrade_database
-from app.devserver import LiveServer
+from app.devserver import LiveServer, percentiles
 from app.replay import replay
 
 TARGET_P99_MS = 50.0
-
-
-def percentiles(samples_ms: list[float]) -> dict[str, float]:
-    a = np.asarray(samples_ms)
-    return {
-        "n": int(a.size),
-        "p50_ms": round(float(np.percentile(a, 50)), 2),
-        "p99_ms": round(float(np.percentile(a, 99)), 2),
-        "p99_over_target": round(float(np.percentile(a, 99)) / TARGET_P99_MS, 3),
-    }
 
 
 def main() -> None:
@@ -70,8 +60,8 @@ def main() -> None:
     print(
         json.dumps(
             {
-                "decision_round_trip": percentiles(round_trips),
-                "trivial_get_healthz": percentiles(trivial),
+                "decision_round_trip": percentiles(round_trips, TARGET_P99_MS),
+                "trivial_get_healthz": percentiles(trivial, TARGET_P99_MS),
             },
             indent=2,
         )

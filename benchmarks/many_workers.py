@@ -20,10 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from app.db import upgrade_database
-from app.devserver import LiveServer, Study
+from app.devserver import LiveServer, Study, percentiles
 from app.pgserver import PostgresServer
 
 PHASES = {"random_episodes": 3, "mpc_episodes": 2, "pg_episodes": 5}
@@ -77,11 +75,11 @@ def load(tmp: Path, engine: str, postgres, workers: int, runs: int, labels: int)
         study.start(_runs(runs, labels, EXPLORATION_ONLY), processes=True)
         study.wait(900)
         report = study.check()
-        trips = np.asarray(study.round_trips_ms)
+        trips = percentiles(study.round_trips_ms)
         return {
-            "round_trips": int(trips.size),
-            "p50_ms": round(float(np.percentile(trips, 50)), 2),
-            "p99_ms": round(float(np.percentile(trips, 99)), 2),
+            "round_trips": trips["n"],
+            "p50_ms": trips["p50_ms"],
+            "p99_ms": trips["p99_ms"],
             "errors": report["errors"],
             "finished": report["finished"],
             "labels_lost": report["labels_lost"],

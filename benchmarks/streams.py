@@ -24,19 +24,10 @@ import httpx
 import numpy as np
 
 from app.db import upgrade_database
-from app.devserver import LiveServer, StreamReader, cpu_seconds
+from app.devserver import LiveServer, StreamReader, cpu_seconds, percentiles
 
 TARGET_P99_MS = 50.0
 TARGET_IDLE_CORE = 0.25
-
-
-def percentiles(samples_ms: list[float]) -> dict[str, float]:
-    a = np.asarray(samples_ms)
-    return {
-        "n": int(a.size),
-        "p50_ms": round(float(np.percentile(a, 50)), 2),
-        "p99_ms": round(float(np.percentile(a, 99)), 2),
-    }
 
 
 def pages(url: str, token: str, run_ids: list[int], per_run: int, opened, stop, results) -> None:  # noqa: ANN001
