@@ -55,13 +55,15 @@ class WorkerPool:
                           file=sys.stderr)  # fmt: skip
                     self.workers[i] = self._start_one()
 
-    def stop(self) -> None:
+    def stop(self, grace_s: float = 10.0) -> None:
+        """Asks every worker to stop and kills those still going after `grace_s` in all."""
         self.stopping.set()
         for worker in self.workers:
             worker.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
         for worker in self.workers:
             try:
-                worker.wait(timeout=10)
+                worker.wait(timeout=max(deadline - time.monotonic(), 0.0))
             except subprocess.TimeoutExpired:
                 worker.kill()
 
@@ -111,19 +113,37 @@ def _worker(args: argparse.Namespace) -> int:
     settings = Settings()
     if args.parent:
         _exit_with_parent(args.parent)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which stops us
     if not args.no_migrate:
         upgrade_database(settings.database_url)
-    # Stop at once, mid-run if need be: the run goes back to the queue and is resumed elsewhere.
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    stop = _stop_on_signals(signal.SIGTERM) if args.parent else _stop_on_signals()
     if args.concurrency == 1:
-        run_worker(settings)
+        run_worker(settings, stop)
         return 0
     pool = WorkerPool(settings, args.concurrency).start()
     try:
-        threading.Event().wait()  # until SIGTERM or Ctrl-C
+        stop.wait()
     finally:
         pool.stop()
     return 0
+
+
+def _stop_on_signals(*signums: int) -> threading.Event:
+    """SIGTERM or Ctrl-C (or `signums`) sets the returned event: a worker then stops mid-run at
+    its next safe point (within a step, or 0.1 s of waiting for a person; a model fit finishes
+    first) and its run goes back to the queue at once, to be resumed elsewhere. A second signal
+    exits at once, wherever the worker is (the run may then wait out its lease)."""
+    stop = threading.Event()
+
+    def handle(signum: int, _frame: object) -> None:
+        if stop.is_set():
+            sys.exit(128 + signum)
+        # Set from a thread: the main thread may be inside stop.wait() holding the event's lock.
+        threading.Thread(target=stop.set, name="stop").start()
+
+    for signum in signums or (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, handle)
+    return stop
 
 
 def _check_database(args: argparse.Namespace) -> int:

@@ -36,6 +36,13 @@ class RunLostError(Exception):
     """The run is no longer this worker's (taken over, or cancelled): stop without writing."""
 
 
+class ShuttingDown(BaseException):  # noqa: N818 - a request, like SystemExit
+    """This worker was asked to stop (SIGTERM): raised at its next safe point, between two
+    database calls. (An exception raised by the signal handler itself could land inside a query,
+    where the driver abandons the connection half-way and the run is left held or marked failed.)
+    A BaseException, so that no `except Exception` on the way swallows it."""
+
+
 def new_worker_id() -> str:
     """A worker's name: host and pid for people to read, and a random part that makes it unique
     (a restarted container may get the old pid again)."""
@@ -161,11 +168,17 @@ def claim_run(url: str, me: str, length_s: float) -> Lease | None:
 
 
 class Heartbeat(threading.Thread):
-    """Renews the lease every `interval` seconds; sets `lost` when the run is no longer ours."""
+    """Renews the lease every `interval` seconds; sets `lost` when the run is no longer ours.
 
-    def __init__(self, lease: Lease, interval: float) -> None:
+    `check()` is the worker's safe point: it raises `RunLostError` once the run is lost, and
+    `ShuttingDown` once `shutdown` is set."""
+
+    def __init__(
+        self, lease: Lease, interval: float, shutdown: threading.Event | None = None
+    ) -> None:
         super().__init__(daemon=True, name=f"heartbeat-{lease.run_id}")
         self.lease, self.interval = lease, interval
+        self.shutdown = shutdown or threading.Event()
         self.stopped = threading.Event()
         self.lost = threading.Event()
         self.reason = ""
@@ -184,3 +197,5 @@ class Heartbeat(threading.Thread):
     def check(self) -> None:
         if self.lost.is_set():
             raise RunLostError(self.reason)
+        if self.shutdown.is_set():
+            raise ShuttingDown

@@ -22,7 +22,7 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from app.db import db_time, read_session
-from app.lease import Heartbeat, Lease, RunLostError, claim_run, new_worker_id
+from app.lease import Heartbeat, Lease, RunLostError, ShuttingDown, claim_run, new_worker_id
 from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run
 from app.notify import listener, notify_run
 from app.services import lead_ms
@@ -287,13 +287,14 @@ class DbHooks(RunHooks):
         self._pending.clear()
 
 
-def process_run(settings: Settings, lease: Lease) -> str:
-    """Drives one claimed run to its end; returns how its hold ended."""
+def process_run(settings: Settings, lease: Lease, stop: threading.Event | None = None) -> str:
+    """Drives one claimed run to its end, or until `stop` is set (then the run goes back to the
+    queue at the next safe point); returns how its hold ended."""
     with read_session(lease.url) as session:
         row = session.get(Run, lease.run_id)
         assert row is not None
         config = RunConfig.from_dict(row.config)
-    heartbeat = Heartbeat(lease, settings.heartbeat_s)
+    heartbeat = Heartbeat(lease, settings.heartbeat_s, stop)
     heartbeat.start()
     notify_run(lease.url, lease.run_id)  # claimed: its pages show it running
     hooks = DbHooks(lease, heartbeat)
@@ -320,10 +321,12 @@ def process_run(settings: Settings, lease: Lease) -> str:
         if cancelled:
             lease.close_cancelled()
         return "cancelled" if cancelled else "lost"
-    except (KeyboardInterrupt, SystemExit):
+    except (ShuttingDown, KeyboardInterrupt, SystemExit) as exc:
         lease.release()  # shutting down: another worker resumes the run at once
         notify_run(lease.url, lease.run_id)
-        raise
+        if not isinstance(exc, ShuttingDown):
+            raise
+        return "released"
     except Exception as exc:
         log.exception("run %s failed", lease.run_id)
         error = f"{type(exc).__name__}: {exc}"
@@ -351,5 +354,5 @@ def run_worker(settings: Settings, stop: threading.Event | None = None) -> None:
             stop.wait(settings.idle_poll_s)
             continue
         log.info("worker %s claimed run %s", me, lease.run_id)
-        outcome = process_run(settings, lease)
+        outcome = process_run(settings, lease, stop)
         log.info("run %s: %s", lease.run_id, outcome)

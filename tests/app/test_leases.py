@@ -5,14 +5,15 @@ from __future__ import annotations
 import threading
 
 import pytest
-from apptools import add_run
+from apptools import SHORT, add_run, wait_for
 from sqlalchemy import update
 
 from app.db import db_time, read_session, write_session
-from app.lease import Heartbeat, RunLostError, claim_run
-from app.models import EpisodeMetric, Lease, Run
-from app.worker import DbHooks
-from trainer.schedule import EpisodeRecord
+from app.lease import Heartbeat, RunLostError, ShuttingDown, claim_run
+from app.models import EpisodeMetric, Lease, Proposal, Run
+from app.settings import Settings
+from app.worker import DbHooks, process_run
+from trainer.schedule import EpisodeRecord, RunConfig
 
 
 def expire(url: str, run_id: int) -> None:
@@ -127,3 +128,40 @@ def test_a_heartbeat_notices_it_lost_the_run(db_url: str) -> None:
     assert heartbeat.lost.wait(5)
     with pytest.raises(RunLostError):
         heartbeat.check()
+
+
+def test_a_heartbeat_check_is_where_a_stopping_worker_stops(db_url: str) -> None:
+    add_run(db_url)
+    shutdown = threading.Event()
+    heartbeat = Heartbeat(claim_run(db_url, "me", 15), 60, shutdown)
+    heartbeat.check()
+    shutdown.set()
+    with pytest.raises(ShuttingDown):
+        heartbeat.check()
+
+
+def test_a_stopping_worker_hands_its_run_back_at_the_next_safe_point(db_url: str) -> None:
+    """Asked to stop while it waits for a person (SIGTERM sets `stop`), the worker returns the
+    run to the queue itself: not failed, not left held until its lease runs out."""
+    config = RunConfig(env="gridworld", condition="hybrid-blocker", handover=50, **SHORT)
+    run_id = add_run(db_url, config=config.to_dict())
+    lease = claim_run(db_url, "me", 15)
+    stop = threading.Event()
+
+    def stop_once_a_person_is_asked() -> None:
+        def asked() -> bool:
+            with read_session(db_url) as session:
+                return session.query(Proposal).filter_by(run_id=run_id).count() > 0
+
+        wait_for(asked, timeout=60, what="the first proposal")
+        stop.set()
+
+    threading.Thread(target=stop_once_a_person_is_asked, daemon=True).start()
+    settings = Settings(database_url=db_url, token="t" * 24)
+    assert process_run(settings, lease, stop) == "released"
+    with read_session(db_url) as session:
+        run = session.get(Run, run_id)
+        assert (run.status, run.error, run.lease_expires_at) == ("queued", None, None)
+        holds = session.query(Lease).filter_by(run_id=run_id).all()
+        assert [hold.outcome for hold in holds] == ["released"]
+    assert claim_run(db_url, "next", 15).run_id == run_id  # at once, no lease to wait out

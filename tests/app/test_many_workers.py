@@ -77,7 +77,7 @@ def test_one_worker_command_drives_n_runs_at_once(server: LiveServer) -> None:
             command.send_signal(signal.SIGTERM)
             assert command.wait(30) == 0
             after = [admin.get(f"/api/runs/{i}").json() for i in ids]
-        assert [run["status"] for run in after] == ["queued", "queued"]
+        assert [(run["status"], run["error"]) for run in after] == [("queued", None)] * 2
     finally:
         if command.poll() is None:
             command.kill()
