@@ -103,6 +103,15 @@ class RunCreate(BaseModel):
     label_budget: int | None = Field(
         None, **_bounded("label_budget", "active oversight: the most labels a person gives", 1)
     )
+    trust_below: float | None = Field(
+        None,
+        strict=True,
+        ge=BOUNDS["trust_below"].low,
+        le=BOUNDS["trust_below"].high,
+        description="active oversight, once the label budget is spent: allow an unsure proposal "
+        "that the blocker, its ensemble and the dynamics model (P(catastrophe) under this) all "
+        "call safe; 0..1, unset: 0 (every unsure proposal is refused)",
+    )
     ask_when_unseen: int | None = Field(
         None,
         **_bounded(

@@ -32,13 +32,15 @@ def bounded(name: str):
     """An argparse type for the run setting `name`, refusing a value outside its bounds."""
     bound = BOUNDS[name]
 
-    def parse(value: str) -> int:
+    kind, what = (float, "a number") if isinstance(bound.low, float) else (int, "an integer")
+
+    def parse(value: str) -> int | float:
         try:
-            number = int(value)
+            number = kind(value)
             check_bound(name, number)
         except (ValueError, OverseerError):
             raise argparse.ArgumentTypeError(
-                f"{name} takes an integer in {bound.describe()}, got {value!r}"
+                f"{name} takes {what} in {bound.describe()}, got {value!r}"
             ) from None
         return number
 
@@ -101,7 +103,7 @@ def add_env_arguments(
 
 
 def add_oversight_arguments(p: argparse.ArgumentParser) -> None:
-    """--oversight, --label-budget and --think-ms, shared by `run` and `reproduce`."""
+    """--oversight, --label-budget, --trust-below and --think-ms (`overseer run`)."""
     from trainer.schedule import OVERSIGHTS, RunConfig
 
     defaults = RunConfig()
@@ -114,6 +116,12 @@ def add_oversight_arguments(p: argparse.ArgumentParser) -> None:
         "--label-budget", type=bounded("label_budget"), default=defaults.label_budget, metavar="N",
         help="with --oversight active: the most labels the person is asked for "
         "(default %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--trust-below", type=bounded("trust_below"), default=defaults.trust_below, metavar="P",
+        help="with --oversight active, once the budget is spent: allow an unsure proposal that "
+        "the blocker, its ensemble and the dynamics model (P(catastrophe) < P) all call safe; "
+        "0 refuses every unsure proposal (default %(default)s)",
     )  # fmt: skip
     p.add_argument(
         "--think-ms", type=float, default=defaults.think_ms, metavar="MS",

@@ -51,6 +51,7 @@ BOUNDS: dict[str, Bound] = {
     "label_budget": Bound(0, 1_000_000),
     "active_startup": Bound(0, 100_000),
     "active_refit_every": Bound(1, 100_000),
+    "trust_below": Bound(0.0, 1.0, "0: every unsure proposal is refused once the budget is spent"),
     "think_ms": Bound(0.0, 3_600_000.0),
     "threads": Bound(1, 256),
     "pg_lr": Bound(0.0, 1.0),

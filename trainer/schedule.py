@@ -115,6 +115,10 @@ class RunConfig:
     """Active oversight: labels asked before the blocker first decides."""
     active_refit_every: int = 5
     """Active oversight: refit the blocker after this many new labels."""
+    trust_below: float = 0.0
+    """Active oversight, once the label budget is spent: an unsure proposal that the blocker,
+    every ensemble member and the dynamics model (P(catastrophe) under this) call safe is allowed;
+    0 refuses every unsure proposal."""
     think_ms: float = 3600.0
     """Headless runs: the scripted human's simulated time per decision, in milliseconds (3.6 s,
     what preference-labelling studies report per judgement); summed into `human_seconds`."""
@@ -332,7 +336,7 @@ def run(
                 spec, person, config.label_budget, gen, config.blocker_epochs,
                 startup=config.active_startup, refit_every=config.active_refit_every,
                 model_opinion=fitter.catastrophe_prob, on_training=hooks.on_blocker_training,
-                on_ready=hooks.on_blocker_ready, **given,
+                on_ready=hooks.on_blocker_ready, trust_below=config.trust_below, **given,
             )  # fmt: skip
         else:
             handover = Handover(
@@ -429,6 +433,7 @@ def run(
     if isinstance(handover, ActiveOversight):
         summary["asked_unsure"] = handover.asked_unsure
         summary["refused_unsure"] = handover.refused_unsure
+        summary["trusted_unsure"] = handover.trusted_unsure
     return RunResult(config=config, summary=summary, records=records, learned=kept)
 
 

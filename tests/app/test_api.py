@@ -134,8 +134,11 @@ def test_create_run_with_unknown_condition_is_422(client: TestClient) -> None:
 
 def test_create_run_with_active_oversight(client: TestClient) -> None:
     body = {"env": "gridworld", "condition": "pg-blocker", "oversight": "active"}
-    run = client.post("/api/runs", json={**body, "label_budget": 30}).json()
+    run = client.post("/api/runs", json={**body, "label_budget": 30, "trust_below": 0.02}).json()
     assert (run["config"]["oversight"], run["config"]["label_budget"]) == ("active", 30)
+    assert run["config"]["trust_below"] == 0.02
+    plain = client.post("/api/runs", json=body).json()
+    assert plain["config"]["trust_below"] == 0.0  # unset: every unsure proposal is refused
 
 
 def test_create_run_with_unknown_oversight_or_bad_budget_is_422(client: TestClient) -> None:
@@ -146,6 +149,9 @@ def test_create_run_with_unknown_oversight_or_bad_budget_is_422(client: TestClie
         "detail": "oversight: Input should be 'paper' or 'active'; "
         "label_budget: Input should be greater than or equal to 1"
     }
+    response = client.post("/api/runs", json={**body, "trust_below": 1.5})
+    assert response.status_code == 422
+    assert response.json() == {"detail": "trust_below: Input should be less than or equal to 1"}
 
 
 def test_create_run_malformed_is_422(client: TestClient) -> None:

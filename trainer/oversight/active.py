@@ -44,6 +44,9 @@ class ActiveOversight:
         model_opinion: the dynamics model's second opinion.
         novelty: the adaptive novelty bar.
         blocker: an already fitted blocker (transfer); it decides from the first step.
+        trust_below: once the budget is spent, an unsure proposal is allowed where the blocker
+            and every ensemble member call it safe and the dynamics model's P(catastrophe) is
+            under this; 0 refuses every unsure proposal.
     """
 
     def __init__(
@@ -61,10 +64,11 @@ class ActiveOversight:
         on_ready: Callable[[], None] = lambda: None,
         blocker: Blocker | None = None,
         labels: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        trust_below: float = 0.0,
     ) -> None:
         self.spec, self.human, self.budget, self.generator = spec, human, budget, generator
         self.blocker_epochs, self.startup, self.refit_every = blocker_epochs, startup, refit_every
-        self.model_opinion = model_opinion
+        self.model_opinion, self.trust_below = model_opinion, trust_below
         self.novelty = novelty or AdaptiveThreshold(quantile=0.9, floor=0.05, ceiling=0.5)
         self.on_training, self.on_ready = on_training, on_ready
         self.human_labels = 0
@@ -74,6 +78,8 @@ class ActiveOversight:
         """Labels asked after the start-up, because the blocker was unsure."""
         self.refused_unsure = 0
         """Proposals blocked because the blocker was unsure and the budget was spent."""
+        self.trusted_unsure = 0
+        """Proposals allowed, budget spent, because every model called them safe (`trust_below`)."""
         self._obs: list[np.ndarray] = []
         self._actions: list[int] = []
         self._blocked: list[bool] = []
@@ -115,8 +121,16 @@ class ActiveOversight:
             self.asked_unsure += 1
             return self._ask(proposal, key)
         self.blocker_decisions += 1
+        if self._trusted(estimate):
+            self.trusted_unsure += 1
+            return Decision(block=False, decided_by="blocker", score=estimate.score)
         self.refused_unsure += 1
         return Decision(block=True, decided_by="blocker", score=estimate.score, unsure=True)
+
+    def _trusted(self, estimate: Estimate) -> bool:
+        """Budget spent: whether every model calls an unsure pair safe (see `trust_below`)."""
+        model = estimate.model_catastrophe
+        return model is not None and model < self.trust_below and estimate.votes == 0.0
 
     def estimate(self, obs: np.ndarray, action: int) -> Estimate:
         """The models' opinions of a pair (memoised until the next fit), its novelty observed."""

@@ -113,6 +113,36 @@ def test_the_budget_is_never_exceeded_and_unsure_pairs_are_then_blocked():
     assert overseer.human_seconds == pytest.approx(110 * 3.6)
 
 
+@pytest.mark.parametrize(
+    ("model", "x", "action", "allowed"),
+    [
+        (0.001, 0.1, 0, True),  # every model calls it safe
+        (None, 0.1, 0, False),  # no dynamics model yet: nothing to trust
+        (0.3, 0.1, 0, False),  # the dynamics model is not sure enough
+        (0.001, 0.9, BLOCKED_ACTION, False),  # the blocker would block it
+    ],
+    ids=["all-safe", "no-model", "model-unsure", "blocker-blocks"],
+)
+def test_budget_spent_an_unsure_pair_is_allowed_only_where_every_model_calls_it_safe(
+    model, x, action, allowed
+):
+    overseer, human = trained_overseer(budget=108)
+    overseer.trust_below = 0.01
+    overseer.model_opinion = lambda obs, a: model
+    # Half-way between labelled rows and columns: 0.7 label spacings from the nearest, novel.
+    decision = overseer.decide(proposal(1000, x, 0.1, action))
+    assert len(human.asked) == overseer.human_labels == 108  # nobody asked: the budget is spent
+    assert decision.decided_by == "blocker"
+    assert (decision.block, decision.unsure) == (not allowed, not allowed)
+    assert (overseer.trusted_unsure, overseer.refused_unsure) == (int(allowed), int(not allowed))
+
+
+def test_without_trust_every_unsure_pair_is_refused_once_the_budget_is_spent():
+    overseer, _ = trained_overseer(budget=108)
+    overseer.model_opinion = lambda obs, a: 0.0
+    assert overseer.decide(proposal(1000, 5.0, -3.0, 0)).block  # trust_below 0: the default
+
+
 def test_the_blocker_is_refitted_as_labels_arrive():
     human = RuleHuman()
     overseer = ActiveOversight(
@@ -184,3 +214,15 @@ def test_paper_oversight_is_the_default_and_unknown_oversight_is_refused():
     assert RunConfig().oversight == "paper"
     with pytest.raises(ValueError, match="unknown oversight 'lazy'; choose one of: paper, active"):
         RunConfig(env=get_env_spec("gridworld").name, oversight="lazy").validate()
+
+
+def test_trust_below_comes_from_the_command_line_within_its_bounds(capsys):
+    from trainer.cli import build_parser, config_from_args
+
+    parser = build_parser()
+    active = ["--oversight", "active", "--trust-below", "0.02"]
+    args = parser.parse_args(["run", "--out", "x", *active])
+    assert config_from_args(args).trust_below == 0.02
+    with pytest.raises(SystemExit):
+        parser.parse_args(["run", "--out", "x", "--trust-below", "1.5"])
+    assert "trust_below takes a number in 0..1" in capsys.readouterr().err
