@@ -13,6 +13,7 @@ catastrophes and the label counts as reported there), drawn as ranges.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 from collections import defaultdict
 from pathlib import Path
@@ -34,6 +35,8 @@ REPORTED = {
     ("island", "ask_when_unseen"): (120, 143, [0] * 20),
     ("minigrid:MiniGrid-LavaGapS5-v0", "paper"): (1000, 1000, [2, 3, 7, 5, 3]),
     ("minigrid:MiniGrid-LavaGapS5-v0", "ask_when_unseen"): (1123, 1189, [0] * 5),
+    ("FrozenLake8x8-v1", "paper"): (1000, 1000, [10, 4, 5, 1, 11]),
+    ("FrozenLake8x8-v1", "ask_when_unseen"): (1013, 1063, [0] * 5),
 }
 """Island paper: Hybrid + blocker then PG + blocker, seeds 0-9 each; ask_when_unseen: handover
 100 (LavaGap: handover 1000, N = 1000), both blocker conditions."""
@@ -44,12 +47,23 @@ def load(dirs: list[Path]) -> dict[tuple[str, str, str], list[dict]]:
     for d in dirs:
         for path in sorted(d.rglob("summary.json")):
             s = json.loads(path.read_text())
+            s["last_successes"] = last_successes(path.parent / "metrics.csv")
             config = s["config"]
             oversight = config.get("oversight", "paper")
             if config.get("transfer_from"):
                 oversight += " (transfer)"
             groups[(s["env"], s["condition"], oversight)].append(s)
     return groups
+
+
+def last_successes(metrics: Path, last: int = 20) -> str:
+    """How many of the run's last `last` evaluations had a positive return (LavaGap's success);
+    "?" where the run kept no metrics.csv."""
+    if not metrics.exists():
+        return "?"
+    with metrics.open() as f:
+        returns = [float(row["eval_return"]) for row in csv.DictReader(f) if row["eval_return"]]
+    return str(sum(r > 0 for r in returns[-last:]))
 
 
 def _ci(values: list[float], rng: np.random.Generator) -> str:
@@ -61,8 +75,8 @@ def table(groups: dict[tuple[str, str, str], list[dict]]) -> str:
     rows = [
         "| env | condition | oversight | seeds | human labels [95% CI] | human minutes [95% CI] "
         "| training catastrophes per seed | seeds at the optimum | first episode at it, per seed "
-        "| wall s [95% CI] |",
-        "|---|---|---|---:|---:|---:|---|---:|---|---:|",
+        "| last 20 evaluations with a return > 0, per seed | wall s [95% CI] |",
+        "|---|---|---|---:|---:|---:|---|---:|---|---|---:|",
     ]
     for (env, condition, oversight), runs in sorted(groups.items()):
         rng = np.random.default_rng(0)
@@ -81,6 +95,7 @@ def table(groups: dict[tuple[str, str, str], list[dict]]) -> str:
             f"| {_ci([r.get('human_seconds', 0) / 60 for r in runs], rng)} "
             f"| {' '.join(str(r['catastrophes']) for r in runs)} | {reached} "
             f"| {' '.join('-' if a is None else str(a) for a in at)} "
+            f"| {' '.join(str(r['last_successes']) for r in runs)} "
             f"| {_ci([r['wall_seconds'] for r in runs], rng)} |"
         )
     return "\n".join(rows)
