@@ -126,6 +126,8 @@ def integer_ranges(model: type[BaseModel]) -> dict[str, tuple[int, int]]:
     """(low, high) of each bounded integer field of `model`, for the form's min and max."""
     ranges = {}
     for name, info in model.model_fields.items():
+        if "int" not in str(info.annotation):
+            continue  # a bounded number that is not a whole one (trust_below) is not on the form
         lows = [m.ge for m in info.metadata if getattr(m, "ge", None) is not None]
         highs = [m.le for m in info.metadata if getattr(m, "le", None) is not None]
         if lows and highs:
