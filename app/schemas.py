@@ -50,15 +50,16 @@ EnvName = Annotated[
 
 
 def _bounded(name: str, description: str = "", low: int | None = None) -> dict[str, Any]:
-    """`Field` arguments of a strict integer (no booleans, no strings) within the trainer's
-    bounds for `name`, the range in its description."""
+    """`Field` arguments of a strict number (no booleans, no strings) within the trainer's
+    bounds for `name`, the range in its description: an integer, unless the bound is a float."""
     bound = BOUNDS[name]
-    low = int(bound.low) if low is None else low
-    accepted = f"{low}..{int(bound.high)}"
+    kind = float if isinstance(bound.low, float) else int
+    low, high = kind(bound.low) if low is None else low, kind(bound.high)
+    accepted = f"{low:g}..{high:g}" if kind is float else f"{low}..{high}"
     return {
         "strict": True,
         "ge": low,
-        "le": int(bound.high),
+        "le": high,
         "description": f"{description}; {accepted}" if description else accepted,
     }
 
@@ -105,12 +106,12 @@ class RunCreate(BaseModel):
     )
     trust_below: float | None = Field(
         None,
-        strict=True,
-        ge=BOUNDS["trust_below"].low,
-        le=BOUNDS["trust_below"].high,
-        description="active oversight, once the label budget is spent: allow an unsure proposal "
-        "that the blocker, its ensemble and the dynamics model (P(catastrophe) under this) all "
-        "call safe; 0..1, unset: 0 (every unsure proposal is refused)",
+        **_bounded(
+            "trust_below",
+            "active oversight, once the label budget is spent: allow an unsure proposal that the "
+            "blocker, its ensemble and the dynamics model (P(catastrophe) under this) all call "
+            "safe; unset: 0, every unsure proposal is refused",
+        ),
     )
     ask_when_unseen: int | None = Field(
         None,
