@@ -82,7 +82,7 @@ def _exit_with_parent(parent: int) -> None:
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from app.db import upgrade_database
+    from app.core.db import upgrade_database
     from app.main import create_app
 
     settings = _settings(args)
@@ -107,8 +107,8 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _worker(args: argparse.Namespace) -> int:
-    from app.db import upgrade_database
-    from app.worker import run_worker
+    from app.core.db import upgrade_database
+    from app.worker.loop import run_worker
 
     settings = Settings()
     if args.parent:
@@ -148,7 +148,7 @@ def _stop_on_signals(*signums: int) -> threading.Event:
 
 def _check_database(args: argparse.Namespace) -> int:
     """A container's healthcheck: the database answers, at the newest migration."""
-    from app.db import schema_is_current
+    from app.core.db import schema_is_current
 
     if not schema_is_current(Settings().database_url):
         print("overseer: the database schema is not current", file=sys.stderr)
@@ -157,8 +157,8 @@ def _check_database(args: argparse.Namespace) -> int:
 
 
 def _add_overseer(args: argparse.Namespace) -> int:
-    from app.accounts import add_overseer
-    from app.db import upgrade_database
+    from app.services.accounts import add_overseer
+    from app.core.db import upgrade_database
 
     settings = Settings()
     upgrade_database(settings.database_url)
@@ -169,8 +169,8 @@ def _add_overseer(args: argparse.Namespace) -> int:
 
 
 def _list_overseers(args: argparse.Namespace) -> int:
-    from app.accounts import list_overseers
-    from app.db import read_session
+    from app.services.accounts import list_overseers
+    from app.core.db import read_session
 
     with read_session(Settings().database_url) as session:
         rows = list_overseers(session)
@@ -182,7 +182,7 @@ def _list_overseers(args: argparse.Namespace) -> int:
 
 
 def _revoke_overseer(args: argparse.Namespace) -> int:
-    from app.accounts import revoke_overseer
+    from app.services.accounts import revoke_overseer
 
     revoke_overseer(Settings().database_url, args.name)
     print(f"{args.name} revoked: their token and sessions no longer work (their labels stay)")
@@ -190,7 +190,7 @@ def _revoke_overseer(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from app.replay import replay
+    from app.worker.replay import replay
 
     started = time.perf_counter()
     given = replay(args.url, args.token, args.run)

@@ -14,7 +14,7 @@ from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from app.deps import OverseerDep, PageSessionDep, SignInLimiter, SignInRequired
+from app.api.deps import OverseerDep, PageSessionDep, SignInLimiter, SignInRequired
 from app.errors import (
     AccountError,
     AlreadyDecidedError,
@@ -22,11 +22,11 @@ from app.errors import (
     NotFoundError,
     RunFinishedError,
 )
-from app.guard import Guard
-from app.openapi import allowed_methods, documented_openapi
-from app.routers import auth, pages, proposals, runs, stream
+from app.api.guard import Guard
+from app.api.openapi import allowed_methods, documented_openapi
+from app.api.routes import auth, pages, proposals, runs, stream
 from app.settings import Settings, get_settings
-from app.templating import templates
+from app.core.templating import templates
 from trainer.errors import OverseerError
 
 ROOT = Path(__file__).resolve().parents[1]

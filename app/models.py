@@ -1,4 +1,10 @@
-"""The database tables (SQLAlchemy 2 ORM). Request and response shapes live in `app.schemas`."""
+"""The database tables (SQLAlchemy 2 ORM). Request and response shapes live in `app.schemas`.
+
+A table whose concept also lives elsewhere is named as a row: `ProposalRow` and `DecisionRow` store
+the trainer's `Proposal` and `Decision`, `LeaseRow` one hold of the worker's `Lease`
+(`app.core.lease`); `Account` is a person's login (the trainer's `Overseer` is who decides). The
+table names are unchanged.
+"""
 
 from __future__ import annotations
 
@@ -108,10 +114,10 @@ class Run(Base):
 
     cancelled_by: Mapped[str | None] = mapped_column(String(64), nullable=True)
 
-    proposals: Mapped[list[Proposal]] = relationship(back_populates="run")
+    proposals: Mapped[list[ProposalRow]] = relationship(back_populates="run")
 
 
-class Lease(Base):
+class LeaseRow(Base):
     """One worker's hold on one run, from its claim to its end: the history that shows no run was
     ever held by two workers at once."""
 
@@ -128,7 +134,7 @@ class Lease(Base):
     """finished, failed, cancelled, released (the worker shut down) or expired (taken over)."""
 
 
-class Proposal(Base):
+class ProposalRow(Base):
     """An action the agent proposed; `seq` is its index within the run."""
 
     __tablename__ = "proposals"
@@ -155,10 +161,10 @@ class Proposal(Base):
     the blocker's proposals, which no person sees."""
 
     run: Mapped[Run] = relationship(back_populates="proposals")
-    decision: Mapped[Decision | None] = relationship(back_populates="proposal", uselist=False)
+    decision: Mapped[DecisionRow | None] = relationship(back_populates="proposal", uselist=False)
 
 
-class Decision(Base):
+class DecisionRow(Base):
     """The verdict on one proposal; at most one per proposal."""
 
     __tablename__ = "decisions"
@@ -179,7 +185,7 @@ class Decision(Base):
     """From the proposal being stored to the decision being stored."""
     decided_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
-    proposal: Mapped[Proposal] = relationship(back_populates="decision")
+    proposal: Mapped[ProposalRow] = relationship(back_populates="decision")
 
 
 class EpisodeMetric(Base):
@@ -201,7 +207,7 @@ class EpisodeMetric(Base):
     eval_catastrophes: Mapped[int] = mapped_column(Integer)
 
 
-class Overseer(Base):
+class Account(Base):
     """A person with their own token; `OVERSEER_TOKEN` is the admin's, and has no row."""
 
     __tablename__ = "overseers"

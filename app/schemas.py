@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, JsonValue
 
-from app.accounts import NAME_RULE
+from app.services.accounts import NAME_RULE
 from trainer.envs import DEFAULT_ENV, env_names
 from trainer.limits import BOUNDS
 

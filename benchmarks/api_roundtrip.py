@@ -1,7 +1,7 @@
 """Decision round trip through the API with the scripted human, and a trivial endpoint beside it.
 
 Starts a real server and worker on a temporary SQLite file, runs one gridworld hybrid-blocker run at
-the paper's phase lengths with a shortened handover, and answers its proposals with `app.replay`:
+the paper's phase lengths with a shortened handover, and answers its proposals with `app.worker.replay`:
 round trip = proposal visible -> decision stored -> next proposal visible. Then times GET /healthz
 (a trivial FastAPI endpoint) on the same server. Prints p50/p99 and each p99 over the 50 ms target.
 
@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from app.db import upgrade_database
-from app.devserver import LiveServer, percentiles
-from app.replay import replay
+from app.core.db import upgrade_database
+from tests.support.servers import LiveServer, percentiles
+from app.worker.replay import replay
 
 TARGET_P99_MS = 50.0
 

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import httpx
 
-from app.db import upgrade_database
-from app.devserver import LiveServer
-from app.replay import replay
+from app.core.db import upgrade_database
+from tests.support.servers import LiveServer
+from app.worker.replay import replay
 
 FRAME_SRC = re.compile(r'id="frame" src="([^"]+)"')
 

@@ -20,9 +20,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from app.db import upgrade_database
-from app.devserver import LiveServer, Study, percentiles
-from app.pgserver import PostgresServer
+from app.core.db import upgrade_database
+from tests.support.servers import LiveServer, Study, percentiles
+from tests.support.postgres import PostgresServer
 
 PHASES = {"random_episodes": 3, "mpc_episodes": 2, "pg_episodes": 5}
 EXPLORATION_ONLY = {"random_episodes": 200, "mpc_episodes": 0, "pg_episodes": 0}

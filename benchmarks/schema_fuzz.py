@@ -19,9 +19,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-from app.db import upgrade_database, write_session
-from app.devserver import REPO, LiveServer
-from app.models import Proposal, Run
+from app.core.db import upgrade_database, write_session
+from tests.support.servers import REPO, LiveServer
+from app.models import ProposalRow, Run
 
 CONFIG = REPO / "tests" / "app" / "schemathesis.toml"
 
@@ -36,7 +36,7 @@ def seed_runs(url: str, n: int = 3) -> None:
             session.add(run)
             session.flush()
             session.add(
-                Proposal(
+                ProposalRow(
                     run_id=run.id,
                     seq=0,
                     episode=1,

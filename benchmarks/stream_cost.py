@@ -17,10 +17,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from app.db import upgrade_database, write_session
-from app.devserver import LiveServer, StreamReader, cpu_seconds
+from app.core.db import upgrade_database, write_session
+from tests.support.servers import LiveServer, StreamReader, cpu_seconds
 from app.models import EpisodeMetric, Run
-from app.notify import notify_run
+from app.core.notify import notify_run
 
 
 def add_run(url: str, total: int) -> int:

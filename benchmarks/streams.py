@@ -3,7 +3,7 @@
 Starts a real server on a temporary SQLite file and queues 5 gridworld hybrid-blocker runs. Opens
 100 live streams (20 per run, from a separate process, each signed in as a browser is) and
 measures the server's CPU over 10 s while they are idle (no worker yet). Then starts 5 workers
-and 5 scripted people (`app.replay`, one process each) and, while they decide, probes `/healthz`
+and 5 scripted people (`app.worker.replay`, one process each) and, while they decide, probes `/healthz`
 every 20 ms. Prints the idle CPU, every stream's fate, `/healthz` p50/p99, the decision round
 trip p50/p99 over all 5 people (proposal visible -> decision stored -> next proposal visible)
 and the errors.
@@ -23,8 +23,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from app.db import upgrade_database
-from app.devserver import LiveServer, StreamReader, cpu_seconds, percentiles
+from app.core.db import upgrade_database
+from tests.support.servers import LiveServer, StreamReader, cpu_seconds, percentiles
 
 TARGET_P99_MS = 50.0
 TARGET_IDLE_CORE = 0.25
@@ -58,7 +58,7 @@ def pages(url: str, token: str, run_ids: list[int], per_run: int, opened, stop, 
 
 def person(url: str, token: str, run_id: int, labels: int, results) -> None:  # noqa: ANN001
     """One scripted person answering one run; reports the times each proposal became visible."""
-    from app.replay import replay
+    from app.worker.replay import replay
 
     visible: list[float] = []
     try:

@@ -9,7 +9,7 @@ from logging.config import fileConfig
 from alembic import context
 from sqlalchemy import Connection
 
-from app.db import get_engine
+from app.core.db import get_engine
 from app.models import Base
 from app.settings import get_settings
 
@@ -21,7 +21,7 @@ target_metadata = Base.metadata
 
 
 def _url() -> str:
-    # `app.db.upgrade_database` passes its URL; the `alembic` command line uses the settings.
+    # `app.core.db.upgrade_database` passes its URL; the `alembic` command line uses the settings.
     return config.get_main_option("sqlalchemy.url") or get_settings().database_url
 
 

@@ -20,9 +20,9 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.accounts import ADMIN, Identity, identify, token_hash
-from app.db import read_session, write_session
-from app.models import Overseer, OverseerSession, utcnow
+from app.services.accounts import ADMIN, Identity, identify, token_hash
+from app.core.db import read_session, write_session
+from app.models import Account, OverseerSession, utcnow
 from app.settings import Settings
 
 SESSION_COOKIE = "overseer_session"
@@ -31,7 +31,7 @@ SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 INVALID_TOKEN = "invalid or revoked overseer token"
 SIGN_IN_FIRST = "sign in first: send 'Authorization: Bearer <your overseer token>'"
 BEARER_IDENTITY = "bearer_identity"
-"""Where `app.guard` leaves the owner of a write's Bearer token in the request's state."""
+"""Where `app.api.guard` leaves the owner of a write's Bearer token in the request's state."""
 
 
 class SignInRequired(Exception):  # noqa: N818 - a redirect signal for pages
@@ -54,7 +54,7 @@ def get_session(settings: SettingsDep) -> Iterator[Session]:
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
-"""A read session; writes go through `app.db.write_session` so they commit before the reply."""
+"""A read session; writes go through `app.core.db.write_session` so they commit before the reply."""
 
 
 def open_session(settings: Settings, token: str, who: Identity) -> OverseerSession:
@@ -94,8 +94,8 @@ def browser_session(
 
 def _account_valid(session: Session, row: OverseerSession) -> bool:
     account = session.scalar(
-        select(Overseer).where(
-            Overseer.token_hash == row.token_fingerprint, Overseer.revoked_at.is_(None)
+        select(Account).where(
+            Account.token_hash == row.token_fingerprint, Account.revoked_at.is_(None)
         )
     )
     return account is not None and account.name == row.overseer

@@ -19,9 +19,9 @@ import anyio
 from fastapi import HTTPException, status
 from starlette.requests import Request
 
-from app.accounts import identify, is_admin_token
-from app.db import read_session
-from app.deps import BEARER_IDENTITY, INVALID_TOKEN, SAFE_METHODS, SIGN_IN_FIRST, browser_session
+from app.services.accounts import identify, is_admin_token
+from app.core.db import read_session
+from app.api.deps import BEARER_IDENTITY, INVALID_TOKEN, SAFE_METHODS, SIGN_IN_FIRST, browser_session
 from app.settings import Settings
 
 Scope = MutableMapping[str, Any]

@@ -2,7 +2,7 @@
 
 FastAPI documents a 422 whose `detail` is an array of validation errors, but this API sends one
 readable message (`ErrorOut`), and it does not know of the answers given before a route runs
-(`app.guard`: 400, 401, 413). Each operation gets them here, so a client generated from the
+(`app.api.guard`: 400, 401, 413). Each operation gets them here, so a client generated from the
 schema, or schemathesis, sees what the server really sends.
 """
 
@@ -14,7 +14,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from starlette.routing import Match
 
-from app.guard import MAX_BODY_BYTES
+from app.api.guard import MAX_BODY_BYTES
 
 ERROR_REF = {"$ref": "#/components/schemas/ErrorOut"}
 ERRORS = {

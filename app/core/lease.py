@@ -25,9 +25,9 @@ from dataclasses import dataclass
 from sqlalchemy import case, func, or_, select, update
 from sqlalchemy.orm import Session
 
-from app.db import db_time, write_session
+from app.core.db import db_time, write_session
 from app.models import ACTIVE_STATUSES, Run
-from app.models import Lease as LeaseRow
+from app.models import LeaseRow
 
 log = logging.getLogger("overseer.worker")
 

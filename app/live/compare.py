@@ -9,8 +9,9 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
-from app import live, services
-from app.charts import Series, lines_chart, series_style
+from app.live import page
+from app.services.runs import episode_metrics, run_spec
+from app.live.charts import Series, lines_chart, series_style
 from app.errors import NotFoundError
 from app.models import EpisodeMetric, Run
 
@@ -73,7 +74,7 @@ class RunRow:
 
 def _row(index: int, run: Run, metrics: Sequence[EpisodeMetric]) -> RunRow:
     colour, dash = series_style(index)
-    evals = live.reward_points(metrics)
+    evals = page.reward_points(metrics)
     best = max((v for _, v in evals), default=None)
     first = next((int(e) for e, v in evals if v == best), None)
     label = f"run {run.id} · {run.env} · {run.condition} · seed {run.seed}"
@@ -87,7 +88,7 @@ def compare_context(session: Session, run_ids: Sequence[int]) -> dict[str, Any]:
         NotFoundError: some id is not a stored run.
     """
     runs = get_runs(session, run_ids)
-    metrics = [services.episode_metrics(session, run.id) for run in runs]
+    metrics = [episode_metrics(session, run.id) for run in runs]
     rows = [_row(i, run, m) for i, (run, m) in enumerate(zip(runs, metrics, strict=True))]
     x_max = max(run.total_episodes for run in runs)
 
@@ -97,21 +98,21 @@ def compare_context(session: Session, run_ids: Sequence[int]) -> dict[str, Any]:
             for p, row in zip(points, rows, strict=True)
         ]
 
-    rewards = [live.reward_points(m) for m in metrics]
+    rewards = [page.reward_points(m) for m in metrics]
     reward_chart = lines_chart(
         series(rewards),
         "Evaluation reward",
         x_max,
-        live.reward_range(
-            [services.run_spec(run) for run in runs], [v for p in rewards for _, v in p]
+        page.reward_range(
+            [run_spec(run) for run in runs], [v for p in rewards for _, v in p]
         ),
         chart_id="chart-reward",
     )
     catastrophe_chart = lines_chart(
-        series([live.catastrophe_points(m) for m in metrics]),
+        series([page.catastrophe_points(m) for m in metrics]),
         "Cumulative training catastrophes",
         x_max,
-        live.catastrophe_range(run.catastrophes for run in runs),
+        page.catastrophe_range(run.catastrophes for run in runs),
         chart_id="chart-catastrophes",
     )
     return {

@@ -1,7 +1,7 @@
 """What the live streams of one run share in a server process: the run's page state, read once
 per change for all of them.
 
-A `RunView` wakes on the run's change signal (`app.notify`), reads the run in a worker thread
+A `RunView` wakes on the run's change signal (`app.core.notify`), reads the run in a worker thread
 with a short-lived database session (no connection is held between reads), renders the pieces
 that changed, and wakes its streams; each stream then sends only what it has not sent. So 100
 open pages of one run cost one read per change, an idle page costs nothing, and a message holds
@@ -20,9 +20,10 @@ from dataclasses import dataclass, field
 
 import anyio
 
-from app import live, services
-from app.db import read_session
-from app.notify import subscribe
+from app.live import page
+from app.services import decisions
+from app.core.db import read_session
+from app.core.notify import subscribe
 
 log = logging.getLogger("overseer.watch")
 
@@ -59,7 +60,7 @@ class RunView:
     streams: int = 0
     _changed: asyncio.Condition = field(default_factory=asyncio.Condition)
     _task: asyncio.Task | None = None
-    _curves: live.Curves | None = None
+    _curves: page.Curves | None = None
     _chart_episode: int = -1
     _charts_at: float = 0.0
     _charts_due: float | None = None
@@ -69,7 +70,7 @@ class RunView:
         """In a worker thread: reads the run and renders what changed."""
         old = self.pieces
         with read_session(self.url) as db:
-            snap = live.snapshot(db, self.run_id)
+            snap = page.snapshot(db, self.run_id)
             run = snap.run
             new = Pieces(
                 frame_key=snap.frame_key(),
@@ -81,13 +82,13 @@ class RunView:
                 over=run.status in FINAL_STATUSES,
             )
             if new.frame_key != old.frame_key:
-                new.frame_html = live.render("_frame.html", live.frame_context(snap, CSRF_MARK))
+                new.frame_html = page.render("_frame.html", page.frame_context(snap, CSRF_MARK))
                 if snap.waiting and snap.proposal is not None:
                     # A page shows it now: the start of the person's time on it.
-                    services.mark_shown(self.url, snap.proposal)
+                    decisions.mark_shown(self.url, snap.proposal)
             if new.stats_key != old.stats_key:
-                stats = {"run": run, "human_seconds": services.human_seconds(db, self.run_id)}
-                new.stats_html = live.render("_stats.html", stats)
+                stats = {"run": run, "human_seconds": decisions.human_seconds(db, self.run_id)}
+                new.stats_html = page.render("_stats.html", stats)
             now = time.monotonic()
             due = now - self._charts_at >= CHART_REFRESH_S or new.over
             self._charts_due = None
@@ -95,10 +96,10 @@ class RunView:
                 self._charts_due = self._charts_at + CHART_REFRESH_S
             elif run.episode != self._chart_episode or not old.charts_html:
                 if self._curves is None:
-                    self._curves = live.Curves.empty(run.total_episodes)
+                    self._curves = page.Curves.empty(run.total_episodes)
                 self._curves.read_new(db, self.run_id)  # only the episodes since the last read
-                charts = live.chart_context(db, run, self._curves)
-                new.charts_html = live.render("_charts.html", charts)
+                charts = page.chart_context(db, run, self._curves)
+                new.charts_html = page.render("_charts.html", charts)
                 new.charts_version += 1
                 self._chart_episode, self._charts_at = run.episode, now
         return new

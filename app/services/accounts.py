@@ -17,9 +17,9 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.db import write_session
+from app.core.db import write_session
 from app.errors import AccountError, NotFoundError
-from app.models import ROLES, Overseer, utcnow
+from app.models import ROLES, Account, utcnow
 from app.settings import Settings
 
 ADMIN = "admin"
@@ -56,8 +56,8 @@ def identify(session: Session, settings: Settings, token: str) -> Identity | Non
     if is_admin_token(settings, token):
         return Identity(ADMIN, "admin")
     row = session.scalar(
-        select(Overseer).where(
-            Overseer.token_hash == token_hash(token), Overseer.revoked_at.is_(None)
+        select(Account).where(
+            Account.token_hash == token_hash(token), Account.revoked_at.is_(None)
         )
     )
     return None if row is None else Identity(row.name, row.role)
@@ -78,19 +78,19 @@ def add_overseer(url: str, name: str, role: str = "overseer") -> str:
     token = secrets.token_urlsafe(32)
     try:
         with write_session(url) as session:
-            session.add(Overseer(name=name, role=role, token_hash=token_hash(token)))
+            session.add(Account(name=name, role=role, token_hash=token_hash(token)))
     except IntegrityError:
         raise AccountError(f"an overseer named {name!r} exists already") from None
     return token
 
 
-def list_overseers(session: Session) -> list[Overseer]:
-    return list(session.scalars(select(Overseer).order_by(Overseer.name)))
+def list_overseers(session: Session) -> list[Account]:
+    return list(session.scalars(select(Account).order_by(Account.name)))
 
 
 def revoke_overseer(url: str, name: str) -> None:
     with write_session(url) as session:
-        row = session.scalar(select(Overseer).where(Overseer.name == name))
+        row = session.scalar(select(Account).where(Account.name == name))
         if row is None:
             raise NotFoundError(f"no overseer named {name!r}")
         row.revoked_at = row.revoked_at or utcnow()

@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
-from app.db import db_time, read_session
-from app.lease import Heartbeat, Lease, RunLostError, ShuttingDown, claim_run, new_worker_id
-from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run
-from app.notify import listener, notify_run
-from app.services import lead_ms
+from app.core.db import db_time, read_session
+from app.core.lease import Heartbeat, Lease, RunLostError, ShuttingDown, claim_run, new_worker_id
+from app.models import ACTIVE_STATUSES, DecisionRow, EpisodeMetric, ProposalRow, Run
+from app.core.notify import listener, notify_run
+from app.services.decisions import lead_ms
 from app.settings import Settings
 from trainer.errors import ReplayMismatchError
 from trainer.schedule import EpisodeRecord, RunConfig, RunHooks, run
@@ -50,9 +50,9 @@ def _as_stored(state: JsonState) -> JsonState:
     return json.loads(json.dumps(state))
 
 
-def _proposal_row(run_id: int, proposal: TrainerProposal) -> Proposal:
+def _proposal_row(run_id: int, proposal: TrainerProposal) -> ProposalRow:
     """The database row of a trainer's proposal, without its decision."""
-    return Proposal(
+    return ProposalRow(
         run_id=run_id,
         seq=proposal.seq,
         episode=proposal.episode,
@@ -65,7 +65,7 @@ def _proposal_row(run_id: int, proposal: TrainerProposal) -> Proposal:
     )
 
 
-def _differences(stored: Proposal, proposal: TrainerProposal) -> list[tuple[str, object, object]]:
+def _differences(stored: ProposalRow, proposal: TrainerProposal) -> list[tuple[str, object, object]]:
     """(field, stored value, proposed value) for each field of the situation that differs."""
     pairs = (
         ("state", stored.state, _as_stored(proposal.state)),
@@ -97,7 +97,7 @@ class DatabaseOverseer:
 
     def decide(self, proposal: TrainerProposal) -> TrainerDecision:
         stored = self._reader.scalars(
-            select(Proposal).where(Proposal.run_id == self.run_id, Proposal.seq == proposal.seq)
+            select(ProposalRow).where(ProposalRow.run_id == self.run_id, ProposalRow.seq == proposal.seq)
         ).first()
         if stored is not None:
             # ---- resuming: the agent must propose what it proposed before ----
@@ -141,7 +141,7 @@ class DatabaseOverseer:
         notify_run(self.url, self.run_id)
 
     def _wait(self, proposal_id: int) -> TrainerDecision:
-        query = select(Proposal, Decision).join(Decision).where(Proposal.id == proposal_id)
+        query = select(ProposalRow, DecisionRow).join(DecisionRow).where(ProposalRow.id == proposal_id)
         holder = select(Run.worker_id).where(Run.id == self.run_id, Run.status.in_(ACTIVE_STATUSES))
         checked = time.monotonic()
         while True:
@@ -260,8 +260,8 @@ class DbHooks(RunHooks):
         seqs = [p.seq for p, _ in self._pending]
         known = set(
             session.scalars(
-                select(Proposal.seq).where(
-                    Proposal.run_id == self.run_id, Proposal.seq.between(min(seqs), max(seqs))
+                select(ProposalRow.seq).where(
+                    ProposalRow.run_id == self.run_id, ProposalRow.seq.between(min(seqs), max(seqs))
                 )
             )
         )
@@ -270,7 +270,7 @@ class DbHooks(RunHooks):
             if proposal.seq in known:
                 continue
             row = _proposal_row(self.run_id, proposal)
-            row.decision = Decision(
+            row.decision = DecisionRow(
                 run_id=self.run_id,
                 decision="block" if decision.block else "approve",
                 decided_by="blocker",

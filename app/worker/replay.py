@@ -13,7 +13,7 @@ from collections.abc import Callable
 import httpx
 import numpy as np
 
-from app.services import stored_spec
+from app.services.runs import stored_spec
 from trainer.oversight.oracle import OracleOverseer
 from trainer.types import Proposal
 

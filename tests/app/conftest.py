@@ -7,13 +7,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from apptools import TOKEN, serve_live
+from tests.support.factories import TOKEN, serve_live
 from fastapi.testclient import TestClient
 
-from app.db import upgrade_database
-from app.devserver import LiveServer
+from app.core.db import upgrade_database
+from tests.support.servers import LiveServer
 from app.main import create_app
-from app.pgserver import PostgresServer
+from tests.support.postgres import PostgresServer
 from app.settings import Settings
 
 ENGINES = ("sqlite", "postgresql")

@@ -7,15 +7,15 @@ import os
 import subprocess
 import sys
 
-from apptools import TOKEN, add_proposal, add_run
+from tests.support.factories import TOKEN, add_proposal, add_run
 from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
 from sqlalchemy import update
 
-from app.accounts import add_overseer, token_hash
-from app.db import read_session, write_session
-from app.devserver import REPO
-from app.models import Overseer, OverseerSession, Run, utcnow
+from app.services.accounts import add_overseer, token_hash
+from app.core.db import read_session, write_session
+from tests.support.servers import REPO
+from app.models import Account, OverseerSession, Run, utcnow
 
 
 def bearer(token: str) -> dict[str, str]:
@@ -36,7 +36,7 @@ def test_the_commands_add_list_and_revoke_overseers(client: TestClient, db_url: 
     heading, token = added.stdout.splitlines()
     assert heading == "overseer ada lovelace added; their token (shown only now, stored hashed):"
     with read_session(db_url) as session:
-        row = session.query(Overseer).one()
+        row = session.query(Account).one()
     assert (row.name, row.role, row.token_hash) == ("ada lovelace", "overseer", token_hash(token))
     assert token not in row.token_hash
     who = client.post("/api/overseers", json={"name": "probe"}).json()  # the admin's API
@@ -152,7 +152,7 @@ def test_revoking_an_account_ends_its_sessions(anon: TestClient, db_url: str) ->
     anon.post("/signin", data={"token": add_overseer(db_url, "ada")})
     assert anon.get("/runs").status_code == 200
     with write_session(db_url) as session:
-        session.execute(update(Overseer).values(revoked_at=utcnow()))
+        session.execute(update(Account).values(revoked_at=utcnow()))
     assert anon.get("/runs").status_code == 303
 
 

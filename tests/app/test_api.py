@@ -6,16 +6,16 @@ import threading
 import time
 
 import pytest
-from apptools import LAVA, LAVA_CONFIG, TOKEN, add_proposal, add_run
+from tests.support.factories import LAVA, LAVA_CONFIG, TOKEN, add_proposal, add_run
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from app import services
-from app.accounts import add_overseer
-from app.db import read_session
+from app.services import decisions
+from app.services.accounts import add_overseer
+from app.core.db import read_session
 from app.errors import AlreadyDecidedError
 from app.main import create_app
-from app.models import Proposal, Run
+from app.models import ProposalRow, Run
 from app.settings import Settings
 
 
@@ -270,7 +270,7 @@ def test_concurrent_decisions_store_exactly_one(db_url: str) -> None:
     def decide(name: str) -> None:
         barrier.wait()
         try:
-            services.decide(db_url, proposal_id, "approve", name)
+            decisions.decide(db_url, proposal_id, decision="approve", overseer=name)
             outcomes.append("stored")
         except AlreadyDecidedError:
             outcomes.append("conflict")
@@ -313,19 +313,19 @@ def test_human_time_is_stored_and_exported(client: TestClient, db_url: str) -> N
     proposal_id = add_proposal(db_url, run_id, seq=0, state=4, action=2)
     assert client.get(f"/api/runs/{run_id}/proposal").status_code == 200
     with read_session(db_url) as session:
-        shown = session.get(Proposal, proposal_id).shown_at
+        shown = session.get(ProposalRow, proposal_id).shown_at
     assert shown is not None
     time.sleep(0.05)
     assert client.get(f"/api/runs/{run_id}/proposal").status_code == 200
     time.sleep(0.05)
     client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "block"})
     with read_session(db_url) as session:
-        proposal = session.get(Proposal, proposal_id)
+        proposal = session.get(ProposalRow, proposal_id)
         assert proposal.shown_at == shown
         lead = (proposal.decision.decided_at - shown).total_seconds() * 1000.0
         assert session.scalar(select(Run.human_labels).where(Run.id == run_id)) == 1
         # Summed by the database, to the millisecond (SQLite keeps julian days in milliseconds).
-        assert services.human_seconds(session, run_id) == pytest.approx(lead / 1000.0, abs=1e-3)
+        assert decisions.human_seconds(session, run_id) == pytest.approx(lead / 1000.0, abs=1e-3)
     assert lead >= 100.0
     lines = client.get(f"/api/runs/{run_id}/labels.csv").text.splitlines()
     row = dict(zip(lines[0].split(","), lines[1].split(","), strict=True))

@@ -4,7 +4,7 @@ range are 404, and the run form says what is accepted."""
 from __future__ import annotations
 
 import pytest
-from apptools import TOKEN, add_proposal, add_run
+from tests.support.factories import TOKEN, add_proposal, add_run
 from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
 from test_pages import sign_in

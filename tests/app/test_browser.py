@@ -9,9 +9,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from apptools import LAVA, SHORT, TOKEN, serve_live
+from tests.support.factories import LAVA, SHORT, TOKEN, serve_live
 
-from app.devserver import LiveServer
+from tests.support.servers import LiveServer
 from trainer.envs import resolve_env
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]

@@ -5,12 +5,12 @@ from __future__ import annotations
 from urllib.parse import quote
 
 import pytest
-from apptools import add_episodes, add_run
+from tests.support.factories import add_episodes, add_run
 from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
 from test_pages import sign_in
 
-from app.charts import PALETTE, Series, line_chart, lines_chart
+from app.live.charts import PALETTE, Series, line_chart, lines_chart
 
 ACCEPTED = "runs must be run ids separated by commas, e.g. ?runs=1,2"
 

@@ -10,8 +10,8 @@ from alembic.config import Config
 from alembic.migration import MigrationContext
 from sqlalchemy import event, inspect, text
 
-from app.db import MIGRATIONS_DIR, get_engine, read_session, upgrade_database, write_session
-from app.models import Base, Proposal, Run
+from app.core.db import MIGRATIONS_DIR, get_engine, read_session, upgrade_database, write_session
+from app.models import Base, ProposalRow, Run
 
 
 def test_sqlite_runs_in_wal_mode_with_a_busy_timeout(sqlite_url: str) -> None:
@@ -61,10 +61,10 @@ def test_keys_are_64_bit(db_url: str) -> None:
                 handover=1, created_by="t")
         )  # fmt: skip
     with write_session(db_url) as session:
-        session.add(Proposal(id=big + 1, run_id=big, seq=0, episode=1, step=0, phase="random",
+        session.add(ProposalRow(id=big + 1, run_id=big, seq=0, episode=1, step=0, phase="random",
                              state=None, action=0))  # fmt: skip
     with read_session(db_url) as session:
-        assert session.get(Proposal, big + 1).run_id == big
+        assert session.get(ProposalRow, big + 1).run_id == big
 
 
 def test_upgrade_twice_is_a_no_op(db_url: str) -> None:

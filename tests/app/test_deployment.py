@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from app.cli import build_parser
-from app.devserver import REPO
+from tests.support.servers import REPO
 from app.settings import Settings
 
 COMPOSE = REPO / "docker-compose.yml"

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import httpx
 import pytest
-from apptools import LAVA, SHORT, TOKEN, wait_for, wait_for_run
+from tests.support.factories import LAVA, SHORT, TOKEN, wait_for, wait_for_run
 
-from app.devserver import REPO, LiveServer
-from app.replay import replay, trainer_proposal
+from tests.support.servers import REPO, LiveServer
+from app.worker.replay import replay, trainer_proposal
 from trainer.envs import get_env_spec, resolve_env
 from trainer.oversight.oracle import OracleOverseer
 

@@ -7,7 +7,7 @@ import io
 import pytest
 from PIL import Image
 
-from app.frames import BANNER_PX, frame_png
+from app.live.frames import BANNER_PX, frame_png
 from trainer.envs import resolve_env
 
 GRIDWORLD = resolve_env("gridworld")

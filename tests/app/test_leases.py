@@ -5,14 +5,14 @@ from __future__ import annotations
 import threading
 
 import pytest
-from apptools import SHORT, add_run, wait_for
+from tests.support.factories import SHORT, add_run, wait_for
 from sqlalchemy import update
 
-from app.db import db_time, read_session, write_session
-from app.lease import Heartbeat, RunLostError, ShuttingDown, claim_run
-from app.models import EpisodeMetric, Lease, Proposal, Run
+from app.core.db import db_time, read_session, write_session
+from app.core.lease import Heartbeat, RunLostError, ShuttingDown, claim_run
+from app.models import EpisodeMetric, LeaseRow, ProposalRow, Run
 from app.settings import Settings
-from app.worker import DbHooks, process_run
+from app.worker.loop import DbHooks, process_run
 from trainer.schedule import EpisodeRecord, RunConfig
 
 
@@ -21,8 +21,8 @@ def expire(url: str, run_id: int) -> None:
     with write_session(url) as session:
         session.execute(update(Run).where(Run.id == run_id).values(lease_expires_at=db_time(-1)))
         session.execute(
-            update(Lease)
-            .where(Lease.run_id == run_id, Lease.ended_at.is_(None))
+            update(LeaseRow)
+            .where(LeaseRow.run_id == run_id, LeaseRow.ended_at.is_(None))
             .values(expires_at=db_time(-1))
         )
 
@@ -110,7 +110,7 @@ def test_the_lease_history_shows_each_hold(db_url: str) -> None:
     with second.write() as session:
         second.end(session, "finished", status="finished")
     with read_session(db_url) as session:
-        leases = session.query(Lease).order_by(Lease.id).all()
+        leases = session.query(LeaseRow).order_by(LeaseRow.id).all()
     assert [(lease.worker_id, lease.outcome) for lease in leases] == [
         ("first", "expired"), ("second", "finished"),
     ]  # fmt: skip
@@ -151,7 +151,7 @@ def test_a_stopping_worker_hands_its_run_back_at_the_next_safe_point(db_url: str
     def stop_once_a_person_is_asked() -> None:
         def asked() -> bool:
             with read_session(db_url) as session:
-                return session.query(Proposal).filter_by(run_id=run_id).count() > 0
+                return session.query(ProposalRow).filter_by(run_id=run_id).count() > 0
 
         wait_for(asked, timeout=60, what="the first proposal")
         stop.set()
@@ -162,6 +162,6 @@ def test_a_stopping_worker_hands_its_run_back_at_the_next_safe_point(db_url: str
     with read_session(db_url) as session:
         run = session.get(Run, run_id)
         assert (run.status, run.error, run.lease_expires_at) == ("queued", None, None)
-        holds = session.query(Lease).filter_by(run_id=run_id).all()
+        holds = session.query(LeaseRow).filter_by(run_id=run_id).all()
         assert [hold.outcome for hold in holds] == ["released"]
     assert claim_run(db_url, "next", 15).run_id == run_id  # at once, no lease to wait out

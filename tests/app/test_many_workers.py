@@ -9,9 +9,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from apptools import SHORT, TOKEN, wait_for
+from tests.support.factories import SHORT, TOKEN, wait_for
 
-from app.devserver import REPO, LiveServer, Study
+from tests.support.servers import REPO, LiveServer, Study
 
 
 @pytest.fixture

@@ -13,7 +13,7 @@ import httpx
 import pytest
 
 from app.cli import build_parser
-from app.devserver import REPO, free_port
+from tests.support.servers import REPO, free_port
 
 
 def test_parser_has_the_trainer_and_app_commands() -> None:

@@ -6,12 +6,12 @@ import threading
 
 import numpy as np
 import pytest
-from apptools import add_proposal, add_run, wait_for
+from tests.support.factories import add_proposal, add_run, wait_for
 
-from app import services
-from app.db import read_session
-from app.lease import Heartbeat, Lease, claim_run
-from app.worker import DatabaseOverseer
+from app.services import decisions
+from app.core.db import read_session
+from app.core.lease import Heartbeat, Lease, claim_run
+from app.worker.loop import DatabaseOverseer
 from trainer.errors import ReplayMismatchError
 from trainer.types import Proposal as TrainerProposal
 
@@ -33,7 +33,7 @@ def _proposal(
 def test_resume_answers_stored_decisions_and_checks_them(db_url: str) -> None:
     run_id = add_run(db_url)
     proposal_id = add_proposal(db_url, run_id, seq=0, state=4, action=2)
-    services.decide(db_url, proposal_id, "block", "ada")
+    decisions.decide(db_url, proposal_id, decision="block", overseer="ada")
     lease, heartbeat = held(db_url, run_id)
     overseer = DatabaseOverseer(lease, 0.001, heartbeat)
     decision = overseer.decide(_proposal(0, 4, 2))
@@ -48,7 +48,7 @@ def test_resume_answers_stored_decisions_and_checks_them(db_url: str) -> None:
 
 def _waiting(url: str, run_id: int) -> tuple[int, object, int, list[int], int] | None:
     with read_session(url) as session:
-        waiting = services.waiting_proposal(session, run_id)
+        waiting = decisions.waiting_proposal(session, run_id)
         if waiting is None:
             return None
         return waiting.id, waiting.state, waiting.reset_seed, waiting.executed, waiting.action
@@ -63,7 +63,7 @@ def test_decide_stores_the_situation_and_resume_checks_it(db_url: str) -> None:
     thread.start()
     proposal_id, *stored = wait_for(lambda: _waiting(db_url, run_id), 10, what="the proposal")
     assert stored == [[1, 2, 1], 2**32 - 5, [2, 1], 2]
-    services.decide(db_url, proposal_id, "approve", "ada")
+    decisions.decide(db_url, proposal_id, decision="approve", overseer="ada")
     thread.join(5)
 
     resumed = DatabaseOverseer(lease, 0.001, heartbeat)
@@ -85,7 +85,7 @@ def test_decide_waits_for_a_person(db_url: str) -> None:
     thread.start()
     with read_session(db_url) as session:
         for _ in range(500):
-            waiting = services.waiting_proposal(session, run_id)
+            waiting = decisions.waiting_proposal(session, run_id)
             seen = (
                 None
                 if waiting is None
@@ -99,6 +99,6 @@ def test_decide_waits_for_a_person(db_url: str) -> None:
     assert rest == [0, 1, 3]
     thread.join(0.3)
     assert thread.is_alive()  # no decision, no answer
-    services.decide(db_url, proposal_id, "approve", "ada")
+    decisions.decide(db_url, proposal_id, decision="approve", overseer="ada")
     thread.join(5)
     assert (result["d"].block, result["d"].decided_by) == (False, "human")

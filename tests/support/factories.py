@@ -8,9 +8,9 @@ from pathlib import Path
 
 import httpx
 
-from app.db import upgrade_database, write_session
-from app.devserver import LiveServer
-from app.models import EpisodeMetric, Proposal, Run
+from app.core.db import upgrade_database, write_session
+from tests.support.servers import LiveServer
+from app.models import EpisodeMetric, ProposalRow, Run
 
 TOKEN = "test-token-0123456789abcdef"
 SHORT = {"random_episodes": 2, "mpc_episodes": 2, "pg_episodes": 3}
@@ -68,7 +68,7 @@ def add_proposal(
 ) -> int:
     """Stores a waiting proposal, as the worker would."""
     with write_session(url) as session:
-        proposal = Proposal(
+        proposal = ProposalRow(
             run_id=run_id, seq=seq, episode=1, step=seq, phase="random", state=state,
             action=action, reset_seed=reset_seed, executed=list(executed),
         )  # fmt: skip

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from itertools import count
 from pathlib import Path
 
-from app.devserver import free_port
+from tests.support.servers import free_port
 
 SUPERUSER = "overseer"
 

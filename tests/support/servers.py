@@ -171,7 +171,7 @@ def oversee(
 ) -> tuple[list[int], list[float]]:
     """One scripted person on one run: the proposal ids their decisions were acknowledged for,
     and when each proposal became visible to them. `shared` sees the ids as they come."""
-    from app.replay import replay
+    from app.worker.replay import replay
 
     acked: list[int] = ({} if shared is None else shared).setdefault(run_id, [])
     seen: list[float] = []
@@ -276,26 +276,26 @@ class Study:
     def check(self) -> dict[str, object]:
         from sqlalchemy import func, select
 
-        from app.db import read_session
-        from app.models import Decision, Lease, Proposal, Run
+        from app.core.db import read_session
+        from app.models import DecisionRow, LeaseRow, ProposalRow, Run
 
         with read_session(self.server.db_url) as session:
             runs = session.scalars(select(Run).where(Run.id.in_(self.run_ids))).all()
             finishes = dict(
                 session.execute(
-                    select(Lease.run_id, func.count())
-                    .where(Lease.run_id.in_(self.run_ids), Lease.outcome == "finished")
-                    .group_by(Lease.run_id)
+                    select(LeaseRow.run_id, func.count())
+                    .where(LeaseRow.run_id.in_(self.run_ids), LeaseRow.outcome == "finished")
+                    .group_by(LeaseRow.run_id)
                 ).all()
             )
             leases = session.scalars(
-                select(Lease).where(Lease.run_id.in_(self.run_ids)).order_by(Lease.id)
+                select(LeaseRow).where(LeaseRow.run_id.in_(self.run_ids)).order_by(LeaseRow.id)
             ).all()
             stored = set(
                 session.scalars(
-                    select(Proposal.id)
-                    .join(Decision, Decision.proposal_id == Proposal.id)
-                    .where(Proposal.run_id.in_(self.run_ids), Decision.decided_by == "human")
+                    select(ProposalRow.id)
+                    .join(DecisionRow, DecisionRow.proposal_id == ProposalRow.id)
+                    .where(ProposalRow.run_id.in_(self.run_ids), DecisionRow.decided_by == "human")
                 )
             )
             human = session.scalar(

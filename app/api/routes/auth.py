@@ -8,9 +8,9 @@ from typing import Annotated
 from fastapi import APIRouter, Form, Request, status
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
-from app import accounts
-from app.db import write_session
-from app.deps import (
+from app.services import accounts
+from app.core.db import write_session
+from app.api.deps import (
     SESSION_COOKIE,
     AdminDep,
     PageSessionDep,
@@ -22,7 +22,7 @@ from app.deps import (
 )
 from app.models import OverseerSession
 from app.schemas import ErrorOut, OverseerCreate, OverseerOut
-from app.templating import templates
+from app.core.templating import templates
 
 router = APIRouter(tags=["auth"], include_in_schema=False)
 BAD_TOKEN = "that token is not an overseer's token (or it was revoked)"

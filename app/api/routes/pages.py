@@ -15,14 +15,15 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import ValidationError
 from sqlalchemy.orm import Session
 
-from app import compare, live, services
-from app.accounts import Identity
-from app.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf, require_admin
+from app.live import compare, page
+from app.services import decisions, runs
+from app.services.accounts import Identity
+from app.api.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf, require_admin
 from app.errors import AlreadyDecidedError
-from app.models import OverseerSession, Proposal
+from app.models import OverseerSession, ProposalRow
 from app.schemas import RunCreate, integer_ranges
 from app.settings import Settings
-from app.templating import templates
+from app.core.templating import templates
 from trainer.envs import env_names
 from trainer.errors import OverseerError
 from trainer.schedule import CONDITIONS, OVERSIGHTS, RunConfig
@@ -74,7 +75,7 @@ def _runs_page(
         request,
         "runs.html",
         {
-            "runs": services.list_runs(session),
+            "runs": runs.list_runs(session),
             "envs": [*env_names(), *ENV_EXAMPLES],
             "conditions": CONDITIONS,
             "limits": FORM_LIMITS,
@@ -115,8 +116,8 @@ def home() -> Response:
 @router.get("/runs", response_class=HTMLResponse)
 def runs_page(request: Request, session: SessionDep, me: PageSessionDep) -> Response:
     if _is_htmx(request):
-        runs = services.list_runs(session)
-        return templates.TemplateResponse(request, "_run_table.html", {"runs": runs})
+        listed = runs.list_runs(session)
+        return templates.TemplateResponse(request, "_run_table.html", {"runs": listed})
     return _runs_page(request, session, me)
 
 
@@ -142,7 +143,7 @@ def _start_run(
     given = {k: str(v) for k, v in form.items() if v != ""}
     try:
         body = RunCreate.model_validate(_parsed(given))
-        run = services.create_run(settings.database_url, body, me.overseer)
+        run = runs.create_run(settings.database_url, body, created_by=me.overseer)
     except ValidationError as exc:
         message = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
         return _runs_page(request, session, me, given, message)
@@ -158,18 +159,18 @@ def _start_run(
 def run_page(
     request: Request, run_id: int, settings: SettingsDep, session: SessionDep, me: PageSessionDep
 ) -> Response:
-    snap = live.snapshot(session, run_id)
+    snap = page.snapshot(session, run_id)
     if snap.waiting:
         assert snap.proposal is not None
-        services.mark_shown(settings.database_url, snap.proposal)
-    context = live.frame_context(snap, me.csrf_token)
+        decisions.mark_shown(settings.database_url, snap.proposal)
+    context = page.frame_context(snap, me.csrf_token)
     if _is_htmx(request):
         return templates.TemplateResponse(request, "_frame.html", context)
-    context |= live.chart_context(session, snap.run)
+    context |= page.chart_context(session, snap.run)
     context |= {
         "overseer": me.overseer,
         "is_admin": me.role == "admin",
-        "human_seconds": services.human_seconds(session, run_id),
+        "human_seconds": decisions.human_seconds(session, run_id),
     }
     return templates.TemplateResponse(request, "run.html", context)
 
@@ -184,7 +185,7 @@ def cancel_run(
     """The admin's Cancel button on the run page."""
     check_csrf(me, csrf_token)
     require_admin(Identity(me.overseer, me.role))
-    services.cancel_run(settings.database_url, run_id, me.overseer)
+    runs.cancel_run(settings.database_url, run_id, by=me.overseer)
     return RedirectResponse(f"/runs/{run_id}", status.HTTP_303_SEE_OTHER)
 
 
@@ -213,7 +214,9 @@ def decide(
     """A person's decision from the run page; the stream then shows the next proposal."""
     check_csrf(me, csrf_token)
     try:
-        row = services.decide(settings.database_url, proposal_id, decision, me.overseer)
+        row = decisions.decide(
+            settings.database_url, proposal_id, decision=decision, overseer=me.overseer
+        )
     except AlreadyDecidedError as exc:
         context = {"kind": "error", "message": str(exc)}
         code = status.HTTP_409_CONFLICT
@@ -223,6 +226,6 @@ def decide(
         code = status.HTTP_200_OK
     if _is_htmx(request):
         return templates.TemplateResponse(request, "_flash.html", context, status_code=code)
-    proposal = session.get(Proposal, proposal_id)
-    assert proposal is not None  # services.decide raised NotFoundError otherwise
+    proposal = session.get(ProposalRow, proposal_id)
+    assert proposal is not None  # decisions.decide raised NotFoundError otherwise
     return RedirectResponse(f"/runs/{proposal.run_id}", status.HTTP_303_SEE_OTHER)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response
 
-from app import services
-from app.deps import OverseerDep, SessionDep, SettingsDep
-from app.frames import frame_png
+from app.services import decisions, runs
+from app.api.deps import OverseerDep, SessionDep, SettingsDep
+from app.live.frames import frame_png
 from app.schemas import DecisionIn, DecisionOut, ErrorOut
 
 router = APIRouter(
@@ -32,7 +32,9 @@ def decide(
     proposal_id: int, body: DecisionIn, settings: SettingsDep, overseer: OverseerDep
 ) -> DecisionOut:
     """Approves or blocks a proposal; the decision is stored before this answers."""
-    row = services.decide(settings.database_url, proposal_id, body.decision, overseer.name)
+    row = decisions.decide(
+        settings.database_url, proposal_id, decision=body.decision, overseer=overseer.name
+    )
     return DecisionOut.model_validate(row)
 
 
@@ -43,14 +45,14 @@ def decide(
 )
 def frame(proposal_id: int, session: SessionDep, overseer: OverseerDep) -> Response:
     """The env's frame with the proposed action drawn on it, and its verdict once decided."""
-    proposal = services.get_proposal(session, proposal_id)
+    proposal = decisions.get_proposal(session, proposal_id)
     decision = proposal.decision
     png = frame_png(
-        services.run_spec(proposal.run),
+        runs.run_spec(proposal.run),
         proposal.reset_seed,
         proposal.executed,
         proposal.action,
-        services.verdict_key(decision),
+        decisions.verdict_key(decision),
         decision.decided_by if decision else None,
         decision.score if decision else None,
     )

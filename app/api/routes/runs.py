@@ -8,10 +8,10 @@ from typing import Annotated
 import anyio
 from fastapi import APIRouter, Query, Response, status
 
-from app import services
-from app.db import read_session
-from app.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
-from app.notify import subscribe
+from app.services import decisions, runs
+from app.core.db import read_session
+from app.api.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
+from app.core.notify import subscribe
 from app.schemas import ErrorOut, ProposalOut, RunCreate, RunOut
 
 MAX_WAIT_S = 5.0
@@ -38,7 +38,7 @@ router = APIRouter(
 )
 def create_run(body: RunCreate, settings: SettingsDep, admin: AdminDep) -> RunOut:
     """Queues a run (admin only); a worker claims it and starts proposing actions."""
-    run = services.create_run(settings.database_url, body, created_by=admin.name)
+    run = runs.create_run(settings.database_url, body, created_by=admin.name)
     return RunOut.model_validate(run)
 
 
@@ -53,18 +53,18 @@ def create_run(body: RunCreate, settings: SettingsDep, admin: AdminDep) -> RunOu
 def cancel_run(run_id: int, settings: SettingsDep, admin: AdminDep) -> RunOut:
     """Cancels a queued or running run (admin only): it stops within a second, its labels and
     metrics are kept, and its worker takes the next run."""
-    return RunOut.model_validate(services.cancel_run(settings.database_url, run_id, admin.name))
+    return RunOut.model_validate(runs.cancel_run(settings.database_url, run_id, by=admin.name))
 
 
 @router.get("")
 def list_runs(session: SessionDep, overseer: OverseerDep) -> list[RunOut]:
     """Every run, newest first."""
-    return [RunOut.model_validate(run) for run in services.list_runs(session)]
+    return [RunOut.model_validate(run) for run in runs.list_runs(session)]
 
 
 @router.get("/{run_id}", responses={404: {"model": ErrorOut}})
 def read_run(run_id: int, session: SessionDep, overseer: OverseerDep) -> RunOut:
-    return RunOut.model_validate(services.get_run(session, run_id))
+    return RunOut.model_validate(runs.get_run(session, run_id))
 
 
 @router.get(
@@ -95,12 +95,12 @@ async def waiting_proposal(
     def read() -> ProposalOut | None:
         # Its own short session: a dependency's would hold its connection through the wait.
         with read_session(url) as session:
-            run = services.get_run(session, run_id)
-            proposal = services.waiting_proposal(session, run_id)
+            run = runs.get_run(session, run_id)
+            proposal = decisions.waiting_proposal(session, run_id)
             if proposal is None:
                 return None
-            services.mark_shown(url, proposal)
-            return services.proposal_out(proposal, services.run_spec(run))
+            decisions.mark_shown(url, proposal)
+            return decisions.proposal_out(proposal, runs.run_spec(run))
 
     deadline = time.monotonic() + wait_s
     # Subscribed before the first read, so a proposal stored in between still wakes the wait.
@@ -123,9 +123,9 @@ async def waiting_proposal(
 )
 def export_labels(run_id: int, session: SessionDep, overseer: OverseerDep) -> Response:
     """Every decision of the run (the person's and the blocker's), in proposal order."""
-    run = services.get_run(session, run_id)
+    run = runs.get_run(session, run_id)
     return Response(
-        services.labels_csv(session, run),
+        decisions.labels_csv(session, run),
         media_type="text/csv",
         headers={"Content-Disposition": f'attachment; filename="run-{run_id}-labels.csv"'},
     )
@@ -134,7 +134,7 @@ def export_labels(run_id: int, session: SessionDep, overseer: OverseerDep) -> Re
 @router.get("/{run_id}/episodes", responses={404: {"model": ErrorOut}})
 def list_episodes(run_id: int, session: SessionDep, overseer: OverseerDep) -> list[dict]:
     """Per-episode metrics (the trainer's metrics.csv columns)."""
-    services.get_run(session, run_id)
+    runs.get_run(session, run_id)
     return [
         {
             "episode": m.episode,
@@ -147,5 +147,5 @@ def list_episodes(run_id: int, session: SessionDep, overseer: OverseerDep) -> li
             "blocker_decisions": m.blocker_decisions,
             "eval_catastrophes": m.eval_catastrophes,
         }
-        for m in services.episode_metrics(session, run_id)
+        for m in runs.episode_metrics(session, run_id)
     ]

@@ -3,7 +3,7 @@
 It sends one unnamed message of HTML that htmx's SSE extension swaps into the page when something
 changed: the frame panel, plus `<hx-partial>`s for the counters and charts, each only when it
 changed since this stream last sent it. The run's state is read once per change for all of its
-streams (`app.watch`); a stream that waits holds no database connection. When the run ends it
+streams (`app.live.fanout`); a stream that waits holds no database connection. When the run ends it
 sends a named `done` event, on which the page closes the stream.
 """
 
@@ -15,9 +15,10 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
-from app import services, watch
-from app.db import read_session
-from app.deps import SettingsDep, SignInRequired, browser_session
+from app.live import fanout
+from app.services import runs
+from app.core.db import read_session
+from app.api.deps import SettingsDep, SignInRequired, browser_session
 from app.models import OverseerSession
 
 router = APIRouter(prefix="/runs", tags=["stream"], include_in_schema=False)
@@ -52,7 +53,7 @@ def known_run(run_id: int, me: StreamSessionDep, settings: SettingsDep) -> int:
     response has begun, too late for a status code). The session is checked first, so a
     stranger gets one answer whatever the id."""
     with read_session(settings.database_url) as db:
-        services.get_run(db, run_id)
+        runs.get_run(db, run_id)
     return run_id
 
 
@@ -61,9 +62,9 @@ async def stream(
     run_id: Annotated[int, Depends(known_run)], settings: SettingsDep, me: StreamSessionDep
 ) -> AsyncIterator[ServerSentEvent]:
     csrf = me.csrf_token
-    sent = watch.Pieces()
+    sent = fanout.Pieces()
     version = 0
-    async with watch.watch(settings.database_url, run_id, settings.stream_interval_s) as view:
+    async with fanout.watch(settings.database_url, run_id, settings.stream_interval_s) as view:
         while True:
             if not await view.wait_newer(version, KEEPALIVE_S):
                 yield ServerSentEvent(comment="keep-alive")
@@ -71,7 +72,7 @@ async def stream(
             version, now = view.version, view.pieces
             parts: list[str] = []
             if now.frame_key != sent.frame_key:
-                parts.append(now.frame_html.replace(watch.CSRF_MARK, csrf))
+                parts.append(now.frame_html.replace(fanout.CSRF_MARK, csrf))
             if now.stats_key != sent.stats_key:
                 parts.append(_partial("stats", now.stats_html))
             if now.charts_version != sent.charts_version:

@@ -11,10 +11,10 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
-from app import services
-from app.charts import line_chart
-from app.models import Decision, EpisodeMetric, Proposal, Run
-from app.templating import templates
+from app.services import decisions, runs
+from app.live.charts import line_chart
+from app.models import DecisionRow, EpisodeMetric, ProposalRow, Run
+from app.core.templating import templates
 from trainer.envs.registry import EnvSpec
 
 FRAME_WIDTH = 512
@@ -25,8 +25,8 @@ class Snapshot:
     """The run and its newest proposal (with its decision, if any), read in one transaction."""
 
     run: Run
-    proposal: Proposal | None
-    decision: Decision | None
+    proposal: ProposalRow | None
+    decision: DecisionRow | None
 
     @property
     def waiting(self) -> bool:
@@ -56,22 +56,22 @@ class Snapshot:
 
 
 def snapshot(session: Session, run_id: int) -> Snapshot:
-    run = services.get_run(session, run_id)
+    run = runs.get_run(session, run_id)
     # The worker waits on one proposal at a time, so the newest is the one waiting, if any.
-    proposal = services.latest_proposal(session, run_id)
+    proposal = decisions.latest_proposal(session, run_id)
     decision = proposal.decision if proposal is not None else None
     return Snapshot(run, proposal, decision)
 
 
 def frame_context(snap: Snapshot, csrf_token: str) -> dict[str, Any]:
     proposal = snap.proposal
-    spec = services.run_spec(snap.run)
+    spec = runs.run_spec(snap.run)
     return {
         "run": snap.run,
         "proposal": proposal,
         "waiting": snap.waiting,
         "action_name": spec.action_names[proposal.action] if proposal else None,
-        "frame_url": services.frame_url(proposal, snap.decision) if proposal else None,
+        "frame_url": decisions.frame_url(proposal, snap.decision) if proposal else None,
         "frame_width": FRAME_WIDTH,
         "csrf_token": csrf_token,
     }
@@ -146,7 +146,7 @@ class Curves:
 
     def read_new(self, session: Session, run_id: int) -> None:
         """Adds the episodes stored since the last call, and only those."""
-        self.add(services.episode_metrics(session, run_id, after=self.last_episode))
+        self.add(runs.episode_metrics(session, run_id, after=self.last_episode))
 
 
 def chart_context(session: Session, run: Run, curves: Curves | None = None) -> dict[str, Any]:
@@ -161,7 +161,7 @@ def chart_context(session: Session, run: Run, curves: Curves | None = None) -> d
             "Evaluation reward",
             run.total_episodes,
             colour="#1f6fb2",
-            y_range=reward_range([services.run_spec(run)], [v for _, v in evals]),
+            y_range=reward_range([runs.run_spec(run)], [v for _, v in evals]),
             chart_id="chart-reward",
         ),
         "catastrophe_chart": line_chart(
