@@ -157,8 +157,8 @@ def _check_database(args: argparse.Namespace) -> int:
 
 
 def _add_overseer(args: argparse.Namespace) -> int:
-    from app.services.accounts import add_overseer
     from app.core.db import upgrade_database
+    from app.services.accounts import add_overseer
 
     settings = Settings()
     upgrade_database(settings.database_url)
@@ -169,8 +169,8 @@ def _add_overseer(args: argparse.Namespace) -> int:
 
 
 def _list_overseers(args: argparse.Namespace) -> int:
-    from app.services.accounts import list_overseers
     from app.core.db import read_session
+    from app.services.accounts import list_overseers
 
     with read_session(Settings().database_url) as session:
         rows = list_overseers(session)

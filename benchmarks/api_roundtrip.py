@@ -1,7 +1,8 @@
 """Decision round trip through the API with the scripted human, and a trivial endpoint beside it.
 
 Starts a real server and worker on a temporary SQLite file, runs one gridworld hybrid-blocker run at
-the paper's phase lengths with a shortened handover, and answers its proposals with `app.worker.replay`:
+the paper's phase lengths with a shortened handover, and answers its proposals with
+`app.worker.replay`:
 round trip = proposal visible -> decision stored -> next proposal visible. Then times GET /healthz
 (a trivial FastAPI endpoint) on the same server. Prints p50/p99 and each p99 over the 50 ms target.
 
@@ -12,15 +13,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from app.core.db import upgrade_database
-from tests.support.servers import LiveServer, percentiles
-from app.worker.replay import replay
+# The test tooling (`tests.support`) is imported from the checkout, not an installed package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.core.db import upgrade_database  # noqa: E402
+from app.worker.replay import replay  # noqa: E402
+from tests.support.measure import percentiles  # noqa: E402
+from tests.support.servers import LiveServer  # noqa: E402
 
 TARGET_P99_MS = 50.0
 

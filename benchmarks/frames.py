@@ -14,15 +14,19 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import httpx
 
-from app.core.db import upgrade_database
-from tests.support.servers import LiveServer
-from app.worker.replay import replay
+# The test tooling (`tests.support`) is imported from the checkout, not an installed package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.core.db import upgrade_database  # noqa: E402
+from app.worker.replay import replay  # noqa: E402
+from tests.support.servers import LiveServer  # noqa: E402
 
 FRAME_SRC = re.compile(r'id="frame" src="([^"]+)"')
 

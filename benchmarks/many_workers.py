@@ -16,13 +16,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from app.core.db import upgrade_database
-from tests.support.servers import LiveServer, Study, percentiles
-from tests.support.postgres import PostgresServer
+# The test tooling (`tests.support`) is imported from the checkout, not an installed package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.core.db import upgrade_database  # noqa: E402
+from tests.support.measure import percentiles  # noqa: E402
+from tests.support.postgres import PostgresServer  # noqa: E402
+from tests.support.servers import LiveServer  # noqa: E402
+from tests.support.study import Study  # noqa: E402
 
 PHASES = {"random_episodes": 3, "mpc_episodes": 2, "pg_episodes": 5}
 EXPLORATION_ONLY = {"random_episodes": 200, "mpc_episodes": 0, "pg_episodes": 0}

@@ -19,9 +19,12 @@ import sys
 import tempfile
 from pathlib import Path
 
-from app.core.db import upgrade_database, write_session
-from tests.support.servers import REPO, LiveServer
-from app.models import ProposalRow, Run
+# The test tooling (`tests.support`) is imported from the checkout, not an installed package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.core.db import upgrade_database, write_session  # noqa: E402
+from app.models import ProposalRow, Run  # noqa: E402
+from tests.support.servers import REPO, LiveServer  # noqa: E402
 
 CONFIG = REPO / "tests" / "app" / "schemathesis.toml"
 

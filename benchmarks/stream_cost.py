@@ -13,14 +13,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from app.core.db import upgrade_database, write_session
-from tests.support.servers import LiveServer, StreamReader, cpu_seconds
-from app.models import EpisodeMetric, Run
-from app.core.notify import notify_run
+# The test tooling (`tests.support`) is imported from the checkout, not an installed package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.core.db import upgrade_database, write_session  # noqa: E402
+from app.core.notify import notify_run  # noqa: E402
+from app.models import EpisodeMetric, Run  # noqa: E402
+from tests.support.measure import cpu_seconds  # noqa: E402
+from tests.support.servers import LiveServer  # noqa: E402
+from tests.support.streams import StreamReader  # noqa: E402
 
 
 def add_run(url: str, total: int) -> int:

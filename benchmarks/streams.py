@@ -3,10 +3,10 @@
 Starts a real server on a temporary SQLite file and queues 5 gridworld hybrid-blocker runs. Opens
 100 live streams (20 per run, from a separate process, each signed in as a browser is) and
 measures the server's CPU over 10 s while they are idle (no worker yet). Then starts 5 workers
-and 5 scripted people (`app.worker.replay`, one process each) and, while they decide, probes `/healthz`
-every 20 ms. Prints the idle CPU, every stream's fate, `/healthz` p50/p99, the decision round
-trip p50/p99 over all 5 people (proposal visible -> decision stored -> next proposal visible)
-and the errors.
+and 5 scripted people (`app.worker.replay`, one process each) and, while they decide, probes
+`/healthz` every 20 ms. Prints the idle CPU, every stream's fate, `/healthz` p50/p99, the
+decision round trip p50/p99 over all 5 people (proposal visible -> decision stored -> next
+proposal visible) and the errors.
 
     PYTHONPATH=. .venv/bin/python benchmarks/streams.py [--streams 100] [--people 5] [--labels 200]
 """
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -23,8 +24,13 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from app.core.db import upgrade_database
-from tests.support.servers import LiveServer, StreamReader, cpu_seconds, percentiles
+# The test tooling (`tests.support`) is imported from the checkout, not an installed package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.core.db import upgrade_database  # noqa: E402
+from tests.support.measure import cpu_seconds, percentiles  # noqa: E402
+from tests.support.servers import LiveServer  # noqa: E402
+from tests.support.streams import StreamReader  # noqa: E402
 
 TARGET_P99_MS = 50.0
 TARGET_IDLE_CORE = 0.25

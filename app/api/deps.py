@@ -20,9 +20,9 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.services.accounts import ADMIN, Identity, identify, token_hash
 from app.core.db import read_session, write_session
 from app.models import Account, OverseerSession, utcnow
+from app.services.accounts import ADMIN, Identity, identify, token_hash
 from app.settings import Settings
 
 SESSION_COOKIE = "overseer_session"

@@ -19,9 +19,15 @@ import anyio
 from fastapi import HTTPException, status
 from starlette.requests import Request
 
-from app.services.accounts import identify, is_admin_token
+from app.api.deps import (
+    BEARER_IDENTITY,
+    INVALID_TOKEN,
+    SAFE_METHODS,
+    SIGN_IN_FIRST,
+    browser_session,
+)
 from app.core.db import read_session
-from app.api.deps import BEARER_IDENTITY, INVALID_TOKEN, SAFE_METHODS, SIGN_IN_FIRST, browser_session
+from app.services.accounts import identify, is_admin_token
 from app.settings import Settings
 
 Scope = MutableMapping[str, Any]

@@ -12,9 +12,9 @@ Leases are timed by the database's clock (`db_time`), so workers on several host
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
-from functools import lru_cache
 from pathlib import Path
 
 from sqlalchemy import Engine, Float, create_engine, event
@@ -96,9 +96,11 @@ def _elapsed_ms_postgresql(element: elapsed_ms, compiler, **kw) -> str:  # noqa:
     return f"greatest(extract(epoch from ({later} - {earlier})) * 1000.0, 0.0)"
 
 
-@lru_cache
-def get_engine(url: str) -> Engine:
-    """One engine per database URL per process."""
+_engines: dict[str, tuple[Engine, sessionmaker[Session], sessionmaker[Session]]] = {}
+_engines_lock = threading.Lock()
+
+
+def _make_engine(url: str) -> Engine:
     if _is_sqlite(url):
         engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 10})
         _install_sqlite_hooks(engine)
@@ -106,25 +108,44 @@ def get_engine(url: str) -> Engine:
     return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=20)
 
 
-@lru_cache
-def _factories(url: str) -> tuple[sessionmaker[Session], sessionmaker[Session]]:
-    engine = get_engine(url)
-    writer = engine.execution_options(sqlite_immediate=True)
-    return (
-        sessionmaker(engine, expire_on_commit=False),
-        sessionmaker(writer, expire_on_commit=False),
-    )
+def _cached(url: str) -> tuple[Engine, sessionmaker[Session], sessionmaker[Session]]:
+    with _engines_lock:
+        found = _engines.get(url)
+        if found is None:
+            engine = _make_engine(url)
+            writer = engine.execution_options(sqlite_immediate=True)
+            found = _engines[url] = (
+                engine,
+                sessionmaker(engine, expire_on_commit=False),
+                sessionmaker(writer, expire_on_commit=False),
+            )
+        return found
+
+
+def get_engine(url: str) -> Engine:
+    """One engine per database URL per process."""
+    return _cached(url)[0]
+
+
+def dispose_engine(url: str) -> None:
+    """Closes the pooled connections of `url`'s engine and forgets it (a later session makes a new
+    one). A process that opens many databases (the tests: one per test) calls it for each one it
+    is done with; the server and the worker keep theirs for life."""
+    with _engines_lock:
+        found = _engines.pop(url, None)
+    if found is not None:
+        found[0].dispose()
 
 
 def read_session(url: str) -> Session:
     """A session whose transactions begin deferred: for reads."""
-    return _factories(url)[0]()
+    return _cached(url)[1]()
 
 
 @contextmanager
 def write_session(url: str) -> Iterator[Session]:
     """A session in one `BEGIN IMMEDIATE` transaction: committed on success, else rolled back."""
-    session = _factories(url)[1]()
+    session = _cached(url)[2]()
     try:
         with session.begin():
             yield session

@@ -26,8 +26,7 @@ from sqlalchemy import case, func, or_, select, update
 from sqlalchemy.orm import Session
 
 from app.core.db import db_time, write_session
-from app.models import ACTIVE_STATUSES, Run
-from app.models import LeaseRow
+from app.models import ACTIVE_STATUSES, LeaseRow, Run
 
 log = logging.getLogger("overseer.worker")
 

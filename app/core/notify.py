@@ -31,7 +31,6 @@ import socket
 import threading
 import time
 from collections import defaultdict
-from functools import lru_cache
 from pathlib import Path
 from typing import Protocol
 
@@ -116,6 +115,9 @@ class Notifier(Protocol):
 
     def listener(self) -> BlockingListener:
         """For a thread outside any event loop (the worker): signals by blocking waits."""
+
+    def close(self) -> None:
+        """Lets go of what sending holds; the notifier is not used after."""
 
 
 class BlockingListener:
@@ -217,6 +219,9 @@ class LocalNotifier:
     def listener(self) -> BlockingListener:
         return BlockingListener()
 
+    def close(self) -> None:
+        """Lets go of what sending holds (a socket, a connection); listeners close themselves."""
+
 
 def signal_folder(database: Path) -> Path:
     """Where the listening processes of a SQLite database keep their sockets."""
@@ -282,6 +287,10 @@ class SocketNotifier(LocalNotifier):
     def listener(self) -> BlockingListener:
         return _SocketListener(self.folder)
 
+    def close(self) -> None:
+        with self._send_lock:
+            self._sender.close()
+
     def notify(self, run_id: int) -> None:
         try:
             names = os.listdir(self.folder)
@@ -325,6 +334,12 @@ class PostgresNotifier(LocalNotifier):
     def listener(self) -> BlockingListener:
         return _PostgresListener(self.conninfo)
 
+    def close(self) -> None:
+        with self._conn_lock:
+            if self._conn is not None:
+                self._conn.close()
+                self._conn = None
+
     def _listen(self, hub: _Hub) -> None:
         hub.task = hub.loop.create_task(self._receive(hub))  # type: ignore[attr-defined]
 
@@ -355,9 +370,7 @@ def _psycopg_conninfo(url: str) -> str:
     return f"{scheme.split('+')[0]}://{rest}"
 
 
-@lru_cache
-def get_notifier(url: str) -> Notifier:
-    """The notifier of a database URL, one per process."""
+def _make_notifier(url: str) -> LocalNotifier:
     if url.startswith("postgresql"):
         return PostgresNotifier(url)
     if url.startswith("sqlite"):
@@ -365,6 +378,28 @@ def get_notifier(url: str) -> Notifier:
         if path and path != ":memory:":
             return SocketNotifier(Path(path))
     return LocalNotifier()
+
+
+_notifiers: dict[str, LocalNotifier] = {}
+_notifiers_lock = threading.Lock()
+
+
+def get_notifier(url: str) -> Notifier:
+    """The notifier of a database URL, one per process."""
+    with _notifiers_lock:
+        found = _notifiers.get(url)
+        if found is None:
+            found = _notifiers[url] = _make_notifier(url)
+        return found
+
+
+def close_notifier(url: str) -> None:
+    """Closes the notifier of `url` and forgets it (for a process done with that database, as the
+    tests are with each of theirs; see `app.core.db.dispose_engine`)."""
+    with _notifiers_lock:
+        found = _notifiers.pop(url, None)
+    if found is not None:
+        found.close()
 
 
 def notify_run(url: str, run_id: int) -> None:

@@ -9,11 +9,11 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
-from app.live import page
-from app.services.runs import episode_metrics, run_spec
-from app.live.charts import Series, lines_chart, series_style
 from app.errors import NotFoundError
+from app.live import page
+from app.live.charts import Series, lines_chart, series_style
 from app.models import EpisodeMetric, Run
+from app.services.runs import episode_metrics, run_spec
 
 MAX_RUNS = 12
 """More lines than this stop being readable on one chart."""
@@ -103,9 +103,7 @@ def compare_context(session: Session, run_ids: Sequence[int]) -> dict[str, Any]:
         series(rewards),
         "Evaluation reward",
         x_max,
-        page.reward_range(
-            [run_spec(run) for run in runs], [v for p in rewards for _, v in p]
-        ),
+        page.reward_range([run_spec(run) for run in runs], [v for p in rewards for _, v in p]),
         chart_id="chart-reward",
     )
     catastrophe_chart = lines_chart(

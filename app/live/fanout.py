@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 
 import anyio
 
-from app.live import page
-from app.services import decisions
 from app.core.db import read_session
 from app.core.notify import subscribe
+from app.live import page
+from app.services import decisions
 
 log = logging.getLogger("overseer.watch")
 

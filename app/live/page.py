@@ -11,10 +11,10 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
-from app.services import decisions, runs
+from app.core.templating import templates
 from app.live.charts import line_chart
 from app.models import DecisionRow, EpisodeMetric, ProposalRow, Run
-from app.core.templating import templates
+from app.services import decisions, runs
 from trainer.envs.registry import EnvSpec
 
 FRAME_WIDTH = 512

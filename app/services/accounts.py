@@ -56,9 +56,7 @@ def identify(session: Session, settings: Settings, token: str) -> Identity | Non
     if is_admin_token(settings, token):
         return Identity(ADMIN, "admin")
     row = session.scalar(
-        select(Account).where(
-            Account.token_hash == token_hash(token), Account.revoked_at.is_(None)
-        )
+        select(Account).where(Account.token_hash == token_hash(token), Account.revoked_at.is_(None))
     )
     return None if row is None else Identity(row.name, row.role)
 

@@ -50,7 +50,10 @@ def waiting_proposal(session: Session, run_id: int) -> ProposalRow | None:
 
 def latest_proposal(session: Session, run_id: int) -> ProposalRow | None:
     return session.scalars(
-        select(ProposalRow).where(ProposalRow.run_id == run_id).order_by(ProposalRow.seq.desc()).limit(1)
+        select(ProposalRow)
+        .where(ProposalRow.run_id == run_id)
+        .order_by(ProposalRow.seq.desc())
+        .limit(1)
     ).first()
 
 
@@ -107,7 +110,8 @@ def human_seconds(session: Session, run_id: int) -> float:
         select(
             func.sum(
                 elapsed_ms(
-                    DecisionRow.decided_at, func.coalesce(ProposalRow.shown_at, ProposalRow.created_at)
+                    DecisionRow.decided_at,
+                    func.coalesce(ProposalRow.shown_at, ProposalRow.created_at),
                 )
             )
         )
@@ -225,4 +229,3 @@ def labels_csv(session: Session, run: Run) -> str:
             ]
         )
     return out.getvalue()
-

@@ -94,9 +94,7 @@ def cancel_run(url: str, run_id: int, *, by: str) -> Run:
     return run
 
 
-def episode_metrics(
-    session: Session, run_id: int, *, after: int = -1
-) -> list[EpisodeMetric]:
+def episode_metrics(session: Session, run_id: int, *, after: int = -1) -> list[EpisodeMetric]:
     """The run's episodes after episode `after`, in order."""
     return list(
         session.scalars(

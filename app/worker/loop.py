@@ -23,8 +23,8 @@ from sqlalchemy.orm import Session
 
 from app.core.db import db_time, read_session
 from app.core.lease import Heartbeat, Lease, RunLostError, ShuttingDown, claim_run, new_worker_id
-from app.models import ACTIVE_STATUSES, DecisionRow, EpisodeMetric, ProposalRow, Run
 from app.core.notify import listener, notify_run
+from app.models import ACTIVE_STATUSES, DecisionRow, EpisodeMetric, ProposalRow, Run
 from app.services.decisions import lead_ms
 from app.settings import Settings
 from trainer.errors import ReplayMismatchError
@@ -65,7 +65,9 @@ def _proposal_row(run_id: int, proposal: TrainerProposal) -> ProposalRow:
     )
 
 
-def _differences(stored: ProposalRow, proposal: TrainerProposal) -> list[tuple[str, object, object]]:
+def _differences(
+    stored: ProposalRow, proposal: TrainerProposal
+) -> list[tuple[str, object, object]]:
     """(field, stored value, proposed value) for each field of the situation that differs."""
     pairs = (
         ("state", stored.state, _as_stored(proposal.state)),
@@ -97,7 +99,9 @@ class DatabaseOverseer:
 
     def decide(self, proposal: TrainerProposal) -> TrainerDecision:
         stored = self._reader.scalars(
-            select(ProposalRow).where(ProposalRow.run_id == self.run_id, ProposalRow.seq == proposal.seq)
+            select(ProposalRow).where(
+                ProposalRow.run_id == self.run_id, ProposalRow.seq == proposal.seq
+            )
         ).first()
         if stored is not None:
             # ---- resuming: the agent must propose what it proposed before ----
@@ -141,7 +145,9 @@ class DatabaseOverseer:
         notify_run(self.url, self.run_id)
 
     def _wait(self, proposal_id: int) -> TrainerDecision:
-        query = select(ProposalRow, DecisionRow).join(DecisionRow).where(ProposalRow.id == proposal_id)
+        query = (
+            select(ProposalRow, DecisionRow).join(DecisionRow).where(ProposalRow.id == proposal_id)
+        )
         holder = select(Run.worker_id).where(Run.id == self.run_id, Run.status.in_(ACTIVE_STATUSES))
         checked = time.monotonic()
         while True:

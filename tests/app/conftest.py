@@ -7,21 +7,22 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from tests.support.factories import TOKEN, serve_live
 from fastapi.testclient import TestClient
 
-from app.core.db import upgrade_database
-from tests.support.servers import LiveServer
+from app.core.db import dispose_engine, upgrade_database
+from app.core.notify import close_notifier
 from app.main import create_app
-from tests.support.postgres import PostgresServer
 from app.settings import Settings
+from tests.support.factories import TOKEN, serve_live
+from tests.support.postgres import PostgresServer, record_peak_connections
+from tests.support.servers import LiveServer
 
 ENGINES = ("sqlite", "postgresql")
 """Every test of the web app and the worker runs on a real SQLite file and a real PostgreSQL."""
 
 
 @pytest.fixture(scope="session")
-def postgres() -> Iterator[PostgresServer]:
+def postgres(request: pytest.FixtureRequest) -> Iterator[PostgresServer]:
     """One throwaway PostgreSQL cluster for the whole test session, started when first needed.
     A SIGTERM to the test run still stops it (as an interrupt, so the teardown runs)."""
     server = PostgresServer().start()
@@ -31,14 +32,23 @@ def postgres() -> Iterator[PostgresServer]:
     finally:
         signal.signal(signal.SIGTERM, previous)
         server.stop()
+        record_peak_connections(request.config, server.peak_connections)
+
+
+def release(url: str) -> None:
+    """This process lets go of the database: its engine's pooled connections and its notifier."""
+    dispose_engine(url)
+    close_notifier(url)
 
 
 def fresh_database(request: pytest.FixtureRequest, engine: str, tmp: Path) -> str:
-    """The URL of an empty, migrated database on `engine`."""
+    """The URL of an empty, migrated database on `engine`, released when the fixture that asked
+    for it ends (so connections stay bounded however many tests run)."""
     if engine == "sqlite":
         url = f"sqlite:///{tmp / 'overseer.sqlite'}"
     else:
         url = request.getfixturevalue("postgres").new_database()
+    request.addfinalizer(lambda: release(url))
     upgrade_database(url)
     return url
 

@@ -7,15 +7,15 @@ import os
 import subprocess
 import sys
 
-from tests.support.factories import TOKEN, add_proposal, add_run
 from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
 from sqlalchemy import update
 
-from app.services.accounts import add_overseer, token_hash
 from app.core.db import read_session, write_session
-from tests.support.servers import REPO
 from app.models import Account, OverseerSession, Run, utcnow
+from app.services.accounts import add_overseer, token_hash
+from tests.support.factories import TOKEN, add_proposal, add_run
+from tests.support.servers import REPO
 
 
 def bearer(token: str) -> dict[str, str]:

@@ -6,17 +6,17 @@ import threading
 import time
 
 import pytest
-from tests.support.factories import LAVA, LAVA_CONFIG, TOKEN, add_proposal, add_run
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from app.services import decisions
-from app.services.accounts import add_overseer
 from app.core.db import read_session
 from app.errors import AlreadyDecidedError
 from app.main import create_app
 from app.models import ProposalRow, Run
+from app.services import decisions
+from app.services.accounts import add_overseer
 from app.settings import Settings
+from tests.support.factories import LAVA, LAVA_CONFIG, TOKEN, add_proposal, add_run
 
 
 def test_healthz_needs_no_token(anon: TestClient) -> None:
@@ -357,7 +357,7 @@ def test_unexpected_error_is_a_clear_message_not_a_trace(db_url: str, monkeypatc
     def broken(*args: object) -> None:
         raise RuntimeError("secret internals")
 
-    monkeypatch.setattr(services, "list_runs", broken)
+    monkeypatch.setattr("app.services.runs.list_runs", broken)
     app = create_app(Settings(database_url=db_url, token=TOKEN))
     with TestClient(app, raise_server_exceptions=False) as c:
         response = c.get("/api/runs", headers={"Authorization": f"Bearer {TOKEN}"})

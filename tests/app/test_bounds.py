@@ -4,12 +4,12 @@ range are 404, and the run form says what is accepted."""
 from __future__ import annotations
 
 import pytest
-from tests.support.factories import TOKEN, add_proposal, add_run
 from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
 from test_pages import sign_in
 
 from app.schemas import Condition, RunCreate, integer_ranges
+from tests.support.factories import TOKEN, add_proposal, add_run
 from trainer.cli import build_parser
 from trainer.limits import BOUNDS, SEED_MAX
 from trainer.schedule import CONDITIONS, RunConfig

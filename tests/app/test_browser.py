@@ -9,8 +9,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from tests.support.factories import LAVA, SHORT, TOKEN, serve_live
 
+from tests.support.factories import LAVA, SHORT, TOKEN, serve_live
 from tests.support.servers import LiveServer
 from trainer.envs import resolve_env
 

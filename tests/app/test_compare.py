@@ -5,12 +5,12 @@ from __future__ import annotations
 from urllib.parse import quote
 
 import pytest
-from tests.support.factories import add_episodes, add_run
 from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
 from test_pages import sign_in
 
 from app.live.charts import PALETTE, Series, line_chart, lines_chart
+from tests.support.factories import add_episodes, add_run
 
 ACCEPTED = "runs must be run ids separated by commas, e.g. ?runs=1,2"
 

@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 from app.cli import build_parser
-from tests.support.servers import REPO
 from app.settings import Settings
+from tests.support.servers import REPO
 
 COMPOSE = REPO / "docker-compose.yml"
 SECRETS = {"OVERSEER_TOKEN": "t" * 24, "POSTGRES_PASSWORD": "p" * 24}

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import httpx
 import pytest
-from tests.support.factories import LAVA, SHORT, TOKEN, wait_for, wait_for_run
 
-from tests.support.servers import REPO, LiveServer
 from app.worker.replay import replay, trainer_proposal
+from tests.support.factories import LAVA, SHORT, TOKEN, wait_for, wait_for_run
+from tests.support.servers import REPO, LiveServer
 from trainer.envs import get_env_spec, resolve_env
 from trainer.oversight.oracle import OracleOverseer
 

@@ -7,12 +7,12 @@ import socket
 import time
 
 import pytest
-from tests.support.factories import TOKEN, add_run
 from fastapi.testclient import TestClient
 from test_pages import sign_in
 
-from tests.support.servers import LiveServer
 from app.api.guard import MAX_BODY_BYTES
+from tests.support.factories import TOKEN, add_run
+from tests.support.servers import LiveServer
 
 
 def raw_request(server: LiveServer, head: str, body: bytes = b"", wait_s: float = 10.0) -> bytes:

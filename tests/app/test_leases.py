@@ -5,7 +5,6 @@ from __future__ import annotations
 import threading
 
 import pytest
-from tests.support.factories import SHORT, add_run, wait_for
 from sqlalchemy import update
 
 from app.core.db import db_time, read_session, write_session
@@ -13,6 +12,7 @@ from app.core.lease import Heartbeat, RunLostError, ShuttingDown, claim_run
 from app.models import EpisodeMetric, LeaseRow, ProposalRow, Run
 from app.settings import Settings
 from app.worker.loop import DbHooks, process_run
+from tests.support.factories import SHORT, add_run, wait_for
 from trainer.schedule import EpisodeRecord, RunConfig
 
 

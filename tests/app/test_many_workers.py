@@ -9,9 +9,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from tests.support.factories import SHORT, TOKEN, wait_for
 
-from tests.support.servers import REPO, LiveServer, Study
+from tests.support.factories import SHORT, TOKEN, wait_for
+from tests.support.servers import REPO, LiveServer
+from tests.support.study import Study
 
 
 @pytest.fixture

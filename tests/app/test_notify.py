@@ -14,10 +14,12 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.servers import REPO, free_port
 from app.core.notify import PostgresNotifier, SocketNotifier, get_notifier, signal_folder
+from tests.support.servers import REPO, free_port
 
-NOTIFY = "import sys; from app.core.notify import notify_run; notify_run(sys.argv[1], int(sys.argv[2]))"
+NOTIFY = (
+    "import sys; from app.core.notify import notify_run; notify_run(sys.argv[1], int(sys.argv[2]))"
+)
 
 
 def notify_in_subprocess(url: str, run_id: int) -> None:

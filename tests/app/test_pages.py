@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from tests.support.factories import TOKEN, add_proposal, add_run
 from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
 
 from app.services.accounts import add_overseer
+from tests.support.factories import TOKEN, add_proposal, add_run
 
 
 def sign_in(anon: TestClient, token: str = TOKEN) -> str:

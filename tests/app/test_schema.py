@@ -14,10 +14,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from tests.support.factories import TOKEN, add_proposal, add_run
 from conftest import ENGINES, fresh_database
 from fastapi.testclient import TestClient
 
+from tests.support.factories import TOKEN, add_proposal, add_run
 from tests.support.servers import LiveServer
 
 CONFIG = Path(__file__).with_name("schemathesis.toml")

@@ -7,14 +7,16 @@ import threading
 import time
 
 import httpx
-from tests.support.factories import TOKEN, add_episodes, add_proposal, add_run
 from bs4 import BeautifulSoup
 
 from app.core.db import write_session
-from tests.support.servers import LiveServer, StreamReader, cpu_seconds
+from app.core.notify import notify_run
 from app.live import MAX_POINTS, Curves
 from app.models import EpisodeMetric, Run
-from app.core.notify import notify_run
+from tests.support.factories import TOKEN, add_episodes, add_proposal, add_run
+from tests.support.measure import cpu_seconds
+from tests.support.servers import LiveServer
+from tests.support.streams import StreamReader
 
 STREAMS = 20
 """More than the database pool's 15 connections: each stream once held one for its whole life."""

@@ -6,12 +6,12 @@ import threading
 
 import numpy as np
 import pytest
-from tests.support.factories import add_proposal, add_run, wait_for
 
-from app.services import decisions
 from app.core.db import read_session
 from app.core.lease import Heartbeat, Lease, claim_run
+from app.services import decisions
 from app.worker.loop import DatabaseOverseer
+from tests.support.factories import add_proposal, add_run, wait_for
 from trainer.errors import ReplayMismatchError
 from trainer.types import Proposal as TrainerProposal
 

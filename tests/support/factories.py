@@ -9,8 +9,8 @@ from pathlib import Path
 import httpx
 
 from app.core.db import upgrade_database, write_session
-from tests.support.servers import LiveServer
 from app.models import EpisodeMetric, ProposalRow, Run
+from tests.support.servers import LiveServer
 
 TOKEN = "test-token-0123456789abcdef"
 SHORT = {"random_episodes": 2, "mpc_episodes": 2, "pg_episodes": 3}

@@ -13,11 +13,17 @@ import shutil
 import signal
 import subprocess
 import tempfile
+import threading
 from dataclasses import dataclass, field
 from itertools import count
 from pathlib import Path
 
+import pytest
+
 from tests.support.servers import free_port
+
+SAMPLE_EVERY_S = 0.2
+"""How often `PostgresServer` counts its connections while it runs."""
 
 SUPERUSER = "overseer"
 
@@ -42,11 +48,21 @@ def _as_postgres_user() -> list[str]:
 
 @dataclass
 class PostgresServer:
-    """One PostgreSQL cluster; `new_database()` hands out an empty database's URL."""
+    """One PostgreSQL cluster; `new_database()` hands out an empty database's URL.
+
+    While it runs, a thread counts the cluster's client connections every `SAMPLE_EVERY_S` (and
+    `new_database()` counts once more): `peak_connections` is the most seen at once, so a test
+    suite can report whether the connections it opens stay bounded.
+    """
 
     root: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="overseer-pg-")))
     port: int = field(default_factory=free_port)
+    peak_connections: int = 0
+    """The most client connections seen at once, not counting the sampler's own."""
     _names: count = field(default_factory=count)
+    _stop_sampling: threading.Event = field(default_factory=threading.Event)
+    _sampler: threading.Thread | None = None
+    _sample_lock: threading.Lock = field(default_factory=threading.Lock)
 
     @property
     def data(self) -> Path:
@@ -71,9 +87,37 @@ class PostgresServer:
         )
         self._run("pg_ctl", "start", "-w", "-D", str(self.data), "-o", options,
                   "-l", str(self.root / "server.log"))  # fmt: skip
+        self._sampler = threading.Thread(target=self._sample_until_stopped, daemon=True)
+        self._sampler.start()
         return self
 
+    def _dsn(self, database: str = "postgres") -> str:
+        return f"host=127.0.0.1 port={self.port} user={SUPERUSER} dbname={database}"
+
+    def connections(self, conn) -> int:  # noqa: ANN001 - a psycopg connection
+        """The cluster's client connections now, besides `conn`; raises the peak to it."""
+        count_now = conn.execute(
+            "SELECT count(*) FROM pg_stat_activity "
+            "WHERE backend_type = 'client backend' AND pid <> pg_backend_pid()"
+        ).fetchone()[0]
+        with self._sample_lock:
+            self.peak_connections = max(self.peak_connections, count_now)
+        return count_now
+
+    def _sample_until_stopped(self) -> None:
+        import psycopg
+
+        try:
+            with psycopg.connect(self._dsn(), autocommit=True) as conn:
+                while not self._stop_sampling.wait(SAMPLE_EVERY_S):
+                    self.connections(conn)
+        except psycopg.Error:
+            pass  # the cluster stopped under it; the peak so far stands
+
     def stop(self) -> None:
+        self._stop_sampling.set()
+        if self._sampler is not None:
+            self._sampler.join(5)
         pidfile = self.data / "postmaster.pid"
         if pidfile.exists():
             try:
@@ -92,7 +136,22 @@ class PostgresServer:
         import psycopg
 
         name = f"overseer_{os.getpid()}_{next(self._names)}"
-        dsn = f"host=127.0.0.1 port={self.port} user={SUPERUSER} dbname=postgres"
-        with psycopg.connect(dsn, autocommit=True) as conn:
+        with psycopg.connect(self._dsn(), autocommit=True) as conn:
+            self.connections(conn)
             conn.execute(f'CREATE DATABASE "{name}"')
         return self.url(name)
+
+
+PEAKS_KEY = "pg_peak_connections"
+"""Where a test process leaves its peak: xdist's `workeroutput`, or the config's stash."""
+PEAKS = pytest.StashKey[list[int]]()
+
+
+def record_peak_connections(config: pytest.Config, peak: int) -> None:
+    """Hands a test process's peak connections to the terminal summary (`tests/conftest.py`),
+    through xdist's `workeroutput` when the process is one of its workers."""
+    workeroutput = getattr(config, "workeroutput", None)
+    if workeroutput is not None:
+        workeroutput[PEAKS_KEY] = peak
+    else:
+        config.stash.setdefault(PEAKS, []).append(peak)

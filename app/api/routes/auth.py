@@ -8,8 +8,6 @@ from typing import Annotated
 from fastapi import APIRouter, Form, Request, status
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
-from app.services import accounts
-from app.core.db import write_session
 from app.api.deps import (
     SESSION_COOKIE,
     AdminDep,
@@ -20,9 +18,11 @@ from app.api.deps import (
     check_csrf,
     open_session,
 )
+from app.core.db import write_session
+from app.core.templating import templates
 from app.models import OverseerSession
 from app.schemas import ErrorOut, OverseerCreate, OverseerOut
-from app.core.templating import templates
+from app.services import accounts
 
 router = APIRouter(tags=["auth"], include_in_schema=False)
 BAD_TOKEN = "that token is not an overseer's token (or it was revoked)"

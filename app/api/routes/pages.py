@@ -15,15 +15,15 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import ValidationError
 from sqlalchemy.orm import Session
 
-from app.live import compare, page
-from app.services import decisions, runs
-from app.services.accounts import Identity
 from app.api.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf, require_admin
+from app.core.templating import templates
 from app.errors import AlreadyDecidedError
+from app.live import compare, page
 from app.models import OverseerSession, ProposalRow
 from app.schemas import RunCreate, integer_ranges
+from app.services import decisions, runs
+from app.services.accounts import Identity
 from app.settings import Settings
-from app.core.templating import templates
 from trainer.envs import env_names
 from trainer.errors import OverseerError
 from trainer.schedule import CONDITIONS, OVERSIGHTS, RunConfig

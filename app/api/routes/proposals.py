@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response
 
-from app.services import decisions, runs
 from app.api.deps import OverseerDep, SessionDep, SettingsDep
 from app.live.frames import frame_png
 from app.schemas import DecisionIn, DecisionOut, ErrorOut
+from app.services import decisions, runs
 
 router = APIRouter(
     prefix="/api/proposals",

@@ -8,11 +8,11 @@ from typing import Annotated
 import anyio
 from fastapi import APIRouter, Query, Response, status
 
-from app.services import decisions, runs
-from app.core.db import read_session
 from app.api.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
+from app.core.db import read_session
 from app.core.notify import subscribe
 from app.schemas import ErrorOut, ProposalOut, RunCreate, RunOut
+from app.services import decisions, runs
 
 MAX_WAIT_S = 5.0
 """The longest long poll for a proposal."""

@@ -15,11 +15,11 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
-from app.live import fanout
-from app.services import runs
-from app.core.db import read_session
 from app.api.deps import SettingsDep, SignInRequired, browser_session
+from app.core.db import read_session
+from app.live import fanout
 from app.models import OverseerSession
+from app.services import runs
 
 router = APIRouter(prefix="/runs", tags=["stream"], include_in_schema=False)
 

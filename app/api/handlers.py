@@ -1,0 +1,109 @@
+"""Exception handlers: each error becomes one clear message, JSON for the API and a small page for
+browsers; a page that needs a sign-in redirects to it."""
+
+from __future__ import annotations
+
+import logging
+from urllib.parse import quote
+
+from fastapi import FastAPI, Request, status
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, PlainTextResponse, RedirectResponse, Response
+from sqlalchemy.exc import OperationalError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from app.api.deps import SignInRequired
+from app.api.openapi import allowed_methods
+from app.core.templating import templates
+from app.errors import (
+    AccountError,
+    AlreadyDecidedError,
+    AppError,
+    NotFoundError,
+    RunFinishedError,
+)
+from trainer.errors import OverseerError
+
+log = logging.getLogger("overseer")
+
+
+def _wants_json(request: Request) -> bool:
+    return request.url.path.startswith("/api") or request.url.path == "/healthz"
+
+
+def _error(request: Request, code: int, message: str) -> Response:
+    """A clear message for the client: JSON for the API, a small page for browsers."""
+    if _wants_json(request):
+        return JSONResponse({"detail": message}, status_code=code)
+    return templates.TemplateResponse(
+        request, "error.html", {"code": code, "message": message}, status_code=code
+    )
+
+
+def _validation_message(exc: RequestValidationError) -> str:
+    parts = []
+    for error in exc.errors():
+        if error["type"] == "json_invalid":
+            parts.append(f"malformed JSON body: {error.get('ctx', {}).get('error', error['msg'])}")
+            continue
+        where = ".".join(str(p) for p in error["loc"] if p not in ("body", "query", "path"))
+        parts.append(f"{where}: {error['msg']}" if where else error["msg"])
+    return "; ".join(parts) or "invalid request"
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Every error as a clear message: the domain's errors to their status codes, anything
+    unexpected to a 500 that names only its type (the log has the trace)."""
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        response = _error(request, exc.status_code, str(exc.detail))
+        response.headers.update(exc.headers or {})
+        if exc.status_code == status.HTTP_405_METHOD_NOT_ALLOWED:
+            response.headers["Allow"] = ", ".join(allowed_methods(request.app, request.scope))
+        return response
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(request: Request, exc: RequestValidationError) -> Response:
+        return _error(request, status.HTTP_422_UNPROCESSABLE_CONTENT, _validation_message(exc))
+
+    @app.exception_handler(NotFoundError)
+    async def not_found(request: Request, exc: NotFoundError) -> Response:
+        return _error(request, status.HTTP_404_NOT_FOUND, str(exc))
+
+    @app.exception_handler(AlreadyDecidedError)
+    @app.exception_handler(RunFinishedError)
+    async def conflict(request: Request, exc: AppError) -> Response:
+        return _error(request, status.HTTP_409_CONFLICT, str(exc))
+
+    @app.exception_handler(AccountError)
+    async def bad_account(request: Request, exc: AccountError) -> Response:
+        return _error(request, status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc))
+
+    @app.exception_handler(OverseerError)
+    async def trainer_misuse(request: Request, exc: OverseerError) -> Response:
+        return _error(request, status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc))
+
+    @app.exception_handler(OperationalError)
+    async def database_busy(request: Request, exc: OperationalError) -> Response:
+        log.warning("database error on %s: %s", request.url.path, exc.orig)
+        return _error(
+            request, status.HTTP_503_SERVICE_UNAVAILABLE, "the database is busy; try again"
+        )
+
+    @app.exception_handler(SignInRequired)
+    async def sign_in(request: Request, exc: SignInRequired) -> Response:
+        if request.url.path.startswith("/runs/") and request.url.path.endswith("/stream"):
+            # One answer whatever the run id, so a stranger cannot learn which runs exist.
+            return PlainTextResponse("sign in first", status.HTTP_401_UNAUTHORIZED)
+        target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
+        return RedirectResponse(f"/signin?next={quote(target)}", status.HTTP_303_SEE_OTHER)
+
+    @app.exception_handler(Exception)
+    async def unexpected(request: Request, exc: Exception) -> Response:
+        log.exception("unhandled error on %s", request.url.path)
+        return _error(
+            request,
+            status.HTTP_500_INTERNAL_SERVER_ERROR,
+            f"internal error ({type(exc).__name__}); the server log has the details",
+        )

@@ -1,0 +1,1 @@
+"""The tests; `tests.support` holds the tooling they share with the benchmarks."""
