@@ -26,7 +26,7 @@ from sqlalchemy.sql.visitors import InternalTraversal
 from app.models import UTCDateTime
 
 BUSY_TIMEOUT_MS = 10_000
-MIGRATIONS_DIR = Path(__file__).resolve().parents[1] / "migrations"
+MIGRATIONS_DIR = Path(__file__).resolve().parents[2] / "migrations"
 
 
 def _is_sqlite(url: str) -> bool:
