@@ -4,14 +4,24 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import psycopg
 from alembic import command
 from alembic.autogenerate import compare_metadata
 from alembic.config import Config
 from alembic.migration import MigrationContext
 from sqlalchemy import event, inspect, text
 
-from app.core.db import MIGRATIONS_DIR, get_engine, read_session, upgrade_database, write_session
+from app.core.db import (
+    MIGRATIONS_DIR,
+    dispose_engine,
+    get_engine,
+    read_session,
+    upgrade_database,
+    write_session,
+)
+from app.core.notify import close_notifier, notify_run
 from app.models import Base, ProposalRow, Run
+from tests.support.postgres import PostgresServer
 
 
 def test_sqlite_runs_in_wal_mode_with_a_busy_timeout(sqlite_url: str) -> None:
@@ -99,3 +109,25 @@ def test_upgrade_keeps_old_proposals_with_reset_seed_0_nothing_executed(tmp_path
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
     # The runs table was rebuilt to widen `env`; its proposals survive it.
     assert tuple(row) == ("island", "[1, 4]", 0, "[]")
+
+
+def _connections_to(postgres: PostgresServer, url: str) -> int:
+    database = url.rsplit("/", 1)[1]
+    with psycopg.connect(postgres._dsn(), autocommit=True) as conn:
+        return conn.execute(
+            "SELECT count(*) FROM pg_stat_activity WHERE datname = %s", (database,)
+        ).fetchone()[0]
+
+
+def test_a_released_database_holds_no_connections(postgres: PostgresServer) -> None:
+    """What the fixtures do after each test: a process done with a database closes its pool and
+    its notifier's connection (one test process once held 95 idle ones)."""
+    url = postgres.new_database()
+    upgrade_database(url)
+    with read_session(url) as session:
+        session.execute(text("SELECT 1"))
+    notify_run(url, 1)
+    assert _connections_to(postgres, url) == 2  # the pooled one and the notifier's
+    dispose_engine(url)
+    close_notifier(url)
+    assert _connections_to(postgres, url) == 0
