@@ -23,7 +23,7 @@ $(CHROMIUM):
 	$(SUDO) apt-get update -qq
 	$(SUDO) apt-get install -y -qq chromium
 
-# The app's tests run on a throwaway PostgreSQL too (app/pgserver.py: initdb + pg_ctl on a temporary
+# The app's tests run on a throwaway PostgreSQL too (tests/support/postgres.py: initdb + pg_ctl on a temporary
 # directory and a free port, stopped after the tests): Debian's server binaries, installed if missing.
 postgresql:
 	@command -v pg_ctl >/dev/null || ls /usr/lib/postgresql/*/bin/pg_ctl >/dev/null 2>&1 || \

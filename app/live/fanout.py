@@ -5,7 +5,7 @@ A `RunView` wakes on the run's change signal (`app.core.notify`), reads the run 
 with a short-lived database session (no connection is held between reads), renders the pieces
 that changed, and wakes its streams; each stream then sends only what it has not sent. So 100
 open pages of one run cost one read per change, an idle page costs nothing, and a message holds
-the change (the charts are thinned to `live.MAX_POINTS` points, refreshed once a second at most).
+the change (the charts are thinned to `page.MAX_POINTS` points, refreshed once a second at most).
 """
 
 from __future__ import annotations
