@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from app.live import reward_range
+from app.live.page import reward_range
 from trainer.envs import resolve_env
 
 

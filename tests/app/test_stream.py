@@ -11,7 +11,7 @@ from bs4 import BeautifulSoup
 
 from app.core.db import write_session
 from app.core.notify import notify_run
-from app.live import MAX_POINTS, Curves
+from app.live.page import MAX_POINTS, Curves
 from app.models import EpisodeMetric, Run
 from tests.support.factories import TOKEN, add_episodes, add_proposal, add_run
 from tests.support.measure import cpu_seconds
