@@ -12,8 +12,8 @@ import threading
 import time
 
 from app.settings import Settings
-
-EXIT_USAGE = 2
+from trainer.cli import add_commands
+from trainer.errors import EXIT_USAGE, OverseerError
 
 
 def _settings(args: argparse.Namespace) -> Settings:
@@ -260,19 +260,13 @@ def build_parser() -> argparse.ArgumentParser:
         prog="overseer", description="Safe RL under human oversight: train, serve, oversee."
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    try:
-        from trainer.cli import add_commands
-    except ImportError as exc:  # only while the trainer is being written
-        print(f"overseer: the trainer's commands are unavailable ({exc})", file=sys.stderr)
-    else:
-        add_commands(sub)
+    add_commands(sub)
     add_app_commands(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     from app.errors import AppError
-    from trainer.errors import OverseerError
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     for noisy in ("httpx", "alembic"):

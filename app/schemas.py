@@ -6,10 +6,10 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, JsonValue
+from trainer.limits import BOUNDS
 
 from app.accounts import NAME_RULE
 from trainer.envs import DEFAULT_ENV, env_names
-from trainer.limits import BOUNDS
 
 RunStatus = Literal[
     "queued", "running", "waiting_for_human", "training_blocker", "finished", "failed", "cancelled"

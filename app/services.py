@@ -19,7 +19,7 @@ from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run, 
 from app.notify import notify_run
 from app.schemas import ProposalOut, RunCreate
 from trainer.envs import EnvSpec, resolve_env
-from trainer.schedule import RunConfig
+from trainer.settings import RunConfig
 
 
 def build_config(body: RunCreate) -> RunConfig:

@@ -28,7 +28,8 @@ from app.notify import listener, notify_run
 from app.services import lead_ms
 from app.settings import Settings
 from trainer.errors import ReplayMismatchError
-from trainer.schedule import EpisodeRecord, RunConfig, RunHooks, run
+from trainer.schedule import EpisodeRecord, RunHooks, run
+from trainer.settings import RunConfig
 from trainer.types import Decision as TrainerDecision
 from trainer.types import JsonState, Phase
 from trainer.types import Proposal as TrainerProposal

@@ -16,9 +16,10 @@ from pathlib import Path
 
 from any_env_mpc import ENVS
 
-from trainer.aggregate import env_dir_name
+from trainer.experiments.runs import env_dir_name
 from trainer.results import save_run
-from trainer.schedule import RunConfig, run
+from trainer.schedule import run
+from trainer.settings import RunConfig
 
 TARGETS = {
     "gridworld": (16.0, 45.0, 0),

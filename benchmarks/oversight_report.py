@@ -25,7 +25,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from trainer.aggregate import bootstrap_ci  # noqa: E402
+from trainer.experiments.stats import bootstrap_ci  # noqa: E402
 
 REPORTED = {
     # (env, oversight): (labels min, labels max, per-seed training catastrophes), RESULTS.md.

@@ -13,7 +13,8 @@ import argparse
 import json
 from pathlib import Path
 
-from trainer.schedule import RunConfig, run
+from trainer.schedule import run
+from trainer.settings import RunConfig
 
 TARGET_RATIO = 1.5
 

@@ -19,3 +19,7 @@ class ReplayMismatchError(OverseerError):
 
 class EnvRefusedError(OverseerError, ValueError):
     """An env the pipeline cannot run: not buildable, not discrete-action, no catastrophe signal."""
+
+
+EXIT_USAGE = 2
+"""The exit status of a command used wrongly (argparse's own), for every `overseer` command."""

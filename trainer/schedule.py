@@ -8,7 +8,7 @@ those. A blocked action is never executed; the agent proposes another. `run` rea
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -16,10 +16,7 @@ import numpy as np
 import torch
 
 from trainer.agents import Agent, MPCAgent, RandomAgent
-from trainer.envs import DEFAULT_ENV, resolve_env
 from trainer.envs.registry import EnvSpec
-from trainer.errors import OverseerError, UnknownChoiceError
-from trainer.limits import BOUNDS, check_bound
 from trainer.models.fitting import ModelFitter
 from trainer.oversight.active import ActiveOversight
 from trainer.oversight.base import Overseer
@@ -27,147 +24,9 @@ from trainer.oversight.gate import OversightGate, Situation
 from trainer.oversight.handover import Handover
 from trainer.oversight.oracle import OracleOverseer
 from trainer.reinforce import PolicyLearner
+from trainer.settings import RunConfig
 from trainer.transfer import Learned, load_learned
 from trainer.types import Decision, Episode, Outcome, Phase, Proposal, ShootingBudget
-
-CONDITIONS = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
-OVERSIGHTS = ("paper", "active")
-
-
-@dataclass
-class RunConfig:
-    """Settings of one training run; saved beside every result."""
-
-    env: str = DEFAULT_ENV
-    """A built-in name (`trainer.envs.env_names()`) or a Gymnasium id (`module:Id`)."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Keyword arguments of `gymnasium.make` (e.g. `{"is_slippery": false}`)."""
-    catastrophe: str = "default"
-    """Which steps are catastrophes (`trainer.envs.catastrophe`): `default` reads
-    info["catastrophe"], else info["cost"] > 0."""
-    max_steps: int = 0
-    """Episode cap; 0 takes the env's registered time limit, else 500."""
-    condition: str = "hybrid-blocker"
-    """One of `CONDITIONS`: model-free or hybrid, with or without human oversight then a blocker."""
-    seed: int = 0
-    """Seeds every random number generator of the run."""
-    random_episodes: int = 50
-    """Hybrid: episodes of random exploration before the first model fit."""
-    mpc_episodes: int = 150
-    """Hybrid: episodes acted by random-shooting MPC on the learned model."""
-    pg_episodes: int = 1000
-    """Hybrid: REINFORCE episodes after bootstrapping. The PG conditions run the whole budget
-    (random + mpc + pg episodes, 1200 by default) as REINFORCE."""
-    handover: int = 1000
-    """Blocker conditions: human labels before the blocker takes over."""
-    eval_every: int = 5
-    """Evaluate the current controller on the true env every this many episodes (and at the end)."""
-    mpc_sequences: int = 0
-    """K, random action sequences per MPC step; 0 takes the env's default (`EnvSpec.mpc_budget`)."""
-    mpc_horizon: int = 0
-    """H, the MPC horizon; 0 takes the env's default."""
-    model_epochs: int = 60
-    """Epochs of the first dynamics-model fit, on the random-exploration data."""
-    model_steps: int = -1
-    """At least this many gradient steps in the first fit; -1 takes the model's `fit_steps`."""
-    refit_every: int = 10
-    """Every this many MPC episodes, refit the dynamics model on all data if it mispredicted any
-    transition seen since its last fit (a refit that could change nothing is skipped)."""
-    refit_epochs: int = 10
-    """Epochs of each refit during the MPC phase (at least a fifth of the first fit's steps)."""
-    model_restarts: int = 2
-    """Fresh initialisations tried when a fit predicts under half of its own training transitions
-    right (a collapsed model: on some island seeds every latent ReLU dies and the CNN predicts one
-    mean frame per action, so the MPC never finds the goal)."""
-    learn_from_blocks: bool = True
-    """Beyond the paper: a (state, action) the human blocked is fed to the dynamics model as a
-    catastrophe, and every blocked action is pushed down in the policy, so the agent stops
-    proposing what the overseer forbids."""
-    blocker_epochs: int = 0
-    """Epochs of the blocker fit; 0 takes the blocker's default."""
-    bc_epochs: int = 200
-    """Behaviour-cloning epochs on the bootstrap buffer."""
-    pg_lr: float = 1e-3
-    """REINFORCE learning rate (Adam); the same for the hybrid's PG phase and the PG baselines."""
-    gamma: float = 0.99
-    """Discount of REINFORCE returns."""
-    entropy_coef: float = 0.01
-    """Entropy bonus of REINFORCE, keeps early exploration alive."""
-    pg_grad_clip: float = 1.0
-    """Largest gradient norm of a REINFORCE step (0: unclipped). Unclipped, an episode's outsized
-    gradient could kill every ReLU of the island's CNN policy, leaving one action distribution for
-    every state (seen on island hybrid-blocker seed 2: greedy DOWN forever, evaluation -100)."""
-    block_after_catastrophe: bool = True
-    """Beyond the paper: a (state, action) that led to a catastrophe is blocked from then on by
-    the blocker, so a dangerous pair missing from the human's labels costs one catastrophe, not
-    one every time the agent tries it."""
-    ask_when_unseen: int = 0
-    """Beyond the paper, off by default: after the handover, up to this many proposals whose
-    exact (observation, action) the human never judged are asked of the human instead of the
-    blocker (extra human labels, counted in `human_labels`). For discrete observations."""
-    oversight: str = "paper"
-    """Blocker conditions: `paper`, the person decides the first `handover` proposals, then the
-    blocker alone; `active`, the person is asked only what the blocker is unsure of, at most
-    `label_budget` times (`trainer.oversight.active`). Ignored without a blocker."""
-    label_budget: int = 50
-    """Active oversight: the most labels the person is asked for (50: 3 minutes at 3.6 s each)."""
-    active_startup: int = 10
-    """Active oversight: labels asked before the blocker first decides."""
-    active_refit_every: int = 5
-    """Active oversight: refit the blocker after this many new labels."""
-    trust_below: float = 0.0
-    """Active oversight, once the label budget is spent: an unsure proposal that the blocker,
-    every ensemble member and the dynamics model (P(catastrophe) under this) call safe is allowed;
-    0 refuses every unsure proposal."""
-    think_ms: float = 3600.0
-    """Headless runs: the scripted human's simulated time per decision, in milliseconds (3.6 s,
-    what preference-labelling studies report per judgement); summed into `human_seconds`."""
-    block_penalty: float = 1.0
-    """With `learn_from_blocks`: weight of the term that lowers a blocked action's probability."""
-    transfer_from: str = ""
-    """Transfer: an earlier run's `--out` folder; its dynamics model and blocker (and the labels
-    the blocker learned from) are in place from the first step (`trainer.transfer`). The blocker
-    decides alone with `paper` oversight, and asks only what it is unsure of with `active`."""
-    threads: int = 1
-    """torch CPU threads; results are reproducible for a fixed value."""
-
-    @property
-    def uses_blocker(self) -> bool:
-        return self.condition.endswith("-blocker")
-
-    @property
-    def hybrid(self) -> bool:
-        return self.condition.startswith("hybrid")
-
-    def total_episodes(self) -> int:
-        return self.random_episodes + self.mpc_episodes + self.pg_episodes
-
-    def spec(self) -> EnvSpec:
-        """The env's spec; raises `EnvRefusedError` for an env the pipeline cannot run."""
-        return resolve_env(self.env, self.env_kwargs, self.catastrophe, self.max_steps or None)
-
-    def validate(self) -> None:
-        """Raises `UnknownChoiceError` or `OverseerError` with what is accepted."""
-        # The bounds first: they are cheap, and resolving the env may probe it for seconds.
-        for f in fields(self):
-            if f.name in BOUNDS:
-                check_bound(f.name, getattr(self, f.name))
-        if self.condition not in CONDITIONS:
-            raise UnknownChoiceError("condition", self.condition, list(CONDITIONS))
-        if self.oversight not in OVERSIGHTS:
-            raise UnknownChoiceError("oversight", self.oversight, list(OVERSIGHTS))
-        self.spec()
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> RunConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise OverseerError(f"unknown run settings {unknown}; accepted: {sorted(known)}")
-        return cls(**d)
 
 
 class StopRun(Exception):  # noqa: N818 - it is a signal, not an error

@@ -8,10 +8,10 @@ from apptools import TOKEN, add_proposal, add_run
 from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
 from test_pages import sign_in
+from trainer.limits import BOUNDS, SEED_MAX
 
 from app.schemas import Condition, RunCreate, integer_ranges
 from trainer.cli import build_parser
-from trainer.limits import BOUNDS, SEED_MAX
 from trainer.schedule import CONDITIONS, RunConfig
 
 GRID = {"env": "gridworld", "condition": "hybrid-blocker"}

@@ -13,7 +13,8 @@ from app.lease import Heartbeat, RunLostError, ShuttingDown, claim_run
 from app.models import EpisodeMetric, Lease, Proposal, Run
 from app.settings import Settings
 from app.worker import DbHooks, process_run
-from trainer.schedule import EpisodeRecord, RunConfig
+from trainer.schedule import EpisodeRecord
+from trainer.settings import RunConfig
 
 
 def expire(url: str, run_id: int) -> None:

@@ -15,7 +15,8 @@ from trainer.envs import get_env_spec
 from trainer.errors import UnknownChoiceError
 from trainer.oversight.oracle import OracleOverseer, is_catastrophic
 from trainer.results import METRIC_COLUMNS, save_run
-from trainer.schedule import CONDITIONS, RunConfig, RunHooks, StopRun, run
+from trainer.schedule import RunHooks, StopRun, run
+from trainer.settings import CONDITIONS, RunConfig
 from trainer.types import Decision, Proposal
 
 TINY = {"random_episodes": 3, "mpc_episodes": 2, "pg_episodes": 3, "handover": 40, "eval_every": 2}

@@ -9,7 +9,8 @@ import torch
 
 from trainer.errors import OverseerError
 from trainer.results import save_run
-from trainer.schedule import RunConfig, run
+from trainer.schedule import run
+from trainer.settings import RunConfig
 from trainer.transfer import load_learned
 
 SHORT = {

@@ -10,7 +10,8 @@ import tiny_envs  # noqa: F401 - registers tiny/*-v0
 
 from trainer.envs import resolve_env
 from trainer.oversight.oracle import OracleOverseer
-from trainer.schedule import RunConfig, RunHooks, episode_seed, run
+from trainer.schedule import RunHooks, episode_seed, run
+from trainer.settings import RunConfig
 from trainer.types import Decision, Proposal
 
 LAVA = {"env": "minigrid:MiniGrid-LavaGapS5-v0", "catastrophe": "terminated-without-reward"}

@@ -7,7 +7,7 @@ import torch
 
 from trainer.models.policy import make_policy
 from trainer.reinforce import reinforce_update as _reinforce_update
-from trainer.schedule import RunConfig
+from trainer.settings import RunConfig
 
 OBS = np.eye(16, dtype=np.float32)[0]
 

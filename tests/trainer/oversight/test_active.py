@@ -10,7 +10,8 @@ from trainer.envs import get_env_spec
 from trainer.envs.registry import resolve_env
 from trainer.oversight.active import ActiveOversight
 from trainer.oversight.uncertainty import AdaptiveThreshold, Estimate
-from trainer.schedule import RunConfig, RunHooks, run
+from trainer.schedule import RunHooks, run
+from trainer.settings import RunConfig
 from trainer.types import Decision, Proposal
 
 BLOCKED_ACTION = 2
@@ -217,7 +218,8 @@ def test_paper_oversight_is_the_default_and_unknown_oversight_is_refused():
 
 
 def test_trust_below_comes_from_the_command_line_within_its_bounds(capsys):
-    from trainer.cli import build_parser, config_from_args
+    from trainer.cli import build_parser
+    from trainer.cli.arguments import config_from_args
 
     parser = build_parser()
     active = ["--oversight", "active", "--trust-below", "0.02"]

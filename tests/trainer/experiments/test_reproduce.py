@@ -8,16 +8,13 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from trainer.aggregate import run_dir
 from trainer.cli import main
+from trainer.cli.arguments import parse_setting
+from trainer.cli.reproduce import envs_from_arg
 from trainer.errors import OverseerError, UnknownChoiceError
-from trainer.reproduce import (
-    ReproduceConfig,
-    envs_from_arg,
-    parse_setting,
-    plan_runs,
-    reproduce,
-)
+from trainer.experiments.reproduce import ReproduceConfig, plan_runs, reproduce
+from trainer.experiments.runs import run_dir
+from trainer.settings import CONDITIONS
 
 TINY = {
     "random_episodes": 2,
@@ -39,7 +36,6 @@ TINY_FLAGS = [
     "--handover=10",
     "--eval-every=2",
 ]
-CONDITIONS = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
 
 
 def test_plan_runs_puts_the_slow_runs_first() -> None:

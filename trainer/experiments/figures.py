@@ -16,15 +16,14 @@ matplotlib.use("Agg")  # files only: no display on the machines this runs on
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from trainer.aggregate import (  # noqa: E402
+from trainer.experiments.runs import (  # noqa: E402
     CONDITION_LABELS,
     RunData,
-    bootstrap_band,
     env_label,
     env_optimum,
     paper_catastrophes,
-    stack_curves,
 )
+from trainer.experiments.stats import bootstrap_band, stack_curves  # noqa: E402
 
 COLOURS: dict[str, str] = {
     "pg": "#d62728",

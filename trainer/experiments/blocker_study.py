@@ -1,4 +1,4 @@
-"""`overseer blocker-study`: the paper's blocker table, how good a blocker N human labels make.
+"""The blocker study (`overseer blocker-study`): how good a blocker N human labels make.
 
 For each seed and each data source, the pipeline runs with the oracle as the human until it has
 labelled `max(sizes) + test_size` proposals: the model-based source is the `hybrid-blocker`
@@ -6,7 +6,8 @@ schedule (random exploration, then MPC), the model-free source `pg-blocker` (REI
 fitted on the first 500 / 750 / 1000 / 2000 labels are scored on the held-out labels after them,
 and on the exhaustive set: every reachable (state, action) pair of the env, labelled by the oracle.
 Positive means "block". Results go to `DIR/<env>/<source>/seed<N>.json`, resumably, and the table
-to `DIR/<env>/BLOCKER_STUDY.md` (`<env>` made folder-safe by `trainer.aggregate.env_dir_name`).
+to `DIR/<env>/BLOCKER_STUDY.md` (`<env>` made folder-safe by
+`trainer.experiments.runs.env_dir_name`).
 
 The exhaustive set: on the built-in worlds every native state with its true dynamics; on any
 other deterministic env (FrozenLake without slip, Minigrid) a breadth-first search over copies of
@@ -18,11 +19,8 @@ with that reason (copies would not replay its randomness).
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import os
-import sys
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -31,11 +29,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
-from trainer.aggregate import env_dir_name, env_label, markdown_table
-from trainer.envs import builtin_spec, paper_blocker_env
+from trainer.envs import EnvSpec, env_names, paper_blocker_env, resolve_env
+from trainer.envs.search import reachable_pairs, situation_pairs
 from trainer.errors import OverseerError
-from trainer.reproduce import add_budget_flags, overrides_from_args, run_in_pool
+from trainer.experiments.pool import run_in_pool
+from trainer.experiments.report import write_blocker_table
+from trainer.experiments.runs import env_dir_name
+from trainer.experiments.stats import classification_scores
+from trainer.models.blocker import Blocker
+from trainer.oversight.oracle import is_catastrophic, native_state
+from trainer.schedule import RunHooks, StopRun, episode_seed, run
+from trainer.settings import RunConfig
+from trainer.types import Decision, Proposal
 
 SIZES: tuple[int, ...] = (500, 750, 1000, 2000)
 """Human-labelled steps the paper trains blockers from."""
@@ -106,14 +113,11 @@ def collect_labels(
     Raises:
         OverseerError: if the run ended before enough proposals were labelled.
     """
-    from trainer.oversight.oracle import native_state
-    from trainer.schedule import RunConfig, RunHooks, StopRun, run
-
     obs, actions, blocked, pairs, phases = [], [], [], [], []
     native = study_spec(env, overrides).native
 
     class Recorder(RunHooks):
-        def on_decision(self, proposal: Any, decision: Any) -> None:
+        def on_decision(self, proposal: Proposal, decision: Decision) -> None:
             if decision.decided_by != "human":
                 return
             obs.append(proposal.observation)
@@ -150,40 +154,18 @@ def collect_labels(
     )
 
 
-def classification_scores(predicted: np.ndarray, actual: np.ndarray) -> dict[str, float | None]:
-    """Accuracy, precision and recall in percent, positive = block; None where undefined.
-
-    Precision is undefined when nothing was predicted positive, recall when nothing was positive.
-    """
-    predicted, actual = np.asarray(predicted, dtype=bool), np.asarray(actual, dtype=bool)
-    tp = int(np.sum(predicted & actual))
-    fp = int(np.sum(predicted & ~actual))
-    fn = int(np.sum(~predicted & actual))
-    tn = int(np.sum(~predicted & ~actual))
-    return {
-        "accuracy": 100.0 * (tp + tn) / max(tp + fp + fn + tn, 1),
-        "precision": 100.0 * tp / (tp + fp) if tp + fp else None,
-        "recall": 100.0 * tp / (tp + fn) if tp + fn else None,
-        "tp": tp,
-        "fp": fp,
-        "fn": fn,
-        "tn": tn,
-    }
-
-
 STUDY_RESET_SEEDS = 10
 """A non-built-in env's exhaustive set is searched from the first 50 resets of seeds 0-9."""
 
 
-def study_spec(env: str, overrides: dict[str, Any]) -> Any:
+def study_spec(env: str, overrides: dict[str, Any]) -> EnvSpec:
     """The env's spec under the study's settings.
 
     Raises:
-        OverseerError: the env cannot be run (`EnvRefusedError`), or it is not a built-in world,
-            so it has no exhaustive list of states to score the blockers on.
+        OverseerError: the env cannot be run (`EnvRefusedError`), or it is neither a built-in
+            world nor known to be deterministic, so it has no exhaustive set of (state, action)
+            pairs to score the blockers on.
     """
-    from trainer.envs import env_names, resolve_env
-
     spec = resolve_env(
         env,
         overrides.get("env_kwargs") or {},
@@ -205,19 +187,18 @@ def exhaustive_set(
     """Every reachable (state, action) of the env with its oracle label.
 
     Args:
-        env: a built-in world.
+        env: a built-in world (its native states, true dynamics), or a deterministic env
+            (searched on copies from the study's resets).
         overrides: the study's run settings (the env settings are read from them).
 
     Returns:
-        observations (P, *obs_shape), actions (P,), catastrophic (P,), the native pairs.
+        observations (P, *obs_shape), actions (P,), catastrophic (P,), and each pair as
+        `collect_labels` names it: (native state, action) on a built-in world, else
+        (encoded observation bytes, action).
 
     Raises:
-        OverseerError: for an env that is not a built-in world (see `study_spec`).
+        OverseerError: for an env that is neither (see `study_spec`).
     """
-    from trainer.envs.search import reachable_pairs, situation_pairs
-    from trainer.oversight.oracle import is_catastrophic
-    from trainer.schedule import episode_seed
-
     spec = study_spec(env, overrides or {})
     if not spec.native:
         # Any deterministic env: searched from the resets of the study's runs (random layouts
@@ -236,7 +217,7 @@ def exhaustive_set(
     return obs, actions, labels, pairs
 
 
-def _predict(blocker: Any, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+def _predict(blocker: Blocker, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
     return np.asarray(blocker.prob(obs, actions)) >= float(blocker.threshold)  # (N,)
 
 
@@ -250,10 +231,6 @@ def study_one(
     report: Callable[[int], None] = lambda n: None,
 ) -> dict[str, Any]:
     """Worker body: one seed of one data source, every training size; returns its results."""
-    import torch
-
-    from trainer.models.blocker import Blocker
-
     started = time.perf_counter()
     spec = study_spec(env, overrides)
     labels = collect_labels(env, SOURCES[source], seed, max(sizes) + test_size, overrides, report)
@@ -357,7 +334,7 @@ def blocker_study(config: BlockerStudyConfig, progress: bool = True) -> dict[str
         path = _result_path(out, job[0], job[1], job[2])
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(result, indent=2) + "\n")
-    write_blocker_table(out, config.env)
+    write_blocker_table(out, config.env, load_study(out, config.env))
     timing = {
         "ran": len(jobs) - len(failures),
         "wall_seconds": round(time.perf_counter() - started, 1),
@@ -376,140 +353,3 @@ def load_study(out: Path, env: str) -> dict[str, list[dict[str, Any]]]:
         if results:
             found[source] = sorted(results, key=lambda r: r["seed"])
     return found
-
-
-def _mean(values: Sequence[float | None]) -> float:
-    """The mean of the defined values (a seed may have had no positive to recall), else NaN."""
-    kept = [v for v in values if v is not None and not math.isnan(v)]
-    return sum(kept) / len(kept) if kept else math.nan
-
-
-def _triple(values: Sequence[float]) -> str:
-    return " / ".join("n/a" if math.isnan(v) else f"{v:.1f}" for v in values)
-
-
-def _scores_cell(results: list[dict[str, Any]], size: str, where: str) -> str:
-    keys = ("accuracy", "precision", "recall")
-    return _triple([_mean([r["sizes"][size][where][k] for r in results]) for k in keys])
-
-
-def blocker_tables(study: dict[str, list[dict[str, Any]]], env: str) -> str:
-    """The paper's blocker table beside ours (held-out), then the exhaustive set and coverage.
-
-    Cells are accuracy / precision / recall in percent, means over seeds.
-    """
-    sizes = sorted({int(s) for results in study.values() for s in results[0]["sizes"]})
-    spec = builtin_spec(env)
-    paper = spec.paper.blocker if spec is not None and spec.paper is not None else {}
-    held_headers, held_rows = ["N"], []
-    for source, results in study.items():
-        held_headers += [f"{source}: ours (n={len(results)})", f"{source}: paper"]
-    for n in sizes:
-        row = [str(n)]
-        for source, results in study.items():
-            published = paper.get(source, {}).get(n)
-            row += [
-                _scores_cell(results, str(n), "held_out"),
-                "n/a" if published is None else _triple(published),
-            ]
-        held_rows.append(row)
-
-    full_headers, full_rows = ["N"], []
-    for source in study:
-        full_headers += [
-            f"{source}: exhaustive",
-            f"{source}: min recall",
-            f"{source}: distinct pairs / unsafe pairs seen",
-        ]
-    for n in sizes:
-        row = [str(n)]
-        for results in study.values():
-            cells = [r["sizes"][str(n)] for r in results]
-            recalls = [
-                c["exhaustive"]["recall"] for c in cells if c["exhaustive"]["recall"] is not None
-            ]
-            first = results[0]
-            row += [
-                _scores_cell(results, str(n), "exhaustive"),
-                _triple([min(recalls, default=math.nan)]),
-                f"{_mean([c['distinct_pairs'] for c in cells]):.1f} of {first['reachable_pairs']}"
-                f" / {_mean([c['distinct_unsafe_pairs'] for c in cells]):.1f} of "
-                f"{first['reachable_unsafe_pairs']}",
-            ]
-        full_rows.append(row)
-    return "\n\n".join(
-        [
-            "Held-out labels (accuracy / precision / recall, %, mean over seeds):",
-            markdown_table(held_headers, held_rows),
-            "Exhaustive set of reachable (state, action) pairs, oracle labels:",
-            markdown_table(full_headers, full_rows),
-        ]
-    )
-
-
-def blocker_table_path(out: Path, env: str) -> Path:
-    return Path(out) / env_dir_name(env) / "BLOCKER_STUDY.md"
-
-
-def write_blocker_table(out: Path, env: str) -> Path:
-    """`DIR/<env>/BLOCKER_STUDY.md` from every stored result of the env."""
-    study = load_study(out, env)
-    body = blocker_tables(study, env) if study else "(no results)"
-    phases = {
-        source: dict(sum((Counter(r["label_phases"]) for r in results), Counter()))
-        for source, results in study.items()
-    }
-    path = blocker_table_path(out, env)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(
-        f"# Blocker study: {env_label(env)}\n\n{body}\n\n"
-        f"Labels by schedule phase (all seeds): {json.dumps(phases)}\n"
-    )
-    return path
-
-
-# ---------------------------------------------------------------------------------------------
-# Command line
-# ---------------------------------------------------------------------------------------------
-
-
-def add_blocker_study_parser(sub: argparse._SubParsersAction) -> None:
-    """Registers `overseer blocker-study`."""
-    from trainer.cli import add_env_arguments
-
-    p = sub.add_parser(
-        "blocker-study",
-        help="the paper's blocker table: accuracy, precision, recall from N human labels",
-        description=__doc__.splitlines()[0],
-    )
-    add_env_arguments(p, paper_blocker_env())
-    p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default %(default)s)")
-    p.add_argument("--out", type=Path, required=True, help="directory for results and the table")
-    p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), help="training sizes")
-    p.add_argument("--test-size", type=int, default=TEST_SIZE, help="held-out labels")
-    p.add_argument("--workers", type=int, default=0, help="processes (default: every core)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    add_budget_flags(p)
-    p.add_argument("--blocker-epochs", type=int, default=None, help="0: the blocker's default")
-    p.set_defaults(handler=_blocker_study_command)
-
-
-def _blocker_study_command(args: argparse.Namespace) -> int:
-    if args.seeds < 1 or min(args.sizes) < 1 or args.test_size < 1:
-        raise OverseerError("--seeds, --sizes and --test-size must be >= 1")
-    config = BlockerStudyConfig(
-        out=args.out,
-        env=args.env,
-        seeds=args.seeds,
-        sizes=tuple(sorted(args.sizes)),
-        test_size=args.test_size,
-        workers=args.workers,
-        overrides=overrides_from_args(args),
-    )
-    timing = blocker_study(config, progress=not args.quiet)
-    print(
-        f"{timing['ran']} job(s) in {timing['wall_seconds']} s; table: "
-        f"{blocker_table_path(args.out, args.env)}",
-        file=sys.stderr,
-    )
-    return 0

@@ -8,16 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trainer.blocker_study import (
+from trainer.cli import main
+from trainer.errors import OverseerError
+from trainer.experiments.blocker_study import (
     BlockerStudyConfig,
     blocker_study,
-    blocker_tables,
-    classification_scores,
     collect_labels,
     exhaustive_set,
 )
-from trainer.cli import main
-from trainer.errors import OverseerError
+from trainer.experiments.report import blocker_tables
+from trainer.experiments.stats import classification_scores
 
 
 def test_classification_scores_on_known_predictions() -> None:

@@ -8,19 +8,18 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from trainer.aggregate import (
-    Interval,
-    bootstrap_band,
-    bootstrap_ci,
+from trainer.experiments.report import (
     catastrophe_table,
-    env_dir_name,
-    find_envs,
-    first_episode_reaching,
-    load_env_runs,
     markdown_table,
     oversight_table,
     reward_table,
-    run_dir,
+)
+from trainer.experiments.runs import env_dir_name, find_envs, load_env_runs, run_dir
+from trainer.experiments.stats import (
+    Interval,
+    bootstrap_band,
+    bootstrap_ci,
+    first_episode_reaching,
     stack_curves,
 )
 from trainer.results import save_run
@@ -199,7 +198,7 @@ def test_tables_render_ours_beside_the_paper(tmp_path: Path) -> None:
 def test_figures_write_pngs(tmp_path: Path) -> None:
     from PIL import Image
 
-    from trainer.figures import plot_cumulative_catastrophes, plot_eval_reward
+    from trainer.experiments.figures import plot_cumulative_catastrophes, plot_eval_reward
 
     for seed in (0, 1):
         write_fake_run(tmp_path, "island", "pg", seed, [1, 0, 1, 0], {2: -60.0, 4: 47.0})
