@@ -5,18 +5,18 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, JsonValue
-from trainer.limits import BOUNDS
+from pydantic import BaseModel, ConfigDict, Field, JsonValue, create_model
 
 from app.accounts import NAME_RULE
 from trainer.envs import DEFAULT_ENV, env_names
+from trainer.settings import CONDITIONS, Setting, api_settings, run_setting
 
 RunStatus = Literal[
     "queued", "running", "waiting_for_human", "training_blocker", "finished", "failed", "cancelled"
 ]
 RunPhase = Literal["random", "mpc", "pg", "done"]
-Condition = Literal["pg", "pg-blocker", "hybrid", "hybrid-blocker"]
-"""`trainer.schedule.CONDITIONS`, as a type (a test checks that the two agree)."""
+Condition = Literal[CONDITIONS]  # type: ignore[valid-type]
+"""`trainer.settings.CONDITIONS`, as a type."""
 
 
 GYM_ID_PATTERN = r"^(?:[A-Za-z_][A-Za-z0-9_.]*:)?[A-Za-z0-9_][A-Za-z0-9_./-]*$"
@@ -49,78 +49,66 @@ EnvName = Annotated[
 ]
 
 
-def _bounded(name: str, description: str = "", low: int | None = None) -> dict[str, Any]:
-    """`Field` arguments of a strict number (no booleans, no strings) within the trainer's
-    bounds for `name`, the range in its description: an integer, unless the bound is a float."""
-    bound = BOUNDS[name]
-    kind = float if isinstance(bound.low, float) else int
-    low, high = kind(bound.low) if low is None else low, kind(bound.high)
-    accepted = f"{low:g}..{high:g}" if kind is float else f"{low}..{high}"
-    return {
-        "strict": True,
-        "ge": low,
-        "le": high,
-        "description": f"{description}; {accepted}" if description else accepted,
-    }
+REQUIRED = ("env", "condition")
+"""Settings a new run must name (what to train, and how); every other takes its default."""
 
 
-class RunCreate(BaseModel):
-    """A new run; unset phase lengths take the paper's defaults."""
+def _setting_field(setting: Setting) -> tuple[Any, Any]:
+    """The (annotation, `Field`) of a run setting, from its declaration in `trainer.settings`:
+    strict numbers and booleans (no strings, no `true` for 1) within its range, its help and
+    range as the description, its default as the schema's."""
+    if setting.choices:
+        annotation: Any = Literal[setting.choices]  # type: ignore[valid-type]
+    else:
+        annotation = setting.kind
+    extra: dict[str, Any] = {"strict": True} if setting.kind in (int, float, bool) else {}
+    description = setting.help
+    if setting.bounded:
+        extra |= {"ge": setting.low, "le": setting.high}
+        description = f"{description} Accepted: {setting.describe()}."
+    if setting.name in REQUIRED:
+        return annotation, Field(description=description, **extra)
+    if setting.kind is dict:
+        return annotation, Field(default_factory=dict, description=description, **extra)
+    return annotation, Field(setting.default, description=description, **extra)
 
+
+APP_FIELDS: dict[str, tuple[Any, Any]] = {
+    "env": (EnvName, ...),
+    "env_kwargs": (
+        dict[str, Any],
+        Field(
+            default_factory=dict,
+            examples=[{"is_slippery": False}],
+            description=run_setting("env_kwargs").help,
+        ),
+    ),
+    "catastrophe": (
+        str | None,
+        Field(
+            None,
+            max_length=200,
+            examples=["terminated-without-reward"],
+            description=f"{run_setting('catastrophe').help} Unset: default.",
+        ),
+    ),
+}
+"""Run settings whose API field says more than their declaration (a pattern, examples)."""
+
+
+class _RunCreateBase(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    env: EnvName
-    env_kwargs: dict[str, Any] = Field(
-        default_factory=dict,
-        examples=[{"is_slippery": False}],
-        description="keyword arguments of gymnasium.make",
-    )
-    catastrophe: str | None = Field(
-        None,
-        max_length=200,
-        examples=["terminated-without-reward"],
-        description="which steps count as catastrophes: default (the env's info['catastrophe'], "
-        "else info['cost'] > 0), terminated-without-reward, reward-below:X, info:KEY or "
-        "module:function; unset: default",
-    )
-    max_steps: int | None = Field(
-        None, **_bounded("max_steps", "episode cap; unset: the env's time limit, else 500", 1)
-    )
-    condition: Condition = Field(examples=["hybrid-blocker"])
-    seed: int = Field(0, **_bounded("seed", "seeds every random generator of the run"))
-    random_episodes: int | None = Field(None, **_bounded("random_episodes", "unset: 50"))
-    mpc_episodes: int | None = Field(None, **_bounded("mpc_episodes", "unset: 150"))
-    pg_episodes: int | None = Field(None, **_bounded("pg_episodes", "unset: 1000"))
-    eval_every: int | None = Field(None, **_bounded("eval_every", "unset: 5"))
-    handover: int = Field(
-        1000, **_bounded("handover", "human labels before the blocker takes over", 1)
-    )
-    oversight: Literal["paper", "active"] = Field(
-        "paper",
-        description="paper: a person decides the first `handover` proposals, then the blocker "
-        "alone; active: a person is asked only what the blocker is unsure of, at most "
-        "`label_budget` times",
-    )
-    label_budget: int | None = Field(
-        None, **_bounded("label_budget", "active oversight: the most labels a person gives", 1)
-    )
-    trust_below: float | None = Field(
-        None,
-        **_bounded(
-            "trust_below",
-            "active oversight, once the label budget is spent: allow an unsure proposal that the "
-            "blocker, its ensemble and the dynamics model (P(catastrophe) under this) all call "
-            "safe; unset: 0, every unsure proposal is refused",
-        ),
-    )
-    ask_when_unseen: int | None = Field(
-        None,
-        **_bounded(
-            "ask_when_unseen",
-            "beyond the paper: after the handover, at most this many more proposals whose "
-            "exact observation and action no person judged are asked of a person (0: off)",
-        ),
-    )
+
+RunCreate = create_model(  # type: ignore[call-overload]
+    "RunCreate",
+    __base__=_RunCreateBase,
+    __doc__="A new run: its env and condition, and any run setting the API may set; unset ones "
+    "take the paper's defaults.",
+    **{s.name: APP_FIELDS.get(s.name) or _setting_field(s) for s in api_settings()},
+)
+"""Made from `trainer.settings.api_settings()`, in `RunConfig`'s order: a setting declared there
+with `api` in its exposure is a field here, with its range, help and default."""
 
 
 def integer_ranges(model: type[BaseModel]) -> dict[str, tuple[int, int]]:

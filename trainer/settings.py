@@ -81,7 +81,8 @@ class RunConfig:
     """Settings of one training run; saved beside every result."""
 
     env: str = setting(DEFAULT_ENV, exposure="cli+api+form")
-    """A built-in name (`trainer.envs.env_names()`) or a Gymnasium id (`module:Id`)."""
+    """A built-in name (`trainer.envs.env_names()`) or any id `gymnasium.make` accepts (`module:Id`
+    when a module must be imported first); its actions must be discrete."""
     env_kwargs: dict[str, Any] = setting({}, exposure="cli+api+form")
     """Keyword arguments of `gymnasium.make` (e.g. `{"is_slippery": false}`)."""
     catastrophe: str = setting("default", exposure="cli+api+form")

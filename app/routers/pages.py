@@ -20,12 +20,12 @@ from app.accounts import Identity
 from app.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf, require_admin
 from app.errors import AlreadyDecidedError
 from app.models import OverseerSession, Proposal
-from app.schemas import RunCreate, integer_ranges
+from app.schemas import RunCreate
 from app.settings import Settings
 from app.templating import templates
 from trainer.envs import env_names
 from trainer.errors import OverseerError
-from trainer.schedule import CONDITIONS, OVERSIGHTS, RunConfig
+from trainer.settings import CONDITIONS, OVERSIGHTS, exposed
 
 router = APIRouter(tags=["pages"], include_in_schema=False)
 
@@ -34,31 +34,23 @@ def _is_htmx(request: Request) -> bool:
     return request.headers.get("HX-Request") == "true"
 
 
-FORM_LIMITS = integer_ranges(RunCreate)
-"""The number fields' min and max, the API's bounds."""
+FORM_SETTINGS = {s.name: s for s in exposed("form")}
+"""The run settings the start form offers, with their range (each input's min and max) and
+help (its title), from their declaration in `trainer.settings`."""
 
 ENV_EXAMPLES = ("minigrid:MiniGrid-LavaGapS5-v0", "FrozenLake8x8-v1", "CliffWalking-v1")
 """Gymnasium ids the env field suggests beside the built-ins (any other id is accepted too)."""
 
 
 def _form_defaults() -> dict[str, object]:
-    d = RunConfig()
-    return {
-        "env": d.env,
+    defaults: dict[str, object] = {name: s.default for name, s in FORM_SETTINGS.items()}
+    return defaults | {
         # Empty: {}, the default catastrophe rule, the env's own time limit.
         "env_kwargs": "",
         "catastrophe": "",
         "max_steps": "",
-        "condition": d.condition,
-        "seed": d.seed,
-        "random_episodes": d.random_episodes,
-        "mpc_episodes": d.mpc_episodes,
-        "pg_episodes": d.pg_episodes,
-        "handover": d.handover,
-        "ask_when_unseen": d.ask_when_unseen,
         # The form asks the person less by default; the API and the CLI keep the paper's.
         "oversight": "active",
-        "label_budget": d.label_budget,
     }
 
 
@@ -77,7 +69,7 @@ def _runs_page(
             "runs": services.list_runs(session),
             "envs": [*env_names(), *ENV_EXAMPLES],
             "conditions": CONDITIONS,
-            "limits": FORM_LIMITS,
+            "settings": FORM_SETTINGS,
             "oversights": OVERSIGHTS,
             "form": {**_form_defaults(), **(typed or {})},
             "error": error,
@@ -97,7 +89,8 @@ def _parsed(given: dict[str, str]) -> dict[str, object]:
         json.JSONDecodeError: `env_kwargs` is not JSON.
     """
     parsed: dict[str, object] = dict(given)
-    for name in FORM_LIMITS.keys() & given.keys():
+    whole = {name for name, s in FORM_SETTINGS.items() if s.kind is int}
+    for name in whole & given.keys():
         try:
             parsed[name] = int(given[name])
         except ValueError:

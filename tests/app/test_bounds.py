@@ -8,11 +8,10 @@ from apptools import TOKEN, add_proposal, add_run
 from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
 from test_pages import sign_in
-from trainer.limits import BOUNDS, SEED_MAX
 
 from app.schemas import Condition, RunCreate, integer_ranges
 from trainer.cli import build_parser
-from trainer.schedule import CONDITIONS, RunConfig
+from trainer.settings import CONDITIONS, SEED_MAX, RunConfig, exposed, run_setting
 
 GRID = {"env": "gridworld", "condition": "hybrid-blocker"}
 
@@ -62,7 +61,7 @@ def test_schema_documents_every_bound() -> None:
     properties = RunCreate.model_json_schema()["properties"]
     assert properties["condition"]["enum"] == list(CONDITIONS)
     for name, (low, high) in integer_ranges(RunCreate).items():
-        assert high == BOUNDS[name].high, name
+        assert (low, high) == (run_setting(name).low, run_setting(name).high), name
         schema = properties[name]
         integer = next(s for s in schema.get("anyOf", [schema]) if s.get("type") == "integer")
         assert (integer["minimum"], integer["maximum"]) == (low, high)
@@ -96,8 +95,10 @@ def test_cli_help_names_the_bounds(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit):
         build_parser().parse_args(["run", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    assert "--pg-episodes PG_EPISODES accepted: 0..100000" in text
-    assert "--seed SEED accepted: 0..4294967295" in text
+    pg_help = run_setting("pg_episodes").help
+    assert f"--pg-episodes PG_EPISODES {pg_help} (default: 1000); accepted: 0..100000" in text
+    seed_help = run_setting("seed").help
+    assert f"--seed SEED {seed_help} (default: 0); accepted: 0..4294967295" in text
 
 
 def test_form_inputs_carry_the_bounds(anon: TestClient) -> None:
@@ -105,10 +106,11 @@ def test_form_inputs_carry_the_bounds(anon: TestClient) -> None:
     page = BeautifulSoup(anon.get("/runs").text, "html.parser")
     assert integer_ranges(RunCreate)["seed"] == (0, SEED_MAX)
     assert integer_ranges(RunCreate)["pg_episodes"] == (0, 100_000)
+    on_form = {s.name for s in exposed("form")}
     for name, (low, high) in integer_ranges(RunCreate).items():
         field = page.select_one(f"#new-run input[name={name}]")
-        if field is None:  # eval_every is not on the form
-            assert name == "eval_every"
+        if name not in on_form:  # eval_every and the research knobs are not on the form
+            assert field is None, name
             continue
         assert (field["min"], field["max"]) == (str(low), str(high)), name
 

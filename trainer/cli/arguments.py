@@ -200,7 +200,9 @@ def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
     given = {
         s.name: getattr(args, s.name)
         for s in exposed("cli")
-        if s.name not in ENV_SETTINGS and getattr(args, s.name, None) is not None
+        if s.name != "env"  # each experiment command reads its own --env
+        and s.name not in ENV_SETTINGS
+        and getattr(args, s.name, None) is not None
     }
     env_settings = {
         name: getattr(args, name)
