@@ -1,12 +1,14 @@
-"""Writing and reading a run's outputs: `summary.json`, `metrics.csv` and `config.json`."""
+"""Writing a run's outputs: `summary.json`, `metrics.csv`, `config.json` and what a later run
+can transfer (`trainer.experiments.runs` reads them back)."""
 
 from __future__ import annotations
 
 import csv
 import json
-from dataclasses import asdict
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from trainer.transfer import save_learned
 
 if TYPE_CHECKING:
     from trainer.schedule import RunResult
@@ -48,41 +50,7 @@ def save_run(out_dir: str | Path, result: RunResult) -> Path:
             )
     learned = getattr(result, "learned", None)  # a result built by hand may have none
     if learned is not None:  # for a later run's --transfer-from
-        from trainer.transfer import save_learned
-
         save_learned(out, learned, result.config.spec())
     # The summary last: its presence marks a finished run (the reproduce command resumes on it).
     (out / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
     return out
-
-
-def load_summary(out_dir: str | Path) -> dict[str, Any]:
-    return json.loads((Path(out_dir) / "summary.json").read_text())
-
-
-def load_metrics(out_dir: str | Path) -> list[dict[str, Any]]:
-    """The rows of `metrics.csv`, numbers parsed; `eval_return` is None where not evaluated."""
-    rows = []
-    with (Path(out_dir) / "metrics.csv").open() as f:
-        for row in csv.DictReader(f):
-            rows.append(
-                {
-                    "episode": int(row["episode"]),
-                    "phase": row["phase"],
-                    "return": float(row["return"]),
-                    "eval_return": float(row["eval_return"]) if row["eval_return"] else None,
-                    "catastrophe": bool(int(row["catastrophe"])),
-                    "cumulative_catastrophes": int(row["cumulative_catastrophes"]),
-                    "human_labels": int(row["human_labels"]),
-                    "blocker_decisions": int(row["blocker_decisions"]),
-                    "eval_catastrophes": int(row["eval_catastrophes"]),
-                }
-            )
-    return rows
-
-
-def record_dict(record: Any) -> dict[str, Any]:
-    """A record as a plain dict with the CSV's column names."""
-    d = asdict(record)
-    d["return"] = d.pop("return_")
-    return d
