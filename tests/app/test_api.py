@@ -115,12 +115,12 @@ def test_create_run_with_unknown_catastrophe_rule_is_422(client: TestClient) -> 
 def test_create_run_with_bad_max_steps_or_env_kwargs_is_422(client: TestClient) -> None:
     response = client.post(
         "/api/runs",
-        json={"env": "gridworld", "condition": "pg", "max_steps": 0, "env_kwargs": [1]},
+        json={"env": "gridworld", "condition": "pg", "max_steps": -1, "env_kwargs": [1]},
     )
     assert response.status_code == 422
     assert response.json() == {
         "detail": "env_kwargs: Input should be a valid dictionary; "
-        "max_steps: Input should be greater than or equal to 1"
+        "max_steps: Input should be greater than or equal to 0"
     }
 
 

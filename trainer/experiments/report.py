@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 
 from trainer.envs import builtin_spec
-from trainer.experiments.figures import plot_cumulative_catastrophes, plot_eval_reward
 from trainer.experiments.runs import (
     CONDITION_LABELS,
     RunData,
@@ -169,6 +168,10 @@ def write_report(out: Path, envs: Sequence[str], seed: int = 0) -> Path:
         envs: Which envs' runs to report.
         seed: Seeds the bootstrap resampling, so the report is the same each time it is rebuilt.
     """
+    # Here, not at the top: matplotlib is a fifth of every `overseer` command's start, and only
+    # the report draws.
+    from trainer.experiments.figures import plot_cumulative_catastrophes, plot_eval_reward
+
     out = Path(out)
     runs_by_env = {env: load_env_runs(out, env) for env in envs}
     runs_by_env = {env: runs for env, runs in runs_by_env.items() if runs}
