@@ -15,7 +15,7 @@ from app.errors import NotFoundError, RunFinishedError
 from app.models import ACTIVE_STATUSES, EpisodeMetric, Run, utcnow
 from app.schemas import RunCreate
 from trainer.envs import EnvSpec, resolve_env
-from trainer.schedule import RunConfig
+from trainer.settings import RunConfig
 
 
 def build_config(body: RunCreate) -> RunConfig:

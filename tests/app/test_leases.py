@@ -13,7 +13,8 @@ from app.models import EpisodeMetric, LeaseRow, ProposalRow, Run
 from app.settings import Settings
 from app.worker.loop import DbHooks, process_run
 from tests.support.factories import SHORT, add_run, wait_for
-from trainer.schedule import EpisodeRecord, RunConfig
+from trainer.schedule import EpisodeRecord
+from trainer.settings import RunConfig
 
 
 def expire(url: str, run_id: int) -> None:
