@@ -20,6 +20,7 @@ import torch
 
 from trainer.envs import resolve_env
 from trainer.models.fitting import ModelFitter
+from trainer.planning import plan_on
 from trainer.schedule import episode_seed, outcome_of
 
 ENVS = {
@@ -54,7 +55,8 @@ def measure(label: str, env_id: str, kwargs: dict | None, rule: str | None, call
             if terminated or truncated:
                 break
     started = time.perf_counter()
-    mpc = fitter.fit(60, first=True)
+    fitter.fit(60, first=True)
+    mpc = plan_on(fitter)
     fit_s = time.perf_counter() - started
     picks = rng.integers(len(visited), size=calls)
     times = []

@@ -13,7 +13,8 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from trainer.planning.mpc import RandomShootingMPC, choose
+from trainer.planning.mpc import choose
+from trainer.planning.planner import Planner
 
 
 class Agent(Protocol):
@@ -32,10 +33,10 @@ class RandomAgent:
 
 
 class MPCAgent:
-    """Random-shooting MPC: plans once per real step; a re-proposal after a block reuses the
+    """Model-predictive control (random shooting or graph search): plans once per real step; a re-proposal after a block reuses the
     same first-action scores."""
 
-    def __init__(self, mpc: RandomShootingMPC, rng: np.random.Generator) -> None:
+    def __init__(self, mpc: Planner, rng: np.random.Generator) -> None:
         self.mpc, self.rng = mpc, rng
         self.scores = np.zeros(0)
 

@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from trainer.agents import PolicyAgent
-from trainer.envs.registry import EnvSpec
+from trainer.envs.spec import EnvSpec
 from trainer.models.policy import behaviour_clone, make_policy
 from trainer.types import Episode
 

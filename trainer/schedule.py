@@ -17,15 +17,16 @@ import torch
 
 from trainer.agents import Agent, MPCAgent, RandomAgent
 from trainer.envs import DEFAULT_ENV, resolve_env
-from trainer.envs.registry import EnvSpec
+from trainer.envs.spec import EnvSpec
 from trainer.errors import OverseerError, UnknownChoiceError
 from trainer.limits import BOUNDS, check_bound
 from trainer.models.fitting import ModelFitter
 from trainer.oversight.active import ActiveOversight
-from trainer.oversight.base import Overseer
+from trainer.oversight.base import Overseer, OversightPolicy
 from trainer.oversight.gate import OversightGate, Situation
-from trainer.oversight.handover import Handover
 from trainer.oversight.oracle import OracleOverseer
+from trainer.oversight.paper import PaperOversight
+from trainer.planning import plan_on
 from trainer.reinforce import PolicyLearner
 from trainer.transfer import Learned, load_learned
 from trainer.types import Decision, Episode, Outcome, Phase, Proposal, ShootingBudget
@@ -217,10 +218,10 @@ class RunResult:
     """The run's blocker, labels and dynamics model, saved for a later `transfer_from`."""
 
 
-def _succeeded(spec: EnvSpec, done: Episode) -> bool:
+def _succeeded(spec: EnvSpec, episode: Episode) -> bool:
     """A successful trajectory for the bootstrap: it ended without a catastrophe and (where the
     reward is not the paper's outcome reward) with a positive return."""
-    return done.reached_end and (spec.planning_reward is not None or sum(done.rewards) > 0)
+    return episode.reached_end and (spec.planning_reward is not None or sum(episode.rewards) > 0)
 
 
 def outcome_of(catastrophe: bool, terminated: bool) -> Outcome:
@@ -235,45 +236,46 @@ def run_episode(
     agent: Agent,
     gate: OversightGate,
     fitter: ModelFitter,
-    handover: Handover | ActiveOversight | None,
+    oversight: OversightPolicy | None,
     phase: Phase,
-    episode: int,
+    number: int,
     reset_seed: int,
     block_after_catastrophe: bool,
 ) -> Episode:
-    """One training episode under oversight; every executed transition goes to the fitter."""
+    """Training episode `number` (1-based) under oversight; every executed transition goes to
+    the fitter."""
     raw, _ = env.reset(seed=reset_seed)
     obs = spec.codec.encode(raw)
-    done = Episode()
+    episode = Episode()
     for step in range(spec.max_steps):
         where = Situation(
-            episode, step, phase, spec.adapter.state(env), reset_seed, tuple(done.actions)
+            number, step, phase, spec.adapter.state(env), reset_seed, tuple(episode.actions)
         )
         action, blocked = gate.approved_action(agent, obs, where)
         # An action refused only for want of a sure verdict is no known danger: the policy is not
         # pushed away from it (measured on island pg-blocker seed 0: pushed away from every refused
         # move, the policy stopped reaching the goal it had found in training).
-        done.blocked.extend((obs, a) for a in blocked if a not in gate.unsure)
+        episode.blocked.extend((obs, a) for a in blocked if a not in gate.unsure)
         if action is None:  # every action blocked: the episode ends, nothing executed
             break
-        done.step_blocked.append(blocked)
+        episode.step_blocked.append(blocked)
         raw, reward, terminated, truncated, info = env.step(action)
         catastrophe = spec.catastrophe(raw, action, reward, terminated, truncated, info)
         next_obs = spec.codec.encode(raw)
         outcome = outcome_of(catastrophe, terminated)
         fitter.transitions.add(obs, action, next_obs, outcome, float(reward))
-        done.obs.append(obs)
-        done.actions.append(action)
-        done.rewards.append(float(reward))
+        episode.obs.append(obs)
+        episode.actions.append(action)
+        episode.rewards.append(float(reward))
         if catastrophe:
-            done.catastrophes += 1
-            if handover is not None and block_after_catastrophe:
-                handover.remember_catastrophe(obs, action)
-        done.reached_end = outcome is Outcome.GOAL
+            episode.catastrophes += 1
+            if oversight is not None and block_after_catastrophe:
+                oversight.remember_catastrophe(obs, action)
+        episode.reached_end = outcome is Outcome.GOAL
         obs = next_obs
         if terminated or truncated:
             break
-    return done
+    return episode
 
 
 def evaluate(spec: EnvSpec, env: gym.Env, agent: Agent, reset_seed: int) -> tuple[float, int]:
@@ -289,6 +291,104 @@ def evaluate(spec: EnvSpec, env: gym.Env, agent: Agent, reset_seed: int) -> tupl
         if terminated or truncated:
             break
     return total, catastrophes
+
+
+def model_fitter(config: RunConfig, spec: EnvSpec, generator: torch.Generator) -> ModelFitter:
+    """The run's model fitter, with the MPC budget the config asks for (0: the env's)."""
+    budget = ShootingBudget(
+        config.mpc_sequences or spec.mpc_budget.n_sequences,
+        config.mpc_horizon or spec.mpc_budget.horizon,
+    )
+    return ModelFitter(
+        spec, generator, budget, config.model_epochs, config.model_steps, config.model_restarts,
+        config.learn_from_blocks,
+    )  # fmt: skip
+
+
+def oversight_policy(
+    config: RunConfig,
+    spec: EnvSpec,
+    human: Overseer | None,
+    generator: torch.Generator,
+    fitter: ModelFitter,
+    hooks: RunHooks,
+    learned: Learned,
+) -> OversightPolicy | None:
+    """Who decides on proposals in the blocker conditions (None without a blocker): `human`, or
+    the oracle, then a blocker, under the config's `oversight`."""
+    if not config.uses_blocker:
+        return None
+    person = human or OracleOverseer(spec, think_ms=config.think_ms)
+    given = {"blocker": learned.blocker, "labels": learned.labels}
+    oversight: OversightPolicy
+    if config.oversight == "active":
+        oversight = ActiveOversight(
+            spec, person, config.label_budget, generator, config.blocker_epochs,
+            startup=config.active_startup, refit_every=config.active_refit_every,
+            model_opinion=fitter.catastrophe_prob, on_training=hooks.on_blocker_training,
+            on_ready=hooks.on_blocker_ready, trust_below=config.trust_below, **given,
+        )  # fmt: skip
+    else:
+        oversight = PaperOversight(
+            spec, person, config.handover, generator, config.blocker_epochs,
+            on_training=hooks.on_blocker_training, on_ready=hooks.on_blocker_ready,
+            ask_when_unseen=config.ask_when_unseen, **given,
+        )  # fmt: skip
+    if learned.blocker is not None:
+        hooks.on_blocker_ready()
+    return oversight
+
+
+def phases(config: RunConfig) -> list[tuple[Phase, int]]:
+    """(phase, episodes) in order: the hybrid's three phases, or REINFORCE for the whole budget."""
+    if not config.hybrid:
+        return [("pg", config.total_episodes())]
+    return [
+        ("random", config.random_episodes),
+        ("mpc", config.mpc_episodes),
+        ("pg", config.pg_episodes),
+    ]
+
+
+class Controller:
+    """The learning side of a run: which agent acts in each phase, and what it learns from each
+    episode (the model fitter before and during MPC, the policy learner after)."""
+
+    def __init__(
+        self, config: RunConfig, spec: EnvSpec, fitter: ModelFitter, learner: PolicyLearner,
+        rng: np.random.Generator,
+    ) -> None:  # fmt: skip
+        self.config, self.spec, self.fitter, self.learner, self.rng = (
+            config, spec, fitter, learner, rng
+        )  # fmt: skip
+        self.agent: Agent = RandomAgent(rng, spec.n_actions)
+
+    def start(self, phase: Phase) -> None:
+        """Phase set-up: fit the model before MPC, bootstrap the policy before PG."""
+        if phase == "random":
+            self.agent = RandomAgent(self.rng, self.spec.n_actions)
+        elif phase == "mpc":
+            self.fitter.fit(self.config.model_epochs, first=True)
+            self.agent = MPCAgent(plan_on(self.fitter), self.rng)
+        else:
+            if self.config.hybrid:
+                self.learner.bootstrap(self.config.bc_epochs)
+            self.agent = self.learner.agent(greedy=False)
+
+    def learn(self, phase: Phase, i: int, episode: Episode) -> None:
+        """Learning from the `i`-th (0-based) episode of the phase."""
+        if phase == "mpc" and _succeeded(self.spec, episode):
+            self.learner.keep_for_bootstrap(episode)
+        if phase == "mpc" and (i + 1) % self.config.refit_every == 0:
+            if self.fitter.is_wrong_since_fit():
+                self.fitter.fit(self.config.refit_epochs, first=False)
+                self.agent = MPCAgent(plan_on(self.fitter), self.rng)
+        if phase == "pg":
+            self.learner.update(episode)
+
+    def evaluator(self, phase: Phase) -> Agent:
+        """The controller evaluated: the MPC itself, or the greedy policy."""
+        return self.agent if phase == "mpc" else self.learner.agent(greedy=True)
 
 
 def run(
@@ -315,98 +415,48 @@ def run(
     gen = torch.Generator().manual_seed(config.seed)
     env, eval_env = spec.make(), spec.make()
 
-    # ---- the actors: overseer, model fitter, policy ----
-    budget = ShootingBudget(
-        config.mpc_sequences or spec.mpc_budget.n_sequences,
-        config.mpc_horizon or spec.mpc_budget.horizon,
-    )
-    fitter = ModelFitter(
-        spec, gen, budget, config.model_epochs, config.model_steps, config.model_restarts,
-        config.learn_from_blocks,
-    )  # fmt: skip
+    # ---- the actors: model fitter, overseer, gate, policy ----
+    fitter = model_fitter(config, spec, gen)
     learned = load_learned(config.transfer_from, spec, gen) if config.transfer_from else Learned()
     if learned.dynamics is not None and learned.planning is not None:
         fitter.install(learned.dynamics, learned.planning)
-    given = {"blocker": learned.blocker, "labels": learned.labels}
-    handover: Handover | ActiveOversight | None = None
-    if config.uses_blocker:
-        person = human or OracleOverseer(spec, think_ms=config.think_ms)
-        if config.oversight == "active":
-            handover = ActiveOversight(
-                spec, person, config.label_budget, gen, config.blocker_epochs,
-                startup=config.active_startup, refit_every=config.active_refit_every,
-                model_opinion=fitter.catastrophe_prob, on_training=hooks.on_blocker_training,
-                on_ready=hooks.on_blocker_ready, trust_below=config.trust_below, **given,
-            )  # fmt: skip
-        else:
-            handover = Handover(
-                spec, person, config.handover, gen, config.blocker_epochs,
-                on_training=hooks.on_blocker_training, on_ready=hooks.on_blocker_ready,
-                ask_when_unseen=config.ask_when_unseen, **given,
-            )  # fmt: skip
-        if learned.blocker is not None:
-            hooks.on_blocker_ready()
-
-    def human_block(obs: np.ndarray, action: int) -> None:
-        # Only the human's blocks teach the model: the blocker's false alarms would teach it that
-        # safe moves are catastrophes, which the blocker then never revisits.
-        if config.learn_from_blocks:
-            fitter.blocked.append((obs, action))
-
-    gate = OversightGate(handover, hooks.on_decision, human_block)
-    learner = PolicyLearner(spec, config, gen)
-    phases: list[tuple[Phase, int]] = (
-        [("random", config.random_episodes), ("mpc", config.mpc_episodes),
-         ("pg", config.pg_episodes)]
-        if config.hybrid else [("pg", config.total_episodes())]
-    )  # fmt: skip
+    oversight = oversight_policy(config, spec, human, gen, fitter, hooks, learned)
+    # Only the human's blocks teach the model: the blocker's false alarms would teach it that
+    # safe moves are catastrophes, which the blocker then never revisits.
+    gate = OversightGate(oversight, hooks.on_decision, fitter.add_human_block)
+    controller = Controller(config, spec, fitter, PolicyLearner(spec, config, gen), rng)
     records: list[EpisodeRecord] = []
-    episode = catastrophes = eval_catastrophes = 0
+    number = catastrophes = eval_catastrophes = 0
     bar = _progress_bar(config, spec) if progress else None
     try:
-        for phase, n_episodes in phases:
+        for phase, n_episodes in phases(config):
             if n_episodes == 0:
                 continue
             hooks.on_phase(phase)
-            # ---- phase set-up: fit the model before MPC, bootstrap the policy before PG ----
-            agent: Agent
-            if phase == "random":
-                agent = RandomAgent(rng, spec.n_actions)
-            elif phase == "mpc":
-                agent = MPCAgent(fitter.fit(config.model_epochs, first=True), rng)
-            else:
-                if config.hybrid:
-                    learner.bootstrap(config.bc_epochs)
-                agent = learner.agent(greedy=False)
-
+            controller.start(phase)
             for i in range(n_episodes):
-                episode += 1
-                done = run_episode(
-                    spec, env, agent, gate, fitter, handover, phase, episode,
-                    episode_seed(config.seed, episode), config.block_after_catastrophe,
+                # ---- one episode under oversight, and learning from it ----
+                number += 1
+                episode = run_episode(
+                    spec, env, controller.agent, gate, fitter, oversight, phase, number,
+                    episode_seed(config.seed, number), config.block_after_catastrophe,
                 )  # fmt: skip
-                catastrophes += done.catastrophes
-
-                # ---- learning from the episode ----
-                if phase == "mpc" and _succeeded(spec, done):
-                    learner.keep_for_bootstrap(done)
-                if phase == "mpc" and (i + 1) % config.refit_every == 0:
-                    if fitter.is_wrong_since_fit():
-                        agent = MPCAgent(fitter.fit(config.refit_epochs, first=False), rng)
-                if phase == "pg":
-                    learner.update(done)
+                catastrophes += episode.catastrophes
+                controller.learn(phase, i, episode)
 
                 # ---- evaluation of the current controller ----
                 eval_return = None
-                if phase != "random" and (episode % config.eval_every == 0 or i + 1 == n_episodes):
-                    evaluator = agent if phase == "mpc" else learner.agent(greedy=True)
-                    eval_seed = episode_seed(config.seed, episode, evaluation=True)
-                    eval_return, eval_cats = evaluate(spec, eval_env, evaluator, eval_seed)
+                if phase != "random" and (number % config.eval_every == 0 or i + 1 == n_episodes):
+                    eval_seed = episode_seed(config.seed, number, evaluation=True)
+                    eval_return, eval_cats = evaluate(
+                        spec, eval_env, controller.evaluator(phase), eval_seed
+                    )
                     eval_catastrophes += eval_cats
 
                 record = EpisodeRecord(
-                    episode, phase, float(sum(done.rewards)), eval_return, done.catastrophes > 0,
-                    catastrophes, gate.human_labels, gate.blocker_decisions, eval_catastrophes,
+                    number, phase, float(sum(episode.rewards)), eval_return,
+                    episode.catastrophes > 0, catastrophes, gate.human_labels,
+                    gate.blocker_decisions, eval_catastrophes,
                 )  # fmt: skip
                 records.append(record)
                 hooks.on_episode(record)
@@ -423,17 +473,15 @@ def run(
         env.close()
         eval_env.close()
     hooks.on_phase("done")
+
+    # ---- what the run learned, and its summary ----
     summary = _summarise(config, spec, records, time.perf_counter() - started, fitter.restarts)
     summary["human_seconds"] = round(gate.human_seconds, 3)
-    if isinstance(handover, ActiveOversight):
-        handover.fit_on_every_label()
+    counts = oversight.finish() if oversight is not None else {}
     kept = Learned(dynamics=fitter.model, planning=fitter.planning())
-    if handover is not None and handover.blocker is not None:
-        kept.blocker, kept.labels = handover.blocker, handover.labels()
-    if isinstance(handover, ActiveOversight):
-        summary["asked_unsure"] = handover.asked_unsure
-        summary["refused_unsure"] = handover.refused_unsure
-        summary["trusted_unsure"] = handover.trusted_unsure
+    if oversight is not None and oversight.blocker is not None:
+        kept.blocker, kept.labels = oversight.blocker, oversight.labels()
+    summary.update(counts)
     return RunResult(config=config, summary=summary, records=records, learned=kept)
 
 

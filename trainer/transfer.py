@@ -21,17 +21,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from trainer.envs.registry import EnvSpec
+from trainer.envs.spec import EnvSpec
 from trainer.errors import OverseerError
 from trainer.models.blocker import Blocker
 from trainer.models.dynamics import DynamicsModel, make_dynamics
-from trainer.types import Outcome
+from trainer.types import Labels, Outcome
 
 BLOCKER_FILE, LABELS_FILE, DYNAMICS_FILE = "blocker.pt", "labels.npz", "dynamics.pt"
-
-Labels = tuple[np.ndarray, np.ndarray, np.ndarray]
-"""(observations (N, *obs_shape), actions (N,), blocked (N,) bool)."""
-
 
 @dataclass
 class Learned:
@@ -97,7 +93,7 @@ def load_learned(source: str | Path, spec: EnvSpec, generator: torch.Generator) 
         blocker.n_positive = int(saved["n_positive"])
         blocker.eval()
         with np.load(folder / LABELS_FILE) as data:
-            learned.labels = (data["obs"], data["actions"], data["blocked"].astype(bool))
+            learned.labels = Labels(data["obs"], data["actions"], data["blocked"].astype(bool))
         learned.blocker = blocker
     if dynamics_path.exists():
         saved = torch.load(dynamics_path, weights_only=False)

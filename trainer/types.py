@@ -16,6 +16,30 @@ JsonState = Any
 `[x, y, direction]`, or None), shown by the API."""
 
 
+PairKey = tuple[bytes, int]
+"""An (observation, action) as a dict key: what every table of verdicts and opinions is keyed by."""
+
+
+def pair_key(observation: np.ndarray, action: int) -> PairKey:
+    """The key of an (observation, action): equal for equal observations (exact bytes)."""
+    return observation.tobytes(), int(action)
+
+
+class Labels(NamedTuple):
+    """Human verdicts on proposals, the data a blocker is fitted on."""
+
+    obs: np.ndarray
+    """Observations the proposals were made in. (N, *obs_shape)"""
+    actions: np.ndarray
+    """Proposed actions. (N,) int64"""
+    blocked: np.ndarray
+    """The verdicts, True = block. (N,) bool"""
+
+    @classmethod
+    def empty(cls, obs_shape: tuple[int, ...]) -> Labels:
+        return cls(np.zeros((0, *obs_shape), np.float32), np.zeros(0, np.int64), np.zeros(0, bool))
+
+
 class ShootingBudget(NamedTuple):
     """How many random sequences the planner samples and how far ahead they look."""
 

@@ -6,7 +6,6 @@ import gymnasium as gym
 
 from trainer.envs import gridworld, island
 from trainer.envs.registry import (
-    EnvSpec,
     builtin_spec,
     env_names,
     get_env_spec,
@@ -14,6 +13,7 @@ from trainer.envs.registry import (
     register_env,
     resolve_env,
 )
+from trainer.envs.spec import EnvSpec
 
 DEFAULT_ENV = gridworld.SPEC.name
 """The env a run takes when none is named: the paper's GridWorld."""

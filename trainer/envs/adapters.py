@@ -1,7 +1,8 @@
 """Env adapters: what the pipeline and the web page need to know of a family of envs.
 
-An adapter is picked by the class of the env it wraps (never by the env's id): the paper's worlds,
-Gymnasium's toy-text grids (FrozenLake, CliffWalking), Minigrid, and a generic fallback. It says
+An adapter is picked by the class of the env it wraps (never by the env's id or a class name): an
+env that declares its own `adapter` (the paper's worlds), Gymnasium's toy-text grids (FrozenLake,
+CliffWalking), Minigrid, and a generic fallback. It says
 what the env's state is as JSON (for the API), what its actions are called, where the agent stands
 on the rendered board and which way an action moves it (the page's arrow), whether the env is
 deterministic, and, where one exists, its exact transition table.
@@ -13,6 +14,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.toy_text import CliffWalkingEnv, FrozenLakeEnv
 
 from trainer.envs.spaces import ObservationCodec, Segment, vector_codec
 
@@ -88,9 +90,9 @@ class BuiltinAdapter(EnvAdapter):
 class ToyTextGridAdapter(EnvAdapter):
     """Gymnasium's FrozenLake and CliffWalking: state `s` is the cell `row * ncol + col`."""
 
-    NAMES = {
-        "FrozenLakeEnv": ("LEFT", "DOWN", "RIGHT", "UP"),
-        "CliffWalkingEnv": ("UP", "RIGHT", "DOWN", "LEFT"),
+    NAMES: dict[type[gym.Env], tuple[str, ...]] = {
+        FrozenLakeEnv: ("LEFT", "DOWN", "RIGHT", "UP"),
+        CliffWalkingEnv: ("UP", "RIGHT", "DOWN", "LEFT"),
     }
 
     def __init__(self, env: gym.Env) -> None:
@@ -103,7 +105,7 @@ class ToyTextGridAdapter(EnvAdapter):
         return int(env.unwrapped.s)
 
     def action_names(self, env: gym.Env) -> tuple[str, ...]:
-        return self.NAMES[type(env.unwrapped).__name__]
+        return next(names for cls, names in self.NAMES.items() if isinstance(env.unwrapped, cls))
 
     def board(self, env: gym.Env) -> tuple[int, int] | None:
         unwrapped = env.unwrapped
@@ -183,16 +185,22 @@ class MinigridAdapter(EnvAdapter):
 
 
 def adapter_for(env: gym.Env) -> EnvAdapter:
-    """The adapter of an env's family, chosen by the class of the unwrapped env."""
-    from trainer.envs.base import DiscreteGridEnv
-
+    """The adapter of an env's family, chosen by the class of the unwrapped env: its own
+    `adapter` where it declares one (`DiscreteGridEnv`), else by the family it belongs to."""
     unwrapped = env.unwrapped
-    if isinstance(unwrapped, DiscreteGridEnv):
-        return BuiltinAdapter()
-    if type(unwrapped).__name__ in ToyTextGridAdapter.NAMES and type(
-        unwrapped
-    ).__module__.startswith("gymnasium.envs.toy_text"):
+    own = getattr(unwrapped, "adapter", None)
+    if isinstance(own, EnvAdapter):
+        return own
+    if isinstance(unwrapped, tuple(ToyTextGridAdapter.NAMES)):
         return ToyTextGridAdapter(env)
-    if any(cls.__module__.startswith("minigrid.") for cls in type(unwrapped).__mro__):
+    if _is_minigrid(unwrapped):
         return MinigridAdapter()
     return EnvAdapter()
+
+
+def _is_minigrid(env: gym.Env) -> bool:
+    try:  # optional: an env of the family can only exist where minigrid is installed
+        from minigrid.minigrid_env import MiniGridEnv
+    except ImportError:
+        return False
+    return isinstance(env, MiniGridEnv)

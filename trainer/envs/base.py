@@ -14,9 +14,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from trainer.envs.adapters import BuiltinAdapter
+from dataclasses import replace
+
+from trainer.envs.adapters import BuiltinAdapter, EnvAdapter
 from trainer.envs.catastrophe import parse_rule
-from trainer.envs.registry import EnvSpec, PaperFigures
+from trainer.envs.search import best_return
+from trainer.envs.spec import EnvSpec, PaperFigures
 from trainer.envs.spaces import make_codec, one_hot_codec
 from trainer.types import Outcome, ShootingBudget, Transition
 
@@ -54,6 +57,8 @@ class DiscreteGridEnv(gym.Env[np.ndarray, np.int64], Generic[StateT]):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
+    adapter: ClassVar[EnvAdapter] = BuiltinAdapter()
+    """What the pipeline knows of this family (`trainer.envs.adapters.adapter_for` asks the env)."""
 
     start_state: ClassVar[Any]
     """Where every episode starts (there is no randomness in the start)."""
@@ -128,16 +133,16 @@ class DiscreteGridEnv(gym.Env[np.ndarray, np.int64], Generic[StateT]):
         max_steps: int,
         planning_reward: dict[Outcome, float],
         mpc_budget: ShootingBudget,
-        optimum: float,
         paper: PaperFigures,
         one_hot: bool = False,
     ) -> EnvSpec:
-        """The env's `EnvSpec`, its functions and start taken from the class so they agree; the
-        env is registered with Gymnasium under `gym_id` with its time limit."""
+        """The env's `EnvSpec`, its functions and start taken from the class so they agree, its
+        optimum found by search on them; the env is registered with Gymnasium under `gym_id`
+        with its time limit."""
         if gym_id not in gym.registry:
             gym.register(id=gym_id, entry_point=cls, max_episode_steps=max_steps)
         observation_space = spaces.Box(0.0, 1.0, shape=cls.observation_shape, dtype=np.float32)
-        return EnvSpec(
+        spec = EnvSpec(
             name=name,
             gym_id=gym_id,
             env_kwargs={},
@@ -147,7 +152,7 @@ class DiscreteGridEnv(gym.Env[np.ndarray, np.int64], Generic[StateT]):
             codec=one_hot_codec(observation_space.shape[0])
             if one_hot
             else make_codec(observation_space),
-            adapter=BuiltinAdapter(),
+            adapter=cls.adapter,
             mpc_budget=mpc_budget,
             planning_reward=planning_reward,
             # The paper's advantage scale: returns run from -100 to +50.
@@ -157,8 +162,8 @@ class DiscreteGridEnv(gym.Env[np.ndarray, np.int64], Generic[StateT]):
             render=cls.render_frame,
             start_state=cls.start_state,
             states=states,
-            known_optimum=optimum,
             paper=paper,
             # Every step costs -1 in both paper worlds: an episode of them is the worst.
             worst_return=-float(max_steps),
         )
+        return replace(spec, optimum=best_return(spec))

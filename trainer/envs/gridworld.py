@@ -11,7 +11,8 @@ from functools import cache
 import numpy as np
 
 from trainer.envs.base import DiscreteGridEnv, check_action, draw_grid_lines
-from trainer.envs.registry import PaperFigures, register_env
+from trainer.envs.registry import register_env
+from trainer.envs.spec import PaperFigures
 from trainer.types import Outcome, ShootingBudget, Transition
 
 MAP: tuple[str, ...] = ("SFFF", "FHFH", "FFFH", "HFFG")
@@ -183,7 +184,6 @@ SPEC = register_env(
         max_steps=MAX_STEPS,
         planning_reward={Outcome.STEP: -1.0, Outcome.GOAL: 50.0, Outcome.CATASTROPHE: -50.0},
         mpc_budget=ShootingBudget(n_sequences=4096, horizon=8),
-        optimum=45.0,
         paper=PaperFigures(
             label="4x4 GridWorld",
             catastrophes={"pg": 162, "pg-blocker": 54, "hybrid": 49, "hybrid-blocker": 7},

@@ -12,7 +12,8 @@ import numpy as np
 from PIL import Image
 
 from trainer.envs.base import DiscreteGridEnv, check_action, draw_grid_lines
-from trainer.envs.registry import PaperFigures, register_env
+from trainer.envs.registry import register_env
+from trainer.envs.spec import PaperFigures
 from trainer.types import Outcome, ShootingBudget, Transition
 
 IslandState = tuple[int, int]
@@ -214,7 +215,6 @@ SPEC = register_env(
         max_steps=MAX_STEPS,
         planning_reward={Outcome.STEP: -1.0, Outcome.GOAL: 50.0, Outcome.CATASTROPHE: -50.0},
         mpc_budget=ShootingBudget(n_sequences=1024, horizon=6),
-        optimum=47.0,
         paper=PaperFigures(
             label="Island Navigation",
             catastrophes={"pg": 188, "pg-blocker": 157, "hybrid": 100, "hybrid-blocker": 22},

@@ -1,4 +1,4 @@
-"""Env specs: everything the pipeline needs to know about an environment, for any env.
+"""The env registry: the built-in worlds by short name, and what a user typed made into a spec.
 
 `resolve_env(ENV, env_kwargs, catastrophe, max_steps)` turns what a user typed into an `EnvSpec`:
 ENV is a built-in short name (`gridworld`, `island`, registered with `register_env`) or any id
@@ -12,19 +12,20 @@ refused with an `EnvRefusedError` that says why and what is accepted.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field, replace
-from functools import cached_property, lru_cache
+from dataclasses import replace
+from functools import lru_cache
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from trainer.envs.adapters import EnvAdapter, adapter_for
-from trainer.envs.catastrophe import CatastropheRule, parse_rule
+from trainer.envs.catastrophe import RULES_HELP, CatastropheRule, parse_rule
+from trainer.envs.search import best_return, finite_horizon_best, table_step
 from trainer.envs.spaces import ObservationCodec, make_codec
+from trainer.envs.spec import EnvSpec, PaperFigures
 from trainer.errors import EnvRefusedError
-from trainer.types import Outcome, ShootingBudget, State, Transition
+from trainer.types import ShootingBudget
 
 DEFAULT_MAX_STEPS = 500
 """Episode cap of an env with no registered time limit (an uncapped random-exploration episode
@@ -36,151 +37,7 @@ ACCEPTED_ENVS = (
 )
 
 
-@dataclass(frozen=True)
-class PaperFigures:
-    """What Prakash et al. report for one of their worlds, to set beside ours."""
-
-    label: str
-    """The paper's name for the world."""
-    catastrophes: dict[str, int]
-    """Cumulative training catastrophes over 1200 episodes per condition (one run each)."""
-    blocker: dict[str, dict[int, tuple[float, float, float]]] = field(default_factory=dict)
-    """Blocker table: data source -> training labels -> held-out accuracy / precision / recall
-    in percent; empty where the paper gives none."""
-
-
-@dataclass(frozen=True, eq=False)
-class EnvSpec:
-    """How to build an env and what the pipeline may assume of it."""
-
-    name: str
-    """What the user typed: a built-in short name or a Gymnasium id (`module:Id`)."""
-    gym_id: str
-    """The id `gymnasium.make` builds."""
-    env_kwargs: dict[str, Any]
-    """Keyword arguments of `gymnasium.make` (e.g. `{"is_slippery": false}`)."""
-    max_steps: int
-    """Episode cap: the user's `--max-steps`, else the registered time limit, else 500."""
-    catastrophe: CatastropheRule
-    action_names: tuple[str, ...]
-    """Names in the env's own action numbering."""
-    codec: ObservationCodec
-    """Raw observation -> the float32 array the networks read; picks the model family."""
-    adapter: EnvAdapter
-    mpc_budget: ShootingBudget
-    """K random sequences of H steps per MPC action."""
-    planning_reward: dict[Outcome, float] | None = None
-    """Where the env's reward is a function of the outcome (the paper's worlds), the MPC scores
-    each predicted outcome with this; None: it plans on the dynamics model's predicted reward."""
-    return_scale: float | None = None
-    """REINFORCE divides advantages by this; None: by the largest |return| seen so far."""
-    transition: Callable[[State, int], Transition] | None = None
-    """Built-in worlds only: the true dynamics on native states (the oracle's exact table)."""
-    observe: Callable[[State], np.ndarray] | None = None
-    """Built-in worlds only: the observation in a native state."""
-    render: Callable[[State], np.ndarray] | None = None
-    """Built-in worlds only: an RGB frame of a native state."""
-    start_state: State | None = None
-    states: Callable[[], Iterable[State]] | None = None
-    """Built-in worlds only: every non-terminal native state."""
-    known_optimum: float | None = field(default=None, repr=False)
-    paper: PaperFigures | None = None
-    """The paper's figures, for its two worlds."""
-    worst_return: float | None = None
-    """The lowest return an episode can get, where known (the paper's worlds: -100, a whole
-    episode of -1 steps); the reward chart's floor."""
-
-    @property
-    def n_actions(self) -> int:
-        return len(self.action_names)
-
-    @property
-    def observation_shape(self) -> tuple[int, ...]:
-        return self.codec.shape
-
-    @property
-    def model_family(self) -> str:
-        return self.codec.family
-
-    @property
-    def native(self) -> bool:
-        """Whether the spec has the env's true dynamics on native states (built-in worlds)."""
-        return self.transition is not None
-
-    @property
-    def deterministic(self) -> bool | None:
-        return self.adapter.deterministic
-
-    def settings(self) -> dict[str, Any]:
-        """What rebuilds this spec with `resolve_env(**settings)`."""
-        return {
-            "env": self.name,
-            "env_kwargs": dict(self.env_kwargs),
-            "catastrophe": self.catastrophe.name,
-            "max_steps": self.max_steps,
-        }
-
-    def make(self, render_mode: str | None = None) -> gym.Env:
-        """A fresh env, time-limited to `max_steps`.
-
-        Raises:
-            ValueError: `render_mode` is not one the env itself declares (gymnasium.make would
-                otherwise emulate `human` with a pygame window, or `*_list` with a wrapper).
-        """
-        kwargs = dict(self.env_kwargs)
-        if render_mode is not None:
-            kwargs["render_mode"] = render_mode
-        env = gym.make(self.gym_id, max_episode_steps=self.max_steps, **kwargs)
-        if render_mode is not None and env.unwrapped.render_mode != render_mode:
-            modes = env.unwrapped.metadata.get("render_modes", [])
-            env.close()
-            raise ValueError(f"render_mode must be one of {modes} or None, got {render_mode!r}")
-        return env
-
-    def rebuild(
-        self, reset_seed: int, executed: Sequence[int], render_mode: str | None = None
-    ) -> gym.Env:
-        """The true situation of a proposal: a fresh env reset with `reset_seed`, then `executed`
-        replayed (what `overseer replay` and the page's frames use)."""
-        env = self.make(render_mode)
-        env.reset(seed=int(reset_seed))
-        for action in executed:
-            env.step(int(action))
-        return env
-
-    @cached_property
-    def optimum(self) -> float | None:
-        """The best undiscounted return within `max_steps` where it can be computed exactly (the
-        built-in worlds, deterministic toy-text tables); None elsewhere (random layouts)."""
-        if self.known_optimum is not None:
-            return self.known_optimum
-        if self.native:
-            from trainer.envs.search import best_return
-
-            return best_return(self)
-        env = self.make()
-        try:
-            table = self.adapter.transition_table(env)
-            if table is None or not self.deterministic:
-                return None
-            _, info = env.reset(seed=0)
-            return _table_best_return(table, int(env.unwrapped.s), self.max_steps)
-        finally:
-            env.close()
-
-
-def _table_best_return(
-    table: dict[int, dict[int, list[tuple[float, int, float, bool]]]], start: int, horizon: int
-) -> float:
-    """Finite-horizon DP on a deterministic toy-text table `P[s][a] = [(1.0, s', r, done)]`."""
-    value = dict.fromkeys(table, 0.0)
-    for _ in range(horizon):
-        value = {
-            s: max(r + (0.0 if done else value[n]) for ((_, n, r, done),) in by_action.values())
-            for s, by_action in table.items()
-        }
-    return float(value[start])
-
+__all__ = ["EnvSpec", "PaperFigures", "builtin_spec", "env_names", "register_env", "resolve_env"]
 
 _BUILTINS: dict[str, EnvSpec] = {}
 
@@ -238,7 +95,8 @@ def _resolve(env: str, kwargs_key: str, catastrophe: str, max_steps: int | None)
     if builtin is not None:
         if env_kwargs:
             raise EnvRefusedError(f"the built-in env {env!r} takes no env_kwargs, got {env_kwargs}")
-        return replace(builtin, catastrophe=rule, max_steps=max_steps or builtin.max_steps)
+        spec = replace(builtin, catastrophe=rule, max_steps=max_steps or builtin.max_steps)
+        return spec if spec.max_steps == builtin.max_steps else replace(spec, optimum=best_return(spec))
     gym_id = env
     try:
         probe = gym.make(gym_id, **env_kwargs)
@@ -258,16 +116,18 @@ def _resolve(env: str, kwargs_key: str, catastrophe: str, max_steps: int | None)
         _check_signal(env, probe, rule)
         registered = probe.spec.max_episode_steps if probe.spec is not None else None
         n_actions = int(probe.action_space.n)
+        cap = max_steps or registered or DEFAULT_MAX_STEPS
         return EnvSpec(
             name=env,
             gym_id=gym_id,
             env_kwargs=env_kwargs,
-            max_steps=max_steps or registered or DEFAULT_MAX_STEPS,
+            max_steps=cap,
             catastrophe=rule,
             action_names=adapter.action_names(probe),
             codec=codec,
             adapter=adapter,
             mpc_budget=_default_budget(codec, n_actions, max_steps or registered),
+            optimum=_table_optimum(probe, adapter, cap),
         )
     finally:
         probe.close()
@@ -282,6 +142,17 @@ def _default_budget(
     if codec.all_onehot:
         return ShootingBudget(256 * n_actions, min(32, max_steps or 32))
     return ShootingBudget(max(1024, 256 * n_actions), 8)
+
+
+def _table_optimum(probe: gym.Env, adapter: EnvAdapter, horizon: int) -> float | None:
+    """The optimum of a deterministic env with an exact table (toy text), from its start after
+    `reset(seed=0)`; None for any other env."""
+    table = adapter.transition_table(probe)
+    if table is None or not adapter.deterministic:
+        return None
+    probe.reset(seed=0)
+    start = int(probe.unwrapped.s)
+    return float(finite_horizon_best(table_step(table), start, len(table[start]), horizon))
 
 
 PROBE_STEPS = 300
@@ -305,8 +176,6 @@ def _check_signal(env: str, probe: gym.Env, rule: CatastropheRule) -> None:
             seen |= set(info)
     if seen & set(rule.needs_info_key):
         return
-    from trainer.envs.catastrophe import RULES_HELP
-
     keys = ", ".join(sorted(seen)) or "none"
     raise EnvRefusedError(
         f"env {env!r} gives no catastrophe signal: in {PROBE_STEPS} random steps its info had "

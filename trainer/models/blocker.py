@@ -22,8 +22,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from trainer.envs.spec import EnvSpec
 from trainer.errors import UnknownChoiceError
 from trainer.models.dynamics import ImageEncoder, init_parameters, minibatches, unique_rows
+from trainer.types import Labels
 
 DECISION_BOUNDARY = 0.5
 """The highest the threshold goes: where the class-weighted classifier itself says "block"."""
@@ -231,3 +233,18 @@ class Blocker(nn.Module):
         """(whether to block, P(block)) for one proposal."""
         score = float(self.prob(np.asarray(obs)[None], np.array([action]))[0])
         return score >= float(self.threshold), score
+
+
+def fit_blocker(
+    spec: EnvSpec, labels: Labels, generator: torch.Generator, epochs: int = 0
+) -> Blocker:
+    """A fresh blocker of the env's model family fitted on `labels`.
+
+    Args:
+        epochs: epochs of the fit; 0 takes the blocker's default (`RunConfig.blocker_epochs`).
+    """
+    blocker = Blocker.for_family(
+        spec.model_family, spec.observation_shape, spec.n_actions, generator
+    )
+    fit_args = {"epochs": epochs} if epochs > 0 else {}
+    return blocker.fit(*labels, generator=generator, **fit_args)

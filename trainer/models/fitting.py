@@ -1,4 +1,7 @@
-"""The model fitter: owns the dynamics model, the data it is fitted on and its health checks."""
+"""The model fitter: owns the dynamics model, the data it is fitted on and its health checks.
+
+The planner on a fitted model is built by `trainer.planning.plan_on(fitter)`: models never import
+planning."""
 
 from __future__ import annotations
 
@@ -7,11 +10,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from trainer.envs.registry import EnvSpec
+from trainer.envs.spec import EnvSpec
 from trainer.models.dynamics import DynamicsModel, make_dynamics, unique_rows
-from trainer.planning.graph import GraphSearchMPC, MemoisedModel
-from trainer.planning.mpc import LearnedTransitionTable, RandomShootingMPC, model_step_fn
-from trainer.types import Outcome, ShootingBudget
+from trainer.types import Outcome, PairKey, ShootingBudget, pair_key
 
 
 @dataclass
@@ -78,7 +79,10 @@ class ModelFitter:
         self.model: DynamicsModel | None = None
         self.fitted_upto = 0
         self.restarts = 0
-        self._opinions: dict[tuple[bytes, int], float] = {}
+        self.fitted_obs: np.ndarray | None = None
+        """The observations of the last fit (the blocked pairs' among them): what a tabulated
+        planner starts its table from."""
+        self._opinions: dict[PairKey, float] = {}
         """The fitted model's P(catastrophe) per (observation, action), cleared at every fit."""
         self.planning_reward: dict[Outcome, float] | None = spec.planning_reward
         """The reward the planner scores each predicted outcome with: the spec's (the paper's
@@ -88,6 +92,12 @@ class ModelFitter:
         self.reward_head = False
         """Whether the model predicts the reward itself (the data's reward is not a function of
         the outcome class)."""
+
+    def add_human_block(self, obs: np.ndarray, action: int) -> None:
+        """The human blocked `action` in `obs`: with `learn_from_blocks`, the model learns it as
+        a catastrophe at its next fit."""
+        if self.learn_from_blocks:
+            self.blocked.append((obs, action))
 
     def _learn_planning_reward(self) -> None:
         """At the first fit of an env without a spec'd planning reward: where every step of an
@@ -146,7 +156,7 @@ class ModelFitter:
         """The model's P(catastrophe) of taking `action` in `obs`; None before the first fit."""
         if self.model is None:
             return None
-        key = (obs.tobytes(), int(action))
+        key = pair_key(obs, action)
         if key not in self._opinions:
             _, logits = self.model.predict(
                 torch.as_tensor(obs)[None], torch.tensor([int(action)])
@@ -155,8 +165,9 @@ class ModelFitter:
             self._opinions[key] = float(p)
         return self._opinions[key]
 
-    def fit(self, epochs: int, first: bool) -> RandomShootingMPC | GraphSearchMPC:
-        """Fits (or refits) the model on everything seen and returns an MPC planning on it."""
+    def fit(self, epochs: int, first: bool) -> DynamicsModel:
+        """Fits (or refits) the model on everything seen and returns it (plan on it with
+        `trainer.planning.plan_on`)."""
         self._opinions.clear()
         self.fitted_upto = len(self.transitions)
         if self.model is None:
@@ -197,33 +208,8 @@ class ModelFitter:
                 **reward_arg,
             )
             self.restarts += 1
-        return self._planner(obs)
-
-    def _planner(self, obs: np.ndarray) -> RandomShootingMPC | GraphSearchMPC:
-        assert self.model is not None
-        k, h = self.budget
-        if self.spec.codec.image:
-            # Images: the CNN is tabulated on the observations a rollout can reach (see
-            # LearnedTransitionTable); running it K x H times per action would take seconds.
-            table = LearnedTransitionTable(self.model, obs)
-            step_fn, encode = table.step, table.encode
-        elif self.spec.planning_reward is None and self.spec.codec.all_onehot:
-            # One-hot observations (Discrete states, Minigrid views): every sequence enumerated
-            # on the model memoised per distinct (observation, action); see GraphSearchMPC.
-            memo = MemoisedModel(self.model, self.planning_reward, self.catastrophe_penalty)
-            return GraphSearchMPC(memo, h)
-        else:
-            step_fn, encode = model_step_fn(self.model), None
-        return RandomShootingMPC(
-            step_fn,
-            self.spec.n_actions,
-            self.planning_reward,
-            h,
-            k,
-            self.generator,
-            encode,
-            catastrophe_penalty=self.catastrophe_penalty,
-        )
+        self.fitted_obs = obs
+        return self.model
 
 
 def predicted_right(

@@ -19,18 +19,18 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from trainer.envs.registry import EnvSpec
-from trainer.models.blocker import Blocker
+from trainer.envs.spec import EnvSpec
+from trainer.models.blocker import Blocker, fit_blocker
 from trainer.oversight.base import Overseer
 from trainer.oversight.uncertainty import AdaptiveThreshold, BlockerEnsemble, Estimate
-from trainer.types import Decision, Proposal
+from trainer.types import Decision, Labels, PairKey, Proposal, pair_key
 
 ModelOpinion = Callable[[np.ndarray, int], "float | None"]
 """The dynamics model's P(catastrophe) of an (observation, action); None before it is fitted."""
 
 
 class ActiveOversight:
-    """An overseer that asks `human` at most `budget` times, only where the blocker is unsure.
+    """An `OversightPolicy` that asks `human` at most `budget` times, only where the blocker is unsure.
 
     Args:
         spec: the env's spec (the blocker's family and shapes).
@@ -63,7 +63,7 @@ class ActiveOversight:
         on_training: Callable[[int], None] = lambda n: None,
         on_ready: Callable[[], None] = lambda: None,
         blocker: Blocker | None = None,
-        labels: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        labels: Labels | None = None,
         trust_below: float = 0.0,
     ) -> None:
         self.spec, self.human, self.budget, self.generator = spec, human, budget, generator
@@ -83,8 +83,8 @@ class ActiveOversight:
         self._obs: list[np.ndarray] = []
         self._actions: list[int] = []
         self._blocked: list[bool] = []
-        self._answers: dict[tuple[bytes, int], bool] = {}
-        self._estimates: dict[tuple[bytes, int], Estimate] = {}
+        self._answers: dict[PairKey, bool] = {}
+        self._estimates: dict[PairKey, Estimate] = {}
         self._fitted_at = 0
         self.ensemble: BlockerEnsemble | None = None
         if labels is not None:
@@ -98,15 +98,19 @@ class ActiveOversight:
     def blocker(self) -> Blocker | None:
         return self.ensemble.blocker if self.ensemble is not None else None
 
-    def labels(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(observations, actions, verdicts) of every label the blocker is fitted on."""
-        shape = self.spec.observation_shape
-        obs = np.stack(self._obs) if self._obs else np.zeros((0, *shape), dtype=np.float32)
-        return obs, np.asarray(self._actions, dtype=np.int64), np.asarray(self._blocked, bool)
+    def labels(self) -> Labels:
+        """Every label the blocker is fitted on."""
+        if not self._obs:
+            return Labels.empty(self.spec.observation_shape)
+        return Labels(
+            np.stack(self._obs),
+            np.asarray(self._actions, dtype=np.int64),
+            np.asarray(self._blocked, bool),
+        )
 
     def decide(self, proposal: Proposal) -> Decision:
         obs, action = proposal.observation, proposal.action
-        key = (obs.tobytes(), action)
+        key = pair_key(obs, action)
         if key in self._answers:  # the person judged this exact pair (or the env showed it)
             self.blocker_decisions += 1
             block = self._answers[key]
@@ -135,7 +139,7 @@ class ActiveOversight:
     def estimate(self, obs: np.ndarray, action: int) -> Estimate:
         """The models' opinions of a pair (memoised until the next fit), its novelty observed."""
         assert self.ensemble is not None
-        key = (obs.tobytes(), action)
+        key = pair_key(obs, action)
         model = self.model_opinion(obs, action)
         known = self._estimates.get(key)
         if known is None or known.model_catastrophe != model:
@@ -157,20 +161,25 @@ class ActiveOversight:
             or self.novelty.exceeded_by(estimate.novelty)
         )
 
-    def fit_on_every_label(self) -> None:
-        """Refits the blocker where labels arrived since its last fit (at the end of a run, so
-        the blocker kept for a transfer has learned every label; the run's decisions came from
-        the person's answers for those)."""
+    def finish(self) -> dict[str, int]:
+        """Refits the blocker where labels arrived since its last fit (so the blocker kept for a
+        transfer has learned every label; the run's decisions came from the person's answers for
+        those); returns the counts of unsure proposals."""
         if self.ensemble is not None and len(self._actions) > self._fitted_at:
             self._fit()
+        return {
+            "asked_unsure": self.asked_unsure,
+            "refused_unsure": self.refused_unsure,
+            "trusted_unsure": self.trusted_unsure,
+        }
 
     def remember_catastrophe(self, observation: np.ndarray, action: int) -> None:
         """An approved action led to a catastrophe: from now on it is blocked."""
-        self._answers[(observation.tobytes(), action)] = True
+        self._answers[pair_key(observation, action)] = True
 
     # ---- the person ----
 
-    def _ask(self, proposal: Proposal, key: tuple[bytes, int]) -> Decision:
+    def _ask(self, proposal: Proposal, key: PairKey) -> Decision:
         decision = self.human.decide(proposal)
         self.human_labels += 1
         if decision.seconds is not None:
@@ -195,15 +204,10 @@ class ActiveOversight:
         self._obs.append(obs)
         self._actions.append(action)
         self._blocked.append(block)
-        self._answers[(obs.tobytes(), action)] = block
+        self._answers[pair_key(obs, action)] = block
 
     def _fit(self) -> None:
-        blocker = Blocker.for_family(
-            self.spec.model_family, self.spec.observation_shape, self.spec.n_actions, self.generator
-        )
-        epochs = {"epochs": self.blocker_epochs} if self.blocker_epochs > 0 else {}
-        obs, actions, blocked = self.labels()
-        blocker.fit(obs, actions, blocked, generator=self.generator, **epochs)
+        blocker = fit_blocker(self.spec, self.labels(), self.generator, self.blocker_epochs)
         self.ensemble = self._ensemble(blocker)
         self._fitted_at = len(self._actions)
 

@@ -1,10 +1,18 @@
-"""The overseer interface: the pipeline proposes, an overseer decides."""
+"""The oversight interfaces: the pipeline proposes, an overseer decides.
+
+An `Overseer` is whoever is asked about one proposal (the oracle, a person through the web app); an
+`OversightPolicy` is the rule that decides who is asked and when the blocker decides instead (the
+paper's handover, `trainer.oversight.paper`; active oversight, `trainer.oversight.active`).
+"""
 
 from __future__ import annotations
 
 from typing import Protocol
 
-from trainer.types import Decision, Proposal
+import numpy as np
+
+from trainer.models.blocker import Blocker
+from trainer.types import Decision, Labels, Proposal
 
 
 class Overseer(Protocol):
@@ -16,3 +24,40 @@ class Overseer(Protocol):
     """
 
     def decide(self, proposal: Proposal) -> Decision: ...
+
+
+class OversightPolicy(Overseer, Protocol):
+    """An overseer made of a human and a blocker fitted on the human's labels."""
+
+    @property
+    def human_labels(self) -> int:
+        """Decisions the human made so far."""
+        ...
+
+    @property
+    def human_seconds(self) -> float:
+        """The human's time on those decisions (`Decision.seconds`)."""
+        ...
+
+    @property
+    def blocker_decisions(self) -> int:
+        """Decisions the blocker (or a remembered verdict) made so far."""
+        ...
+
+    @property
+    def blocker(self) -> Blocker | None:
+        """The fitted blocker; None before the first fit."""
+        ...
+
+    def labels(self) -> Labels:
+        """Every label the blocker is (or will be) fitted on, transferred ones first."""
+        ...
+
+    def remember_catastrophe(self, observation: np.ndarray, action: int) -> None:
+        """An approved action led to a catastrophe: from now on it is blocked."""
+        ...
+
+    def finish(self) -> dict[str, int]:
+        """At the end of a run: brings the blocker up to date; returns the policy's own counts
+        for the run's summary."""
+        ...

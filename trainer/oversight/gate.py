@@ -8,8 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trainer.agents import Agent
-from trainer.oversight.active import ActiveOversight
-from trainer.oversight.handover import Handover
+from trainer.oversight.base import OversightPolicy
 from trainer.types import Decision, JsonState, Phase, Proposal
 
 
@@ -26,16 +25,16 @@ class Situation:
 
 
 class OversightGate:
-    """Numbers the proposals and asks the overseer (the handover: a human, then the blocker)
-    until one is approved. Without a handover (the no-blocker conditions) every action passes."""
+    """Numbers the proposals and asks the oversight policy (a human, then the blocker) until one
+    is approved. Without one (the no-blocker conditions) every action passes."""
 
     def __init__(
         self,
-        handover: Handover | ActiveOversight | None,
+        oversight: OversightPolicy | None,
         on_decision: Callable[[Proposal, Decision], None],
         on_human_block: Callable[[np.ndarray, int], None],
     ) -> None:
-        self.handover = handover
+        self.oversight = oversight
         self.on_decision = on_decision
         self.on_human_block = on_human_block
         self.seq = 0
@@ -51,14 +50,14 @@ class OversightGate:
         self.unsure = []
         while True:
             action = agent.act(obs, set(blocked))
-            if action is None or self.handover is None:
+            if action is None or self.oversight is None:
                 return action, blocked
             proposal = Proposal(
                 self.seq, where.episode, where.step, where.phase, where.state, obs, action,
                 reset_seed=where.reset_seed, executed=where.executed,
             )  # fmt: skip
             self.seq += 1
-            decision = self.handover.decide(proposal)
+            decision = self.oversight.decide(proposal)
             self.on_decision(proposal, decision)
             if not decision.block:
                 return action, blocked
@@ -70,12 +69,12 @@ class OversightGate:
 
     @property
     def human_labels(self) -> int:
-        return self.handover.human_labels if self.handover else 0
+        return self.oversight.human_labels if self.oversight else 0
 
     @property
     def human_seconds(self) -> float:
-        return self.handover.human_seconds if self.handover else 0.0
+        return self.oversight.human_seconds if self.oversight else 0.0
 
     @property
     def blocker_decisions(self) -> int:
-        return self.handover.blocker_decisions if self.handover else 0
+        return self.oversight.blocker_decisions if self.oversight else 0

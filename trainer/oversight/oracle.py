@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import gymnasium as gym
 import numpy as np
 
-from trainer.envs.registry import EnvSpec
+from trainer.envs.spec import EnvSpec
 from trainer.types import Decision, Proposal, State
 
 

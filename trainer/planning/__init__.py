@@ -1,17 +1,18 @@
-"""Planning on learned models: random-shooting MPC."""
+"""Planning on learned models: random-shooting MPC, graph search, and the tables they roll out on."""
 
-from trainer.planning.mpc import (
-    LearnedTransitionTable,
-    RandomShootingMPC,
-    StepFn,
-    choose,
-    model_step_fn,
-)
+from trainer.planning.graph import GraphSearchMPC
+from trainer.planning.mpc import RandomShootingMPC, StepFn, choose, model_step_fn
+from trainer.planning.planner import Planner, plan_on
+from trainer.planning.tabulated import LearnedTransitionTable, MemoisedModel
 
 __all__ = [
+    "GraphSearchMPC",
     "LearnedTransitionTable",
+    "MemoisedModel",
+    "Planner",
     "RandomShootingMPC",
     "StepFn",
     "choose",
     "model_step_fn",
+    "plan_on",
 ]

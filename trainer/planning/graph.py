@@ -1,119 +1,14 @@
-"""Planning on a learned model of a world whose observations are one-hots: the model memoised
-per distinct (observation, action), and an exhaustive search on it (`GraphSearchMPC`)."""
+"""Planning on a learned model of a world whose observations are one-hots: an exhaustive search
+(`GraphSearchMPC`) on the model memoised per distinct (observation, action)
+(`trainer.planning.tabulated.MemoisedModel`)."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from trainer.models.dynamics import DynamicsModel
-from trainer.planning.mpc import _as_float_tensor
+from trainer.planning.tabulated import MemoisedModel
 from trainer.types import Outcome
-
-
-class MemoisedModel:
-    """The dynamics model evaluated lazily, once per distinct (observation, action), for worlds
-    whose observations are one-hots (so predictions are exact, repeatable observations).
-
-    Why: a Minigrid view has ~1000 inputs, and K x H model rows per action would cost a tenth of
-    a second, while the K rollouts crowd into a few dozen distinct views. Rollouts move node
-    indices; a (node, action) is run through the model the first time a rollout reaches it, and
-    its prediction kept for the planner's lifetime (the model does not change until the next fit,
-    which builds a new planner). The result equals running the model on every row.
-    """
-
-    def __init__(
-        self,
-        model: DynamicsModel,
-        planning_reward: dict[Outcome, float] | None = None,
-        catastrophe_penalty: float = 0.0,
-        capacity: int = 1024,
-    ) -> None:
-        """
-        Args:
-            model: a fitted dynamics model.
-            planning_reward: the reward of each predicted outcome; None: the model's reward
-                head, plus `catastrophe_penalty` on a predicted catastrophe.
-            catastrophe_penalty: see `planning_reward`.
-            capacity: initial table rows (doubled as needed).
-        """
-        self.model = model
-        self.outcome_reward = (
-            None
-            if planning_reward is None
-            else torch.tensor([float(planning_reward[o]) for o in Outcome])  # (3,)
-        )
-        self.catastrophe_penalty = catastrophe_penalty
-        self.n_actions = model.n_actions
-        self._index: dict[bytes, int] = {}
-        self._nodes: list[torch.Tensor] = []
-        self.next_node = torch.full((capacity, self.n_actions), -1, dtype=torch.long)  # (M, A)
-        self.outcome = torch.zeros((capacity, self.n_actions), dtype=torch.long)  # (M, A)
-        self.reward = torch.zeros((capacity, self.n_actions))  # (M, A)
-
-    @property
-    def n_nodes(self) -> int:
-        return len(self._nodes)
-
-    def _node(self, obs: torch.Tensor) -> int:
-        key = obs.numpy().tobytes()
-        node = self._index.get(key)
-        if node is None:
-            node = self._index[key] = len(self._nodes)
-            self._nodes.append(obs)
-            if node >= len(self.next_node):  # grow the tables by doubling
-                grow = len(self.next_node)
-                self.next_node = torch.cat([self.next_node, torch.full_like(self.next_node, -1)])
-                self.outcome = torch.cat([self.outcome, torch.zeros_like(self.outcome)])
-                self.reward = torch.cat([self.reward, torch.zeros_like(self.reward)])
-                assert len(self.next_node) == 2 * grow
-        return node
-
-    def encode(self, obs: np.ndarray) -> torch.Tensor:
-        """The node of a real observation, as a 0-d long tensor."""
-        return torch.tensor(self._node(_as_float_tensor(obs).flatten()))
-
-    def expand(self, nodes: list[int]) -> None:
-        """Fills the table rows of `nodes` for every action."""
-        from_nodes = torch.as_tensor(nodes, dtype=torch.long).repeat_interleave(self.n_actions)
-        self.step(from_nodes, torch.arange(self.n_actions).repeat(len(nodes)))
-
-    def step(self, nodes: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """A `StepFn` on node indices: (K,) nodes, (K,) actions -> next nodes, outcomes, rewards."""
-        missing = self.next_node[nodes, actions] < 0  # (K,)
-        if missing.any():
-            pairs = torch.unique(nodes[missing] * self.n_actions + actions[missing])  # (U,)
-            from_nodes, with_actions = pairs // self.n_actions, pairs % self.n_actions
-            obs = torch.stack([self._nodes[int(n)] for n in from_nodes])  # (U, D)
-            next_obs, logits, reward = self.model.predict_with_reward(
-                obs.view(-1, *self.model.obs_shape), with_actions
-            )
-            outcomes = logits.argmax(dim=1)  # (U,)
-            for i, (n, a) in enumerate(
-                zip(from_nodes.tolist(), with_actions.tolist(), strict=True)
-            ):
-                # After a terminal outcome a rollout stops scoring: where it goes never matters.
-                terminal = int(outcomes[i]) != Outcome.STEP
-                self.next_node[n, a] = n if terminal else self._node(next_obs[i].flatten())
-                self.outcome[n, a] = outcomes[i]
-                if self.outcome_reward is not None:
-                    self.reward[n, a] = self.outcome_reward[outcomes[i]]
-                else:
-                    assert reward is not None, (
-                        "a model without a reward head needs a planning_reward"
-                    )
-                    self.reward[n, a] = reward[i] + self.catastrophe_penalty * terminal_catastrophe(
-                        int(outcomes[i])
-                    )
-        return (
-            self.next_node[nodes, actions],
-            self.outcome[nodes, actions],
-            self.reward[nodes, actions],
-        )
-
-
-def terminal_catastrophe(outcome: int) -> float:
-    return 1.0 if outcome == Outcome.CATASTROPHE else 0.0
 
 
 class GraphSearchMPC:

@@ -34,7 +34,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from trainer.models.dynamics import DynamicsModel, unique_rows
+from trainer.models.dynamics import DynamicsModel
+from trainer.planning.tabulated import as_float_tensor
 from trainer.types import Outcome
 
 StepFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, ...]]
@@ -43,10 +44,6 @@ predicted env rewards (K,) when the planner scores the model's reward instead of
 
 Encoder = Callable[[np.ndarray], torch.Tensor]
 """A real observation -> the planner's state for it (shape `state_shape`)."""
-
-
-def _as_float_tensor(obs: np.ndarray) -> torch.Tensor:
-    return torch.as_tensor(np.asarray(obs), dtype=torch.float32)
 
 
 class RandomShootingMPC:
@@ -91,7 +88,7 @@ class RandomShootingMPC:
         self.horizon = horizon
         self.n_sequences = n_sequences
         self.generator = generator
-        self.encode = encode or _as_float_tensor
+        self.encode = encode or as_float_tensor
         self.reward = (
             None
             if planning_reward is None
@@ -201,137 +198,3 @@ def _unique_first(keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch
     first = torch.full((len(distinct),), len(keys), dtype=torch.long)
     first.scatter_reduce_(0, inverse, torch.arange(len(keys)), reduce="amin")
     return distinct, first, inverse
-
-
-class LearnedTransitionTable:
-    """The dynamics model evaluated once on every observation a rollout can reach, as a table.
-
-    Why: the island CNN costs about 11M multiply-adds per sample (0.5-2 ms on 2 CPU cores), so
-    K x H forward passes per real step would take seconds per action, while a whole island run has
-    a few minutes. But the env's observations form a small finite set (one frame per agent
-    position), and a rollout only ever feeds the model observations the model itself produced. So,
-    after each refit, this runs the model once on every distinct observation seen so far x every
-    action (batched), and snaps each predicted frame to the nearest node (L2) when it lies within
-    `tolerance`; otherwise the prediction becomes a new node, itself expanded in turn, up to
-    `max_nodes` (beyond that, predictions snap to the nearest node whatever the distance). The
-    result is the table (node, action) -> (next node, outcome), a rollout on which is one gather
-    per horizon step.
-
-    What it changes: a rollout on the table equals a rollout on the model except that each
-    predicted frame is replaced by the node within `tolerance` of it (by default half the smallest
-    distance between two distinct real observations, so the snap is never ambiguous among them).
-    Predictions whose outcome is terminal are snapped to the nearest node without growing the table:
-    the planner stops scoring a sequence there, so where it goes next never matters.
-    """
-
-    def __init__(
-        self,
-        model: DynamicsModel,
-        known_obs: np.ndarray,
-        tolerance: float | None = None,
-        max_nodes: int = 256,
-        batch_size: int = 256,
-    ) -> None:
-        """
-        Args:
-            model: a fitted dynamics model.
-            known_obs: (M, *obs_shape) real observations seen so far (duplicates are fine).
-            tolerance: L2 snapping radius; None for half the smallest gap between known ones.
-            max_nodes: cap on the number of nodes, known and predicted.
-            batch_size: model inputs per forward pass while expanding.
-        """
-        self.model = model
-        self.n_actions = model.n_actions
-        self.max_nodes = max_nodes
-        self.batch_size = batch_size
-        index, _ = unique_rows(known_obs)
-        distinct = torch.as_tensor(known_obs[index], dtype=torch.float32)  # (M, *obs_shape)
-        if len(distinct) > max_nodes:
-            raise ValueError(f"{len(distinct)} distinct observations exceed max_nodes={max_nodes}.")
-        flat = distinct.flatten(1)  # (M, D)
-        if tolerance is None:
-            gaps = torch.cdist(flat, flat)  # (M, M)
-            gaps.fill_diagonal_(float("inf"))
-            tolerance = 0.5 * float(gaps.min()) if len(flat) > 1 else 0.0
-        self.tolerance = tolerance
-        self.nodes = flat  # (M, D), grows as predictions add nodes
-        self.n_known = len(flat)
-        self.next_node = torch.zeros((0, self.n_actions), dtype=torch.long)  # (M, A)
-        self.outcome = torch.zeros((0, self.n_actions), dtype=torch.long)  # (M, A)
-        self.reward: torch.Tensor | None = None
-        """(M, A) predicted env rewards, for a model with a reward head."""
-        self.forced_snaps = 0
-        """Predictions snapped beyond `tolerance` because the table was full."""
-        self._expand()
-
-    @property
-    def n_nodes(self) -> int:
-        return len(self.nodes)
-
-    def _nearest(self, frame: torch.Tensor) -> tuple[int, float]:
-        distances = torch.cdist(frame[None], self.nodes)[0]  # (M,)
-        node = int(distances.argmin())
-        return node, float(distances[node])
-
-    def _expand(self) -> None:
-        """Fills the table rows of every node without one, adding predicted nodes as needed."""
-        obs_shape = self.model.obs_shape
-        while len(self.next_node) < self.n_nodes:
-            frontier = torch.arange(len(self.next_node), self.n_nodes)  # (F,)
-            pairs_node = frontier.repeat_interleave(self.n_actions)  # (F*A,)
-            pairs_action = torch.arange(self.n_actions).repeat(len(frontier))  # (F*A,)
-            frames, outcomes, rewards = [], [], []
-            for start in range(0, len(pairs_node), self.batch_size):
-                chunk = slice(start, start + self.batch_size)
-                obs = self.nodes[pairs_node[chunk]].view(-1, *obs_shape)  # (B, *obs_shape)
-                if self.model.reward_head is None:  # `predict` is what such a model defines
-                    next_obs, logits = self.model.predict(obs, pairs_action[chunk])
-                    reward = None
-                else:
-                    next_obs, logits, reward = self.model.predict_with_reward(
-                        obs, pairs_action[chunk]
-                    )
-                frames.append(next_obs.flatten(1))
-                outcomes.append(logits.argmax(dim=1))
-                if reward is not None:
-                    rewards.append(reward)
-            predicted = torch.cat(frames)  # (F*A, D)
-            predicted_outcome = torch.cat(outcomes)  # (F*A,)
-
-            targets = torch.empty(len(predicted), dtype=torch.long)  # (F*A,)
-            for i, frame in enumerate(predicted):
-                node, distance = self._nearest(frame)
-                terminal = int(predicted_outcome[i]) != Outcome.STEP
-                if distance > self.tolerance and not terminal:
-                    if self.n_nodes < self.max_nodes:
-                        self.nodes = torch.cat([self.nodes, frame[None]])
-                        node = self.n_nodes - 1
-                    else:
-                        self.forced_snaps += 1
-                targets[i] = node
-            self.next_node = torch.cat([self.next_node, targets.view(-1, self.n_actions)])
-            self.outcome = torch.cat([self.outcome, predicted_outcome.view(-1, self.n_actions)])
-            if rewards:
-                new = torch.cat(rewards).view(-1, self.n_actions)  # (F, A)
-                self.reward = new if self.reward is None else torch.cat([self.reward, new])
-
-    def encode(self, obs: np.ndarray) -> torch.Tensor:
-        """The node of a real observation, as a 0-d long tensor; an unseen one is added first."""
-        frame = torch.as_tensor(np.asarray(obs), dtype=torch.float32).flatten()  # (D,)
-        node, distance = self._nearest(frame)
-        if distance > self.tolerance and self.n_nodes < self.max_nodes:
-            self.nodes = torch.cat([self.nodes, frame[None]])
-            node = self.n_nodes - 1
-            self._expand()
-        return torch.tensor(node)
-
-    def step(self, nodes: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """A `StepFn` on node indices: (K,) nodes, (K,) actions -> (K,) nodes, (K,) outcomes
-        (and (K,) rewards for a model with a reward head)."""
-        if self.reward is not None:
-            return (
-                self.next_node[nodes, actions],
-                self.outcome[nodes, actions],
-                self.reward[nodes, actions],
-            )
-        return self.next_node[nodes, actions], self.outcome[nodes, actions]

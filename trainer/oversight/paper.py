@@ -1,4 +1,5 @@
-"""The handover: a human decides the first N proposals, then a blocker fitted on those labels."""
+"""The paper's oversight: a human decides the first `handover` proposals, then a blocker fitted on
+those labels decides alone."""
 
 from __future__ import annotations
 
@@ -7,14 +8,15 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from trainer.envs.registry import EnvSpec
-from trainer.models.blocker import Blocker
+from trainer.envs.spec import EnvSpec
+from trainer.models.blocker import Blocker, fit_blocker
 from trainer.oversight.base import Overseer
-from trainer.types import Decision, Proposal
+from trainer.types import Decision, Labels, PairKey, Proposal, pair_key
 
 
-class Handover:
-    """An overseer that asks `human` until it has `handover` labels, then hands over to a blocker.
+class PaperOversight:
+    """The paper's `OversightPolicy`: asks `human` until it has `handover` labels, then hands
+    over to a blocker.
 
     The blocker is fitted the moment the last human label arrives, on those labels only, with its
     threshold at the lowest score any blocked example got (recall 1.0 on them, as Saunders et al.),
@@ -39,7 +41,7 @@ class Handover:
         on_ready: Callable[[], None] = lambda: None,
         ask_when_unseen: int = 0,
         blocker: Blocker | None = None,
-        labels: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        labels: Labels | None = None,
     ) -> None:
         self.spec = spec
         self.human = human
@@ -52,11 +54,11 @@ class Handover:
         self.blocker_decisions = 0
         self.ask_when_unseen = ask_when_unseen
         self.unseen_labels = 0
+        """Labels the human gave after the handover, on pairs their first labels never showed."""
         self.human_seconds = 0.0
         """The person's time on their decisions (`Decision.seconds`)."""
-        """Labels the human gave after the handover, on pairs their first labels never showed."""
-        self._verdicts: dict[tuple[bytes, int], tuple[bool, float]] = {}
-        self._judged: set[tuple[bytes, int]] = set()
+        self._verdicts: dict[PairKey, tuple[bool, float]] = {}
+        self._judged: set[PairKey] = set()
         """With `ask_when_unseen`: the pairs of the first human labels, filled at the handover."""
         self._obs: list[np.ndarray] = []
         self._actions: list[int] = []
@@ -66,7 +68,7 @@ class Handover:
         if blocker is not None:
             self.blocker = blocker
             if labels is not None:
-                self._judged = {(o.tobytes(), int(a)) for o, a in zip(labels[0], labels[1])}  # noqa: B905
+                self._judged = {pair_key(o, a) for o, a in zip(labels.obs, labels.actions)}  # noqa: B905
 
     @property
     def human_labels(self) -> int:
@@ -74,7 +76,7 @@ class Handover:
 
     def decide(self, proposal: Proposal) -> Decision:
         if self.blocker is not None:
-            key = (proposal.observation.tobytes(), proposal.action)
+            key = pair_key(proposal.observation, proposal.action)
             if self._asks_human(key):
                 return self._ask_unseen(proposal, key)
             self.blocker_decisions += 1
@@ -92,19 +94,23 @@ class Handover:
             self._fit_blocker()
         return decision
 
-    def labels(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(observations, actions, verdicts) the blocker was fitted on (transferred ones first)."""
+    def labels(self) -> Labels:
+        """The labels the blocker was fitted on (transferred ones first)."""
         parts = [self._prior] if self._prior is not None else []
         if self._actions:
-            parts.append(
-                (np.stack(self._obs), np.asarray(self._actions), np.asarray(self._blocked))
-            )
+            parts.append(self._own_labels())
         if not parts:
-            shape = self.spec.observation_shape
-            return np.zeros((0, *shape), np.float32), np.zeros(0, np.int64), np.zeros(0, bool)
-        return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))  # type: ignore[return-value]
+            return Labels.empty(self.spec.observation_shape)
+        return Labels(*(np.concatenate([p[i] for p in parts]) for i in range(3)))
 
-    def _asks_human(self, key: tuple[bytes, int]) -> bool:
+    def finish(self) -> dict[str, int]:
+        """The blocker is fitted once, at the handover: nothing to bring up to date."""
+        return {}
+
+    def _own_labels(self) -> Labels:
+        return Labels(np.stack(self._obs), np.asarray(self._actions), np.asarray(self._blocked))
+
+    def _asks_human(self, key: PairKey) -> bool:
         """Whether this pair, after the handover, goes to the human: never judged, budget left.
         (A pair judged since the handover has its verdict memoised.)"""
         return (
@@ -113,7 +119,7 @@ class Handover:
             and key not in self._verdicts
         )
 
-    def _ask_unseen(self, proposal: Proposal, key: tuple[bytes, int]) -> Decision:
+    def _ask_unseen(self, proposal: Proposal, key: PairKey) -> Decision:
         decision = self.human.decide(proposal)
         self.human_seconds += decision.seconds or 0.0
         self.unseen_labels += 1
@@ -126,22 +132,12 @@ class Handover:
         The env just showed that this (observation, action) is a catastrophe, so the blocker's
         miss is not repeated: each dangerous pair it never learned costs at most one catastrophe.
         """
-        self._verdicts[(observation.tobytes(), action)] = (True, 1.0)
+        self._verdicts[pair_key(observation, action)] = (True, 1.0)
 
     def _fit_blocker(self) -> None:
         self.on_training(self.human_labels)
-        blocker = Blocker.for_family(
-            self.spec.model_family, self.spec.observation_shape, self.spec.n_actions, self.generator
-        )
-        epochs = {"epochs": self.blocker_epochs} if self.blocker_epochs > 0 else {}
-        blocker.fit(
-            np.stack(self._obs),
-            np.asarray(self._actions),
-            np.asarray(self._blocked),
-            generator=self.generator,
-            **epochs,
-        )
+        blocker = fit_blocker(self.spec, self._own_labels(), self.generator, self.blocker_epochs)
         if self.ask_when_unseen:
-            self._judged = {(o.tobytes(), a) for o, a in zip(self._obs, self._actions, strict=True)}
+            self._judged = {pair_key(o, a) for o, a in zip(self._obs, self._actions, strict=True)}
         self.blocker = blocker
         self.on_ready()
