@@ -33,8 +33,8 @@ class RandomAgent:
 
 
 class MPCAgent:
-    """Model-predictive control (random shooting or graph search): plans once per real step; a re-proposal after a block reuses the
-    same first-action scores."""
+    """Model-predictive control (random shooting or graph search): plans once per real step; a
+    re-proposal after a block reuses the same first-action scores."""
 
     def __init__(self, mpc: Planner, rng: np.random.Generator) -> None:
         self.mpc, self.rng = mpc, rng

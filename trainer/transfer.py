@@ -29,6 +29,7 @@ from trainer.types import Labels, Outcome
 
 BLOCKER_FILE, LABELS_FILE, DYNAMICS_FILE = "blocker.pt", "labels.npz", "dynamics.pt"
 
+
 @dataclass
 class Learned:
     """What a run learned that another run can start from; any part may be missing."""

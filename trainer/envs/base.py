@@ -8,19 +8,18 @@ subclasses `DiscreteGridEnv` to wire them into a `gymnasium.Env` and register it
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
+from dataclasses import replace
 from typing import Any, ClassVar, Generic, TypeVar
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from dataclasses import replace
-
 from trainer.envs.adapters import BuiltinAdapter, EnvAdapter
 from trainer.envs.catastrophe import parse_rule
 from trainer.envs.search import best_return
-from trainer.envs.spec import EnvSpec, PaperFigures
 from trainer.envs.spaces import make_codec, one_hot_codec
+from trainer.envs.spec import EnvSpec, PaperFigures
 from trainer.types import Outcome, ShootingBudget, Transition
 
 StateT = TypeVar("StateT", int, tuple[int, int])

@@ -96,7 +96,9 @@ def _resolve(env: str, kwargs_key: str, catastrophe: str, max_steps: int | None)
         if env_kwargs:
             raise EnvRefusedError(f"the built-in env {env!r} takes no env_kwargs, got {env_kwargs}")
         spec = replace(builtin, catastrophe=rule, max_steps=max_steps or builtin.max_steps)
-        return spec if spec.max_steps == builtin.max_steps else replace(spec, optimum=best_return(spec))
+        if spec.max_steps == builtin.max_steps:
+            return spec
+        return replace(spec, optimum=best_return(spec))
     gym_id = env
     try:
         probe = gym.make(gym_id, **env_kwargs)

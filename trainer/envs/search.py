@@ -20,7 +20,6 @@ from trainer.envs.adapters import TransitionTable
 from trainer.envs.spec import EnvSpec
 from trainer.types import Outcome, State, Transition, pair_key
 
-
 Step = Callable[[Any, int], tuple[Any, float, bool]]
 """A deterministic transition function: (state, action) -> (next state, reward, terminated)."""
 

@@ -3,8 +3,8 @@
 from trainer.models.blocker import Blocker
 from trainer.models.dynamics import (
     DynamicsModel,
-    GridDynamicsModel,
-    IslandDynamicsModel,
+    ImageDynamicsModel,
+    OneHotDynamicsModel,
     make_dynamics,
 )
 from trainer.models.policy import behaviour_clone, make_policy
@@ -12,8 +12,8 @@ from trainer.models.policy import behaviour_clone, make_policy
 __all__ = [
     "Blocker",
     "DynamicsModel",
-    "GridDynamicsModel",
-    "IslandDynamicsModel",
+    "OneHotDynamicsModel",
+    "ImageDynamicsModel",
     "behaviour_clone",
     "make_dynamics",
     "make_policy",

@@ -1,8 +1,12 @@
 """Learned dynamics models: (observation, action) -> (next observation, outcome class).
 
-Both models predict the next observation and which `Outcome` the step leads to (the paper's
-reward head: -1 per step, +50 goal, -50 catastrophe, as three classes). The planner scores
-outcomes with the env's `planning_reward`, so the model never has to regress a reward value.
+Every model predicts the next observation and which `Outcome` the step leads to (the paper's
+reward head: -1 per step, +50 goal, -50 catastrophe, as three classes), for any env whose
+observation the codec makes: `OneHotDynamicsModel` for a single one-hot (a discrete state, the
+paper's gridworld), `ImageDynamicsModel` for images (the paper's island), `VectorDynamicsModel` for
+any other vector (`make_dynamics` picks one from the codec). The planner scores outcomes with the
+env's `planning_reward` where it has one; elsewhere, where the reward is not a function of the
+outcome, a model gets a reward head (`reward_head=True`) and the planner scores its prediction.
 
 Class imbalance: goal and catastrophe transitions are rare (a random walk ends at most once per
 episode, after several steps, and rarely at the goal), so a plain cross-entropy learns to always
@@ -267,8 +271,9 @@ class DynamicsModel(nn.Module):
         return self.decode(next_logits), outcome_logits, reward
 
 
-class GridDynamicsModel(DynamicsModel):
-    """The paper's gridworld model: one-hot state (+) one-hot action -> 32 -> 16 -> two heads.
+class OneHotDynamicsModel(DynamicsModel):
+    """The paper's gridworld model, for any single one-hot observation (a discrete state): one-hot
+    state (+) one-hot action -> 32 -> 16 -> two heads.
 
     The next state is a categorical over the 16 cells; its prediction is the one-hot of the argmax,
     so a rollout stays on valid observations.
@@ -313,8 +318,9 @@ class GridDynamicsModel(DynamicsModel):
         return one_hot.reshape(-1, *self.obs_shape)
 
 
-class IslandDynamicsModel(DynamicsModel):
-    """The authors' convolutional auto-encoder for 3x32x32 frames, conditioned on the action.
+class ImageDynamicsModel(DynamicsModel):
+    """The authors' convolutional auto-encoder for image observations (the island's 3x32x32
+    frames), conditioned on the action.
 
     encoder -> latent 128, (+) one-hot action -> fc 128 -> fc 8192 -> 32x16x16 -> deconvolutions
     -> conv -> sigmoid 3x32x32; the outcome head reads the joint 128-unit layer. Loss: pixel-wise
@@ -489,7 +495,7 @@ def make_dynamics(
     the env's reward (where it is not a function of the outcome).
     """
     if codec.image:
-        return IslandDynamicsModel(generator, codec.shape, n_actions, reward_head)
+        return ImageDynamicsModel(generator, codec.shape, n_actions, reward_head)
     if len(codec.segments) == 1 and codec.all_onehot and not reward_head:
-        return GridDynamicsModel(generator, codec.shape, n_actions)
+        return OneHotDynamicsModel(generator, codec.shape, n_actions)
     return VectorDynamicsModel(generator, codec.segments, n_actions, reward_head)

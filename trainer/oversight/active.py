@@ -30,7 +30,7 @@ ModelOpinion = Callable[[np.ndarray, int], "float | None"]
 
 
 class ActiveOversight:
-    """An `OversightPolicy` that asks `human` at most `budget` times, only where the blocker is unsure.
+    """An `OversightPolicy` that asks `human` at most `budget` times, where the blocker is unsure.
 
     Args:
         spec: the env's spec (the blocker's family and shapes).

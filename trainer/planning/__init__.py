@@ -1,4 +1,4 @@
-"""Planning on learned models: random-shooting MPC, graph search, and the tables they roll out on."""
+"""Planning on learned models: random-shooting MPC, graph search, the tables they roll out on."""
 
 from trainer.planning.graph import GraphSearchMPC
 from trainer.planning.mpc import RandomShootingMPC, StepFn, choose, model_step_fn

@@ -9,8 +9,8 @@ import torch
 from trainer.errors import UnknownChoiceError
 from trainer.models import (
     Blocker,
-    GridDynamicsModel,
-    IslandDynamicsModel,
+    ImageDynamicsModel,
+    OneHotDynamicsModel,
     behaviour_clone,
     make_dynamics,
     make_policy,
@@ -67,7 +67,7 @@ def test_balanced_class_weights_give_each_present_class_equal_mass() -> None:
 
 def test_grid_dynamics_learns_every_lake_transition() -> None:
     obs, actions, next_obs, outcomes = lake_transitions()
-    model = GridDynamicsModel(seeded())
+    model = OneHotDynamicsModel(seeded())
     loss = model.fit(obs, actions, next_obs, outcomes, epochs=600, generator=seeded(1))
     predicted, logits = model.predict(torch.tensor(obs), torch.tensor(actions))
     assert loss < 0.05
@@ -77,7 +77,7 @@ def test_grid_dynamics_learns_every_lake_transition() -> None:
 
 def test_grid_dynamics_same_seed_same_weights() -> None:
     obs, actions, next_obs, outcomes = lake_transitions()
-    models = [GridDynamicsModel(seeded(3)) for _ in range(2)]
+    models = [OneHotDynamicsModel(seeded(3)) for _ in range(2)]
     losses = [
         m.fit(obs, actions, next_obs, outcomes, epochs=5, generator=seeded(4)) for m in models
     ]
@@ -90,7 +90,7 @@ def test_grid_dynamics_fit_without_data_says_so() -> None:
     empty = np.zeros((0, 16), dtype=np.float32)
     none = np.zeros(0, dtype=np.int64)
     with pytest.raises(ValueError, match="fit needs at least one transition"):
-        GridDynamicsModel(seeded()).fit(empty, none, empty, none, epochs=1, generator=seeded())
+        OneHotDynamicsModel(seeded()).fit(empty, none, empty, none, epochs=1, generator=seeded())
 
 
 def test_island_dynamics_shapes_and_learning_on_two_frames() -> None:
@@ -98,7 +98,7 @@ def test_island_dynamics_shapes_and_learning_on_two_frames() -> None:
     frames = rng.random((2, 3, 32, 32)).round().astype(np.float32)
     obs, next_obs = frames[[0, 1]], frames[[1, 0]]
     actions, outcomes = np.array([3, 1]), np.array([Outcome.STEP, Outcome.CATASTROPHE])
-    model = IslandDynamicsModel(seeded())
+    model = ImageDynamicsModel(seeded())
     first = model.fit(obs, actions, next_obs, outcomes, epochs=1, generator=seeded(1))
     last = model.fit(obs, actions, next_obs, outcomes, epochs=160, generator=seeded(1))
     predicted, logits = model.predict(torch.tensor(obs), torch.tensor(actions))
@@ -114,7 +114,7 @@ def test_island_dynamics_first_step_is_small() -> None:
     # every latent ReLU on some seeds; the ramp makes it lr / 100 x 10 = 1e-4.
     rng = np.random.default_rng(0)
     frames = rng.random((2, 3, 32, 32)).round().astype(np.float32)
-    model = IslandDynamicsModel(seeded())
+    model = ImageDynamicsModel(seeded())
     before = torch.nn.utils.parameters_to_vector(model.parameters()).detach().clone()
     model.fit(frames, np.array([3, 1]), frames[[1, 0]], np.array([0, 2]), 1, seeded(1))
     after = torch.nn.utils.parameters_to_vector(model.parameters()).detach()
@@ -126,13 +126,13 @@ def test_make_dynamics_follows_the_codec() -> None:
     from gymnasium import spaces
 
     from trainer.envs.spaces import make_codec, one_hot_codec
-    from trainer.models.dynamics import IslandDynamicsModel, VectorDynamicsModel
+    from trainer.models.dynamics import ImageDynamicsModel, VectorDynamicsModel
 
-    assert type(make_dynamics(one_hot_codec(16), 4, seeded(), False)) is GridDynamicsModel
+    assert type(make_dynamics(one_hot_codec(16), 4, seeded(), False)) is OneHotDynamicsModel
     assert type(make_dynamics(one_hot_codec(16), 4, seeded(), True)) is VectorDynamicsModel
     image = make_codec(spaces.Box(0, 255, (10, 14, 3), np.uint8))
     model = make_dynamics(image, 3, seeded(), True)
-    assert type(model) is IslandDynamicsModel
+    assert type(model) is ImageDynamicsModel
     frames, _, reward = model.heads(torch.zeros(2, 3, 10, 14), torch.tensor([0, 2]))
     assert frames.shape == (2, 3, 10, 14)
     assert reward is not None and reward.shape == (2,)

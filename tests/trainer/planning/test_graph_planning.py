@@ -8,8 +8,8 @@ import torch
 from trainer.envs import resolve_env
 from trainer.models.dynamics import DynamicsModel, make_dynamics
 from trainer.planning.graph import GraphSearchMPC
-from trainer.planning.tabulated import MemoisedModel
 from trainer.planning.mpc import RandomShootingMPC, choose, model_step_fn
+from trainer.planning.tabulated import MemoisedModel
 from trainer.types import Outcome
 
 

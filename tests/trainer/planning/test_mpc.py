@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from trainer.envs import get_env_spec
-from trainer.models import GridDynamicsModel
+from trainer.models import OneHotDynamicsModel
 from trainer.models.dynamics import DynamicsModel
 from trainer.planning import (
     LearnedTransitionTable,
@@ -116,7 +116,7 @@ def test_choose_still_picks_when_all_scores_are_minus_infinity() -> None:
 
 
 def test_model_step_fn_runs_the_grid_model_batched() -> None:
-    step = model_step_fn(GridDynamicsModel(torch.Generator().manual_seed(0)))
+    step = model_step_fn(OneHotDynamicsModel(torch.Generator().manual_seed(0)))
     states = torch.eye(16)[torch.tensor([0, 5, 14])]  # (3, 16)
     next_states, outcomes = step(states, torch.tensor([1, 2, 3]))
     assert next_states.shape == (3, 16)
