@@ -8,6 +8,7 @@ table names are unchanged.
 
 from __future__ import annotations
 
+import re
 from datetime import UTC, datetime
 from typing import Any
 
@@ -32,6 +33,11 @@ RUN_STATUSES = (
 ACTIVE_STATUSES = ("running", "waiting_for_human", "training_blocker")
 """A worker holds the run (its lease may have expired: then any worker may reclaim it)."""
 ROLES = ("admin", "overseer")
+NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9 ._@-]{0,63}")
+"""What an account's name may be (`app.services.accounts.check_name`)."""
+NAME_RULE = (
+    "1-64 characters: letters, digits, space, '.', '_', '@', '-', starting with a letter or digit"
+)
 """An admin starts and cancels runs and manages overseers, and does all an overseer does: decide."""
 PHASES = ("random", "mpc", "pg", "done")
 

@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, JsonValue, create_model
 
-from app.services.accounts import NAME_RULE
+from app.models import NAME_RULE
 from trainer.envs import DEFAULT_ENV, env_names
 from trainer.settings import CONDITIONS, Setting, api_settings, run_setting
 

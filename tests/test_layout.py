@@ -12,21 +12,11 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("app", "trainer")
 MAX_FUNCTION_LINES = 100
 
-KNOWN_CYCLES_OWNED_ELSEWHERE: tuple[frozenset[str], ...] = (
-    frozenset(
-        {
-            "trainer.envs.adapters",
-            "trainer.envs.base",
-            "trainer.envs.registry",
-            "trainer.envs.search",
-        }
-    ),
-    frozenset({"trainer.models", "trainer.planning"}),
-)
+KNOWN_CYCLES_OWNED_ELSEWHERE: tuple[frozenset[str], ...] = ()
 """Cycles another change (h-trainer-concepts) is taking apart, between modules or between rooms
 (`trainer.models.fitting` -> `trainer.planning` -> `trainer.models`); the lead empties this after
 the merge. A cycle passes only while its modules lie within one of these."""
-KNOWN_LONG_FUNCTIONS_OWNED_ELSEWHERE: frozenset[str] = frozenset({"trainer.schedule.run"})
+KNOWN_LONG_FUNCTIONS_OWNED_ELSEWHERE: frozenset[str] = frozenset()
 """Functions over `MAX_FUNCTION_LINES` another change is shortening; emptied after the merge."""
 
 
@@ -150,8 +140,8 @@ def test_the_graph_sees_imports_inside_functions_and_submodules() -> None:
     assert "trainer.cli.arguments" in graph["trainer.cli.run"]
     # `from trainer.cli import add_commands`: the package, whose `__init__` registers them.
     assert "trainer.cli" in graph["app.cli"]
-    # `from app.db import upgrade_database` inside a function of app.cli.
-    assert "app.db" in graph["app.cli"]
+    # `from app.core.db import upgrade_database` inside a function of app.cli.
+    assert "app.core.db" in graph["app.cli"]
 
 
 def new_cycles(graph: dict[str, set[str]]) -> list[str]:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import re
 import secrets
 from dataclasses import dataclass
 
@@ -19,14 +18,10 @@ from sqlalchemy.orm import Session
 
 from app.core.db import write_session
 from app.errors import AccountError, NotFoundError
-from app.models import ROLES, Account, utcnow
+from app.models import NAME_RE, NAME_RULE, ROLES, Account, utcnow
 from app.settings import Settings
 
 ADMIN = "admin"
-NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9 ._@-]{0,63}")
-NAME_RULE = (
-    "1-64 characters: letters, digits, space, '.', '_', '@', '-', starting with a letter or digit"
-)
 
 
 @dataclass(frozen=True)
