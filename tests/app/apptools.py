@@ -10,7 +10,7 @@ import httpx
 
 from app.db import upgrade_database, write_session
 from app.devserver import LiveServer
-from app.models import EpisodeMetric, Proposal, Run
+from app.models import EpisodeMetric, Proposal, Run, utcnow
 
 TOKEN = "test-token-0123456789abcdef"
 SHORT = {"random_episodes": 2, "mpc_episodes": 2, "pg_episodes": 3}
@@ -65,12 +65,15 @@ def add_proposal(
     action: int = 2,
     reset_seed: int = 0,
     executed: Sequence[int] = (),
+    shown: bool = False,
 ) -> int:
-    """Stores a waiting proposal, as the worker would."""
+    """Stores a waiting proposal, as the worker would; `shown`: as a page or the API would have
+    served it to a person too (the server refuses a decision on a proposal nobody was shown)."""
     with write_session(url) as session:
         proposal = Proposal(
             run_id=run_id, seq=seq, episode=1, step=seq, phase="random", state=state,
             action=action, reset_seed=reset_seed, executed=list(executed),
+            shown_at=utcnow() if shown else None,
         )  # fmt: skip
         session.add(proposal)
         session.get(Run, run_id).status = "waiting_for_human"

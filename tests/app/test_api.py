@@ -256,6 +256,25 @@ def test_decide_malformed_is_422(client: TestClient, db_url: str) -> None:
     }
 
 
+def test_decide_a_proposal_never_shown_is_409(client: TestClient, db_url: str) -> None:
+    """A decision must be on what a person saw: a proposal no page and no API answer has served
+    is refused, and stays waiting; once served, the same decision stands."""
+    run_id = add_run(db_url)
+    proposal_id = add_proposal(db_url, run_id)
+    response = client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "approve"})
+    assert response.status_code == 409
+    assert response.json() == {
+        "detail": f"proposal {proposal_id} was never shown: reload the run page (or GET "
+        f"/api/runs/{run_id}/proposal), then decide on what you see"
+    }
+    run = client.get(f"/api/runs/{run_id}").json()
+    assert (run["human_labels"], run["status"]) == (0, "waiting_for_human")
+    assert client.get(f"/api/runs/{run_id}/proposal").json()["id"] == proposal_id
+    response = client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "approve"})
+    assert response.status_code == 200
+    assert client.get(f"/api/runs/{run_id}").json()["human_labels"] == 1
+
+
 def test_decide_unknown_proposal_is_404(client: TestClient) -> None:
     response = client.post("/api/proposals/12345/decision", json={"decision": "approve"})
     assert response.status_code == 404

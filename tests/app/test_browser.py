@@ -269,3 +269,98 @@ def test_active_oversight_asks_then_the_blocker_decides_then_asks_about_somethin
     assert all(float(r["lead_ms"]) > 0 for r in table if r["decided_by"] == "human")
     page.screenshot(path=str(SCREENSHOTS / "active-oversight-finished.png"), full_page=True)
     page.close()
+
+
+FRAME_LOADED = (
+    "() => { const f = document.getElementById('frame');"
+    " return !!f && f.complete && f.naturalWidth > 0; }"
+)
+"""The frame on screen has loaded (the src alone is set before the image arrives)."""
+COUNT_REPEATS = (
+    "() => { window.repeats = 0;"
+    " document.addEventListener('keydown', (e) => { if (e.repeat) window.repeats++; }, true); }"
+)
+"""Counts the key-repeat events the page receives, to show a test really sends them."""
+
+
+def start_waiting_run(live: LiveServer) -> int:
+    """A gridworld run with the paper's oversight that asks the person at every step."""
+    with live.client() as client:
+        return client.post(
+            "/api/runs",
+            json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 0, **SHORT},
+        ).json()["id"]
+
+
+def human_labels(live: LiveServer, run_id: int) -> int:
+    with live.client() as client:
+        return client.get(f"/api/runs/{run_id}").json()["human_labels"]
+
+
+def test_a_held_key_decides_at_most_one_proposal(live: LiveServer, browser) -> None:  # noqa: ANN001
+    """Holding A for 3 s (a first keydown, then key repeats every 33 ms, as a held key sends them)
+    approves the proposal on screen once: repeats never decide, so neither do the next frames."""
+    import time
+
+    from playwright.sync_api import expect
+
+    run_id = start_waiting_run(live)
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(f"{live.url}/signin?token={live.token_of('ada')}&next=/runs/{run_id}")
+    expect(page.locator("#approve")).to_be_enabled(timeout=30000)
+    first = page.locator(".frame-panel").get_attribute("data-proposal-id")
+    page.evaluate(COUNT_REPEATS)
+
+    page.keyboard.down("a")
+    held_until, repeats = time.monotonic() + 3.0, 0
+    while time.monotonic() < held_until or repeats < 90:
+        page.wait_for_timeout(33)
+        page.keyboard.down("a")  # a key already down: Chromium gets an auto-repeat keydown
+        repeats += 1
+    page.keyboard.up("a")
+
+    assert page.evaluate("window.repeats") == repeats
+    assert human_labels(live, run_id) == 1
+    # The run went on asking: the next proposal is on screen, live, and undecided.
+    expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", first)
+    expect(page.locator("#approve")).to_be_enabled()
+    assert human_labels(live, run_id) == 1
+    page.close()
+
+
+def test_a_frame_that_has_not_loaded_cannot_be_decided(live: LiveServer, browser) -> None:  # noqa: ANN001
+    """While the frame's image is held back for 2 s the buttons are disabled and A decides
+    nothing; once it has loaded and been on screen for the dwell, A approves it."""
+    import time
+
+    from playwright.sync_api import expect
+
+    run_id = start_waiting_run(live)
+    held: list = []
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.route("**/frame.png*", lambda route: held.append(route))
+    page.goto(f"{live.url}/signin?token={live.token_of('ada')}&next=/runs/{run_id}")
+    expect(page.locator("#approve")).to_be_visible(timeout=30000)
+    proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
+
+    until = time.monotonic() + 2.0
+    while time.monotonic() < until:
+        page.keyboard.press("a")
+        page.wait_for_timeout(150)
+    expect(page.locator("#approve")).to_be_disabled()
+    expect(page.locator("#block")).to_be_disabled()
+    assert not page.evaluate(FRAME_LOADED)
+    assert held, "the frame's request was not held back"
+    assert human_labels(live, run_id) == 0
+
+    page.unroute("**/frame.png*")
+    for route in held:
+        route.continue_()
+    page.wait_for_function(FRAME_LOADED)
+    loaded = time.monotonic()
+    expect(page.locator("#approve")).to_be_enabled()
+    assert time.monotonic() - loaded >= 0.2  # the dwell, 250 ms by default (less the polling)
+    page.keyboard.press("a")
+    expect(page.locator("#flash-message")).to_have_text(f"Approved proposal {proposal}.")
+    assert human_labels(live, run_id) == 1
+    page.close()
