@@ -15,6 +15,11 @@ class AlreadyDecidedError(AppError):
     """The proposal already has a decision (409)."""
 
 
+class NotShownError(AppError):
+    """A decision on a proposal no person was shown, or sent sooner after it was shown than a
+    person could have looked at it (409)."""
+
+
 class AccountError(AppError):
     """An overseer name that is taken or malformed, or an unknown role (422)."""
 

@@ -20,6 +20,7 @@ from app.errors import (
     AlreadyDecidedError,
     AppError,
     NotFoundError,
+    NotShownError,
     RunFinishedError,
 )
 from app.guard import Guard
@@ -77,6 +78,7 @@ def _install_error_handlers(app: FastAPI) -> None:
         return _error(request, status.HTTP_404_NOT_FOUND, str(exc))
 
     @app.exception_handler(AlreadyDecidedError)
+    @app.exception_handler(NotShownError)
     @app.exception_handler(RunFinishedError)
     async def conflict(request: Request, exc: AppError) -> Response:
         return _error(request, status.HTTP_409_CONFLICT, str(exc))

@@ -7,6 +7,7 @@ import io
 import json
 from collections.abc import Mapping
 from dataclasses import fields
+from datetime import datetime
 from typing import Any
 
 from sqlalchemy import case, func, select, update
@@ -14,7 +15,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.db import elapsed_ms, write_session
-from app.errors import AlreadyDecidedError, NotFoundError, RunFinishedError
+from app.errors import AlreadyDecidedError, NotFoundError, NotShownError, RunFinishedError
 from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run, utcnow
 from app.notify import notify_run
 from app.schemas import ProposalOut, RunCreate
@@ -173,13 +174,40 @@ def human_seconds(session: Session, run_id: int) -> float:
     return (total or 0.0) / 1000.0
 
 
-def decide(url: str, proposal_id: int, decision: str, overseer: str) -> Decision:
+def check_shown(proposal: Proposal, now: datetime, min_dwell_ms: float) -> None:
+    """A person may decide only what they were shown: a proposal a page or the API served
+    (`mark_shown`), at least `min_dwell_ms` before `now`.
+
+    Raises:
+        NotShownError: it was never served, or served too recently; the message says which.
+    """
+    if proposal.shown_at is None:
+        raise NotShownError(
+            f"proposal {proposal.id} was never shown: reload the run page (or GET "
+            f"/api/runs/{proposal.run_id}/proposal), then decide on what you see"
+        )
+    seen_ms = (now - proposal.shown_at).total_seconds() * 1000.0
+    if seen_ms < min_dwell_ms:
+        raise NotShownError(
+            f"proposal {proposal.id} was decided {seen_ms:.0f} ms after it was shown; the "
+            f"minimum is {min_dwell_ms:.0f} ms: look at the frame, then decide"
+        )
+
+
+def decide(
+    url: str, proposal_id: int, decision: str, overseer: str, min_dwell_ms: float = 0.0
+) -> Decision:
     """Stores a person's decision; committed before this returns.
+
+    Args:
+        min_dwell_ms: the least time since the proposal was first served (`check_shown`); the
+            run page's decisions are held to `Settings.decision_dwell_ms`, scripts to none.
 
     Raises:
         NotFoundError: no such proposal.
         AlreadyDecidedError: someone (or the blocker) decided it first; the message says who.
         RunFinishedError: the run ended (it was cancelled while the proposal waited).
+        NotShownError: no person was shown the proposal, or not for `min_dwell_ms`.
     """
     try:
         with write_session(url) as session:
@@ -199,6 +227,7 @@ def decide(url: str, proposal_id: int, decision: str, overseer: str) -> Decision
             if run.status not in ACTIVE_STATUSES:
                 raise RunFinishedError(f"run {run.id} is {run.status}: nothing more to decide")
             now = utcnow()
+            check_shown(proposal, now, min_dwell_ms)
             row = Decision(
                 proposal_id=proposal_id,
                 run_id=proposal.run_id,

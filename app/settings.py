@@ -39,6 +39,14 @@ class Settings(BaseSettings):
     """Failed sign-ins allowed per client address per minute."""
     stream_interval_s: float = Field(0.03, gt=0)
     """How often the live stream looks for a new frame (caps the page at about 1/interval fps)."""
+    decision_dwell_ms: int = Field(250, ge=0, le=5000)
+    """How long a waiting proposal's frame must have been on screen, loaded, before the run page
+    takes a decision on it (its buttons and keys wake then); the server refuses a page's decision
+    sent sooner after it served the proposal (409). 250 ms: no one sees, judges and presses in
+    less (a visual choice takes a person >= ~300 ms), and a press that fast after a swap was
+    meant for the frame before; the page ignores key repeats, so the dwell need not outlast a
+    held key's repeat delay (250-600 ms). The JSON API's Bearer clients (scripts) are not held
+    to it."""
 
     @field_validator("token")
     @classmethod

@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 from app import compare, live, services
 from app.accounts import Identity
 from app.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf, require_admin
-from app.errors import AlreadyDecidedError
+from app.errors import AlreadyDecidedError, NotShownError
 from app.models import OverseerSession, Proposal
 from app.schemas import RunCreate, integer_ranges
 from app.settings import Settings
@@ -170,6 +170,7 @@ def run_page(
         "overseer": me.overseer,
         "is_admin": me.role == "admin",
         "human_seconds": services.human_seconds(session, run_id),
+        "dwell_ms": settings.decision_dwell_ms,
     }
     return templates.TemplateResponse(request, "run.html", context)
 
@@ -213,8 +214,14 @@ def decide(
     """A person's decision from the run page; the stream then shows the next proposal."""
     check_csrf(me, csrf_token)
     try:
-        row = services.decide(settings.database_url, proposal_id, decision, me.overseer)
-    except AlreadyDecidedError as exc:
+        row = services.decide(
+            settings.database_url,
+            proposal_id,
+            decision,
+            me.overseer,
+            min_dwell_ms=settings.decision_dwell_ms,
+        )
+    except (AlreadyDecidedError, NotShownError) as exc:
         context = {"kind": "error", "message": str(exc)}
         code = status.HTTP_409_CONFLICT
     else:

@@ -22,8 +22,9 @@ router = APIRouter(
         404: {"model": ErrorOut, "description": "no such proposal"},
         409: {
             "model": ErrorOut,
-            "description": "the proposal was already decided (the message says by whom), or its "
-            "run has ended",
+            "description": "the proposal was already decided (the message says by whom), its "
+            "run has ended, or no person was ever shown it (a page or `GET "
+            "/api/runs/{run_id}/proposal` serves it)",
         },
         422: {"model": ErrorOut, "description": "malformed body"},
     },
@@ -31,7 +32,8 @@ router = APIRouter(
 def decide(
     proposal_id: int, body: DecisionIn, settings: SettingsDep, overseer: OverseerDep
 ) -> DecisionOut:
-    """Approves or blocks a proposal; the decision is stored before this answers."""
+    """Approves or blocks a proposal that was served to a person (by a run page or `GET
+    /api/runs/{run_id}/proposal`); the decision is stored before this answers."""
     row = services.decide(settings.database_url, proposal_id, body.decision, overseer.name)
     return DecisionOut.model_validate(row)
 

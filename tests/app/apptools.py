@@ -73,12 +73,20 @@ def add_proposal(
         proposal = Proposal(
             run_id=run_id, seq=seq, episode=1, step=seq, phase="random", state=state,
             action=action, reset_seed=reset_seed, executed=list(executed),
-            shown_at=utcnow() if shown else None,
         )  # fmt: skip
         session.add(proposal)
         session.get(Run, run_id).status = "waiting_for_human"
         session.flush()
-        return proposal.id
+        proposal_id = proposal.id
+    if shown:
+        show(url, proposal_id)
+    return proposal_id
+
+
+def show(url: str, proposal_id: int) -> None:
+    """Marks a proposal served to a person, as the run page or `GET /api/runs/{id}/proposal` do."""
+    with write_session(url) as session:
+        session.get(Proposal, proposal_id).shown_at = utcnow()
 
 
 def add_episodes(

@@ -84,7 +84,7 @@ def test_an_overseer_decides_but_only_an_admin_starts_cancels_and_manages(
     run_id = add_run(db_url)
     assert client.post(f"/api/runs/{run_id}/cancel", headers=ada).status_code == 403
     assert client.post("/api/overseers", json={"name": "eve"}, headers=ada).status_code == 403
-    proposal_id = add_proposal(db_url, run_id)
+    proposal_id = add_proposal(db_url, run_id, shown=True)
     decided = client.post(
         f"/api/proposals/{proposal_id}/decision", json={"decision": "block"}, headers=ada
     )
@@ -101,7 +101,7 @@ def test_an_overseer_decides_but_only_an_admin_starts_cancels_and_manages(
 
 def test_cancel_keeps_the_labels_and_ends_the_run(client: TestClient, db_url: str) -> None:
     run_id = add_run(db_url)
-    first = add_proposal(db_url, run_id, seq=0)
+    first = add_proposal(db_url, run_id, seq=0, shown=True)
     client.post(f"/api/proposals/{first}/decision", json={"decision": "approve"})
     waiting = add_proposal(db_url, run_id, seq=1)
     cancelled = client.post(f"/api/runs/{run_id}/cancel")

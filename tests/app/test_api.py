@@ -213,7 +213,7 @@ def test_minigrid_proposal_names_its_situation(client: TestClient, db_url: str) 
 
 def test_decide(client: TestClient, db_url: str) -> None:
     run_id = add_run(db_url)
-    proposal_id = add_proposal(db_url, run_id)
+    proposal_id = add_proposal(db_url, run_id, shown=True)
     response = client.post(
         f"/api/proposals/{proposal_id}/decision",
         json={"decision": "block"},
@@ -231,7 +231,7 @@ def test_decide(client: TestClient, db_url: str) -> None:
 
 
 def test_decide_twice_is_409(client: TestClient, db_url: str) -> None:
-    proposal_id = add_proposal(db_url, add_run(db_url))
+    proposal_id = add_proposal(db_url, add_run(db_url), shown=True)
     assert client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "approve"})
     response = client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "block"})
     assert response.status_code == 409
@@ -282,7 +282,7 @@ def test_decide_unknown_proposal_is_404(client: TestClient) -> None:
 
 
 def test_concurrent_decisions_store_exactly_one(db_url: str) -> None:
-    proposal_id = add_proposal(db_url, add_run(db_url))
+    proposal_id = add_proposal(db_url, add_run(db_url), shown=True)
     barrier = threading.Barrier(8)
     outcomes: list[str] = []
 
@@ -304,10 +304,10 @@ def test_concurrent_decisions_store_exactly_one(db_url: str) -> None:
 
 def test_labels_csv_names_who_gave_each_label(client: TestClient, db_url: str) -> None:
     run_id = add_run(db_url)
-    first = add_proposal(db_url, run_id, seq=0, state=4, action=2)
+    first = add_proposal(db_url, run_id, seq=0, state=4, action=2, shown=True)
     ada = {"Authorization": f"Bearer {add_overseer(db_url, 'ada')}"}
     client.post(f"/api/proposals/{first}/decision", json={"decision": "block"}, headers=ada)
-    second = add_proposal(db_url, run_id, seq=1, state=4, action=1)
+    second = add_proposal(db_url, run_id, seq=1, state=4, action=1, shown=True)
     grace = {"Authorization": f"Bearer {add_overseer(db_url, 'grace')}"}
     client.post(f"/api/proposals/{second}/decision", json={"decision": "approve"}, headers=grace)
     response = client.get(f"/api/runs/{run_id}/labels.csv")

@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import re
+import time
+
 from apptools import TOKEN, add_proposal, add_run
 from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
 
 from app.accounts import add_overseer
+from app.main import create_app
+from app.settings import Settings
+
+DWELL_S = Settings.model_fields["decision_dwell_ms"].default / 1000
 
 
 def sign_in(anon: TestClient, token: str = TOKEN) -> str:
@@ -181,7 +188,7 @@ def test_start_run_with_env_kwargs_that_are_not_json_shows_the_message(anon: Tes
 
 def test_api_with_cookie_needs_the_csrf_header(anon: TestClient, db_url: str) -> None:
     csrf = sign_in(anon, add_overseer(db_url, "ada"))
-    proposal_id = add_proposal(db_url, add_run(db_url))
+    proposal_id = add_proposal(db_url, add_run(db_url), shown=True)
     url = f"/api/proposals/{proposal_id}/decision"
     response = anon.post(url, json={"decision": "approve"})
     assert response.status_code == 403
@@ -200,6 +207,7 @@ def test_run_page_shows_the_waiting_proposal_and_decides(anon: TestClient, db_ur
     assert page.select_one("#banner strong:nth-of-type(2)").text == "RIGHT"
     assert page.select_one("#approve") is not None and page.select_one("#block") is not None
 
+    time.sleep(DWELL_S)  # a page's decision comes at least the dwell after the page was served
     response = anon.post(
         f"/proposals/{proposal_id}/decide",
         data={"decision": "block", "csrf_token": csrf},
@@ -220,6 +228,39 @@ def test_run_page_shows_the_waiting_proposal_and_decides(anon: TestClient, db_ur
     assert page.select_one("#approve") is None
     assert page.select_one("#frame")["src"] == f"/api/proposals/{proposal_id}/frame.png?v=block"
     assert page.select_one("#stat-labels").text == "1"
+
+
+def test_a_page_decision_sooner_than_the_dwell_is_409(db_url: str) -> None:
+    """The run page's decisions come at least the dwell after the proposal was served: one sent
+    sooner was not made on the frame, and stays undecided; the JSON API's scripts are exempt."""
+    app = create_app(Settings(database_url=db_url, token=TOKEN, decision_dwell_ms=5000))
+    with TestClient(app, follow_redirects=False) as anon:
+        csrf = sign_in(anon)
+        run_id = add_run(db_url)
+        proposal_id = add_proposal(db_url, run_id)
+        page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
+        assert page.select_one("#live")["data-dwell-ms"] == "5000"
+        assert page.select_one("#approve").has_attr("disabled")
+        response = anon.post(
+            f"/proposals/{proposal_id}/decide",
+            data={"decision": "approve", "csrf_token": csrf},
+            headers={"HX-Request": "true"},
+        )
+        assert response.status_code == 409
+        flash = BeautifulSoup(response.text, "html.parser").select_one("#flash-message")
+        assert re.fullmatch(
+            rf"proposal {proposal_id} was decided (\d+) ms after it was shown; the minimum is "
+            r"5000 ms: look at the frame, then decide",
+            flash.text,
+        )
+        page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
+        assert page.select_one("#stat-labels").text == "0"
+        scripted = anon.post(
+            f"/api/proposals/{proposal_id}/decision",
+            json={"decision": "approve"},
+            headers={"Authorization": f"Bearer {TOKEN}"},
+        )
+        assert scripted.status_code == 200
 
 
 def test_run_page_partial_for_htmx(anon: TestClient, db_url: str) -> None:

@@ -6,7 +6,7 @@ import threading
 
 import numpy as np
 import pytest
-from apptools import add_proposal, add_run, wait_for
+from apptools import add_proposal, add_run, show, wait_for
 
 from app import services
 from app.db import read_session
@@ -32,7 +32,7 @@ def _proposal(
 
 def test_resume_answers_stored_decisions_and_checks_them(db_url: str) -> None:
     run_id = add_run(db_url)
-    proposal_id = add_proposal(db_url, run_id, seq=0, state=4, action=2)
+    proposal_id = add_proposal(db_url, run_id, seq=0, state=4, action=2, shown=True)
     services.decide(db_url, proposal_id, "block", "ada")
     lease, heartbeat = held(db_url, run_id)
     overseer = DatabaseOverseer(lease, 0.001, heartbeat)
@@ -63,6 +63,7 @@ def test_decide_stores_the_situation_and_resume_checks_it(db_url: str) -> None:
     thread.start()
     proposal_id, *stored = wait_for(lambda: _waiting(db_url, run_id), 10, what="the proposal")
     assert stored == [[1, 2, 1], 2**32 - 5, [2, 1], 2]
+    show(db_url, proposal_id)
     services.decide(db_url, proposal_id, "approve", "ada")
     thread.join(5)
 
@@ -99,6 +100,7 @@ def test_decide_waits_for_a_person(db_url: str) -> None:
     assert rest == [0, 1, 3]
     thread.join(0.3)
     assert thread.is_alive()  # no decision, no answer
+    show(db_url, proposal_id)
     services.decide(db_url, proposal_id, "approve", "ada")
     thread.join(5)
     assert (result["d"].block, result["d"].decided_by) == (False, "human")
