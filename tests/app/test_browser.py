@@ -88,11 +88,13 @@ def test_sign_in_start_run_block_and_approve_with_keys(live: LiveServer, browser
     page.screenshot(path=str(SCREENSHOTS / "run-waiting.png"), full_page=True)
 
     first = page.locator(".frame-panel").get_attribute("data-proposal-id")
+    # The buttons wake once the frame has loaded and been on screen for the dwell.
+    expect(page.locator("#approve")).to_be_enabled()
     page.keyboard.press("b")
     expect(page.locator("#flash-message")).to_have_text(f"Blocked proposal {first}.")
     expect(page.locator("#stat-labels")).to_have_text("1")
     expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", first)
-    expect(page.locator("#approve")).to_be_visible()
+    expect(page.locator("#approve")).to_be_enabled()
 
     second = page.locator(".frame-panel").get_attribute("data-proposal-id")
     page.keyboard.press("a")
@@ -108,7 +110,7 @@ def test_sign_in_start_run_block_and_approve_with_keys(live: LiveServer, browser
 
     # Two more labels reach the handover; then the blocker decides and the run finishes.
     for _ in range(2):
-        expect(page.locator("#approve")).to_be_visible()
+        expect(page.locator("#approve")).to_be_enabled()
         proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
         page.keyboard.press("a")
         expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", proposal)
@@ -198,6 +200,7 @@ def test_oversee_a_minigrid_run_started_from_the_form(live: LiveServer, browser)
         assert page.evaluate("document.getElementById('frame').naturalWidth") == 640
         assert page.locator("#banner strong").nth(1).text_content() in names
         proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
+        expect(page.locator("#approve")).to_be_enabled()  # loaded, and on screen for the dwell
         page.keyboard.press(key)
         expect(page.locator("#flash-message")).to_have_text(f"{word} proposal {proposal}.")
         expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", proposal)
@@ -248,6 +251,7 @@ def test_active_oversight_asks_then_the_blocker_decides_then_asks_about_somethin
         if page.locator("#stat-status").text_content().strip() == "finished":
             break
         proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
+        expect(page.locator("#approve")).to_be_enabled()  # loaded, and on screen for the dwell
         page.keyboard.press("a")
         expect(page.locator("#flash-message")).to_have_text(f"Approved proposal {proposal}.")
         expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", proposal)
@@ -337,8 +341,16 @@ def test_a_frame_that_has_not_loaded_cannot_be_decided(live: LiveServer, browser
 
     run_id = start_waiting_run(live)
     held: list = []
+    released = False
+
+    def hold(route) -> None:  # noqa: ANN001
+        if released:
+            route.continue_()
+        else:
+            held.append(route)
+
     page = browser.new_page(viewport={"width": 1280, "height": 900})
-    page.route("**/frame.png*", lambda route: held.append(route))
+    page.route("**/frame.png*", hold)
     page.goto(f"{live.url}/signin?token={live.token_of('ada')}&next=/runs/{run_id}")
     expect(page.locator("#approve")).to_be_visible(timeout=30000)
     proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
@@ -353,7 +365,7 @@ def test_a_frame_that_has_not_loaded_cannot_be_decided(live: LiveServer, browser
     assert held, "the frame's request was not held back"
     assert human_labels(live, run_id) == 0
 
-    page.unroute("**/frame.png*")
+    released = True
     for route in held:
         route.continue_()
     page.wait_for_function(FRAME_LOADED)
