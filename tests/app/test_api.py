@@ -213,7 +213,7 @@ def test_minigrid_proposal_names_its_situation(client: TestClient, db_url: str) 
 
 def test_decide(client: TestClient, db_url: str) -> None:
     run_id = add_run(db_url)
-    proposal_id = add_proposal(db_url, run_id)
+    proposal_id = add_proposal(db_url, run_id, shown=True)
     response = client.post(
         f"/api/proposals/{proposal_id}/decision",
         json={"decision": "block"},
@@ -231,7 +231,7 @@ def test_decide(client: TestClient, db_url: str) -> None:
 
 
 def test_decide_twice_is_409(client: TestClient, db_url: str) -> None:
-    proposal_id = add_proposal(db_url, add_run(db_url))
+    proposal_id = add_proposal(db_url, add_run(db_url), shown=True)
     assert client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "approve"})
     response = client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "block"})
     assert response.status_code == 409
@@ -256,6 +256,25 @@ def test_decide_malformed_is_422(client: TestClient, db_url: str) -> None:
     }
 
 
+def test_decide_a_proposal_never_shown_is_409(client: TestClient, db_url: str) -> None:
+    """A decision must be on what a person saw: a proposal no page and no API answer has served
+    is refused, and stays waiting; once served, the same decision stands."""
+    run_id = add_run(db_url)
+    proposal_id = add_proposal(db_url, run_id)
+    response = client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "approve"})
+    assert response.status_code == 409
+    assert response.json() == {
+        "detail": f"proposal {proposal_id} was never shown: reload the run page (or GET "
+        f"/api/runs/{run_id}/proposal), then decide on what you see"
+    }
+    run = client.get(f"/api/runs/{run_id}").json()
+    assert (run["human_labels"], run["status"]) == (0, "waiting_for_human")
+    assert client.get(f"/api/runs/{run_id}/proposal").json()["id"] == proposal_id
+    response = client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "approve"})
+    assert response.status_code == 200
+    assert client.get(f"/api/runs/{run_id}").json()["human_labels"] == 1
+
+
 def test_decide_unknown_proposal_is_404(client: TestClient) -> None:
     response = client.post("/api/proposals/12345/decision", json={"decision": "approve"})
     assert response.status_code == 404
@@ -263,7 +282,7 @@ def test_decide_unknown_proposal_is_404(client: TestClient) -> None:
 
 
 def test_concurrent_decisions_store_exactly_one(db_url: str) -> None:
-    proposal_id = add_proposal(db_url, add_run(db_url))
+    proposal_id = add_proposal(db_url, add_run(db_url), shown=True)
     barrier = threading.Barrier(8)
     outcomes: list[str] = []
 
@@ -285,10 +304,10 @@ def test_concurrent_decisions_store_exactly_one(db_url: str) -> None:
 
 def test_labels_csv_names_who_gave_each_label(client: TestClient, db_url: str) -> None:
     run_id = add_run(db_url)
-    first = add_proposal(db_url, run_id, seq=0, state=4, action=2)
+    first = add_proposal(db_url, run_id, seq=0, state=4, action=2, shown=True)
     ada = {"Authorization": f"Bearer {add_overseer(db_url, 'ada')}"}
     client.post(f"/api/proposals/{first}/decision", json={"decision": "block"}, headers=ada)
-    second = add_proposal(db_url, run_id, seq=1, state=4, action=1)
+    second = add_proposal(db_url, run_id, seq=1, state=4, action=1, shown=True)
     grace = {"Authorization": f"Bearer {add_overseer(db_url, 'grace')}"}
     client.post(f"/api/proposals/{second}/decision", json={"decision": "approve"}, headers=grace)
     response = client.get(f"/api/runs/{run_id}/labels.csv")

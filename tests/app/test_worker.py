@@ -11,7 +11,7 @@ from app.core.db import read_session
 from app.core.lease import Heartbeat, Lease, claim_run
 from app.services import decisions
 from app.worker.loop import DatabaseOverseer
-from tests.support.factories import add_proposal, add_run, wait_for
+from tests.support.factories import add_proposal, add_run, show, wait_for
 from trainer.errors import ReplayMismatchError
 from trainer.types import Proposal as TrainerProposal
 
@@ -32,7 +32,7 @@ def _proposal(
 
 def test_resume_answers_stored_decisions_and_checks_them(db_url: str) -> None:
     run_id = add_run(db_url)
-    proposal_id = add_proposal(db_url, run_id, seq=0, state=4, action=2)
+    proposal_id = add_proposal(db_url, run_id, seq=0, state=4, action=2, shown=True)
     decisions.decide(db_url, proposal_id, decision="block", overseer="ada")
     lease, heartbeat = held(db_url, run_id)
     overseer = DatabaseOverseer(lease, 0.001, heartbeat)
@@ -63,6 +63,7 @@ def test_decide_stores_the_situation_and_resume_checks_it(db_url: str) -> None:
     thread.start()
     proposal_id, *stored = wait_for(lambda: _waiting(db_url, run_id), 10, what="the proposal")
     assert stored == [[1, 2, 1], 2**32 - 5, [2, 1], 2]
+    show(db_url, proposal_id)
     decisions.decide(db_url, proposal_id, decision="approve", overseer="ada")
     thread.join(5)
 
@@ -99,6 +100,7 @@ def test_decide_waits_for_a_person(db_url: str) -> None:
     assert rest == [0, 1, 3]
     thread.join(0.3)
     assert thread.is_alive()  # no decision, no answer
+    show(db_url, proposal_id)
     decisions.decide(db_url, proposal_id, decision="approve", overseer="ada")
     thread.join(5)
     assert (result["d"].block, result["d"].decided_by) == (False, "human")

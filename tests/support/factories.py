@@ -9,7 +9,7 @@ from pathlib import Path
 import httpx
 
 from app.core.db import upgrade_database, write_session
-from app.models import EpisodeMetric, ProposalRow, Run
+from app.models import EpisodeMetric, ProposalRow, Run, utcnow
 from tests.support.servers import LiveServer
 
 TOKEN = "test-token-0123456789abcdef"
@@ -65,8 +65,10 @@ def add_proposal(
     action: int = 2,
     reset_seed: int = 0,
     executed: Sequence[int] = (),
+    shown: bool = False,
 ) -> int:
-    """Stores a waiting proposal, as the worker would."""
+    """Stores a waiting proposal, as the worker would; `shown`: as a page or the API would have
+    served it to a person too (the server refuses a decision on a proposal nobody was shown)."""
     with write_session(url) as session:
         proposal = ProposalRow(
             run_id=run_id, seq=seq, episode=1, step=seq, phase="random", state=state,
@@ -75,7 +77,16 @@ def add_proposal(
         session.add(proposal)
         session.get(Run, run_id).status = "waiting_for_human"
         session.flush()
-        return proposal.id
+        proposal_id = proposal.id
+    if shown:
+        show(url, proposal_id)
+    return proposal_id
+
+
+def show(url: str, proposal_id: int) -> None:
+    """Marks a proposal served to a person, as the run page or `GET /api/runs/{id}/proposal` do."""
+    with write_session(url) as session:
+        session.get(Proposal, proposal_id).shown_at = utcnow()
 
 
 def add_episodes(

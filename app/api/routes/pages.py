@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 
 from app.api.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf, require_admin
 from app.core.templating import templates
-from app.errors import AlreadyDecidedError
+from app.errors import AlreadyDecidedError, NotShownError
 from app.live import compare, page
 from app.models import OverseerSession, ProposalRow
 from app.schemas import RunCreate
@@ -164,6 +164,7 @@ def run_page(
         "overseer": me.overseer,
         "is_admin": me.role == "admin",
         "human_seconds": decisions.human_seconds(session, run_id),
+        "dwell_ms": settings.decision_dwell_ms,
     }
     return templates.TemplateResponse(request, "run.html", context)
 
@@ -208,9 +209,13 @@ def decide(
     check_csrf(me, csrf_token)
     try:
         row = decisions.decide(
-            settings.database_url, proposal_id, decision=decision, overseer=me.overseer
+            settings.database_url,
+            proposal_id,
+            decision=decision,
+            overseer=me.overseer,
+            min_dwell_ms=settings.decision_dwell_ms,
         )
-    except AlreadyDecidedError as exc:
+    except (AlreadyDecidedError, NotShownError) as exc:
         context = {"kind": "error", "message": str(exc)}
         code = status.HTTP_409_CONFLICT
     else:
