@@ -86,7 +86,7 @@ def add_proposal(
 def show(url: str, proposal_id: int) -> None:
     """Marks a proposal served to a person, as the run page or `GET /api/runs/{id}/proposal` do."""
     with write_session(url) as session:
-        session.get(Proposal, proposal_id).shown_at = utcnow()
+        session.get(ProposalRow, proposal_id).shown_at = utcnow()
 
 
 def add_episodes(
