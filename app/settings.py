@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import secrets
 from functools import lru_cache
+from typing import Annotated
 
 from pydantic import Field, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 MIN_TOKEN_LENGTH = 16
 
@@ -39,6 +40,16 @@ class Settings(BaseSettings):
     """Failed sign-ins allowed per client address per minute."""
     stream_interval_s: float = Field(0.03, gt=0)
     """How often the live stream looks for a new frame (caps the page at about 1/interval fps)."""
+    env_modules: Annotated[list[str], NoDecode] = ["minigrid"]
+    """Top-level packages whose envs (`module:Id`) and catastrophe rules (`module:function`) a
+    run may name, as a comma list (`OVERSEER_ENV_MODULES=minigrid,my_envs`); built-in worlds and
+    ids in Gymnasium's registry are always allowed. Naming a module imports it, and importing
+    runs its code: `venv.__main__` built a virtualenv, `os:system` as a rule ran every step."""
+    probe_timeout_s: float = Field(20.0, gt=0)
+    """Wall-clock seconds a new run's env may take to build and probe, in a child process (a
+    human-rendered FrozenLake held a request thread 85 s)."""
+    probe_memory_mb: int = Field(2048, ge=64)
+    """Megabytes of address space a new run's env may add while it is built and probed."""
 
     @field_validator("token")
     @classmethod
@@ -48,6 +59,13 @@ class Settings(BaseSettings):
                 f"OVERSEER_TOKEN must be at least {MIN_TOKEN_LENGTH} characters; "
                 "unset it to have one generated"
             )
+        return value
+
+    @field_validator("env_modules", mode="before")
+    @classmethod
+    def _comma_list(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [name.strip() for name in value.split(",") if name.strip()]
         return value
 
     def with_token(self) -> Settings:

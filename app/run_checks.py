@@ -1,0 +1,40 @@
+"""What a new run's settings must pass before it is queued, without running a user's env here.
+
+A run may name code: an env `module:Id`, a rule `module:function`. The server imports only what
+its operator allows (`Settings.env_modules`), and builds and probes a Gymnasium env in a child
+process under `probe_timeout_s` and `probe_memory_mb`, never in a request thread.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from app.settings import Settings
+from trainer.envs import DEFAULT_ENV
+from trainer.envs.allowlist import check_allowed, imports_user_code
+from trainer.envs.sandbox import probe_env
+from trainer.schedule import RunConfig
+
+
+def check_new_run(config: RunConfig, settings: Settings) -> None:
+    """Refuses what the server does not allow, then validates the run as `config.validate()`.
+
+    Raises:
+        EnvRefusedError: a module the server does not allow, a reserved env kwarg, an env that
+            cannot run or went past the probe's limits (the message says which and why).
+        UnknownChoiceError, OverseerError: another setting is out of range.
+    """
+    check_allowed(config.env, config.catastrophe, config.env_kwargs, settings.env_modules)
+    if not imports_user_code(config.env, config.catastrophe):
+        config.validate()  # a built-in world with a named rule: nothing foreign to build
+        return
+    # Every other setting first, on the default world: that is instant, the probe is not.
+    replace(config, env=DEFAULT_ENV, env_kwargs={}, catastrophe="default").validate()
+    probe_env(
+        config.env,
+        config.env_kwargs,
+        config.catastrophe,
+        config.max_steps or None,
+        timeout_s=settings.probe_timeout_s,
+        memory_mb=settings.probe_memory_mb,
+    )

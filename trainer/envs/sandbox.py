@@ -1,0 +1,197 @@
+"""Running an env's code in a child process, under a wall-clock and a memory limit.
+
+Building a user's env runs its code, which may take minutes, allocate gigabytes, open windows or
+end the process (`sys.exit` on import). A server that did it in its own request threads was
+held 85 s, grew by gigabytes, and died with a segfault in libSDL2. `call_limited` runs a function
+in `python -m trainer.envs.sandbox` instead: a fresh interpreter (no fork of a threaded server) in
+its own process group and an empty working directory, whose address space may grow by at most
+`memory_mb` past what importing the pipeline took, killed with its children after `timeout_s`.
+The function and its keyword arguments travel as JSON on stdin, its JSON result comes back on
+the child's stdout; whatever the code prints goes to stderr.
+
+Starting the child costs about a second (Python, NumPy, Gymnasium); the built-in worlds need no
+probe and never pay it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+import tempfile
+from typing import Any
+
+from trainer.envs import resolve_env
+from trainer.errors import EnvRefusedError, OverseerError
+
+REPLY_LIMIT = 1 << 20
+"""Bytes of the child's answer read back; a longer one is no answer of ours."""
+STDERR_TAIL = 400
+"""Characters of the child's stderr quoted when it ends without an answer."""
+ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+"""A probe needs no thread pool, and every pool thread reserves address space."""
+
+
+class ChildFailed(Exception):  # noqa: N818 - an outcome, caught by the caller
+    """The child gave no answer: it ran out of time (`kind` "time") or memory ("memory"), or
+    ended or raised something other than an `OverseerError` ("exit", `detail` says how)."""
+
+    def __init__(self, kind: str, detail: str = "") -> None:
+        self.kind, self.detail = kind, detail
+        super().__init__(f"{kind}: {detail}" if detail else kind)
+
+
+def call_limited(target: str, kwargs: dict[str, Any], *, timeout_s: float, memory_mb: int) -> Any:
+    """`module:function` called with `kwargs` in a child process under the limits.
+
+    Returns:
+        The function's result (JSON-able).
+
+    Raises:
+        OverseerError: the one the function raised (an `EnvRefusedError` stays one), same message.
+        ChildFailed: the child hit a limit or ended without an answer.
+    """
+    request = {"target": target, "kwargs": kwargs, "memory_mb": memory_mb}
+    env = os.environ | dict.fromkeys(ONE_THREAD, "1")
+    # The child sees the modules this process sees (a server's extra paths, a test's folder).
+    env["PYTHONPATH"] = os.pathsep.join(os.path.abspath(p) for p in sys.path if p)
+    with (
+        tempfile.TemporaryDirectory(prefix="overseer-probe-") as cwd,
+        tempfile.TemporaryFile() as out,
+        tempfile.TemporaryFile() as err,
+    ):
+        child = subprocess.Popen(
+            [sys.executable, "-m", "trainer.envs.sandbox"],
+            stdin=subprocess.PIPE, stdout=out, stderr=err, cwd=cwd, env=env,
+            start_new_session=True,
+        )  # fmt: skip
+        try:
+            child.communicate(json.dumps(request).encode(), timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            raise ChildFailed("time") from None
+        finally:
+            _kill_group(child)
+        out.seek(0)
+        reply_text = out.read(REPLY_LIMIT)
+        err.seek(max(0, os.fstat(err.fileno()).st_size - 4 * STDERR_TAIL))
+        stderr_tail = err.read().decode(errors="replace")[-STDERR_TAIL:].strip()
+    try:
+        reply = json.loads(reply_text)
+    except ValueError:
+        raise ChildFailed("exit", _how_it_ended(child.returncode, stderr_tail)) from None
+    if "result" in reply:
+        return reply["result"]
+    if "refused" in reply:
+        error = EnvRefusedError if reply["error"] == "EnvRefusedError" else OverseerError
+        raise error(reply["refused"])
+    raise ChildFailed(reply["failed"], reply.get("detail", ""))
+
+
+def _kill_group(child: subprocess.Popen) -> None:
+    """Ends the child and whatever it started (pip, a renderer), then reaps the child."""
+    try:
+        os.killpg(child.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    child.wait()
+
+
+def _how_it_ended(returncode: int, stderr_tail: str) -> str:
+    if returncode < 0:
+        how = f"killed by {signal.Signals(-returncode).name}"
+    else:
+        how = f"exit status {returncode}"
+    return f"{how}; its last output: {stderr_tail}" if stderr_tail else how
+
+
+def probe_env(
+    env: str,
+    env_kwargs: dict[str, Any],
+    catastrophe: str | None,
+    max_steps: int | None,
+    *,
+    timeout_s: float,
+    memory_mb: int,
+) -> None:
+    """`resolve_env` in a child under the limits: builds the env and probes its signal there.
+
+    Raises:
+        EnvRefusedError: what `resolve_env` refused, or the limit the env went past.
+    """
+    kwargs = {"env": env, "env_kwargs": env_kwargs, "catastrophe": catastrophe}
+    try:
+        call_limited(
+            "trainer.envs.sandbox:_resolve_here",
+            kwargs | {"max_steps": max_steps},
+            timeout_s=timeout_s,
+            memory_mb=memory_mb,
+        )
+    except ChildFailed as failed:
+        limits = f"the limits are {timeout_s:g} s and {memory_mb} MB"
+        reason = {
+            "time": f"took more than {timeout_s:g} s to build and probe; {limits}",
+            "memory": f"needed more than {memory_mb} MB to build and probe; {limits}",
+        }.get(failed.kind, f"ended the process that built and probed it ({failed.detail})")
+        raise EnvRefusedError(f"env {env!r} {reason}") from None
+
+
+def _resolve_here(
+    env: str, env_kwargs: dict[str, Any], catastrophe: str | None, max_steps: int | None
+) -> None:
+    resolve_env(env, env_kwargs, catastrophe, max_steps)
+
+
+# ---- the child ------------------------------------------------------------------------------
+
+
+def _ran_out_of_memory(exc: BaseException) -> bool:
+    """Whether a `MemoryError` is behind `exc` (`resolve_env` rewraps any build failure)."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, MemoryError):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
+
+
+def _limit_memory(memory_mb: int) -> None:
+    """Caps the address space at what it is now plus `memory_mb`."""
+    try:
+        with open("/proc/self/statm") as statm:
+            now = int(statm.read().split()[0]) * resource.getpagesize()
+    except OSError:  # no /proc (not Linux): the limit is then on the whole process
+        now = 0
+    limit = now + memory_mb * 2**20
+    resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+
+def _serve_one() -> None:
+    answer = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)  # what the code prints must not be taken for the answer
+    request = json.load(sys.stdin)
+    _limit_memory(request["memory_mb"])
+    try:
+        module, _, name = request["target"].partition(":")
+        reply: dict[str, Any] = {
+            "result": getattr(importlib.import_module(module), name)(**request["kwargs"])
+        }
+    except BaseException as exc:  # noqa: BLE001 - every way out is reported to the parent
+        if _ran_out_of_memory(exc):
+            reply = {"failed": "memory"}
+        elif isinstance(exc, OverseerError):
+            reply = {"refused": str(exc), "error": type(exc).__name__}
+        elif isinstance(exc, SystemExit):
+            reply = {"failed": "exit", "detail": f"SystemExit({exc.code!r})"}
+        else:
+            reply = {"failed": "exit", "detail": f"{type(exc).__name__}: {exc}"}
+    answer.write(json.dumps(reply))
+    answer.flush()
+    os._exit(0)  # the user's atexit handlers and finalizers have nothing more to say
+
+
+if __name__ == "__main__":
+    _serve_one()
