@@ -17,12 +17,14 @@ from app.db import elapsed_ms, write_session
 from app.errors import AlreadyDecidedError, NotFoundError, RunFinishedError
 from app.models import ACTIVE_STATUSES, Decision, EpisodeMetric, Proposal, Run, utcnow
 from app.notify import notify_run
+from app.run_checks import check_new_run  # issue 16 hook
 from app.schemas import ProposalOut, RunCreate
+from app.settings import Settings  # issue 16 hook
 from trainer.envs import EnvSpec, resolve_env
 from trainer.schedule import RunConfig
 
 
-def build_config(body: RunCreate) -> RunConfig:
+def build_config(body: RunCreate, settings: Settings) -> RunConfig:  # issue 16 hook
     """The trainer config of a new run.
 
     Raises:
@@ -32,12 +34,13 @@ def build_config(body: RunCreate) -> RunConfig:
     given = body.model_dump(exclude_none=True)
     known = {f.name for f in fields(RunConfig)}
     config = RunConfig(**{k: v for k, v in given.items() if k in known})
-    config.validate()
+    check_new_run(config, settings)  # issue 16 hook: was config.validate()
     return config
 
 
-def create_run(url: str, body: RunCreate, created_by: str) -> Run:
-    config = build_config(body)
+# issue 16 hook: `settings` (the allowed env modules, the probe's limits) is new
+def create_run(url: str, body: RunCreate, created_by: str, settings: Settings) -> Run:
+    config = build_config(body, settings)  # issue 16 hook
     with write_session(url) as session:
         run = Run(
             env=config.env,

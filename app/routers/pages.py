@@ -142,7 +142,7 @@ def _start_run(
     given = {k: str(v) for k, v in form.items() if v != ""}
     try:
         body = RunCreate.model_validate(_parsed(given))
-        run = services.create_run(settings.database_url, body, me.overseer)
+        run = services.create_run(settings.database_url, body, me.overseer, settings=settings)
     except ValidationError as exc:
         message = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
         return _runs_page(request, session, me, given, message)

@@ -38,7 +38,7 @@ router = APIRouter(
 )
 def create_run(body: RunCreate, settings: SettingsDep, admin: AdminDep) -> RunOut:
     """Queues a run (admin only); a worker claims it and starts proposing actions."""
-    run = services.create_run(settings.database_url, body, created_by=admin.name)
+    run = services.create_run(settings.database_url, body, created_by=admin.name, settings=settings)
     return RunOut.model_validate(run)
 
 

@@ -140,4 +140,3 @@ def test_env_module_that_exits_on_import_is_422(probing: TestClient) -> None:
         "(SystemExit(3))"
     }
     assert probing.get("/healthz").status_code == 200
-

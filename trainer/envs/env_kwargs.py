@@ -30,4 +30,6 @@ def check_env_kwargs(env: str, env_kwargs: Mapping[str, Any]) -> None:
     refused = sorted(RESERVED_KWARGS.keys() & env_kwargs.keys())
     if refused:
         key = refused[0]
-        raise EnvRefusedError(f"env {env!r}: env_kwargs may not set {key!r}: {RESERVED_KWARGS[key]}")
+        raise EnvRefusedError(
+            f"env {env!r}: env_kwargs may not set {key!r}: {RESERVED_KWARGS[key]}"
+        )

@@ -22,6 +22,7 @@ import numpy as np
 
 from trainer.envs.adapters import EnvAdapter, adapter_for
 from trainer.envs.catastrophe import CatastropheRule, parse_rule
+from trainer.envs.env_kwargs import check_env_kwargs  # issue 16 hook
 from trainer.envs.spaces import ObservationCodec, make_codec
 from trainer.errors import EnvRefusedError
 from trainer.types import Outcome, ShootingBudget, State, Transition
@@ -224,6 +225,7 @@ def resolve_env(
         EnvRefusedError: the env cannot be built, its actions are not `Discrete`, its observations
             have no numeric part, or it gives no catastrophe signal under the rule.
     """
+    check_env_kwargs(env, env_kwargs or {})  # issue 16 hook: no render_mode, anywhere
     kwargs_key = json.dumps(env_kwargs or {}, sort_keys=True)
     if max_steps is not None and max_steps < 1:
         raise EnvRefusedError(f"max_steps must be >= 1, got {max_steps}")
