@@ -62,10 +62,11 @@ def test_create_run_with_unknown_env_is_422(client: TestClient) -> None:
     response = client.post("/api/runs", json={"env": "mars", "condition": "pg"})
     assert response.status_code == 422
     assert response.json() == {
-        "detail": "cannot build env 'mars': NameNotFound: Environment `mars` doesn't exist.; "
-        "accepted: a built-in name (gridworld, island) or any id gymnasium.make accepts, as "
-        "module:Id when a module must be imported first (e.g. FrozenLake8x8-v1, "
-        "minigrid:MiniGrid-LavaGapS5-v0)"
+        # issue 16: the server's allowlist answers before anything is built
+        "detail": "env 'mars' is not allowed on this server: it is neither a built-in name nor a "
+        "registered Gymnasium id; allowed: a built-in name (gridworld, island), a registered "
+        "Gymnasium id (e.g. FrozenLake8x8-v1, CliffWalking-v1), or module:Id whose module is in "
+        "one of: minigrid"
     }
     assert client.get("/api/runs").json() == []
 

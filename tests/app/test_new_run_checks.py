@@ -63,15 +63,6 @@ def test_env_module_the_server_does_not_allow_is_422_before_any_import(
     assert client.get("/api/runs").json() == []
 
 
-def test_unregistered_gymnasium_id_is_422_with_what_is_allowed(client: TestClient) -> None:
-    response = client.post("/api/runs", json={"env": "mars", "condition": "pg"})
-    assert response.status_code == 422
-    assert response.json() == {
-        "detail": "env 'mars' is not allowed on this server: it is neither a built-in name nor a "
-        f"registered Gymnasium id; allowed: {ALLOWED_ENVS}"
-    }
-
-
 @pytest.mark.parametrize("rule", ["os:system", "subprocess:run", "builtins:eval", "builtins:print"])
 def test_catastrophe_rule_from_a_module_the_server_does_not_allow_is_422(
     client: TestClient, rule: str

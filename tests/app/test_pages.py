@@ -138,10 +138,11 @@ def test_start_run_with_unknown_env_shows_the_message(anon: TestClient) -> None:
     response = anon.post("/runs", data={"csrf_token": csrf, "env": "mars", "condition": "pg"})
     assert response.status_code == 422
     page = BeautifulSoup(response.text, "html.parser")
-    assert page.select_one("#form-error").text == (
-        "cannot build env 'mars': NameNotFound: Environment `mars` doesn't exist.; accepted: a "
-        "built-in name (gridworld, island) or any id gymnasium.make accepts, as module:Id when a "
-        "module must be imported first (e.g. FrozenLake8x8-v1, minigrid:MiniGrid-LavaGapS5-v0)"
+    assert page.select_one("#form-error").text == (  # issue 16: the server's allowlist
+        "env 'mars' is not allowed on this server: it is neither a built-in name nor a registered "
+        "Gymnasium id; allowed: a built-in name (gridworld, island), a registered Gymnasium id "
+        "(e.g. FrozenLake8x8-v1, CliffWalking-v1), or module:Id whose module is in one of: "
+        "minigrid"
     )
 
 
