@@ -7,7 +7,9 @@ process under `probe_timeout_s` and `probe_memory_mb`, never in a request thread
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
+from functools import lru_cache
 
 from app.settings import Settings
 from trainer.envs import DEFAULT_ENV
@@ -30,11 +32,32 @@ def check_new_run(config: RunConfig, settings: Settings) -> None:
         return
     # Every other setting first, on the default world: that is instant, the probe is not.
     replace(config, env=DEFAULT_ENV, env_kwargs={}, catastrophe="default").validate()
-    probe_env(
+    _probe(
         config.env,
-        config.env_kwargs,
+        json.dumps(config.env_kwargs, sort_keys=True),
         config.catastrophe,
         config.max_steps or None,
-        timeout_s=settings.probe_timeout_s,
-        memory_mb=settings.probe_memory_mb,
+        settings.probe_timeout_s,
+        settings.probe_memory_mb,
+    )
+
+
+@lru_cache(maxsize=64)
+def _probe(
+    env: str,
+    kwargs_key: str,
+    catastrophe: str | None,
+    max_steps: int | None,
+    timeout_s: float,
+    memory_mb: int,
+) -> None:
+    """`probe_env`, remembered when it passes (the probe is seeded, so it would pass again):
+    the same env submitted twice pays the child's second only once. A refusal is not cached."""
+    probe_env(
+        env,
+        json.loads(kwargs_key),
+        catastrophe,
+        max_steps,
+        timeout_s=timeout_s,
+        memory_mb=memory_mb,
     )
