@@ -14,12 +14,15 @@ from app.core.notify import notify_run
 from app.errors import NotFoundError, RunFinishedError
 from app.models import ACTIVE_STATUSES, EpisodeMetric, Run, utcnow
 from app.schemas import RunCreate
+from app.services.run_checks import check_new_run
+from app.settings import Settings
 from trainer.envs import EnvSpec, resolve_env
 from trainer.settings import RunConfig
 
 
-def build_config(body: RunCreate) -> RunConfig:
-    """The trainer config of a new run.
+def build_config(body: RunCreate, settings: Settings) -> RunConfig:
+    """The trainer config of a new run, refused unless the server allows its env and rule
+    (`settings.env_modules`) and its env builds within the probe's limits (`check_new_run`).
 
     Raises:
         EnvRefusedError: the env cannot be run (the message says why and what is accepted).
@@ -28,12 +31,12 @@ def build_config(body: RunCreate) -> RunConfig:
     given = body.model_dump(exclude_none=True)
     known = {f.name for f in fields(RunConfig)}
     config = RunConfig(**{k: v for k, v in given.items() if k in known})
-    config.validate()
+    check_new_run(config, settings)
     return config
 
 
-def create_run(url: str, body: RunCreate, *, created_by: str) -> Run:
-    config = build_config(body)
+def create_run(url: str, body: RunCreate, *, created_by: str, settings: Settings) -> Run:
+    config = build_config(body, settings)
     with write_session(url) as session:
         run = Run(
             env=config.env,

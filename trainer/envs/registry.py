@@ -21,6 +21,7 @@ import numpy as np
 
 from trainer.envs.adapters import EnvAdapter, adapter_for
 from trainer.envs.catastrophe import RULES_HELP, CatastropheRule, parse_rule
+from trainer.envs.env_kwargs import check_env_kwargs
 from trainer.envs.search import best_return, finite_horizon_best, table_step
 from trainer.envs.spaces import ObservationCodec, make_codec
 from trainer.envs.spec import EnvSpec, PaperFigures
@@ -81,6 +82,7 @@ def resolve_env(
         EnvRefusedError: the env cannot be built, its actions are not `Discrete`, its observations
             have no numeric part, or it gives no catastrophe signal under the rule.
     """
+    check_env_kwargs(env, env_kwargs or {})  # no render_mode, anywhere
     kwargs_key = json.dumps(env_kwargs or {}, sort_keys=True)
     if max_steps is not None and max_steps < 1:
         raise EnvRefusedError(f"max_steps must be >= 1, got {max_steps}")
