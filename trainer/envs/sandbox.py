@@ -19,6 +19,7 @@ import importlib
 import json
 import os
 import resource
+import select
 import signal
 import subprocess
 import sys
@@ -32,6 +33,12 @@ REPLY_LIMIT = 1 << 20
 """Bytes of the child's answer read back; a longer one is no answer of ours."""
 STDERR_TAIL = 400
 """Characters of the child's stderr quoted when it ends without an answer."""
+STARTUP_LIMIT_S = 180.0
+"""Seconds the child may take to import the pipeline before `timeout_s` starts counting: that is
+our own code, and on a loaded 2-core machine importing it took 28 s (the env's build is what
+`timeout_s` limits)."""
+READY_FD = "OVERSEER_SANDBOX_READY_FD"
+"""The child writes one byte to this descriptor once its imports are done."""
 ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 """A probe needs no thread pool, and every pool thread reserves address space."""
 
@@ -64,16 +71,24 @@ def call_limited(target: str, kwargs: dict[str, Any], *, timeout_s: float, memor
         tempfile.TemporaryFile() as out,
         tempfile.TemporaryFile() as err,
     ):
-        child = subprocess.Popen(
-            [sys.executable, "-m", "trainer.envs.sandbox"],
-            stdin=subprocess.PIPE, stdout=out, stderr=err, cwd=cwd, env=env,
-            start_new_session=True,
-        )  # fmt: skip
+        ready_read, ready_write = os.pipe()
+        env[READY_FD] = str(ready_write)
         try:
+            child = subprocess.Popen(
+                [sys.executable, "-m", "trainer.envs.sandbox"],
+                stdin=subprocess.PIPE, stdout=out, stderr=err, cwd=cwd, env=env,
+                start_new_session=True, pass_fds=(ready_write,),
+            )  # fmt: skip
+        finally:
+            os.close(ready_write)
+        try:
+            # The clock starts once the child has imported the pipeline (or ended before that).
+            select.select([ready_read], [], [], STARTUP_LIMIT_S)
             child.communicate(json.dumps(request).encode(), timeout=timeout_s)
         except subprocess.TimeoutExpired:
             raise ChildFailed("time") from None
         finally:
+            os.close(ready_read)
             _kill_group(child)
         out.seek(0)
         reply_text = out.read(REPLY_LIMIT)
@@ -170,6 +185,10 @@ def _limit_memory(memory_mb: int) -> None:
 
 
 def _serve_one() -> None:
+    ready = int(os.environ.pop(READY_FD, "-1"))
+    if ready >= 0:
+        os.write(ready, b"1")
+        os.close(ready)
     answer = os.fdopen(os.dup(1), "w")
     os.dup2(2, 1)  # what the code prints must not be taken for the answer
     request = json.load(sys.stdin)
