@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.factories import LAVA, SHORT, TOKEN, serve_live
+from tests.support.factories import LAVA, RUN_WAIT_S, SHORT, TOKEN, serve_live
 from tests.support.servers import LiveServer
 from trainer.envs import resolve_env
 
@@ -202,7 +202,7 @@ def test_oversee_a_minigrid_run_started_from_the_form(live: LiveServer, browser)
         expect(page.locator("#flash-message")).to_have_text(f"{word} proposal {proposal}.")
         expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", proposal)
     page.screenshot(path=str(SCREENSHOTS / "minigrid-after-handover.png"), full_page=True)
-    expect(page.locator("#stat-status")).to_have_text("finished", timeout=90000)
+    expect(page.locator("#stat-status")).to_have_text("finished", timeout=RUN_WAIT_S * 1000)
     expect(page.locator("#stat-labels")).to_have_text("4")
 
     with live.client() as client:

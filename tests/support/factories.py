@@ -32,8 +32,13 @@ def wait_for(predicate, timeout: float = 60.0, interval: float = 0.05, what: str
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+RUN_WAIT_S = 300.0
+"""How long a test waits for a run to reach a status: a hung run, not a slow one (a loaded 2-core
+machine once took over 120 s to finish a short Minigrid run while the worker made progress)."""
+
+
 def wait_for_run(
-    client: httpx.Client, run_id: int, statuses: tuple[str, ...], timeout: float = 120
+    client: httpx.Client, run_id: int, statuses: tuple[str, ...], timeout: float = RUN_WAIT_S
 ):  # noqa: ANN201
     def check() -> dict | None:
         run = client.get(f"/api/runs/{run_id}").json()
