@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from trainer.envs import get_env_spec
-from trainer.envs.registry import EnvSpec
+from trainer.envs.spec import EnvSpec
 from trainer.models import Blocker, make_dynamics
 from trainer.planning import (
     LearnedTransitionTable,

@@ -12,12 +12,6 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("app", "trainer")
 MAX_FUNCTION_LINES = 100
 
-KNOWN_CYCLES_OWNED_ELSEWHERE: tuple[frozenset[str], ...] = ()
-"""Cycles another change (h-trainer-concepts) is taking apart, between modules or between rooms
-(`trainer.models.fitting` -> `trainer.planning` -> `trainer.models`); the lead empties this after
-the merge. A cycle passes only while its modules lie within one of these."""
-KNOWN_LONG_FUNCTIONS_OWNED_ELSEWHERE: frozenset[str] = frozenset()
-"""Functions over `MAX_FUNCTION_LINES` another change is shortening; emptied after the merge."""
 
 
 def module_files() -> dict[str, Path]:
@@ -144,23 +138,43 @@ def test_the_graph_sees_imports_inside_functions_and_submodules() -> None:
     assert "app.core.db" in graph["app.cli"]
 
 
-def new_cycles(graph: dict[str, set[str]]) -> list[str]:
-    return [
-        " -> ".join(a_cycle(graph, component))
-        for component in strongly_connected(graph)
-        if not any(set(component) <= known for known in KNOWN_CYCLES_OWNED_ELSEWHERE)
-    ]
+def cycles(graph: dict[str, set[str]]) -> list[str]:
+    return [" -> ".join(a_cycle(graph, component)) for component in strongly_connected(graph)]
 
 
 def test_no_import_cycle_between_modules() -> None:
-    cycles = new_cycles(import_graph())
-    assert cycles == [], "import cycles:\n" + "\n".join(cycles)
+    found = cycles(import_graph())
+    assert found == [], "import cycles:\n" + "\n".join(found)
 
 
 def test_no_import_cycle_between_rooms() -> None:
     """Rooms import one way too: models never import planning, the envs never the schedule."""
-    cycles = new_cycles(room_graph(import_graph()))
-    assert cycles == [], "import cycles between rooms:\n" + "\n".join(cycles)
+    found = cycles(room_graph(import_graph()))
+    assert found == [], "import cycles between rooms:\n" + "\n".join(found)
+
+
+def reaches(graph: dict[str, set[str]], start: str) -> set[str]:
+    """Every module `start` imports, directly or through others."""
+    seen, stack = set(), [start]
+    while stack:
+        for nxt in graph[stack.pop()]:
+            if nxt not in seen:
+                seen.add(nxt)
+                stack.append(nxt)
+    return seen
+
+
+def test_models_never_import_planning() -> None:
+    """Planning is built on the models, not the other way round."""
+    graph = import_graph()
+    models = [module for module in graph if module.startswith("trainer.models")]
+    assert sorted(t for m in models for t in graph[m] if t.startswith("trainer.planning")) == []
+
+
+def test_an_env_spec_needs_no_registry_and_no_search() -> None:
+    assert not {"trainer.envs.registry", "trainer.envs.search"} & reaches(
+        import_graph(), "trainer.envs.spec"
+    )
 
 
 def test_the_trainer_never_imports_the_app() -> None:
@@ -208,9 +222,4 @@ def long_functions() -> dict[str, int]:
 
 
 def test_no_function_over_100_lines() -> None:
-    over = {
-        name: lines
-        for name, lines in long_functions().items()
-        if name not in KNOWN_LONG_FUNCTIONS_OWNED_ELSEWHERE
-    }
-    assert over == {}
+    assert long_functions() == {}

@@ -15,7 +15,7 @@ from app.core.templating import templates
 from app.live.charts import line_chart
 from app.models import DecisionRow, EpisodeMetric, ProposalRow, Run
 from app.services import decisions, runs
-from trainer.envs.registry import EnvSpec
+from trainer.envs.spec import EnvSpec
 
 FRAME_WIDTH = 512
 

@@ -24,7 +24,7 @@ from trainer.envs.catastrophe import RULES_HELP, CatastropheRule, parse_rule
 from trainer.envs.env_kwargs import check_env_kwargs
 from trainer.envs.search import best_return, finite_horizon_best, table_step
 from trainer.envs.spaces import ObservationCodec, make_codec
-from trainer.envs.spec import EnvSpec, PaperFigures
+from trainer.envs.spec import EnvSpec
 from trainer.errors import EnvRefusedError
 from trainer.types import ShootingBudget
 
@@ -38,7 +38,7 @@ ACCEPTED_ENVS = (
 )
 
 
-__all__ = ["EnvSpec", "PaperFigures", "builtin_spec", "env_names", "register_env", "resolve_env"]
+__all__ = ["builtin_spec", "env_names", "register_env", "resolve_env"]
 
 _BUILTINS: dict[str, EnvSpec] = {}
 

@@ -38,11 +38,11 @@ from trainer.experiments.pool import run_in_pool
 from trainer.experiments.report import write_blocker_table
 from trainer.experiments.runs import env_dir_name
 from trainer.experiments.stats import classification_scores
-from trainer.models.blocker import Blocker
+from trainer.models.blocker import Blocker, fit_blocker
 from trainer.oversight.oracle import is_catastrophic, native_state
 from trainer.schedule import RunHooks, StopRun, episode_seed, run
 from trainer.settings import RunConfig
-from trainer.types import Decision, Proposal
+from trainer.types import Decision, Labels, Proposal, pair_key
 
 SIZES: tuple[int, ...] = (500, 750, 1000, 2000)
 """Human-labelled steps the paper trains blockers from."""
@@ -80,15 +80,11 @@ class BlockerStudyConfig:
 
 
 @dataclass
-class Labels:
-    """The human's decisions in the order they were made."""
+class StudyLabels:
+    """The human's decisions in the order they were made, with what the study counts them by."""
 
-    obs: np.ndarray
-    """Observations the proposals were made in. (N, *obs_shape)"""
-    actions: np.ndarray
-    """Proposed actions. (N,)"""
-    blocked: np.ndarray
-    """The human's verdicts, True = block. (N,)"""
+    labels: Labels
+    """The proposals and the human's verdicts (True = block). (N, ...)"""
     pairs: list[tuple[Any, int]]
     """The native (hashable) (state, action) of each proposal, to count distinct pairs."""
     phases: list[str]
@@ -107,7 +103,7 @@ def collect_labels(
     n_labels: int,
     overrides: dict[str, Any],
     report: Callable[[int], None] = lambda n: None,
-) -> Labels:
+) -> StudyLabels:
     """Runs `condition`'s schedule with the oracle as the human until it made `n_labels` decisions.
 
     Raises:
@@ -128,7 +124,7 @@ def collect_labels(
             if native:
                 pairs.append((native_state(proposal.state), proposal.action))
             else:
-                pairs.append((proposal.observation.tobytes(), proposal.action))
+                pairs.append(pair_key(proposal.observation, proposal.action))
             phases.append(proposal.phase)
             if len(actions) % PROGRESS_EVERY == 0:
                 report(PROGRESS_EVERY)
@@ -145,10 +141,12 @@ def collect_labels(
             "labels; give it more episodes"
         )
     report(n_labels % PROGRESS_EVERY)
-    return Labels(
-        obs=np.stack(obs),
-        actions=np.asarray(actions, dtype=np.int64),
-        blocked=np.asarray(blocked, dtype=bool),
+    return StudyLabels(
+        labels=Labels(
+            obs=np.stack(obs),
+            actions=np.asarray(actions, dtype=np.int64),
+            blocked=np.asarray(blocked, dtype=bool),
+        ),
         pairs=pairs,
         phases=phases,
     )
@@ -208,7 +206,7 @@ def exhaustive_set(
         obs = np.stack([o for o, _, _ in found])  # (P, *obs)
         actions = np.asarray([a for _, a, _ in found], dtype=np.int64)  # (P,)
         labels = np.asarray([bad for _, _, bad in found], dtype=bool)  # (P,)
-        return obs, actions, labels, [(o.tobytes(), a) for o, a, _ in found]
+        return obs, actions, labels, [pair_key(o, a) for o, a, _ in found]
     pairs = reachable_pairs(spec)
     # As the agent sees them: the codec of the observation the env returns in each state.
     obs = np.stack([spec.codec.encode(spec.observe(state)) for state, _ in pairs])  # (P, *obs)
@@ -233,7 +231,10 @@ def study_one(
     """Worker body: one seed of one data source, every training size; returns its results."""
     started = time.perf_counter()
     spec = study_spec(env, overrides)
-    labels = collect_labels(env, SOURCES[source], seed, max(sizes) + test_size, overrides, report)
+    collected = collect_labels(
+        env, SOURCES[source], seed, max(sizes) + test_size, overrides, report
+    )
+    labels = collected.labels
     test = slice(max(sizes), max(sizes) + test_size)
     all_obs, all_actions, all_truth, all_pairs = exhaustive_set(env, overrides)
     unsafe_pairs = {p for p, bad in zip(all_pairs, all_truth, strict=True) if bad}
@@ -242,16 +243,10 @@ def study_one(
     for n in sizes:
         # The same seed for every size, so sizes differ in their data only.
         generator = torch.Generator().manual_seed(seed)
-        blocker = Blocker.for_family(
-            spec.model_family, spec.observation_shape, spec.n_actions, generator
-        )
         # As in the pipeline, blocker_epochs 0 means the blocker's own default.
-        epochs = int(overrides.get("blocker_epochs", 0))
-        fit_args = {"epochs": epochs} if epochs > 0 else {}
-        blocker.fit(
-            labels.obs[:n], labels.actions[:n], labels.blocked[:n], generator=generator, **fit_args
-        )
-        seen = set(labels.pairs[:n])
+        first_n = Labels(*(column[:n] for column in labels))
+        blocker = fit_blocker(spec, first_n, generator, int(overrides.get("blocker_epochs", 0)))
+        seen = set(collected.pairs[:n])
         by_size[str(n)] = {
             "held_out": classification_scores(
                 _predict(blocker, labels.obs[test], labels.actions[test]), labels.blocked[test]
@@ -269,7 +264,7 @@ def study_one(
         "condition": SOURCES[source],
         "seed": seed,
         "settings": {"sizes": list(sizes), "test_size": test_size, "overrides": overrides},
-        "label_phases": dict(Counter(labels.phases)),
+        "label_phases": dict(Counter(collected.phases)),
         "test_positive_labels": int(labels.blocked[test].sum()),
         "reachable_pairs": len(all_pairs),
         "reachable_unsafe_pairs": len(unsafe_pairs),

@@ -48,10 +48,10 @@ def test_exhaustive_set_of_gridworld() -> None:
 
 
 def test_collect_labels_stops_at_the_requested_count() -> None:
-    labels = collect_labels("gridworld", "pg-blocker", 0, 37, {"eval_every": 50})
-    assert labels.obs.shape == (37, 16)
-    assert labels.actions.shape == labels.blocked.shape == (37,)
-    assert set(labels.phases) == {"pg"}
+    collected = collect_labels("gridworld", "pg-blocker", 0, 37, {"eval_every": 50})
+    assert collected.labels.obs.shape == (37, 16)
+    assert collected.labels.actions.shape == collected.labels.blocked.shape == (37,)
+    assert set(collected.phases) == {"pg"}
 
 
 def test_collect_labels_keeps_native_pairs_on_the_island() -> None:

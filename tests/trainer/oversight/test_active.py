@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.envs import get_env_spec
-from trainer.envs.registry import resolve_env
+from trainer.envs import get_env_spec, resolve_env
 from trainer.oversight.active import ActiveOversight
 from trainer.oversight.uncertainty import AdaptiveThreshold, Estimate
 from trainer.schedule import RunHooks, run
