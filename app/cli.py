@@ -11,6 +11,7 @@ import sys
 import threading
 import time
 
+from app.errors import AppError
 from app.settings import Settings
 from trainer.cli import add_commands
 from trainer.errors import EXIT_USAGE, OverseerError
@@ -80,6 +81,7 @@ def _exit_with_parent(parent: int) -> None:
 
 
 def _serve(args: argparse.Namespace) -> int:
+    # Lazy: the web stack (SQLAlchemy, FastAPI) adds seconds to every `overseer` command's start.
     import uvicorn
 
     from app.core.db import upgrade_database
@@ -107,6 +109,7 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _worker(args: argparse.Namespace) -> int:
+    # Lazy: the web stack (SQLAlchemy, FastAPI) adds seconds to every `overseer` command's start.
     from app.core.db import upgrade_database
     from app.worker.loop import run_worker
 
@@ -148,6 +151,7 @@ def _stop_on_signals(*signums: int) -> threading.Event:
 
 def _check_database(args: argparse.Namespace) -> int:
     """A container's healthcheck: the database answers, at the newest migration."""
+    # Lazy: the web stack (SQLAlchemy, FastAPI) adds seconds to every `overseer` command's start.
     from app.core.db import schema_is_current
 
     if not schema_is_current(Settings().database_url):
@@ -157,6 +161,7 @@ def _check_database(args: argparse.Namespace) -> int:
 
 
 def _add_overseer(args: argparse.Namespace) -> int:
+    # Lazy: the web stack (SQLAlchemy, FastAPI) adds seconds to every `overseer` command's start.
     from app.core.db import upgrade_database
     from app.services.accounts import add_overseer
 
@@ -169,6 +174,7 @@ def _add_overseer(args: argparse.Namespace) -> int:
 
 
 def _list_overseers(args: argparse.Namespace) -> int:
+    # Lazy: the web stack (SQLAlchemy, FastAPI) adds seconds to every `overseer` command's start.
     from app.core.db import read_session
     from app.services.accounts import list_overseers
 
@@ -182,6 +188,7 @@ def _list_overseers(args: argparse.Namespace) -> int:
 
 
 def _revoke_overseer(args: argparse.Namespace) -> int:
+    # Lazy: the web stack (SQLAlchemy, FastAPI) adds seconds to every `overseer` command's start.
     from app.services.accounts import revoke_overseer
 
     revoke_overseer(Settings().database_url, args.name)
@@ -190,6 +197,7 @@ def _revoke_overseer(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
+    # Lazy: the web stack (SQLAlchemy, FastAPI) adds seconds to every `overseer` command's start.
     from app.worker.replay import replay
 
     started = time.perf_counter()
@@ -266,8 +274,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from app.errors import AppError
-
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     for noisy in ("httpx", "alembic"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
