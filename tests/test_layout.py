@@ -13,7 +13,6 @@ PACKAGES = ("app", "trainer")
 MAX_FUNCTION_LINES = 100
 
 
-
 def module_files() -> dict[str, Path]:
     """Every module of the packages by dotted name (a package by its `__init__`)."""
     found = {}
