@@ -58,7 +58,9 @@ def test_serve_generates_a_token_and_prints_a_sign_in_link(tmp_path: Path) -> No
         # uvicorn re-raises the SIGTERM it handled once it has shut down cleanly.
         assert serve.wait(20) in (0, -15)
     worker = int(children[0])
-    for _ in range(50):  # the worker follows its parent out
+    # The worker follows its parent out: within a second once it runs, but a loaded machine may
+    # still be importing it when `serve` ends (it watches its parent only once imported).
+    for _ in range(600):
         if not Path(f"/proc/{worker}").exists():
             break
         time.sleep(0.1)
