@@ -31,19 +31,31 @@ class StartError(RuntimeError):
     """A server or worker process exited, or hung, before it was ready; the message has its log."""
 
 
+def _exited(process: subprocess.Popen) -> bool:
+    """Whether the child has exited, leaving it unreaped: until it is reaped its pid, which is its
+    process group's id, cannot pass to another process."""
+    return os.waitid(os.P_PID, process.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None
+
+
 def kill_group(process: subprocess.Popen, grace_s: float | None = 10.0) -> None:
     """Stops `process` and everything in its process group: SIGTERM and up to `grace_s` for it to
-    exit, then SIGKILL to the group (at once when `grace_s` is None). Never raises for a process
-    that is already gone."""
-    if grace_s is not None and process.poll() is None:
+    exit, then SIGKILL to the group (at once when `grace_s` is None), then reaps it.
+
+    A process reaped already (a test's own `kill()` and `wait()`) is left alone: its pid may name
+    another process's group by now.
+    """
+    if process.returncode is not None:
+        return
+    if grace_s is not None:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(process.pid, signal.SIGTERM)
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            process.wait(grace_s)
-    # Whatever is left of the group (the leader, or what it started) goes at once.
-    with contextlib.suppress(ProcessLookupError, PermissionError):
+        deadline = time.monotonic() + grace_s
+        while not _exited(process) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    # The leader is alive or a zombie, so the group is still its own: what is left goes at once.
+    with contextlib.suppress(ProcessLookupError):
         os.killpg(process.pid, signal.SIGKILL)
-    process.wait(10)
+    process.wait()
 
 
 def _tail(path: Path, chars: int = 4000) -> str:
@@ -125,7 +137,8 @@ class LiveServer:
         log = self.tmp / "server.log"
         deadline = time.monotonic() + wait_s
         while True:
-            if process.poll() is not None:
+            if _exited(process):
+                kill_group(process, grace_s=None)  # what it left in its group, then reaped
                 raise StartError(f"the server exited ({process.returncode}):\n{_tail(log)}")
             try:
                 if httpx.get(f"{self.url}/healthz", timeout=2).status_code == 200:
@@ -165,8 +178,10 @@ class LiveServer:
         deadline = time.monotonic() + wait_s
         try:
             while log.read_bytes().count(b" polling ") < seen + n:
-                exited = [w for w in started if w.poll() is not None]
+                exited = [w for w in started if _exited(w)]
                 if exited:
+                    for worker in started:
+                        kill_group(worker, grace_s=None)
                     raise StartError(
                         f"a worker exited ({exited[0].returncode}):\n{_tail(log, 3000)}"
                     )
