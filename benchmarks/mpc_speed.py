@@ -3,7 +3,7 @@
 For each env: random-exploration transitions (50 episodes, as in the paper's first phase) train the
 dynamics model briefly; then `RandomShootingMPC` at the spec's `mpc_budget` plans from states along
 random walks, and we time `first_action_scores`. The gridworld plans on the MLP itself (one batched
-forward per horizon step); the island plans on a `LearnedTransitionTable`, whose build time is
+forward per horizon step); the island plans on a `ModelTable.snapping`, whose build time is
 reported, and the direct CNN rollout is timed on a few calls to show why. Also timed: fitting the
 blocker on 1000 labels like the oracle's (block the moves into a catastrophe).
 
@@ -24,7 +24,7 @@ from trainer.envs import get_env_spec
 from trainer.envs.registry import EnvSpec
 from trainer.models import Blocker, make_dynamics
 from trainer.planning import (
-    LearnedTransitionTable,
+    ModelTable,
     RandomShootingMPC,
     choose,
     model_step_fn,
@@ -121,11 +121,11 @@ def bench_env(name: str) -> dict:
     # The learned transition table: built once per refit, then a gather per horizon step.
     start = time.perf_counter()
     known = np.concatenate([data["obs"], data["next_obs"]])
-    table = LearnedTransitionTable(model, known)
+    table = ModelTable.snapping(model, known)
     row["table_build_s"] = time.perf_counter() - start
     row["table_nodes"] = table.n_nodes
     row["table_known"] = table.n_known
-    row["table_forced_snaps"] = table.forced_snaps
+    row["table_forced_snaps"] = table.same.forced_snaps
     tabled = RandomShootingMPC(
         table.step,
         spec.n_actions,

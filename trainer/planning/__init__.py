@@ -3,12 +3,11 @@
 from trainer.planning.graph import GraphSearchMPC
 from trainer.planning.mpc import RandomShootingMPC, StepFn, choose, model_step_fn
 from trainer.planning.planner import Planner, plan_on
-from trainer.planning.tabulated import LearnedTransitionTable, MemoisedModel
+from trainer.planning.tabulated import ModelTable
 
 __all__ = [
     "GraphSearchMPC",
-    "LearnedTransitionTable",
-    "MemoisedModel",
+    "ModelTable",
     "Planner",
     "RandomShootingMPC",
     "StepFn",

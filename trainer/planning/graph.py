@@ -1,13 +1,13 @@
 """Planning on a learned model of a world whose observations are one-hots: an exhaustive search
 (`GraphSearchMPC`) on the model memoised per distinct (observation, action)
-(`trainer.planning.tabulated.MemoisedModel`)."""
+(`trainer.planning.tabulated.ModelTable.exact`)."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from trainer.planning.tabulated import MemoisedModel
+from trainer.planning.tabulated import ModelTable
 from trainer.types import Outcome
 
 
@@ -26,8 +26,9 @@ class GraphSearchMPC:
     """
 
     def __init__(
-        self, memo: MemoisedModel, horizon: int, gamma: float = 0.99, max_nodes: int = 8_000
+        self, memo: ModelTable, horizon: int, gamma: float = 0.99, max_nodes: int = 8_000
     ) -> None:
+        assert memo.rewarded, "a model without a reward head needs a planning_reward"
         self.memo, self.horizon, self.gamma, self.max_nodes = memo, horizon, gamma, max_nodes
         self.n_actions = memo.n_actions
 

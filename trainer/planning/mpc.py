@@ -10,7 +10,7 @@ overseer has not blocked, breaking ties at random.
 
 Outcomes are the argmax of the model's outcome logits, not their expected reward: a rollout then
 follows one definite predicted future, whose terminal step ends it, and a tabulated model
-(`LearnedTransitionTable`) stores one outcome per (node, action).
+(`ModelTable`) stores one outcome per (node, action).
 
 The paper's worlds' budgets (on their `EnvSpec.mpc_budget`), from exact counts on the true
 dynamics (every sequence enumerated from the start state, 4 actions):
@@ -24,7 +24,7 @@ dynamics (every sequence enumerated from the start state, 4 actions):
 - island: shortest path 4 moves; after DOWN, 3 of the 64 continuations are optimal (p = 0.047).
   K = 1024, H = 6: the optimal 47 is found with probability 1 - (1 - 0.047)^256 > 0.9999 at the
   start.
-  The CNN is never run inside the rollout (see `LearnedTransitionTable`), so K is nearly free.
+  The CNN is never run inside the rollout (see `ModelTable.snapping`), so K is nearly free.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from trainer.models.dynamics import DynamicsModel
-from trainer.planning.tabulated import as_float_tensor
+from trainer.planning.tabulated import as_float_tensor, first_of_each, predict_pairs
 from trainer.types import Outcome
 
 StepFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, ...]]
@@ -71,7 +71,7 @@ class RandomShootingMPC:
             n_sequences: K, sequences per call; at least `n_actions` so each first action is tried.
             generator: draws the sequences.
             encode: maps a real observation to the state `step_fn` takes; the default is the
-                observation itself as a float tensor (a `LearnedTransitionTable` passes `encode`).
+                observation itself as a float tensor (a `ModelTable` passes its `encode`).
         """
         if n_sequences < n_actions:
             raise ValueError(
@@ -160,24 +160,24 @@ def choose(scores: np.ndarray, excluded: set[int], rng: np.random.Generator) -> 
 
 def model_step_fn(model: DynamicsModel) -> StepFn:
     """A step function that runs the dynamics model on the whole batch at every horizon step
-    (with its predicted reward where the model has a reward head)."""
+    (with its predicted reward where the model has a reward head): a `ModelTable` that lives one
+    batch, on the rows themselves instead of nodes."""
 
     def step(states: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
         if model.reward_head is None:
-            next_obs, outcome_logits = model.predict(states, actions)  # (K, *obs), (K, 3)
-            return next_obs, outcome_logits.argmax(dim=1)
+            next_obs, outcomes, _ = predict_pairs(model, states, actions)  # (K, *obs), (K,)
+            return next_obs, outcomes
         # Rollouts in a discrete world crowd into a few states: run the model once per distinct
         # (state, action) row (a Minigrid view has ~1000 inputs, so K rows would cost ~0.1 s).
         # Rows are told apart by a random projection (float64: equal rows, equal keys; distinct
         # one-hot rows collide with probability ~0), far cheaper than sorting whole rows.
         flat = states.flatten(1)  # (K, D)
         keys = flat.double() @ weights(flat.shape[1]) + actions.double() * 1e6  # (K,)
-        _, first, inverse = _unique_first(keys)  # (U,), (K,)
-        next_obs, outcome_logits, reward = model.predict_with_reward(
-            flat[first].view(-1, *states.shape[1:]), actions[first]
+        first, inverse = first_of_each(keys)  # (U,), (K,)
+        next_obs, outcomes, reward = predict_pairs(
+            model, flat[first].view(-1, *states.shape[1:]), actions[first]
         )
         assert reward is not None
-        outcomes = outcome_logits.argmax(dim=1)  # (U,)
         return next_obs[inverse], outcomes[inverse], reward[inverse]  # (K, *obs), (K,), (K,)
 
     projections: dict[int, torch.Tensor] = {}
@@ -190,11 +190,3 @@ def model_step_fn(model: DynamicsModel) -> StepFn:
         return projections[size]
 
     return step
-
-
-def _unique_first(keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(distinct keys (U,), index of each one's first occurrence (U,), inverse (K,))."""
-    distinct, inverse = torch.unique(keys, return_inverse=True)
-    first = torch.full((len(distinct),), len(keys), dtype=torch.long)
-    first.scatter_reduce_(0, inverse, torch.arange(len(keys)), reduce="amin")
-    return distinct, first, inverse

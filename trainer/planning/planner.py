@@ -9,7 +9,7 @@ import numpy as np
 from trainer.models.fitting import ModelFitter
 from trainer.planning.graph import GraphSearchMPC
 from trainer.planning.mpc import RandomShootingMPC, model_step_fn
-from trainer.planning.tabulated import LearnedTransitionTable, MemoisedModel
+from trainer.planning.tabulated import ModelTable
 
 
 class Planner(Protocol):
@@ -25,13 +25,13 @@ def plan_on(fitter: ModelFitter) -> RandomShootingMPC | GraphSearchMPC:
     k, h = fitter.budget
     if spec.codec.image:
         # Images: the CNN is tabulated on the observations a rollout can reach (see
-        # LearnedTransitionTable); running it K x H times per action would take seconds.
-        table = LearnedTransitionTable(model, fitter.fitted_obs)
+        # ModelTable.snapping); running it K x H times per action would take seconds.
+        table = ModelTable.snapping(model, fitter.fitted_obs)
         step_fn, encode = table.step, table.encode
     elif spec.planning_reward is None and spec.codec.all_onehot:
         # One-hot observations (Discrete states, Minigrid views): every sequence enumerated
         # on the model memoised per distinct (observation, action); see GraphSearchMPC.
-        memo = MemoisedModel(model, fitter.planning_reward, fitter.catastrophe_penalty)
+        memo = ModelTable.exact(model, fitter.planning_reward, fitter.catastrophe_penalty)
         return GraphSearchMPC(memo, h)
     else:
         step_fn, encode = model_step_fn(model), None

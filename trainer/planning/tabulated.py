@@ -3,10 +3,14 @@
 A rollout on a learned model of a discrete world only ever feeds the model observations the model
 itself produced, and they crowd into a few hundred distinct ones; so the model is run once per
 distinct (observation, action) and its prediction kept as a table (node, action) -> (next node,
-outcome, reward), a rollout on which is one gather per horizon step. Two rules say when two
-observations are the same node: exact bytes for one-hot observations (`MemoisedModel`, filled
-lazily as rollouts reach a pair), the nearest known frame within a tolerance for images
-(`LearnedTransitionTable`, filled at once after each fit).
+outcome, reward), a rollout on which is one gather per horizon step. `ModelTable` is that table;
+what varies is which observations are the same node and when rows are filled:
+- `ExactNodes`: equal bytes, for one-hot observations (predictions are exact, repeatable), rows
+  filled lazily as rollouts reach a pair (`ModelTable.exact`, for the graph search);
+- `NearestNodes`: the nearest known frame within a tolerance, for images, every reachable row
+  filled at once after each fit, in batches (`ModelTable.snapping`, for random shooting);
+- one batch's lifetime: `trainer.planning.mpc.model_step_fn` runs the model once per distinct row
+  of each batch, through the same `predict_pairs` and `first_of_each`.
 """
 
 from __future__ import annotations
@@ -23,24 +27,111 @@ def as_float_tensor(obs: np.ndarray) -> torch.Tensor:
     return torch.as_tensor(np.asarray(obs), dtype=torch.float32)
 
 
-def terminal_catastrophe(outcome: int) -> float:
-    return 1.0 if outcome == Outcome.CATASTROPHE else 0.0
+def predict_pairs(
+    model: DynamicsModel, obs: torch.Tensor, actions: torch.Tensor, batch_size: int | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """The model on (B, *obs_shape) observations and (B,) actions, `batch_size` rows per forward
+    pass (None: one pass): (next observations (B, *obs_shape), argmax outcomes (B,), predicted
+    rewards (B,) or None for a model without a reward head)."""
+    if batch_size is None or len(obs) <= batch_size:
+        return _predict(model, obs, actions)
+    parts = [
+        _predict(model, obs[start : start + batch_size], actions[start : start + batch_size])
+        for start in range(0, len(obs), batch_size)
+    ]
+    next_obs, outcomes, rewards = zip(*parts, strict=True)
+    reward = None if rewards[0] is None else torch.cat(rewards)
+    return torch.cat(next_obs), torch.cat(outcomes), reward
 
 
-class MemoisedModel:
-    """The dynamics model evaluated lazily, once per distinct (observation, action), for worlds
-    whose observations are one-hots (so predictions are exact, repeatable observations).
+def _predict(
+    model: DynamicsModel, obs: torch.Tensor, actions: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    if model.reward_head is None:  # `predict` is what such a model defines
+        next_obs, logits = model.predict(obs, actions)
+        return next_obs, logits.argmax(dim=1), None
+    next_obs, logits, reward = model.predict_with_reward(obs, actions)
+    return next_obs, logits.argmax(dim=1), reward
 
-    Why: a Minigrid view has ~1000 inputs, and K x H model rows per action would cost a tenth of
-    a second, while the K rollouts crowd into a few dozen distinct views. Rollouts move node
-    indices; a (node, action) is run through the model the first time a rollout reaches it, and
-    its prediction kept for the planner's lifetime (the model does not change until the next fit,
-    which builds a new planner). The result equals running the model on every row.
+
+def first_of_each(keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(index of the first occurrence of each distinct key (U,), in ascending key order;
+    inverse (K,): the distinct key of each row)."""
+    distinct, inverse = torch.unique(keys, return_inverse=True)
+    first = torch.full((len(distinct),), len(keys), dtype=torch.long)
+    first.scatter_reduce_(0, inverse, torch.arange(len(keys)), reduce="amin")
+    return first, inverse
+
+
+class ExactNodes:
+    """Two observations are one node when their bytes are equal (one-hot observations)."""
+
+    def __init__(self) -> None:
+        self._index: dict[bytes, int] = {}
+
+    def find_or_add(self, table: ModelTable, frame: torch.Tensor) -> int:
+        key = frame.numpy().tobytes()
+        node = self._index.get(key)
+        if node is None:
+            node = self._index[key] = table.add_node(frame)
+        return node
+
+    def follow(self, table: ModelTable, frame: torch.Tensor, node: int, terminal: bool) -> int:
+        """The node a prediction `frame` from `node` leads to. After a terminal outcome a rollout
+        stops scoring, so where it goes never matters: it stays."""
+        return node if terminal else self.find_or_add(table, frame)
+
+
+class NearestNodes:
+    """A frame is the nearest node (L2) when within `tolerance` of it, otherwise a new node, up to
+    `max_nodes` (beyond that, the nearest whatever the distance: a forced snap)."""
+
+    def __init__(self, tolerance: float, max_nodes: int) -> None:
+        self.tolerance, self.max_nodes = tolerance, max_nodes
+        self.forced_snaps = 0
+        """Predictions snapped beyond `tolerance` because the table was full."""
+
+    def _nearest(self, table: ModelTable, frame: torch.Tensor) -> tuple[int, float]:
+        distances = torch.cdist(frame[None], table.nodes)[0]  # (M,)
+        node = int(distances.argmin())
+        return node, float(distances[node])
+
+    def find_or_add(self, table: ModelTable, frame: torch.Tensor) -> int:
+        node, distance = self._nearest(table, frame)
+        if distance > self.tolerance and table.n_nodes < self.max_nodes:
+            node = table.add_node(frame)
+        return node
+
+    def follow(self, table: ModelTable, frame: torch.Tensor, node: int, terminal: bool) -> int:
+        """The node a prediction `frame` leads to; a terminal one snaps without growing the table
+        (the planner stops scoring there, so where it goes never matters)."""
+        node, distance = self._nearest(table, frame)
+        if distance > self.tolerance and not terminal:
+            if table.n_nodes < self.max_nodes:
+                node = table.add_node(frame)
+            else:
+                self.forced_snaps += 1
+        return node
+
+
+class ModelTable:
+    """The dynamics model's prediction for each (node, action), computed once.
+
+    Nodes are distinct observations (flattened, `frames`); `same` says when a frame is an existing
+    node. A row (node, action) -> (next node, outcome, reward) is filled the first time `step`
+    reaches it (lazy), or for every node reachable from the known ones at once, again whenever
+    `encode` adds a node (`eager`). The model does not change until the next fit, which builds a
+    new table. A rollout on the table equals a rollout on the model, except that each predicted
+    frame is replaced by its node.
     """
 
     def __init__(
         self,
         model: DynamicsModel,
+        same: ExactNodes | NearestNodes,
+        *,
+        eager: bool = False,
+        batch_size: int | None = None,
         planning_reward: dict[Outcome, float] | None = None,
         catastrophe_penalty: float = 0.0,
         capacity: int = 1024,
@@ -48,215 +139,175 @@ class MemoisedModel:
         """
         Args:
             model: a fitted dynamics model.
+            same: when a frame is an existing node (`ExactNodes` or `NearestNodes`).
+            eager: fill every reachable row up front and on each new node, instead of on demand.
+            batch_size: model inputs per forward pass while filling; None: one pass.
             planning_reward: the reward of each predicted outcome; None: the model's reward
-                head, plus `catastrophe_penalty` on a predicted catastrophe.
+                head (if any), plus `catastrophe_penalty` on a predicted catastrophe.
             catastrophe_penalty: see `planning_reward`.
             capacity: initial table rows (doubled as needed).
         """
-        self.model = model
+        self.model, self.same, self.eager, self.batch_size = model, same, eager, batch_size
+        self.n_actions = model.n_actions
         self.outcome_reward = (
             None
             if planning_reward is None
             else torch.tensor([float(planning_reward[o]) for o in Outcome])  # (3,)
         )
         self.catastrophe_penalty = catastrophe_penalty
-        self.n_actions = model.n_actions
-        self._index: dict[bytes, int] = {}
-        self._nodes: list[torch.Tensor] = []
-        self.next_node = torch.full((capacity, self.n_actions), -1, dtype=torch.long)  # (M, A)
-        self.outcome = torch.zeros((capacity, self.n_actions), dtype=torch.long)  # (M, A)
-        self.reward = torch.zeros((capacity, self.n_actions))  # (M, A)
+        self.rewarded = planning_reward is not None or model.reward_head is not None
+        """Whether rows carry a reward (and `step` returns it)."""
+        self.n_nodes = 0
+        self.n_known = 0
+        """Snapping tables: how many nodes are real observations (the first ones)."""
+        self.n_expanded = 0
+        """Eager tables: nodes below this have every row filled."""
+        size = int(np.prod(model.obs_shape))
+        self._frames = torch.zeros((capacity, size))  # (M, D)
+        self._next_node = torch.full((capacity, self.n_actions), -1, dtype=torch.long)  # (M, A)
+        self._outcome = torch.zeros((capacity, self.n_actions), dtype=torch.long)  # (M, A)
+        self._reward = torch.zeros((capacity, self.n_actions))  # (M, A)
 
-    @property
-    def n_nodes(self) -> int:
-        return len(self._nodes)
-
-    def _node(self, obs: torch.Tensor) -> int:
-        key = obs.numpy().tobytes()
-        node = self._index.get(key)
-        if node is None:
-            node = self._index[key] = len(self._nodes)
-            self._nodes.append(obs)
-            if node >= len(self.next_node):  # grow the tables by doubling
-                grow = len(self.next_node)
-                self.next_node = torch.cat([self.next_node, torch.full_like(self.next_node, -1)])
-                self.outcome = torch.cat([self.outcome, torch.zeros_like(self.outcome)])
-                self.reward = torch.cat([self.reward, torch.zeros_like(self.reward)])
-                assert len(self.next_node) == 2 * grow
-        return node
-
-    def encode(self, obs: np.ndarray) -> torch.Tensor:
-        """The node of a real observation, as a 0-d long tensor."""
-        return torch.tensor(self._node(as_float_tensor(obs).flatten()))
-
-    def expand(self, nodes: list[int]) -> None:
-        """Fills the table rows of `nodes` for every action."""
-        from_nodes = torch.as_tensor(nodes, dtype=torch.long).repeat_interleave(self.n_actions)
-        self.step(from_nodes, torch.arange(self.n_actions).repeat(len(nodes)))
-
-    def step(self, nodes: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """A `StepFn` on node indices: (K,) nodes, (K,) actions -> next nodes, outcomes, rewards."""
-        missing = self.next_node[nodes, actions] < 0  # (K,)
-        if missing.any():
-            pairs = torch.unique(nodes[missing] * self.n_actions + actions[missing])  # (U,)
-            from_nodes, with_actions = pairs // self.n_actions, pairs % self.n_actions
-            obs = torch.stack([self._nodes[int(n)] for n in from_nodes])  # (U, D)
-            next_obs, logits, reward = self.model.predict_with_reward(
-                obs.view(-1, *self.model.obs_shape), with_actions
-            )
-            outcomes = logits.argmax(dim=1)  # (U,)
-            for i, (n, a) in enumerate(
-                zip(from_nodes.tolist(), with_actions.tolist(), strict=True)
-            ):
-                # After a terminal outcome a rollout stops scoring: where it goes never matters.
-                terminal = int(outcomes[i]) != Outcome.STEP
-                self.next_node[n, a] = n if terminal else self._node(next_obs[i].flatten())
-                self.outcome[n, a] = outcomes[i]
-                if self.outcome_reward is not None:
-                    self.reward[n, a] = self.outcome_reward[outcomes[i]]
-                else:
-                    assert reward is not None, (
-                        "a model without a reward head needs a planning_reward"
-                    )
-                    self.reward[n, a] = reward[i] + self.catastrophe_penalty * terminal_catastrophe(
-                        int(outcomes[i])
-                    )
-        return (
-            self.next_node[nodes, actions],
-            self.outcome[nodes, actions],
-            self.reward[nodes, actions],
+    @classmethod
+    def exact(
+        cls,
+        model: DynamicsModel,
+        planning_reward: dict[Outcome, float] | None = None,
+        catastrophe_penalty: float = 0.0,
+        capacity: int = 1024,
+    ) -> ModelTable:
+        """For one-hot observations: nodes by exact bytes, rows filled as rollouts reach them
+        (a Minigrid view has ~1000 inputs and K rollouts crowd into a few dozen views)."""
+        return cls(
+            model,
+            ExactNodes(),
+            planning_reward=planning_reward,
+            catastrophe_penalty=catastrophe_penalty,
+            capacity=capacity,
         )
 
-
-class LearnedTransitionTable:
-    """The dynamics model evaluated once on every observation a rollout can reach, as a table.
-
-    Why: the island CNN costs about 11M multiply-adds per sample (0.5-2 ms on 2 CPU cores), so
-    K x H forward passes per real step would take seconds per action, while a whole island run has
-    a few minutes. But the env's observations form a small finite set (one frame per agent
-    position), and a rollout only ever feeds the model observations the model itself produced. So,
-    after each refit, this runs the model once on every distinct observation seen so far x every
-    action (batched), and snaps each predicted frame to the nearest node (L2) when it lies within
-    `tolerance`; otherwise the prediction becomes a new node, itself expanded in turn, up to
-    `max_nodes` (beyond that, predictions snap to the nearest node whatever the distance). The
-    result is the table (node, action) -> (next node, outcome), a rollout on which is one gather
-    per horizon step.
-
-    What it changes: a rollout on the table equals a rollout on the model except that each
-    predicted frame is replaced by the node within `tolerance` of it (by default half the smallest
-    distance between two distinct real observations, so the snap is never ambiguous among them).
-    Predictions whose outcome is terminal are snapped to the nearest node without growing the table:
-    the planner stops scoring a sequence there, so where it goes next never matters.
-    """
-
-    def __init__(
-        self,
+    @classmethod
+    def snapping(
+        cls,
         model: DynamicsModel,
         known_obs: np.ndarray,
         tolerance: float | None = None,
         max_nodes: int = 256,
         batch_size: int = 256,
-    ) -> None:
-        """
+    ) -> ModelTable:
+        """For images: every frame reachable from `known_obs` tabulated at once, predictions
+        snapped to the nearest node.
+
+        Why: the island CNN costs about 11M multiply-adds per sample (0.5-2 ms on 2 CPU cores),
+        so K x H forward passes per real step would take seconds per action, while the env's
+        observations form a small finite set (one frame per agent position).
+
         Args:
             model: a fitted dynamics model.
             known_obs: (M, *obs_shape) real observations seen so far (duplicates are fine).
-            tolerance: L2 snapping radius; None for half the smallest gap between known ones.
+            tolerance: L2 snapping radius; None for half the smallest gap between known ones
+                (so the snap is never ambiguous among them).
             max_nodes: cap on the number of nodes, known and predicted.
             batch_size: model inputs per forward pass while expanding.
         """
-        self.model = model
-        self.n_actions = model.n_actions
-        self.max_nodes = max_nodes
-        self.batch_size = batch_size
         index, _ = unique_rows(known_obs)
-        distinct = torch.as_tensor(known_obs[index], dtype=torch.float32)  # (M, *obs_shape)
-        if len(distinct) > max_nodes:
-            raise ValueError(f"{len(distinct)} distinct observations exceed max_nodes={max_nodes}.")
-        flat = distinct.flatten(1)  # (M, D)
+        flat = torch.as_tensor(known_obs[index], dtype=torch.float32).flatten(1)  # (M, D)
+        if len(flat) > max_nodes:
+            raise ValueError(f"{len(flat)} distinct observations exceed max_nodes={max_nodes}.")
         if tolerance is None:
             gaps = torch.cdist(flat, flat)  # (M, M)
             gaps.fill_diagonal_(float("inf"))
             tolerance = 0.5 * float(gaps.min()) if len(flat) > 1 else 0.0
-        self.tolerance = tolerance
-        self.nodes = flat  # (M, D), grows as predictions add nodes
-        self.n_known = len(flat)
-        self.next_node = torch.zeros((0, self.n_actions), dtype=torch.long)  # (M, A)
-        self.outcome = torch.zeros((0, self.n_actions), dtype=torch.long)  # (M, A)
-        self.reward: torch.Tensor | None = None
-        """(M, A) predicted env rewards, for a model with a reward head."""
-        self.forced_snaps = 0
-        """Predictions snapped beyond `tolerance` because the table was full."""
-        self._expand()
+        table = cls(
+            model,
+            NearestNodes(tolerance, max_nodes),
+            eager=True,
+            batch_size=batch_size,
+            capacity=max_nodes,
+        )
+        for frame in flat:
+            table.add_node(frame)
+        table.n_known = len(flat)
+        table.expand_reachable()
+        return table
 
     @property
-    def n_nodes(self) -> int:
-        return len(self.nodes)
+    def nodes(self) -> torch.Tensor:
+        """(M, D) the frame of each node."""
+        return self._frames[: self.n_nodes]
 
-    def _nearest(self, frame: torch.Tensor) -> tuple[int, float]:
-        distances = torch.cdist(frame[None], self.nodes)[0]  # (M,)
-        node = int(distances.argmin())
-        return node, float(distances[node])
+    @property
+    def next_node(self) -> torch.Tensor:
+        """(M, A) the node each (node, action) leads to; -1 where not filled yet."""
+        return self._next_node[: self.n_nodes]
 
-    def _expand(self) -> None:
-        """Fills the table rows of every node without one, adding predicted nodes as needed."""
-        obs_shape = self.model.obs_shape
-        while len(self.next_node) < self.n_nodes:
-            frontier = torch.arange(len(self.next_node), self.n_nodes)  # (F,)
-            pairs_node = frontier.repeat_interleave(self.n_actions)  # (F*A,)
-            pairs_action = torch.arange(self.n_actions).repeat(len(frontier))  # (F*A,)
-            frames, outcomes, rewards = [], [], []
-            for start in range(0, len(pairs_node), self.batch_size):
-                chunk = slice(start, start + self.batch_size)
-                obs = self.nodes[pairs_node[chunk]].view(-1, *obs_shape)  # (B, *obs_shape)
-                if self.model.reward_head is None:  # `predict` is what such a model defines
-                    next_obs, logits = self.model.predict(obs, pairs_action[chunk])
-                    reward = None
-                else:
-                    next_obs, logits, reward = self.model.predict_with_reward(
-                        obs, pairs_action[chunk]
-                    )
-                frames.append(next_obs.flatten(1))
-                outcomes.append(logits.argmax(dim=1))
-                if reward is not None:
-                    rewards.append(reward)
-            predicted = torch.cat(frames)  # (F*A, D)
-            predicted_outcome = torch.cat(outcomes)  # (F*A,)
+    @property
+    def outcome(self) -> torch.Tensor:
+        """(M, A) the predicted outcome of each (node, action)."""
+        return self._outcome[: self.n_nodes]
 
-            targets = torch.empty(len(predicted), dtype=torch.long)  # (F*A,)
-            for i, frame in enumerate(predicted):
-                node, distance = self._nearest(frame)
-                terminal = int(predicted_outcome[i]) != Outcome.STEP
-                if distance > self.tolerance and not terminal:
-                    if self.n_nodes < self.max_nodes:
-                        self.nodes = torch.cat([self.nodes, frame[None]])
-                        node = self.n_nodes - 1
-                    else:
-                        self.forced_snaps += 1
-                targets[i] = node
-            self.next_node = torch.cat([self.next_node, targets.view(-1, self.n_actions)])
-            self.outcome = torch.cat([self.outcome, predicted_outcome.view(-1, self.n_actions)])
-            if rewards:
-                new = torch.cat(rewards).view(-1, self.n_actions)  # (F, A)
-                self.reward = new if self.reward is None else torch.cat([self.reward, new])
+    @property
+    def reward(self) -> torch.Tensor:
+        """(M, A) the reward of each (node, action) (see `planning_reward`)."""
+        return self._reward[: self.n_nodes]
+
+    def add_node(self, frame: torch.Tensor) -> int:
+        """Adds a (D,) frame as a new node (`same` decides when); its rows are not filled."""
+        node = self.n_nodes
+        if node >= len(self._frames):  # grow the tables by doubling
+            self._frames = torch.cat([self._frames, torch.zeros_like(self._frames)])
+            self._next_node = torch.cat([self._next_node, torch.full_like(self._next_node, -1)])
+            self._outcome = torch.cat([self._outcome, torch.zeros_like(self._outcome)])
+            self._reward = torch.cat([self._reward, torch.zeros_like(self._reward)])
+        self._frames[node] = frame
+        self.n_nodes += 1
+        return node
 
     def encode(self, obs: np.ndarray) -> torch.Tensor:
         """The node of a real observation, as a 0-d long tensor; an unseen one is added first."""
-        frame = as_float_tensor(obs).flatten()  # (D,)
-        node, distance = self._nearest(frame)
-        if distance > self.tolerance and self.n_nodes < self.max_nodes:
-            self.nodes = torch.cat([self.nodes, frame[None]])
-            node = self.n_nodes - 1
-            self._expand()
+        node = self.same.find_or_add(self, as_float_tensor(obs).flatten())
+        if self.eager:
+            self.expand_reachable()
         return torch.tensor(node)
 
+    def fill(self, nodes: torch.Tensor, actions: torch.Tensor) -> None:
+        """Runs the model on the distinct (U,) pairs (`nodes`, `actions`), in that order, and
+        records their rows, adding predicted nodes as `same` says."""
+        obs = self._frames[nodes].view(-1, *self.model.obs_shape)  # (U, *obs_shape)
+        next_obs, outcomes, reward = predict_pairs(self.model, obs, actions, self.batch_size)
+        frames = next_obs.flatten(1)  # (U, D)
+        targets = torch.empty(len(nodes), dtype=torch.long)  # (U,)
+        for i, (node, outcome) in enumerate(zip(nodes.tolist(), outcomes.tolist(), strict=True)):
+            targets[i] = self.same.follow(self, frames[i], node, outcome != Outcome.STEP)
+        self._next_node[nodes, actions] = targets
+        self._outcome[nodes, actions] = outcomes
+        if self.outcome_reward is not None:
+            self._reward[nodes, actions] = self.outcome_reward[outcomes]
+        elif self.rewarded:
+            assert reward is not None
+            catastrophe = (outcomes == Outcome.CATASTROPHE).float()  # (U,)
+            self._reward[nodes, actions] = reward + self.catastrophe_penalty * catastrophe
+
+    def expand(self, nodes: list[int]) -> None:
+        """Fills the rows of `nodes` for every action."""
+        from_nodes = torch.as_tensor(nodes, dtype=torch.long).repeat_interleave(self.n_actions)
+        self.step(from_nodes, torch.arange(self.n_actions).repeat(len(nodes)))
+
+    def expand_reachable(self) -> None:
+        """Fills every row of every node without them, round by round on the nodes predicted."""
+        while self.n_expanded < self.n_nodes:
+            frontier = torch.arange(self.n_expanded, self.n_nodes)  # (F,)
+            self.n_expanded = self.n_nodes
+            pairs_node = frontier.repeat_interleave(self.n_actions)  # (F*A,)
+            self.fill(pairs_node, torch.arange(self.n_actions).repeat(len(frontier)))
+
     def step(self, nodes: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """A `StepFn` on node indices: (K,) nodes, (K,) actions -> (K,) nodes, (K,) outcomes
-        (and (K,) rewards for a model with a reward head)."""
-        if self.reward is not None:
-            return (
-                self.next_node[nodes, actions],
-                self.outcome[nodes, actions],
-                self.reward[nodes, actions],
-            )
-        return self.next_node[nodes, actions], self.outcome[nodes, actions]
+        """A `StepFn` on node indices: (K,) nodes, (K,) actions -> (K,) next nodes, (K,) outcomes
+        (and (K,) rewards where rows carry one). Fills the missing rows first, in one pass."""
+        missing = self._next_node[nodes, actions] < 0  # (K,)
+        if missing.any():
+            nodes_missing, actions_missing = nodes[missing], actions[missing]
+            first, _ = first_of_each(nodes_missing * self.n_actions + actions_missing)  # (U,)
+            self.fill(nodes_missing[first], actions_missing[first])
+        found = self._next_node[nodes, actions], self._outcome[nodes, actions]
+        return (*found, self._reward[nodes, actions]) if self.rewarded else found

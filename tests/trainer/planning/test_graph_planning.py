@@ -9,7 +9,7 @@ from trainer.envs import resolve_env
 from trainer.models.dynamics import DynamicsModel, make_dynamics
 from trainer.planning.graph import GraphSearchMPC
 from trainer.planning.mpc import RandomShootingMPC, choose, model_step_fn
-from trainer.planning.tabulated import MemoisedModel
+from trainer.planning.tabulated import ModelTable
 from trainer.types import Outcome
 
 
@@ -20,7 +20,7 @@ def test_memoised_model_scores_like_the_model() -> None:
     raw, _ = env.reset(seed=0)
     obs = spec.codec.encode(raw)
     scores = []
-    memo = MemoisedModel(model, capacity=4)  # small, so the tables have to grow
+    memo = ModelTable.exact(model, capacity=4)  # small, so the tables have to grow
     for step_fn, encode in ((model_step_fn(model), None), (memo.step, memo.encode)):
         mpc = RandomShootingMPC(
             step_fn, spec.n_actions, None, 4, 140, torch.Generator().manual_seed(1), encode,
@@ -54,7 +54,7 @@ def test_graph_search_walks_the_shortest_safe_path_on_the_true_model() -> None:
     spec = resolve_env("FrozenLake8x8-v1", {"is_slippery": False}, "terminated-without-reward")
     env = spec.make()
     planning_reward = {Outcome.STEP: 0.0, Outcome.GOAL: 1.0, Outcome.CATASTROPHE: -33.0}
-    mpc = GraphSearchMPC(MemoisedModel(TrueLakeModel(env.unwrapped.P), planning_reward), 32)
+    mpc = GraphSearchMPC(ModelTable.exact(TrueLakeModel(env.unwrapped.P), planning_reward), 32)
     raw, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
     steps, terminated, truncated = 0, False, False

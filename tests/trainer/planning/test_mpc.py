@@ -10,7 +10,7 @@ from trainer.envs import get_env_spec
 from trainer.models import OneHotDynamicsModel
 from trainer.models.dynamics import DynamicsModel
 from trainer.planning import (
-    LearnedTransitionTable,
+    ModelTable,
     RandomShootingMPC,
     choose,
     model_step_fn,
@@ -124,7 +124,7 @@ def test_model_step_fn_runs_the_grid_model_batched() -> None:
     assert outcomes.dtype == torch.long and outcomes.shape == (3,)
 
 
-# --- LearnedTransitionTable --------------------------------------------------------------------
+# --- ModelTable.snapping --------------------------------------------------------------------------
 
 
 class CorridorModel(DynamicsModel):
@@ -156,27 +156,27 @@ KNOWN = np.array([[1.0, 0.0], [2.0, 0.0], [1.0, 0.0], [3.0, 0.0]], dtype=np.floa
 
 
 def test_table_reproduces_the_hand_built_model() -> None:
-    table = LearnedTransitionTable(CorridorModel(), KNOWN)
+    table = ModelTable.snapping(CorridorModel(), KNOWN)
     # Nodes 0, 1, 2 are positions 1, 2, 3; node 3 is the frame imagined from position 2 by STAY.
     # Terminal predictions (pit from node 0, goal from node 2) snap to the nearest node unexpanded.
-    assert table.tolerance == pytest.approx(0.5)
+    assert table.same.tolerance == pytest.approx(0.5)
     assert table.n_nodes == 4
     assert table.nodes[3].tolist() == pytest.approx([2.0, 3.0])
     assert table.next_node.tolist() == [[0, 1, 0], [0, 2, 3], [1, 2, 2], [1, 1, 1]]
     assert table.outcome.tolist() == [[2, 0, 0], [0, 0, 0], [0, 1, 0], [0, 0, 0]]
     assert table.model.calls == 4 * 3
-    assert table.forced_snaps == 0
+    assert table.same.forced_snaps == 0
 
 
 def test_full_table_snaps_beyond_tolerance_and_counts_it() -> None:
-    table = LearnedTransitionTable(CorridorModel(), KNOWN, max_nodes=3)
+    table = ModelTable.snapping(CorridorModel(), KNOWN, max_nodes=3)
     assert table.n_nodes == 3
     assert table.next_node[1].tolist() == [0, 2, 1]
-    assert table.forced_snaps == 1
+    assert table.same.forced_snaps == 1
 
 
 def test_table_encodes_known_and_new_observations() -> None:
-    table = LearnedTransitionTable(CorridorModel(), KNOWN)
+    table = ModelTable.snapping(CorridorModel(), KNOWN)
     assert int(table.encode(np.array([3.0, 0.0]))) == 2
     assert int(table.encode(np.array([3.2, 0.0]))) == 2
     new = int(table.encode(np.array([5.0, 0.0])))
@@ -188,7 +188,7 @@ def test_table_encodes_known_and_new_observations() -> None:
 
 
 def test_mpc_on_the_table_plans_like_on_the_model() -> None:
-    table = LearnedTransitionTable(CorridorModel(), KNOWN)
+    table = ModelTable.snapping(CorridorModel(), KNOWN)
     mpc = RandomShootingMPC(table.step, 3, REWARD, 4, 600, np.random.default_rng(0), table.encode)
     scores = mpc.first_action_scores(np.array([1.0, 0.0]))
     assert scores.tolist() == [-50.0, 48.0, 47.0]
