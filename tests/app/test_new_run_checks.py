@@ -10,11 +10,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from apptools import TOKEN
 from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.settings import Settings
+from tests.support.factories import TOKEN
 
 ALLOWED_ENVS = (
     "a built-in name (gridworld, island), a registered Gymnasium id (e.g. FrozenLake8x8-v1, "
