@@ -23,6 +23,10 @@ ARGS = [
 ]  # fmt: skip
 SCREENSHOTS = Path(os.environ.get("OVERSEER_SCREENSHOTS", "/tmp/overseer-screenshots"))
 
+REFIT_WAIT_MS = 60_000
+"""Longest wait for the proposal after a decision: a blocker fit or refit between labels holds the
+next one back (6-18 s measured on a quiet machine; several times that on a loaded one)."""
+
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[object]:
@@ -203,7 +207,9 @@ def test_oversee_a_minigrid_run_started_from_the_form(live: LiveServer, browser)
         expect(page.locator("#approve")).to_be_enabled()  # loaded, and on screen for the dwell
         page.keyboard.press(key)
         expect(page.locator("#flash-message")).to_have_text(f"{word} proposal {proposal}.")
-        expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", proposal)
+        expect(page.locator(".frame-panel")).not_to_have_attribute(
+            "data-proposal-id", proposal, timeout=REFIT_WAIT_MS
+        )
     page.screenshot(path=str(SCREENSHOTS / "minigrid-after-handover.png"), full_page=True)
     expect(page.locator("#stat-status")).to_have_text("finished", timeout=RUN_WAIT_S * 1000)
     expect(page.locator("#stat-labels")).to_have_text("4")
@@ -254,7 +260,10 @@ def test_active_oversight_asks_then_the_blocker_decides_then_asks_about_somethin
         expect(page.locator("#approve")).to_be_enabled()  # loaded, and on screen for the dwell
         page.keyboard.press("a")
         expect(page.locator("#flash-message")).to_have_text(f"Approved proposal {proposal}.")
-        expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", proposal)
+        # The next proposal may wait on a blocker refit (6-18 s measured, issue 15 item 7).
+        expect(page.locator(".frame-panel")).not_to_have_attribute(
+            "data-proposal-id", proposal, timeout=REFIT_WAIT_MS
+        )
     expect(page.locator("#stat-status")).to_have_text("finished", timeout=60000)
     labels = int(page.locator("#stat-labels").text_content())
     assert 10 < labels <= 14  # the start-up of 10, then questions on new moves
