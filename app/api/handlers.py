@@ -79,11 +79,8 @@ def install_error_handlers(app: FastAPI) -> None:
         return _error(request, status.HTTP_409_CONFLICT, str(exc))
 
     @app.exception_handler(AccountError)
-    async def bad_account(request: Request, exc: AccountError) -> Response:
-        return _error(request, status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc))
-
     @app.exception_handler(OverseerError)
-    async def trainer_misuse(request: Request, exc: OverseerError) -> Response:
+    async def misuse(request: Request, exc: Exception) -> Response:
         return _error(request, status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc))
 
     @app.exception_handler(OperationalError)
