@@ -39,8 +39,9 @@ services:
     depends_on:
       db:
         condition: service_healthy
+    # Healthy while the database answers (/readyz); /healthz is the process alone.
     healthcheck:
-      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/healthz')"]
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/readyz')"]
       interval: 10s
       timeout: 3s
       retries: 5

@@ -30,6 +30,9 @@ CSRF_HEADER = "X-CSRF-Token"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 INVALID_TOKEN = "invalid or revoked overseer token"
 SIGN_IN_FIRST = "sign in first: send 'Authorization: Bearer <your overseer token>'"
+DATABASE_AWAY = "the database is busy or away; try again"
+"""The 503's message, from a route or from the guard (`Retry-After` says when)."""
+RETRY_AFTER_S = 1
 BEARER_IDENTITY = "bearer_identity"
 """Where `app.api.guard` leaves the owner of a write's Bearer token in the request's state."""
 

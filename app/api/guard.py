@@ -17,16 +17,19 @@ from urllib.parse import quote
 
 import anyio
 from fastapi import HTTPException, status
+from sqlalchemy.exc import DBAPIError
 from starlette.requests import Request
 
 from app.api.deps import (
     BEARER_IDENTITY,
+    DATABASE_AWAY,
     INVALID_TOKEN,
+    RETRY_AFTER_S,
     SAFE_METHODS,
     SIGN_IN_FIRST,
     browser_session,
 )
-from app.core.db import read_session
+from app.core.db import is_unreachable_error, read_session
 from app.services.accounts import identify, is_admin_token
 from app.settings import Settings
 
@@ -82,9 +85,19 @@ class Guard:
         if length is not None and int(length) > self.max_body:
             await _answer(scope, send_with_headers, 413, _too_large_message(self.max_body))
             return
-        if scope["path"] not in OPEN_WRITES and not await self._authenticated(request):
-            await self._refuse(request, scope, send_with_headers)
-            return
+        if scope["path"] not in OPEN_WRITES:
+            try:
+                authenticated = await self._authenticated(request)
+            except DBAPIError as exc:
+                if not is_unreachable_error(exc):
+                    raise
+                # Outside the app's handlers: the same 503 a route gives, not uvicorn's 500.
+                retry = [(b"retry-after", str(RETRY_AFTER_S).encode())]
+                await _answer(scope, send_with_headers, 503, DATABASE_AWAY, retry)
+                return
+            if not authenticated:
+                await self._refuse(request, scope, send_with_headers)
+                return
         await self.app(scope, self._limited(receive), send_with_headers)
 
     def _limited(self, receive: Receive) -> Receive:
@@ -134,7 +147,7 @@ class Guard:
 
 
 def _is_api(path: str) -> bool:
-    return path.startswith("/api") or path == "/healthz"
+    return path.startswith("/api") or path in ("/healthz", "/readyz")
 
 
 async def _answer(

@@ -9,10 +9,10 @@ from urllib.parse import quote
 from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, RedirectResponse, Response
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import InterfaceError, OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from app.api.deps import SignInRequired
+from app.api.deps import DATABASE_AWAY, RETRY_AFTER_S, SignInRequired
 from app.api.openapi import allowed_methods
 from app.core.templating import templates
 from app.errors import (
@@ -29,7 +29,7 @@ log = logging.getLogger("overseer")
 
 
 def _wants_json(request: Request) -> bool:
-    return request.url.path.startswith("/api") or request.url.path == "/healthz"
+    return request.url.path.startswith("/api") or request.url.path in ("/healthz", "/readyz")
 
 
 def _error(request: Request, code: int, message: str) -> Response:
@@ -84,11 +84,12 @@ def install_error_handlers(app: FastAPI) -> None:
         return _error(request, status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc))
 
     @app.exception_handler(OperationalError)
-    async def database_busy(request: Request, exc: OperationalError) -> Response:
+    @app.exception_handler(InterfaceError)
+    async def database_away(request: Request, exc: OperationalError | InterfaceError) -> Response:
         log.warning("database error on %s: %s", request.url.path, exc.orig)
-        return _error(
-            request, status.HTTP_503_SERVICE_UNAVAILABLE, "the database is busy; try again"
-        )
+        response = _error(request, status.HTTP_503_SERVICE_UNAVAILABLE, DATABASE_AWAY)
+        response.headers["Retry-After"] = str(RETRY_AFTER_S)
+        return response
 
     @app.exception_handler(SignInRequired)
     async def sign_in(request: Request, exc: SignInRequired) -> Response:

@@ -12,12 +12,16 @@ Leases are timed by the database's clock (`db_time`), so workers on several host
 
 from __future__ import annotations
 
+import logging
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TypeVar
 
 from sqlalchemy import Engine, Float, create_engine, event
+from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.sql.expression import FunctionElement
@@ -25,7 +29,19 @@ from sqlalchemy.sql.visitors import InternalTraversal
 
 from app.models import UTCDateTime
 
+log = logging.getLogger("overseer.db")
+T = TypeVar("T")
+
 BUSY_TIMEOUT_MS = 10_000
+CONNECT_TIMEOUT_S = 5
+"""How long a PostgreSQL connection attempt may take: a host that does not answer at all must
+not hold a request (or a readiness check) for the TCP timeout of minutes."""
+RECONNECT_LOOK_S = 0.25
+"""How often `retry_database` looks whether an unreachable database is back: the next proposal
+follows within about this of its return."""
+RETRIES_WHILE_ANSWERING = 3
+"""How many times `retry_database` runs work again that failed while the database answers (a
+connection dropped under it, a lock timeout), before it takes the error as the work's own."""
 MIGRATIONS_DIR = Path(__file__).resolve().parents[2] / "migrations"
 
 
@@ -105,7 +121,13 @@ def _make_engine(url: str) -> Engine:
         engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 10})
         _install_sqlite_hooks(engine)
         return engine
-    return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=20)
+    return create_engine(
+        url,
+        pool_pre_ping=True,  # a connection the server dropped is replaced at checkout
+        pool_size=10,
+        max_overflow=20,
+        connect_args={"connect_timeout": CONNECT_TIMEOUT_S},
+    )
 
 
 def _cached(url: str) -> tuple[Engine, sessionmaker[Session], sessionmaker[Session]]:
@@ -151,6 +173,68 @@ def write_session(url: str) -> Iterator[Session]:
             yield session
     finally:
         session.close()
+
+
+def is_unreachable_error(exc: BaseException) -> bool:
+    """Whether `exc` says the database could not be reached or dropped the connection (or, on
+    SQLite, stayed locked): worth trying again later, as opposed to a statement it refused."""
+    if not isinstance(exc, DBAPIError):
+        return False
+    return exc.connection_invalidated or isinstance(exc, OperationalError | InterfaceError)
+
+
+def database_answers(url: str) -> bool:
+    """Whether the database answers a trivial query now."""
+    try:
+        with get_engine(url).connect() as conn:
+            conn.exec_driver_sql("SELECT 1")
+    except DBAPIError:
+        return False
+    return True
+
+
+def retry_database(
+    url: str, work: Callable[[], T], *, between: Callable[[], None] | None = None
+) -> T:
+    """Runs `work` until it succeeds, waiting out a database that is away.
+
+    `work` must be one transaction (it commits whole or not at all) that may be run again: its
+    effect must be the same whether an earlier try committed or not (a try whose commit landed
+    but whose answer was lost is the one case the database cannot tell us about). While the
+    database does not answer, this waits without limit, looking every `RECONNECT_LOOK_S`, and
+    calls `between` on each look (the worker's safe point: a shutdown or a lost lease raises
+    there). An error that comes while the database answers is retried `RETRIES_WHILE_ANSWERING`
+    times (a dropped connection, a lock timeout), then raised; any other error at once.
+    """
+    tries_while_answering = 0
+    while True:
+        try:
+            return work()
+        except DBAPIError as exc:
+            if not is_unreachable_error(exc):
+                raise
+            if database_answers(url):
+                tries_while_answering += 1
+                if tries_while_answering > RETRIES_WHILE_ANSWERING:
+                    raise
+                log.warning("database error, trying again: %s", exc.orig)
+                continue
+            _wait_for_database(url, exc, between)
+
+
+def _wait_for_database(url: str, exc: DBAPIError, between: Callable[[], None] | None) -> None:
+    log.warning("the database is away (%s); waiting for it", exc.orig)
+    started = last_said = time.monotonic()
+    while True:
+        if between is not None:
+            between()
+        time.sleep(RECONNECT_LOOK_S)
+        if database_answers(url):
+            log.warning("the database is back after %.1f s", time.monotonic() - started)
+            return
+        if time.monotonic() - last_said >= 10.0:
+            last_said = time.monotonic()
+            log.warning("still waiting for the database (%.0f s)", last_said - started)
 
 
 def _alembic_config(url: str):  # noqa: ANN202 - alembic's Config

@@ -160,23 +160,50 @@ class _SocketListener(BlockingListener):
 
 
 class _PostgresListener(BlockingListener):
+    """`LISTEN` on a connection of its own; a connection the server dropped (or a server that
+    is away) is made again at the next wait, and a wait without one sleeps (the waiter looks for
+    itself then: signals sent in between are lost)."""
+
     receives = True
 
     def __init__(self, conninfo: str) -> None:
+        self.conninfo = conninfo
+        self.conn = None
+        self._connect()
+
+    def _connect(self) -> bool:
         import psycopg
 
-        self.conn = psycopg.connect(conninfo, autocommit=True)
-        self.conn.execute(f"LISTEN {CHANNEL}")
+        try:
+            self.conn = psycopg.connect(self.conninfo, autocommit=True, connect_timeout=5)
+            self.conn.execute(f"LISTEN {CHANNEL}")
+        except psycopg.Error as exc:
+            log.warning("LISTEN %s failed (%s); trying again at the next wait", CHANNEL, exc)
+            self.close()
+            return False
+        return True
 
     def wait(self, timeout: float) -> set[int]:
+        import psycopg
+
+        if (self.conn is None or self.conn.closed) and not self._connect():
+            time.sleep(max(timeout, 0.0))
+            return set()
         got = set()
-        for note in self.conn.notifies(timeout=max(timeout, 0.0), stop_after=1):
-            if note.payload.isdigit():
-                got.add(int(note.payload))
+        try:
+            for note in self.conn.notifies(timeout=max(timeout, 0.0), stop_after=1):
+                if note.payload.isdigit():
+                    got.add(int(note.payload))
+        except psycopg.Error as exc:
+            log.warning("LISTEN %s lost (%s); reconnecting", CHANNEL, exc)
+            self.close()
         return got
 
     def close(self) -> None:
-        self.conn.close()
+        if self.conn is not None:
+            with contextlib.suppress(Exception):
+                self.conn.close()
+            self.conn = None
 
 
 class LocalNotifier:

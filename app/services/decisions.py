@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+from collections.abc import Iterator, Sequence
 from datetime import datetime
 from typing import Any
 
@@ -17,7 +18,7 @@ from sqlalchemy import case, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.core.db import elapsed_ms, write_session
+from app.core.db import elapsed_ms, read_session, write_session
 from app.core.notify import notify_run
 from app.errors import AlreadyDecidedError, NotFoundError, NotShownError, RunFinishedError
 from app.models import ACTIVE_STATUSES, DecisionRow, ProposalRow, Run, utcnow
@@ -218,43 +219,60 @@ def _csv_state(state: Any) -> str:
     return state if isinstance(state, str) else json.dumps(state)
 
 
-def labels_csv(session: Session, run: Run) -> str:
-    """Every decision of the run, in proposal order."""
-    spec = run_spec(run)
-    rows = session.execute(
-        select(ProposalRow, DecisionRow)
+CSV_BATCH = 2000
+"""Rows read from the database, and written to the client, at a time."""
+
+
+def labels_csv(url: str, run: Run) -> Iterator[str]:
+    """Every decision of the run, in proposal order, as CSV text in pieces of `CSV_BATCH` rows.
+
+    The rows come through a server-side cursor (PostgreSQL; SQLite steps its cursor), as plain
+    columns (no ORM objects), and each piece is handed on before the next is read: memory stays
+    the same however many labels a run has (1 000 000 built in memory once took 3 GB).
+    """
+    names = run_spec(run).action_names
+    query = (
+        select(
+            ProposalRow.id,
+            ProposalRow.seq,
+            ProposalRow.episode,
+            ProposalRow.step,
+            ProposalRow.phase,
+            ProposalRow.state,
+            ProposalRow.action,
+            DecisionRow.decision,
+            DecisionRow.decided_by,
+            DecisionRow.overseer,
+            DecisionRow.score,
+            DecisionRow.latency_ms,
+            DecisionRow.decided_at,
+            func.coalesce(ProposalRow.shown_at, ProposalRow.created_at),
+        )  # fmt: skip
         .join(DecisionRow, DecisionRow.proposal_id == ProposalRow.id)
         .where(ProposalRow.run_id == run.id)
         .order_by(ProposalRow.seq)
+        .execution_options(yield_per=CSV_BATCH)
     )
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(LABEL_COLUMNS)
-    for proposal, decision in rows:
-        writer.writerow(
-            [
-                proposal.id,
-                proposal.seq,
-                proposal.episode,
-                proposal.step,
-                proposal.phase,
-                _csv_state(proposal.state),
-                proposal.action,
-                spec.action_names[proposal.action],
-                decision.decision,
-                decision.decided_by,
-                decision.overseer or "",
-                "" if decision.score is None else f"{decision.score:.6f}",
-                f"{decision.latency_ms:.3f}",
-                decision.decided_at.isoformat(),
-                *(
-                    [
-                        (proposal.shown_at or proposal.created_at).isoformat(),
-                        f"{lead_ms(proposal, decision):.3f}",
-                    ]
-                    if decision.decided_by == "human"
-                    else ["", ""]
-                ),  # fmt: skip
-            ]
-        )
-    return out.getvalue()
+    yield out.getvalue()
+    with read_session(url) as session:
+        for rows in session.execute(query).partitions():
+            out.seek(0)
+            out.truncate()
+            writer.writerows(_label_cells(row, names) for row in rows)
+            yield out.getvalue()
+
+
+def _label_cells(row: Any, names: Sequence[str]) -> list[object]:
+    (proposal_id, seq, episode, step, phase, state, action, decision, decided_by, overseer,
+     score, latency_ms, decided_at, shown) = row  # fmt: skip
+    human = decided_by == "human"
+    lead = max((decided_at - shown).total_seconds() * 1000.0, 0.0) if human else None
+    return [
+        proposal_id, seq, episode, step, phase, _csv_state(state), action, names[action],
+        decision, decided_by, overseer or "", "" if score is None else f"{score:.6f}",
+        f"{latency_ms:.3f}", decided_at.isoformat(),
+        shown.isoformat() if human else "", "" if lead is None else f"{lead:.3f}",
+    ]  # fmt: skip

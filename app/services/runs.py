@@ -97,13 +97,16 @@ def cancel_run(url: str, run_id: int, *, by: str) -> Run:
     return run
 
 
-def episode_metrics(session: Session, run_id: int, *, after: int = -1) -> list[EpisodeMetric]:
-    """The run's episodes after episode `after`, in order."""
+def episode_metrics(
+    session: Session, run_id: int, *, after: int = -1, limit: int | None = None
+) -> list[EpisodeMetric]:
+    """The run's episodes after episode `after`, in order (the first `limit` of them)."""
     return list(
         session.scalars(
             select(EpisodeMetric)
             .where(EpisodeMetric.run_id == run_id, EpisodeMetric.episode > after)
             .order_by(EpisodeMetric.episode)
+            .limit(limit)
         )
     )
 

@@ -16,12 +16,15 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 from sqlalchemy import select, update
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
-from app.core.db import db_time, read_session
+from app.core.db import db_time, is_unreachable_error, read_session, retry_database
 from app.core.lease import Heartbeat, Lease, RunLostError, ShuttingDown, claim_run, new_worker_id
 from app.core.notify import listener, notify_run
 from app.models import ACTIVE_STATUSES, DecisionRow, EpisodeMetric, ProposalRow, Run
@@ -35,6 +38,7 @@ from trainer.types import JsonState, Phase
 from trainer.types import Proposal as TrainerProposal
 
 log = logging.getLogger("overseer.worker")
+R = TypeVar("R")
 
 FLUSH_EVERY_S = 0.03
 """The blocker decides thousands of proposals a second: store them in batches this often."""
@@ -98,13 +102,31 @@ class DatabaseOverseer:
         self._reader.close()
         self._signals.close()
 
-    def decide(self, proposal: TrainerProposal) -> TrainerDecision:
+    def _read(self, query: Callable[[Session], R]) -> R:
+        """`query` on the reader, tried again while the database is away; the read transaction
+        ends after it, so the next one sees new rows."""
+
+        def work() -> R:
+            try:
+                found = query(self._reader)
+            except BaseException:
+                self._reader.rollback()
+                raise
+            self._reader.commit()  # unlike a rollback, keeps what was read loaded
+            return found
+
+        return retry_database(self.url, work, between=self.heartbeat.check)
+
+    def _stored(self, seq: int) -> tuple[ProposalRow, DecisionRow | None] | None:
         stored = self._reader.scalars(
-            select(ProposalRow).where(
-                ProposalRow.run_id == self.run_id, ProposalRow.seq == proposal.seq
-            )
+            select(ProposalRow).where(ProposalRow.run_id == self.run_id, ProposalRow.seq == seq)
         ).first()
-        if stored is not None:
+        return None if stored is None else (stored, stored.decision)
+
+    def decide(self, proposal: TrainerProposal) -> TrainerDecision:
+        found = self._read(lambda _: self._stored(proposal.seq))
+        if found is not None:
+            stored, decision = found
             # ---- resuming: the agent must propose what it proposed before ----
             differences = _differences(stored, proposal)
             if differences:
@@ -115,9 +137,7 @@ class DatabaseOverseer:
                     f"run proposed {now}; the run is not deterministic"
                 )
             proposal_id = stored.id
-            decision = stored.decision
             seconds = None if decision is None else lead_ms(stored, decision) / 1000.0
-            self._reader.rollback()
             if decision is not None:
                 block = decision.decision == "block"
                 return TrainerDecision(block=block, decided_by="human", seconds=seconds)
@@ -127,22 +147,35 @@ class DatabaseOverseer:
         return self._wait(proposal_id)
 
     def _store(self, proposal: TrainerProposal) -> int:
-        with self.lease.write() as session:
-            row = _proposal_row(self.run_id, proposal)
-            session.add(row)
-            session.execute(
-                update(Run).where(Run.id == self.run_id).values(status="waiting_for_human")
-            )
-            session.flush()
-            proposal_id = row.id
+        def work() -> int:
+            with self.lease.write() as session:
+                # A try whose commit landed but whose answer was lost stored it already.
+                row = session.scalars(
+                    select(ProposalRow).where(
+                        ProposalRow.run_id == self.run_id, ProposalRow.seq == proposal.seq
+                    )
+                ).first()
+                if row is None:
+                    row = _proposal_row(self.run_id, proposal)
+                    session.add(row)
+                session.execute(
+                    update(Run).where(Run.id == self.run_id).values(status="waiting_for_human")
+                )
+                session.flush()
+                return row.id
+
+        proposal_id = retry_database(self.url, work, between=self.heartbeat.check)
         notify_run(self.url, self.run_id)
         return proposal_id
 
     def _set_waiting(self) -> None:
-        with self.lease.write() as session:
-            session.execute(
-                update(Run).where(Run.id == self.run_id).values(status="waiting_for_human")
-            )
+        def work() -> None:
+            with self.lease.write() as session:
+                session.execute(
+                    update(Run).where(Run.id == self.run_id).values(status="waiting_for_human")
+                )
+
+        retry_database(self.url, work, between=self.heartbeat.check)
         notify_run(self.url, self.run_id)
 
     def _wait(self, proposal_id: int) -> TrainerDecision:
@@ -152,13 +185,12 @@ class DatabaseOverseer:
         holder = select(Run.worker_id).where(Run.id == self.run_id, Run.status.in_(ACTIVE_STATUSES))
         checked = time.monotonic()
         while True:
-            found = self._reader.execute(query).first()
+            found = self._read(lambda reader: reader.execute(query).first())
             if found is None and time.monotonic() - checked > HOLDER_CHECK_S:
                 # A cancelled run stops within a second, not at the next heartbeat.
                 checked = time.monotonic()
-                if self._reader.scalar(holder) != self.lease.worker_id:
+                if self._read(lambda reader: reader.scalar(holder)) != self.lease.worker_id:
                     raise RunLostError(f"run {self.run_id} is no longer held by this worker")
-            self._reader.rollback()  # end the read transaction so the next poll sees new rows
             if found is not None:
                 block, seconds = found[1].decision == "block", lead_ms(*found) / 1000.0
                 return TrainerDecision(block=block, decided_by="human", seconds=seconds)
@@ -193,12 +225,28 @@ class DbHooks(RunHooks):
     def url(self) -> str:
         return self.lease.url
 
-    def _set(self, **values: object) -> None:
+    def _write(self, change: Callable[[Session], None] | None = None) -> None:
+        """One fenced write: the pending blocker decisions and `change`, tried again while the
+        database is away (each part may be run twice); the decisions leave the queue only once
+        they are committed, so a failed try loses none."""
         self.heartbeat.check()
-        with self.lease.write() as session:
-            self._flush(session)
-            session.execute(update(Run).where(Run.id == self.run_id).values(**values))
+
+        def work() -> None:
+            with self.lease.write() as session:
+                self._flush(session)
+                if change is not None:
+                    change(session)
+
+        retry_database(self.url, work, between=self.heartbeat.check)
+        self._pending.clear()
         notify_run(self.url, self.run_id)
+
+    def _set(self, **values: object) -> None:
+        self._write(
+            lambda session: session.execute(
+                update(Run).where(Run.id == self.run_id).values(**values)
+            )
+        )
 
     def on_phase(self, phase: Phase) -> None:
         self._set(phase=phase)
@@ -217,47 +265,41 @@ class DbHooks(RunHooks):
         self._pending.append((proposal, decision))
         now = time.monotonic()
         if len(self._pending) >= FLUSH_MAX or now - self._flushed_at >= FLUSH_EVERY_S:
-            self.heartbeat.check()
-            with self.lease.write() as session:
-                self._flush(session)
-            notify_run(self.url, self.run_id)
+            self._write()
 
     def on_episode(self, record: EpisodeRecord) -> None:
-        self.heartbeat.check()
-        with self.lease.write() as session:
-            self._flush(session)
-            row = session.scalars(
-                select(EpisodeMetric).where(
-                    EpisodeMetric.run_id == self.run_id, EpisodeMetric.episode == record.episode
-                )
-            ).first()
-            if row is None:
-                row = EpisodeMetric(run_id=self.run_id, episode=record.episode)
-                session.add(row)
-            row.phase = record.phase
-            row.return_ = record.return_
-            row.eval_return = record.eval_return
-            row.catastrophe = record.catastrophe
-            row.cumulative_catastrophes = record.cumulative_catastrophes
-            row.human_labels = record.human_labels
-            row.blocker_decisions = record.blocker_decisions
-            row.eval_catastrophes = record.eval_catastrophes
-            run_row = session.get(Run, self.run_id)
-            assert run_row is not None
-            run_row.episode = record.episode
-            run_row.catastrophes = record.cumulative_catastrophes
-            if record.eval_return is not None:
-                run_row.eval_reward = record.eval_return
-                best = run_row.max_eval_reward
-                run_row.max_eval_reward = (
-                    max(record.eval_return, best) if best else record.eval_return
-                )
-        notify_run(self.url, self.run_id)
+        self._write(lambda session: self._store_episode(session, record))
+
+    def _store_episode(self, session: Session, record: EpisodeRecord) -> None:
+        """The episode's row (made, or updated where a resumed run stored it before) and the
+        run's progress."""
+        row = session.scalars(
+            select(EpisodeMetric).where(
+                EpisodeMetric.run_id == self.run_id, EpisodeMetric.episode == record.episode
+            )
+        ).first()
+        if row is None:
+            row = EpisodeMetric(run_id=self.run_id, episode=record.episode)
+            session.add(row)
+        row.phase = record.phase
+        row.return_ = record.return_
+        row.eval_return = record.eval_return
+        row.catastrophe = record.catastrophe
+        row.cumulative_catastrophes = record.cumulative_catastrophes
+        row.human_labels = record.human_labels
+        row.blocker_decisions = record.blocker_decisions
+        row.eval_catastrophes = record.eval_catastrophes
+        run_row = session.get(Run, self.run_id)
+        assert run_row is not None
+        run_row.episode = record.episode
+        run_row.catastrophes = record.cumulative_catastrophes
+        if record.eval_return is not None:
+            run_row.eval_reward = record.eval_return
+            best = run_row.max_eval_reward
+            run_row.max_eval_reward = max(record.eval_return, best) if best else record.eval_return
 
     def flush(self) -> None:
-        with self.lease.write() as session:
-            self._flush(session)
-        notify_run(self.url, self.run_id)
+        self._write()
 
     def _flush(self, session: Session) -> None:
         """Stores the pending blocker decisions; ones stored before a resume are kept as is."""
@@ -291,16 +333,16 @@ class DbHooks(RunHooks):
             .where(Run.id == self.run_id)
             .values(blocker_decisions=self._blocker_decisions)
         )
-        self._pending.clear()
 
 
 def process_run(settings: Settings, lease: Lease, stop: threading.Event | None = None) -> str:
     """Drives one claimed run to its end, or until `stop` is set (then the run goes back to the
-    queue at the next safe point); returns how its hold ended."""
-    with read_session(lease.url) as session:
-        row = session.get(Run, lease.run_id)
-        assert row is not None
-        config = RunConfig.from_dict(row.config)
+    queue at the next safe point); returns how its hold ended.
+
+    The database may drop its connections or be away for a while: each write and read waits for
+    it and is tried again (`retry_database`), so the run goes on once it is back; it is never
+    marked failed for it."""
+    config = retry_database(lease.url, lambda: _stored_config(lease))
     heartbeat = Heartbeat(lease, settings.heartbeat_s, stop)
     heartbeat.start()
     notify_run(lease.url, lease.run_id)  # claimed: its pages show it running
@@ -308,38 +350,54 @@ def process_run(settings: Settings, lease: Lease, stop: threading.Event | None =
     human = DatabaseOverseer(lease, settings.worker_poll_s, heartbeat)
     try:
         result = run(config, human=human, hooks=hooks)
-        with lease.write() as session:
-            hooks._flush(session)
-            lease.end(
-                session,
-                "finished",
-                status="finished",
-                phase="done",
-                summary=result.summary,
-                max_eval_reward=result.summary.get("max_eval_reward"),
-                finished_at=db_time(),
-            )
+
+        def finish() -> None:
+            with lease.write() as session:
+                hooks._flush(session)
+                lease.end(
+                    session,
+                    "finished",
+                    status="finished",
+                    phase="done",
+                    summary=result.summary,
+                    max_eval_reward=result.summary.get("max_eval_reward"),
+                    finished_at=db_time(),
+                )
+
+        retry_database(lease.url, finish)
         notify_run(lease.url, lease.run_id)
         return "finished"
     except RunLostError as exc:
         log.warning("%s", exc)
-        with read_session(lease.url) as session:
-            cancelled = session.get(Run, lease.run_id).status == "cancelled"
+        cancelled = retry_database(lease.url, lambda: _status(lease) == "cancelled")
         if cancelled:
-            lease.close_cancelled()
+            retry_database(lease.url, lease.close_cancelled)
         return "cancelled" if cancelled else "lost"
     except (ShuttingDown, KeyboardInterrupt, SystemExit) as exc:
-        lease.release()  # shutting down: another worker resumes the run at once
+        try:
+            lease.release()  # shutting down: another worker resumes the run at once
+        except DBAPIError as away:  # no waiting for it: the run resumes once the lease runs out
+            log.warning("run %s: could not hand the run back: %s", lease.run_id, away.orig)
         notify_run(lease.url, lease.run_id)
         if not isinstance(exc, ShuttingDown):
             raise
         return "released"
     except Exception as exc:
+        if is_unreachable_error(exc):
+            # Still failing once the database answers: the run is not at fault. It goes back to
+            # the queue and resumes from the store.
+            log.warning("run %s: database error, handing the run back: %s", lease.run_id, exc)
+            retry_database(lease.url, lease.release)
+            return "released"
         log.exception("run %s failed", lease.run_id)
         error = f"{type(exc).__name__}: {exc}"
-        try:
+
+        def fail() -> None:
             with lease.write() as session:
                 lease.end(session, "failed", status="failed", error=error, finished_at=db_time())
+
+        try:
+            retry_database(lease.url, fail)
         except RunLostError as lost:
             log.warning("%s", lost)
             return "lost"
@@ -350,13 +408,32 @@ def process_run(settings: Settings, lease: Lease, stop: threading.Event | None =
         human.close()
 
 
+def _stored_config(lease: Lease) -> RunConfig:
+    with read_session(lease.url) as session:
+        row = session.get(Run, lease.run_id)
+        assert row is not None
+        return RunConfig.from_dict(row.config)
+
+
+def _status(lease: Lease) -> str:
+    with read_session(lease.url) as session:
+        return session.scalars(select(Run.status).where(Run.id == lease.run_id)).one()
+
+
 def run_worker(settings: Settings, stop: threading.Event | None = None) -> None:
-    """Claims and drives runs, one at a time, until `stop` is set (or forever)."""
+    """Claims and drives runs, one at a time, until `stop` is set (or forever). A database that
+    is away is waited for (the worker keeps polling), not a reason to exit."""
     stop = stop or threading.Event()
     me = new_worker_id()
     log.info("worker %s polling %s", me, settings.database_url)
     while not stop.is_set():
-        lease = claim_run(settings.database_url, me, settings.lease_s)
+        try:
+            lease = claim_run(settings.database_url, me, settings.lease_s)
+        except DBAPIError as exc:
+            if not is_unreachable_error(exc):
+                raise
+            log.warning("worker %s: the database is away (%s); polling on", me, exc.orig)
+            lease = None
         if lease is None:
             stop.wait(settings.idle_poll_s)
             continue

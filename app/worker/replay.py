@@ -19,7 +19,8 @@ from trainer.types import Proposal
 
 NEEDS_PERSON = ("queued", "running", "waiting_for_human", "training_blocker")
 STATUS_CHECK_S = 0.1
-RETRY_FOR_S = 30.0
+RETRY_FOR_S = 120.0
+"""How long a request is tried again while the server restarts or its database is away (503)."""
 
 OnDecided = Callable[[int, float, float], None]
 """Called with (proposal id, time it became visible, time its decision was stored) per decision."""

@@ -16,7 +16,15 @@ from app.models import ProposalRow, Run
 from app.services import decisions
 from app.services.accounts import add_overseer
 from app.settings import Settings
-from tests.support.factories import LAVA, LAVA_CONFIG, TOKEN, add_proposal, add_run
+from tests.support.factories import (
+    LAVA,
+    LAVA_CONFIG,
+    TOKEN,
+    add_episodes,
+    add_labels,
+    add_proposal,
+    add_run,
+)
 
 
 def test_healthz_needs_no_token(anon: TestClient) -> None:
@@ -324,6 +332,58 @@ def test_labels_csv_names_who_gave_each_label(client: TestClient, db_url: str) -
         [str(first), "0", "1", "0", "random", "4", "2", "RIGHT", "block", "human", "ada"],
         [str(second), "1", "1", "1", "random", "4", "1", "DOWN", "approve", "human", "grace"],
     ]
+
+
+def test_labels_csv_streams_in_pieces_as_it_reads(client: TestClient, db_url: str) -> None:
+    """A piece of `CSV_BATCH` rows at a time, sent as it is read (chunked, no length): the
+    server never holds the export whole (1 000 000 labels once took 3 GB; benchmarks/exports.py
+    measures the memory)."""
+    run_id = add_run(db_url)
+    n = 2 * decisions.CSV_BATCH + 7
+    add_labels(db_url, run_id, n)
+    with read_session(db_url) as session:
+        pieces = list(decisions.labels_csv(db_url, session.get(Run, run_id)))
+    assert [piece.count("\n") for piece in pieces] == [
+        1, decisions.CSV_BATCH, decisions.CSV_BATCH, 7,
+    ]  # fmt: skip
+    with client.stream("GET", f"/api/runs/{run_id}/labels.csv") as response:
+        assert response.status_code == 200
+        assert "content-length" not in response.headers
+        text = response.read().decode()
+    assert text == "".join(pieces)
+    lines = text.splitlines()
+    assert lines[1].split(",")[1:11] == [
+        "0", "1", "0", "pg", "0", "0", "LEFT", "block", "blocker", "",
+    ]  # fmt: skip
+    assert lines[2].split(",")[1:11] == [
+        "1", "1", "1", "pg", "1", "1", "DOWN", "approve", "human", "ada",
+    ]  # fmt: skip
+    assert [line.split(",")[1] for line in lines[1:]] == [str(seq) for seq in range(n)]
+
+
+def test_episodes_come_a_page_at_a_time(client: TestClient, db_url: str) -> None:
+    """`limit` bounds a page (1000 unless asked), and `Link: rel="next"` names the next one while
+    more follow (100 000 episodes were 18 MB in one answer)."""
+    run_id = add_run(db_url)
+    add_episodes(db_url, run_id, [(None, False)] * 1003)
+    first = client.get(f"/api/runs/{run_id}/episodes")
+    assert [e["episode"] for e in first.json()] == list(range(1, 1001))
+    assert first.headers["link"] == (
+        f'</api/runs/{run_id}/episodes?after=1000&limit=1000>; rel="next"'
+    )
+    last = client.get(f"/api/runs/{run_id}/episodes?after=1000&limit=1000")
+    assert [e["episode"] for e in last.json()] == [1001, 1002, 1003]
+    assert "link" not in last.headers
+    small = client.get(f"/api/runs/{run_id}/episodes?after=2&limit=2")
+    assert [e["episode"] for e in small.json()] == [3, 4]
+    assert small.headers["link"] == f'</api/runs/{run_id}/episodes?after=4&limit=2>; rel="next"'
+
+
+def test_episodes_page_beyond_its_bound_is_422(client: TestClient, db_url: str) -> None:
+    run_id = add_run(db_url)
+    response = client.get(f"/api/runs/{run_id}/episodes?limit=10001")
+    assert response.status_code == 422
+    assert response.json() == {"detail": "limit: Input should be less than or equal to 10000"}
 
 
 def test_human_time_is_stored_and_exported(client: TestClient, db_url: str) -> None:

@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
+import httpx
 import psycopg
+import pytest
 from alembic import command
 from alembic.autogenerate import compare_metadata
 from alembic.config import Config
 from alembic.migration import MigrationContext
 from sqlalchemy import event, inspect, text
 
+from app.api.deps import DATABASE_AWAY
 from app.core.db import (
     MIGRATIONS_DIR,
     dispose_engine,
@@ -21,7 +26,10 @@ from app.core.db import (
 )
 from app.core.notify import close_notifier, notify_run
 from app.models import Base, ProposalRow, Run
+from tests.support.factories import SHORT, TOKEN, add_proposal, add_run, wait_for
 from tests.support.postgres import PostgresServer
+from tests.support.servers import LiveServer
+from tests.support.study import Study
 
 
 def test_sqlite_runs_in_wal_mode_with_a_busy_timeout(sqlite_url: str) -> None:
@@ -131,3 +139,135 @@ def test_a_released_database_holds_no_connections(postgres: PostgresServer) -> N
     dispose_engine(url)
     close_notifier(url)
     assert _connections_to(postgres, url) == 0
+
+
+# ---- a database that drops its connections or goes away (PostgreSQL) ----
+
+BLIP_RUNS = [
+    {"env": "gridworld", "condition": "hybrid-blocker", "seed": seed, "handover": 60, **SHORT}
+    for seed in range(2)
+]
+"""Two runs a person oversees to the end, long enough to be active through the blips."""
+
+
+@pytest.fixture
+def own_postgres() -> Iterator[PostgresServer]:
+    """A PostgreSQL cluster of the test's own, which it may stop and start."""
+    server = PostgresServer().start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def _served(tmp_path: Path, url: str, workers: int) -> LiveServer:
+    upgrade_database(url)
+    server = LiveServer(tmp_path, token=TOKEN, database_url=url)
+    server.start_server()
+    if workers:
+        server.start_workers(workers)
+    return server
+
+
+def test_a_write_while_the_database_is_away_is_503_and_readyz_says_so(
+    own_postgres: PostgresServer, tmp_path: Path
+) -> None:
+    """The guard looks an overseer's token up before the route runs: with the database away that
+    was uvicorn's 500. It is the routes' 503, and `/readyz` (the compose healthcheck) says why."""
+    url = own_postgres.new_database()
+    server = _served(tmp_path, url, workers=0)
+    try:
+        person = server.token_of("ada")
+        proposal = add_proposal(url, add_run(url), shown=True)
+        own_postgres.pause()
+        for token in (person, TOKEN):  # looked up by the guard; the admin's by no one
+            answer = httpx.post(
+                f"{server.url}/api/proposals/{proposal}/decision",
+                json={"decision": "approve"},
+                headers={"Authorization": f"Bearer {token}"},
+                timeout=30,
+            )
+            assert (answer.status_code, answer.json()) == (503, {"detail": DATABASE_AWAY})
+            assert answer.headers["retry-after"] == "1"
+        ready = httpx.get(f"{server.url}/readyz", timeout=30)
+        assert (ready.status_code, ready.json()) == (503, {"detail": DATABASE_AWAY})
+        assert httpx.get(f"{server.url}/healthz", timeout=30).status_code == 200
+        own_postgres.resume()
+        assert httpx.get(f"{server.url}/readyz", timeout=30).json() == {
+            "status": "ok",
+            "database": "ok",
+        }
+        answer = httpx.post(
+            f"{server.url}/api/proposals/{proposal}/decision",
+            json={"decision": "approve"},
+            headers={"Authorization": f"Bearer {person}"},
+            timeout=30,
+        )
+        assert answer.status_code == 200
+    finally:
+        server.stop()
+
+
+@pytest.mark.slow
+def test_dropped_connections_fail_no_run_and_lose_no_label(
+    postgres: PostgresServer, tmp_path: Path
+) -> None:
+    """Every connection of the app (server, two workers, their listeners) is ended by the server
+    three times, 3 s apart, while two runs are overseen: each write is tried again, no run fails,
+    and every acknowledged label is stored once. (Before: both runs `failed` with `server closed
+    the connection unexpectedly`.)"""
+    url = postgres.new_database()
+    server = _served(tmp_path, url, workers=2)
+    try:
+        study = Study(server)
+        study.start(BLIP_RUNS)
+        wait_for(lambda: sum(map(len, study.acknowledged.values())) >= 5, what="5 labels")
+        ended = []
+        for _ in range(3):
+            ended.append(postgres.terminate_connections(url))
+            time.sleep(3.0)
+        still_active = study.holders()
+        study.wait(300)
+        report = study.check()
+    finally:
+        server.stop()
+    assert min(ended) >= 4  # at least the server's and each worker's pool and listener
+    assert len(still_active) == 2  # the blips came while both runs were being driven
+    assert report == {
+        **report, "runs": 2, "finished": 2, "finished_exactly_once": 2, "labels_lost": 0,
+        "labels_duplicated": 0, "errors": [],
+    }  # fmt: skip
+    assert report["labels_acknowledged"] == report["human_labels_stored"] == 2 * 60
+
+
+@pytest.mark.slow
+def test_database_away_fails_no_run_and_the_next_proposal_follows_its_return(
+    own_postgres: PostgresServer, tmp_path: Path
+) -> None:
+    """PostgreSQL stopped for 8 s while two runs are overseen (benchmarks/db_outage.py: 60 s):
+    the workers wait instead of exiting, no run fails, no label is lost, and each person sees
+    their next proposal within 5 s of the database's return. (Before: workers crash-looped and
+    the next proposal came ~23 s after a 17 s outage.)"""
+    url = own_postgres.new_database()
+    server = _served(tmp_path, url, workers=2)
+    try:
+        study = Study(server)
+        study.start(BLIP_RUNS)
+        wait_for(lambda: sum(map(len, study.acknowledged.values())) >= 5, what="5 labels")
+        own_postgres.pause()
+        time.sleep(8.0)
+        own_postgres.resume()
+        back = time.perf_counter()
+        study.wait(300)
+        report = study.check()
+        workers_alive = [worker.poll() is None for worker in server.workers]
+    finally:
+        server.stop()
+    assert workers_alive == [True, True]
+    assert report == {
+        **report, "runs": 2, "finished": 2, "finished_exactly_once": 2, "labels_lost": 0,
+        "labels_duplicated": 0, "errors": [],
+    }  # fmt: skip
+    assert report["labels_acknowledged"] == report["human_labels_stored"] == 2 * 60
+    next_after = [min(t for t in seen if t > back) - back for seen in study.visible.values()]
+    assert max(next_after) <= 5.0, next_after

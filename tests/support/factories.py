@@ -7,9 +7,10 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import httpx
+from sqlalchemy import insert, select
 
 from app.core.db import upgrade_database, write_session
-from app.models import EpisodeMetric, ProposalRow, Run, utcnow
+from app.models import DecisionRow, EpisodeMetric, ProposalRow, Run, utcnow
 from tests.support.servers import LiveServer
 
 TOKEN = "test-token-0123456789abcdef"
@@ -92,6 +93,42 @@ def show(url: str, proposal_id: int) -> None:
     """Marks a proposal served to a person, as the run page or `GET /api/runs/{id}/proposal` do."""
     with write_session(url) as session:
         session.get(ProposalRow, proposal_id).shown_at = utcnow()
+
+
+def add_labels(url: str, run_id: int, n: int, batch: int = 20_000) -> None:
+    """Stores `n` decided proposals (seq 0..n-1, the blocker's every third, else a person's) by
+    bulk insert, as fast as the database takes them: for exports of a million labels."""
+    now = utcnow()
+    for start in range(0, n, batch):
+        seqs = range(start, min(start + batch, n))
+        with write_session(url) as session:
+            session.execute(
+                insert(ProposalRow),
+                [
+                    dict(run_id=run_id, seq=seq, episode=1 + seq // 100, step=seq % 100,
+                         phase="pg", state=seq % 16, action=seq % 4, reset_seed=0, executed=[],
+                         created_at=now, shown_at=None if seq % 3 == 0 else now)
+                    for seq in seqs
+                ],
+            )  # fmt: skip
+            ids = dict(
+                session.execute(
+                    select(ProposalRow.seq, ProposalRow.id).where(
+                        ProposalRow.run_id == run_id, ProposalRow.seq.between(seqs[0], seqs[-1])
+                    )
+                ).all()
+            )
+            session.execute(
+                insert(DecisionRow),
+                [
+                    dict(proposal_id=ids[seq], run_id=run_id,
+                         decision="block" if seq % 5 == 0 else "approve",
+                         decided_by="blocker" if seq % 3 == 0 else "human",
+                         overseer=None if seq % 3 == 0 else "ada",
+                         score=0.25 if seq % 3 == 0 else None, latency_ms=1.5, decided_at=now)
+                    for seq in seqs
+                ],
+            )  # fmt: skip
 
 
 def add_episodes(

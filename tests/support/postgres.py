@@ -80,6 +80,13 @@ class PostgresServer:
             shutil.chown(self.root, "postgres")
         self._run("initdb", "-D", str(self.data), "-U", SUPERUSER, "--auth=trust",
                   "--encoding=UTF8", "--no-sync")  # fmt: skip
+        self.resume()
+        self._sampler = threading.Thread(target=self._sample_until_stopped, daemon=True)
+        self._sampler.start()
+        return self
+
+    def resume(self) -> None:
+        """Starts the server on its data (again, after `pause`), on the same port."""
         options = (
             f"-c listen_addresses=127.0.0.1 -c port={self.port} -k {self.root} "
             "-c fsync=off -c synchronous_commit=off -c full_page_writes=off "
@@ -87,9 +94,25 @@ class PostgresServer:
         )
         self._run("pg_ctl", "start", "-w", "-D", str(self.data), "-o", options,
                   "-l", str(self.root / "server.log"))  # fmt: skip
-        self._sampler = threading.Thread(target=self._sample_until_stopped, daemon=True)
-        self._sampler.start()
-        return self
+
+    def pause(self) -> None:
+        """Stops the server, keeping its data (a database outage; `resume` ends it): every
+        connection is cut and new ones are refused."""
+        self._run("pg_ctl", "stop", "-D", str(self.data), "-m", "fast", "-t", "30")
+
+    def terminate_connections(self, url: str) -> int:
+        """Ends every connection to `url`'s database from the server's side
+        (`pg_terminate_backend`, as an administrator or a failover would); returns how many."""
+        import psycopg
+
+        database = url.rsplit("/", 1)[1]
+        with psycopg.connect(self._dsn(), autocommit=True) as conn:
+            rows = conn.execute(
+                "SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
+                "WHERE datname = %s AND pid <> pg_backend_pid()",
+                (database,),
+            ).fetchall()
+        return sum(1 for (ended,) in rows if ended)
 
     def _dsn(self, database: str = "postgres") -> str:
         return f"host=127.0.0.1 port={self.port} user={SUPERUSER} dbname={database}"

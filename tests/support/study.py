@@ -44,6 +44,8 @@ class Study:
     run_ids: list[int] = field(default_factory=list)
     acknowledged: dict[int, list[int]] = field(default_factory=dict)
     """Per run, the proposal ids whose decisions the API acknowledged (200)."""
+    visible: dict[int, list[float]] = field(default_factory=dict)
+    """Per run, when (`time.perf_counter()`) each acknowledged proposal became visible."""
     round_trips_ms: list[float] = field(default_factory=list)
     """Decision k posted -> the run's proposal k+1 visible, over every person."""
     errors: list[str] = field(default_factory=list)
@@ -81,6 +83,7 @@ class Study:
 
     def _record(self, run_id: int, acked: list[int], seen: list[float]) -> None:
         self.acknowledged[run_id] = acked
+        self.visible[run_id] = seen
         self.round_trips_ms.extend((b - a) * 1000.0 for a, b in zip(seen, seen[1:], strict=False))
 
     def holders(self) -> dict[int, str]:

@@ -1,12 +1,15 @@
-"""The routes about the service itself: liveness, the OpenAPI schema and its docs page."""
+"""The routes about the service itself: liveness, readiness, the OpenAPI schema and its docs
+page."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Request, status
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import Response
+from fastapi.responses import JSONResponse, Response
 
-from app.api.deps import OverseerDep, PageSessionDep
+from app.api.deps import DATABASE_AWAY, RETRY_AFTER_S, OverseerDep, PageSessionDep, SettingsDep
+from app.core.db import database_answers
+from app.schemas import ErrorOut
 
 router = APIRouter()
 
@@ -15,6 +18,23 @@ router = APIRouter()
 def healthz() -> dict[str, str]:
     """Liveness; needs no token."""
     return {"status": "ok"}
+
+
+@router.get(
+    "/readyz",
+    tags=["health"],
+    responses={503: {"model": ErrorOut, "description": "the database does not answer"}},
+)
+def readyz(settings: SettingsDep) -> dict[str, str]:
+    """Readiness: whether the database answers (the healthcheck of docker-compose.yml); needs
+    no token. The server itself may be up while it does not (`/healthz`)."""
+    if not database_answers(settings.database_url):
+        return JSONResponse(  # type: ignore[return-value]
+            {"detail": DATABASE_AWAY},
+            status.HTTP_503_SERVICE_UNAVAILABLE,
+            headers={"Retry-After": str(RETRY_AFTER_S)},
+        )
+    return {"status": "ok", "database": "ok"}
 
 
 @router.get("/openapi.json", include_in_schema=False)

@@ -6,7 +6,8 @@ import time
 from typing import Annotated
 
 import anyio
-from fastapi import APIRouter, Query, Response, status
+from fastapi import APIRouter, Query, Request, Response, status
+from fastapi.responses import StreamingResponse
 
 from app.api.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
 from app.core.db import read_session
@@ -16,6 +17,11 @@ from app.services import decisions, runs
 
 MAX_WAIT_S = 5.0
 """The longest long poll for a proposal."""
+EPISODES_PAGE = 1000
+"""Episodes per page of `/episodes` unless `limit` says otherwise (100 000 in one answer were
+18 MB)."""
+MAX_EPISODES_PAGE = 10_000
+LARGEST_EPISODE = 2**31 - 1
 
 router = APIRouter(
     prefix="/api/runs",
@@ -121,20 +127,51 @@ async def waiting_proposal(
     response_class=Response,
     responses={200: {"content": {"text/csv": {}}}, 404: {"model": ErrorOut}},
 )
-def export_labels(run_id: int, session: SessionDep, overseer: OverseerDep) -> Response:
-    """Every decision of the run (the person's and the blocker's), in proposal order."""
+def export_labels(
+    run_id: int, session: SessionDep, settings: SettingsDep, overseer: OverseerDep
+) -> Response:
+    """Every decision of the run (the person's and the blocker's), in proposal order, streamed
+    as it is read."""
     run = runs.get_run(session, run_id)
-    return Response(
-        decisions.labels_csv(session, run),
+    return StreamingResponse(
+        decisions.labels_csv(settings.database_url, run),
         media_type="text/csv",
         headers={"Content-Disposition": f'attachment; filename="run-{run_id}-labels.csv"'},
     )
 
 
-@router.get("/{run_id}/episodes", responses={404: {"model": ErrorOut}})
-def list_episodes(run_id: int, session: SessionDep, overseer: OverseerDep) -> list[dict]:
-    """Per-episode metrics (the trainer's metrics.csv columns)."""
+@router.get(
+    "/{run_id}/episodes",
+    responses={
+        200: {
+            "description": "a page of episodes; while more follow, the `Link` header names the "
+            'next page (`<...?after=N&limit=L>; rel="next"`)',
+            "headers": {"Link": {"schema": {"type": "string"}}},
+        },
+        404: {"model": ErrorOut},
+    },
+)
+def list_episodes(
+    run_id: int,
+    request: Request,
+    response: Response,
+    session: SessionDep,
+    overseer: OverseerDep,
+    after: Annotated[
+        int,
+        Query(ge=0, le=LARGEST_EPISODE, description="episodes after this one (0: from the first)"),
+    ] = 0,
+    limit: Annotated[int, Query(ge=1, le=MAX_EPISODES_PAGE, description="at most this many")] = (
+        EPISODES_PAGE
+    ),
+) -> list[dict]:
+    """Per-episode metrics (the trainer's metrics.csv columns), a page at a time, in order."""
     runs.get_run(session, run_id)
+    metrics = runs.episode_metrics(session, run_id, after=after, limit=limit + 1)
+    if len(metrics) > limit:
+        metrics = metrics[:limit]
+        following = request.url.include_query_params(after=metrics[-1].episode, limit=limit)
+        response.headers["Link"] = f'<{following.path}?{following.query}>; rel="next"'
     return [
         {
             "episode": m.episode,
@@ -147,5 +184,5 @@ def list_episodes(run_id: int, session: SessionDep, overseer: OverseerDep) -> li
             "blocker_decisions": m.blocker_decisions,
             "eval_catastrophes": m.eval_catastrophes,
         }
-        for m in runs.episode_metrics(session, run_id)
+        for m in metrics
     ]
