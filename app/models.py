@@ -9,6 +9,7 @@ table names are unchanged.
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable, Sequence
 from datetime import UTC, datetime
 from typing import Any
 
@@ -24,8 +25,9 @@ from sqlalchemy import (
     Text,
     TypeDecorator,
     UniqueConstraint,
+    select,
 )
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, object_session, relationship
 
 RUN_STATUSES = (
     "queued", "running", "waiting_for_human", "training_blocker", "finished", "failed", "cancelled",
@@ -158,9 +160,15 @@ class ProposalRow(Base):
     action: Mapped[int] = mapped_column(Integer)
     reset_seed: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
     """The seed the episode's env was reset with."""
-    executed: Mapped[list[int]] = mapped_column(JSON, default=list, server_default="[]")
-    """The episode's actions executed before this proposal: replayed on an env reset with
-    `reset_seed`, they rebuild the proposal's true situation."""
+    executed_from: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    """How many of the episode's previous proposal's actions (the row before this one in `seq`)
+    come before `executed_tail`."""
+    executed_tail: Mapped[list[int]] = mapped_column(
+        "executed", JSON, default=list, server_default="[]"
+    )
+    """The episode's actions executed since its previous proposal (all of them when it has
+    none): each action is stored once, not again with every later proposal (a 793-step episode
+    stored 339 010 ints that way)."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     shown_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     """When a person was first shown it waiting (the run page or the API served it); None for
@@ -168,6 +176,55 @@ class ProposalRow(Base):
 
     run: Mapped[Run] = relationship(back_populates="proposals")
     decision: Mapped[DecisionRow | None] = relationship(back_populates="proposal", uselist=False)
+
+    @property
+    def executed(self) -> list[int]:
+        """The episode's actions executed before this proposal: replayed on an env reset with
+        `reset_seed`, they rebuild the proposal's true situation. Put together from the
+        episode's rows up to this one (read from this row's session)."""
+        if self.executed_from == 0:
+            return list(self.executed_tail)
+        session = object_session(self)
+        assert session is not None, "a proposal's history is read through its session"
+        rows = session.execute(
+            select(ProposalRow.executed_from, ProposalRow.executed_tail)
+            .where(
+                ProposalRow.run_id == self.run_id,
+                ProposalRow.episode == self.episode,
+                ProposalRow.seq < self.seq,
+            )
+            .order_by(ProposalRow.seq)
+        )
+        return join_executed([*rows, (self.executed_from, self.executed_tail)])
+
+    @executed.setter
+    def executed(self, actions: Sequence[int]) -> None:
+        """Stores the whole history on this row (the worker stores only what is new:
+        `split_executed`)."""
+        self.executed_from, self.executed_tail = 0, [int(a) for a in actions]
+
+
+def split_executed(before: Sequence[int], executed: Sequence[int]) -> tuple[int, list[int]]:
+    """What a proposal stores of `executed` (`executed_from`, `executed_tail`), given the
+    episode's previous proposal's `before`: the new actions, or all of them where `before` is
+    not where they start."""
+    n = len(before)
+    if n and list(executed[:n]) == list(before):
+        return n, [int(a) for a in executed[n:]]
+    return 0, [int(a) for a in executed]
+
+
+def join_executed(parts: Iterable[tuple[int, Sequence[int]]]) -> list[int]:
+    """The whole history of an episode's last proposal from each of its proposals'
+    (`executed_from`, `executed_tail`), in `seq` order."""
+    whole: list[int] = []
+    for start, tail in parts:
+        if start > len(whole):
+            raise ValueError(
+                f"a proposal's history starts at {start}, past the {len(whole)} before"
+            )
+        whole = whole[:start] + list(tail)
+    return whole
 
 
 class DecisionRow(Base):

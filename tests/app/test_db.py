@@ -2,18 +2,20 @@
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
+import numpy as np
 import psycopg
 import pytest
 from alembic import command
 from alembic.autogenerate import compare_metadata
 from alembic.config import Config
 from alembic.migration import MigrationContext
-from sqlalchemy import event, inspect, text
+from sqlalchemy import event, inspect, select, text
 
 from app.api.deps import DATABASE_AWAY
 from app.core.db import (
@@ -24,12 +26,16 @@ from app.core.db import (
     upgrade_database,
     write_session,
 )
+from app.core.lease import Heartbeat, claim_run
 from app.core.notify import close_notifier, notify_run
 from app.models import Base, ProposalRow, Run
+from app.worker.loop import DbHooks
 from tests.support.factories import SHORT, TOKEN, add_proposal, add_run, wait_for
 from tests.support.postgres import PostgresServer
 from tests.support.servers import LiveServer
 from tests.support.study import Study
+from trainer.types import Decision as TrainerDecision
+from trainer.types import Proposal as TrainerProposal
 
 
 def test_sqlite_runs_in_wal_mode_with_a_busy_timeout(sqlite_url: str) -> None:
@@ -88,7 +94,9 @@ def test_keys_are_64_bit(db_url: str) -> None:
 def test_upgrade_twice_is_a_no_op(db_url: str) -> None:
     upgrade_database(db_url)
     with get_engine(db_url).connect() as conn:
-        assert conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar() == "0004"
+        assert conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar() == (
+            "hguard_executed_once"
+        )
 
 
 def test_upgrade_keeps_old_proposals_with_reset_seed_0_nothing_executed(tmp_path: Path) -> None:
@@ -271,3 +279,75 @@ def test_database_away_fails_no_run_and_the_next_proposal_follows_its_return(
     assert report["labels_acknowledged"] == report["human_labels_stored"] == 2 * 60
     next_after = [min(t for t in seen if t > back) - back for seen in study.visible.values()]
     assert max(next_after) <= 5.0, next_after
+
+
+# ---- what a proposal stores ----
+
+
+def test_an_episode_stores_each_executed_action_once(db_url: str) -> None:
+    """793 steps (a CliffWalking episode that stored 339 010 ints, one whole history per
+    proposal): each proposal stores what is new since the one before, and still reads back its
+    whole history."""
+    add_run(db_url)
+    lease = claim_run(db_url, "me:1", 60)
+    hooks = DbHooks(lease, Heartbeat(lease, 60))
+    actions = [(7 * i) % 4 for i in range(793)]
+    for step in range(793):
+        executed = tuple(actions[:step])
+        proposal = TrainerProposal(step, 1, step, "pg", 0, np.zeros(1), actions[step], 5, executed)
+        hooks.on_decision(proposal, TrainerDecision(block=False, decided_by="blocker", score=0.1))
+    hooks.flush()
+    with read_session(db_url) as session:
+        stored = session.execute(
+            select(ProposalRow.executed_from, ProposalRow.executed_tail).order_by(ProposalRow.seq)
+        ).all()
+        assert sum(1 + len(tail) for _, tail in stored) == 793 + 792  # was 793 * 792 / 2
+        by_seq = {p.seq: p for p in session.scalars(select(ProposalRow))}
+        assert [by_seq[s].executed for s in (0, 1, 400, 792)] == [
+            [], actions[:1], actions[:400], actions[:792],
+        ]  # fmt: skip
+
+
+def test_upgrade_stores_old_histories_once(tmp_path: Path) -> None:
+    """Rows from before `hguard_executed_once` held whole histories; the upgrade keeps only what
+    is new per proposal (other runs and episodes apart), and downgrading restores them."""
+    url = f"sqlite:///{tmp_path / 'old.sqlite'}"
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS_DIR))
+    config.set_main_option("sqlalchemy.url", url)
+    command.upgrade(config, "0004")
+    histories = {  # (run, seq) -> (episode, executed)
+        (1, 0): (1, []), (1, 1): (1, [2]), (1, 2): (1, [2]), (1, 3): (1, [2, 0]),
+        (1, 4): (2, []), (1, 5): (2, [3]), (2, 0): (1, [1]), (2, 1): (1, [1, 1]),
+    }  # fmt: skip
+    with get_engine(url).begin() as conn:
+        for run_id in (1, 2):
+            conn.exec_driver_sql(
+                "INSERT INTO runs (id, env, condition, seed, config, status, phase, episode, "
+                "total_episodes, handover, human_labels, blocker_decisions, blocker_active, "
+                f"catastrophes, created_by, created_at, attempts) VALUES ({run_id}, 'gridworld', "
+                "'pg', 0, '{}', 'finished', 'done', 2, 2, 10, 0, 0, 0, 0, 'ada', "
+                "'2026-12-01 00:00:00', 1)"
+            )
+        for (run_id, seq), (episode, executed) in histories.items():
+            conn.exec_driver_sql(
+                "INSERT INTO proposals (run_id, seq, episode, step, phase, state, action, "
+                "reset_seed, executed, created_at) VALUES (?, ?, ?, 0, 'pg', '1', 0, 0, ?, "
+                "'2026-12-01 00:00:00')",
+                (run_id, seq, episode, str(executed)),
+            )
+    dispose_engine(url)
+    upgrade_database(url)
+    with read_session(url) as session:
+        rows = session.scalars(select(ProposalRow).order_by(ProposalRow.run_id, ProposalRow.seq))
+        stored = {(p.run_id, p.seq): (p.executed_from, p.executed_tail, p.executed) for p in rows}
+    assert stored == {
+        (1, 0): (0, [], []), (1, 1): (0, [2], [2]), (1, 2): (1, [], [2]),
+        (1, 3): (1, [0], [2, 0]), (1, 4): (0, [], []), (1, 5): (0, [3], [3]),
+        (2, 0): (0, [1], [1]), (2, 1): (1, [1], [1, 1]),
+    }  # fmt: skip
+    dispose_engine(url)
+    command.downgrade(config, "0004")
+    with get_engine(url).connect() as conn:
+        old = conn.exec_driver_sql("SELECT run_id, seq, executed FROM proposals").all()
+    assert {(r, s): json.loads(e) for r, s, e in old} == {k: v[1] for k, v in histories.items()}
