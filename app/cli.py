@@ -101,7 +101,11 @@ def _serve(args: argparse.Namespace) -> int:
         print("    sign in with your OVERSEER_TOKEN", flush=True)
     try:
         uvicorn.run(
-            create_app(settings), host=settings.host, port=settings.port, log_level="warning"
+            create_app(settings),
+            host=settings.host,
+            port=settings.port,
+            log_level="warning",
+            **settings.uvicorn_options(),  # type: ignore[arg-type]
         )
     finally:
         pool.stop()

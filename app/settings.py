@@ -37,7 +37,20 @@ class Settings(BaseSettings):
     session_ttl_s: float = Field(12 * 3600, gt=0)
     """A browser session ends on the server this long after sign-in."""
     signin_limit: int = Field(10, ge=1)
-    """Failed sign-ins allowed per client address per minute."""
+    """Wrong tokens (sign-in form or API) allowed per client address per minute; a right token
+    always passes."""
+    trusted_proxies: Annotated[list[str], NoDecode] = []
+    """Addresses of reverse proxies whose `X-Forwarded-For` / `X-Forwarded-Proto` are believed,
+    as a comma list (`OVERSEER_TRUSTED_PROXIES=10.0.0.2`); none by default, so no client can
+    name its own address (uvicorn believed any header from 127.0.0.1: 30 spoofed sign-ins
+    never met the limit, and a locked-out address got in)."""
+    secure_cookies: bool = False
+    """Mark the session cookie `Secure` whatever the request's scheme: set it when a TLS proxy
+    on another host serves the app (the app sees plain HTTP)."""
+    keep_alive_s: float = Field(5.0, gt=0)
+    """How long an idle connection stays open (50 idle connections once stayed 70 s)."""
+    max_connections: int = Field(1000, ge=1)
+    """Connections and requests served at once; past it, 503 (uvicorn's `limit_concurrency`)."""
     stream_interval_s: float = Field(0.03, gt=0)
     """How often the live stream looks for a new frame (caps the page at about 1/interval fps)."""
     decision_dwell_ms: int = Field(250, ge=0, le=5000)
@@ -69,12 +82,23 @@ class Settings(BaseSettings):
             )
         return value
 
-    @field_validator("env_modules", mode="before")
+    @field_validator("env_modules", "trusted_proxies", mode="before")
     @classmethod
     def _comma_list(cls, value: object) -> object:
         if isinstance(value, str):
             return [name.strip() for name in value.split(",") if name.strip()]
         return value
+
+    def uvicorn_options(self) -> dict[str, object]:
+        """What `overseer serve` tells uvicorn beyond host and port: which proxies' forwarded
+        headers to believe, and the bounds on idle and concurrent connections and on headers."""
+        return {
+            "proxy_headers": bool(self.trusted_proxies),
+            "forwarded_allow_ips": self.trusted_proxies or None,
+            "timeout_keep_alive": self.keep_alive_s,
+            "limit_concurrency": self.max_connections,
+            "h11_max_incomplete_event_size": 16 * 1024,
+        }
 
     def with_token(self) -> Settings:
         """These settings with a token, generated when none was given."""

@@ -10,7 +10,7 @@ import hmac
 import secrets
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Iterator
 from datetime import timedelta
 from typing import Annotated
@@ -122,6 +122,7 @@ def api_overseer(
             session, settings, credentials.credentials
         )
         if who is None:
+            refuse_token(request)
             raise HTTPException(
                 status.HTTP_401_UNAUTHORIZED,
                 INVALID_TOKEN,
@@ -182,21 +183,39 @@ def check_csrf(row: OverseerSession, given: str | None) -> None:
 
 
 class SignInLimiter:
-    """At most `limit` failed sign-ins per client address in any `window_s` seconds (per server
-    process); past it, 429 until the oldest failure leaves the window."""
+    """At most `limit` wrong tokens (sign-in form or API) per client address in any `window_s`
+    seconds (per server process); past it, a wrong token is 429 until the oldest failure leaves
+    the window. A right token always passes: the limit slows wrong guesses, and cannot lock out
+    a person who shares an address (a proxy, a NAT) with someone guessing.
 
-    def __init__(self, limit: int, window_s: float) -> None:
-        self.limit, self.window_s = limit, window_s
-        self._failures: dict[str, deque[float]] = {}
+    The address is the connection's, or the one a trusted proxy forwarded
+    (`Settings.trusted_proxies`: by default no forwarded header is believed, so a spoofed
+    `X-Forwarded-For` is one more failure from the sender). At most `max_clients` addresses are
+    remembered, the least recently failed forgotten first (20 000 spoofed ones grew an unbounded
+    table by 23 MB).
+    """
+
+    def __init__(self, limit: int, window_s: float, max_clients: int = 10_000) -> None:
+        self.limit, self.window_s, self.max_clients = limit, window_s, max_clients
+        self._failures: OrderedDict[str, deque[float]] = OrderedDict()
         self._lock = threading.Lock()
 
+    def __len__(self) -> int:
+        return len(self._failures)
+
     def _recent(self, client: str, now: float) -> deque[float]:
-        failures = self._failures.setdefault(client, deque())
+        failures = self._failures.get(client)
+        if failures is None:
+            failures = self._failures[client] = deque(maxlen=self.limit)
+            while len(self._failures) > self.max_clients:
+                self._failures.popitem(last=False)
         while failures and failures[0] <= now - self.window_s:
             failures.popleft()
         return failures
 
-    def check(self, client: str) -> None:
+    def refuse(self, client: str) -> None:
+        """Counts a wrong token from `client`; raises 429 once it has had `limit` of them in the
+        window (the failure is not counted then: the window ends as announced)."""
         now = time.monotonic()
         with self._lock:
             failures = self._recent(client, now)
@@ -204,10 +223,18 @@ class SignInLimiter:
                 wait = int(failures[0] + self.window_s - now) + 1
                 raise HTTPException(
                     status.HTTP_429_TOO_MANY_REQUESTS,
-                    f"too many failed sign-ins from {client}: try again in {wait} s",
+                    f"too many wrong tokens from {client}: try again in {wait} s",
                     headers={"Retry-After": str(wait)},
                 )
+            failures.append(now)
+            self._failures.move_to_end(client)
 
-    def failed(self, client: str) -> None:
-        with self._lock:
-            self._recent(client, time.monotonic()).append(time.monotonic())
+
+def client_address(request: Request) -> str:
+    """The caller's address, as the limiter counts it (see `SignInLimiter`)."""
+    return request.client.host if request.client else "unknown"
+
+
+def refuse_token(request: Request) -> None:
+    """A wrong token: counted against the caller's address, 429 past the limit."""
+    request.app.state.signin_limiter.refuse(client_address(request))

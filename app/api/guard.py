@@ -28,6 +28,7 @@ from app.api.deps import (
     SAFE_METHODS,
     SIGN_IN_FIRST,
     browser_session,
+    refuse_token,
 )
 from app.core.db import is_unreachable_error, read_session
 from app.services.accounts import identify, is_admin_token
@@ -88,6 +89,10 @@ class Guard:
         if scope["path"] not in OPEN_WRITES:
             try:
                 authenticated = await self._authenticated(request)
+            except HTTPException as exc:  # too many wrong tokens
+                headers = [(k.lower().encode(), v.encode()) for k, v in (exc.headers or {}).items()]
+                await _answer(scope, send_with_headers, exc.status_code, exc.detail, headers)
+                return
             except DBAPIError as exc:
                 if not is_unreachable_error(exc):
                     raise
@@ -129,6 +134,8 @@ class Guard:
                 if bearer:
                     who = identify(session, self.settings, credentials)
                     setattr(request.state, BEARER_IDENTITY, who)
+                    if who is None:
+                        refuse_token(request)  # 429 past the limit
                     return who is not None
                 return browser_session(request, self.settings, session) is not None
 

@@ -2,8 +2,8 @@
 
 FastAPI documents a 422 whose `detail` is an array of validation errors, but this API sends one
 readable message (`ErrorOut`), and it does not know of the answers given before a route runs
-(`app.api.guard`: 400, 401, 413). Each operation gets them here, so a client generated from the
-schema, or schemathesis, sees what the server really sends.
+(`app.api.guard`: 400, 401, 413, 429, 503). Each operation gets them here, so a client generated
+from the schema, or schemathesis, sees what the server really sends.
 """
 
 from __future__ import annotations
@@ -25,6 +25,9 @@ ERRORS = {
     "413": f"a body over {MAX_BODY_BYTES} bytes, refused before it is read",
     "422": "a value out of range or of the wrong type, or an env that cannot be run; "
     "the message says which and what is accepted",
+    "429": "too many wrong tokens from this address (Retry-After says when to try again); a "
+    "right token always passes",
+    "503": "the database is busy or away (Retry-After says when to try again)",
 }
 
 
@@ -37,7 +40,7 @@ def _document_errors(path: str, method: str, operation: dict[str, Any]) -> None:
     params = operation.get("parameters", [])
     wanted = []
     if operation.get("security"):
-        wanted.append("401")
+        wanted += ["401", "429", "503"]
         if method not in ("get", "head", "options"):
             wanted.append("403")
     if any(p["in"] == "path" for p in params):

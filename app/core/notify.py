@@ -350,13 +350,21 @@ class PostgresNotifier(LocalNotifier):
         import psycopg
 
         with self._conn_lock:
-            try:
-                if self._conn is None or self._conn.closed:
-                    self._conn = psycopg.connect(self.conninfo, autocommit=True)
-                self._conn.execute("SELECT pg_notify(%s, %s)", (CHANNEL, str(run_id)))
-            except psycopg.Error as exc:
-                log.warning("NOTIFY for run %s failed: %s", run_id, exc)
-                self._conn = None
+            for attempt in (1, 2):  # a connection the server dropped: once more on a new one
+                try:
+                    if self._conn is None or self._conn.closed:
+                        self._conn = psycopg.connect(
+                            self.conninfo, autocommit=True, connect_timeout=5
+                        )
+                    self._conn.execute("SELECT pg_notify(%s, %s)", (CHANNEL, str(run_id)))
+                    return
+                except psycopg.Error as exc:
+                    if self._conn is not None:
+                        with contextlib.suppress(psycopg.Error):
+                            self._conn.close()
+                    self._conn = None
+                    if attempt == 2:
+                        log.warning("NOTIFY for run %s failed: %s", run_id, exc)
 
     def listener(self) -> BlockingListener:
         return _PostgresListener(self.conninfo)

@@ -6,16 +6,21 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
+import httpx
+import pytest
 from bs4 import BeautifulSoup
+from fastapi import HTTPException
 from fastapi.testclient import TestClient
 from sqlalchemy import update
 
+from app.api.deps import SignInLimiter
 from app.core.db import read_session, write_session
 from app.models import Account, OverseerSession, Run, utcnow
 from app.services.accounts import add_overseer, token_hash
-from tests.support.factories import TOKEN, add_proposal, add_run
-from tests.support.servers import REPO
+from tests.support.factories import TOKEN, add_proposal, add_run, wait_for
+from tests.support.servers import REPO, free_port, kill_group
 
 
 def bearer(token: str) -> dict[str, str]:
@@ -162,9 +167,101 @@ def test_sign_in_is_rate_limited_per_client(anon: TestClient) -> None:
     limited = anon.post("/signin", data={"token": "guess-guess-guess"})
     assert limited.status_code == 429
     assert limited.headers["Retry-After"].isdigit()
-    assert "too many failed sign-ins from testclient: try again in" in limited.text
-    # Even the right token waits: the limit is on the client, not on the guesses.
-    assert anon.get(f"/signin?token={TOKEN}").status_code == 429
+    assert "too many wrong tokens from testclient: try again in" in limited.text
+
+
+def test_the_right_token_passes_while_its_address_is_limited(anon: TestClient) -> None:
+    """Everyone behind one proxy shares an address: ten wrong guesses there must not lock out
+    the admin (their token got 429)."""
+    for _ in range(11):
+        anon.post("/signin", data={"token": "guess-guess-guess"})
+    assert anon.post("/signin", data={"token": "guess-guess-other"}).status_code == 429
+    assert anon.post("/signin", data={"token": TOKEN}).status_code == 303
+    assert anon.get("/api/runs", headers=bearer(TOKEN)).status_code == 200
+
+
+@pytest.mark.parametrize("method", ["get", "post"])
+def test_wrong_api_tokens_are_rate_limited_too(anon: TestClient, method: str) -> None:
+    """200 wrong Bearer tokens on the API were never 429; a write's is refused by the guard
+    before its body is read, a read's by the route: both count."""
+    wrong = bearer("wrong-token-wrong-token")
+    call = getattr(anon, method)
+    for _ in range(10):
+        assert call("/api/runs", headers=wrong).status_code == 401
+    limited = call("/api/runs", headers=wrong)
+    assert limited.status_code == 429
+    assert limited.json()["detail"].startswith("too many wrong tokens from testclient: try again")
+    assert limited.headers["Retry-After"].isdigit()
+    assert anon.get("/api/runs", headers=bearer(TOKEN)).status_code == 200
+
+
+def test_the_limiter_remembers_a_bounded_number_of_addresses() -> None:
+    """20 000 spoofed addresses grew the table by 23 MB and it never shrank."""
+    limiter = SignInLimiter(limit=3, window_s=60.0, max_clients=100)
+    for i in range(20_000):
+        limiter.refuse(f"10.{i // 65536}.{i // 256 % 256}.{i % 256}")
+    assert len(limiter) == 100
+    for _ in range(3):
+        limiter.refuse("192.0.2.1")
+    with pytest.raises(HTTPException) as limited:
+        limiter.refuse("192.0.2.1")
+    assert limited.value.status_code == 429
+
+
+def _serve(tmp_path: Path, db_url: str, **settings: str) -> tuple[subprocess.Popen, str]:
+    """`overseer serve` (no worker), as deployed, on a free port; returns it and its URL."""
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("OVERSEER_")}
+    env |= {"PYTHONPATH": str(REPO), "OVERSEER_DATABASE_URL": db_url, "OVERSEER_TOKEN": TOKEN,
+            "OVERSEER_PORT": str(port), **settings}  # fmt: skip
+    with open(tmp_path / f"serve-{port}.log", "wb") as log:
+        serve = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "serve", "--no-worker"], cwd=REPO, env=env,
+            stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+        )  # fmt: skip
+    url = f"http://127.0.0.1:{port}"
+
+    def answers() -> bool:
+        try:
+            return httpx.get(f"{url}/healthz", timeout=2).status_code == 200
+        except httpx.TransportError:
+            return serve.poll() is not None  # exited: the assertion below says so
+
+    wait_for(answers, 120, 0.1, "overseer serve")
+    assert serve.poll() is None, (tmp_path / f"serve-{port}.log").read_text()
+    return serve, url
+
+
+def _spoofed_sign_ins(url: str, n: int) -> list[int]:
+    return [
+        httpx.post(
+            f"{url}/signin",
+            data={"token": "guess-guess-guess"},
+            headers={"X-Forwarded-For": f"203.0.113.{i}"},
+        ).status_code
+        for i in range(n)
+    ]
+
+
+@pytest.mark.slow
+def test_forwarded_addresses_are_believed_only_from_trusted_proxies(
+    tmp_path: Path, db_url: str
+) -> None:
+    """30 sign-ins, each naming another address in `X-Forwarded-For`, all got 401 (uvicorn
+    believed any header from 127.0.0.1). By default the header is not believed: the sender's own
+    address meets the limit; `OVERSEER_TRUSTED_PROXIES` names a proxy whose header is."""
+    serve, url = _serve(tmp_path, db_url)
+    try:
+        assert _spoofed_sign_ins(url, 30) == [401] * 10 + [429] * 20
+        wrong = httpx.get(f"{url}/api/runs", headers=bearer("wrong-token-wrong-token"))
+        assert wrong.json()["detail"].startswith("too many wrong tokens from 127.0.0.1:")
+    finally:
+        kill_group(serve)
+    serve, url = _serve(tmp_path, db_url, OVERSEER_TRUSTED_PROXIES="127.0.0.1")
+    try:
+        assert _spoofed_sign_ins(url, 30) == [401] * 30  # each its own (proxied) client
+    finally:
+        kill_group(serve)
 
 
 def test_a_run_row_knows_who_cancelled_it(client: TestClient, db_url: str) -> None:

@@ -82,7 +82,7 @@ def test_every_error_answer_is_documented_as_sent(client: TestClient) -> None:
                     body = response["content"]["application/json"]["schema"]
                     assert body == {"$ref": "#/components/schemas/ErrorOut"}, (method, path, code)
     create = schema["paths"]["/api/runs"]["post"]["responses"]
-    assert sorted(create) == ["201", "400", "401", "403", "413", "422"]
+    assert sorted(create) == ["201", "400", "401", "403", "413", "422", "429", "503"]
 
 
 def test_method_not_allowed_names_every_method_of_the_path(client: TestClient) -> None:

@@ -14,9 +14,9 @@ from app.api.deps import (
     PageSessionDep,
     SessionDep,
     SettingsDep,
-    SignInLimiter,
     check_csrf,
     open_session,
+    refuse_token,
 )
 from app.core.db import write_session
 from app.core.templating import templates
@@ -35,23 +35,13 @@ def _local(next_url: str | None) -> str:
     return "/runs"
 
 
-def _limiter(request: Request) -> SignInLimiter:
-    return request.app.state.signin_limiter
-
-
-def _client(request: Request) -> str:
-    return request.client.host if request.client else "unknown"
-
-
 def _sign_in(
     request: Request, settings: SettingsDep, session: SessionDep, token: str, next_url: str
 ) -> Response:
     """Signs the token's owner in, or shows the form again (429 after too many failures)."""
-    limiter, client = _limiter(request), _client(request)
-    limiter.check(client)
     who = accounts.identify(session, settings, token)
     if who is None:
-        limiter.failed(client)
+        refuse_token(request)
         return _form(request, next_url, BAD_TOKEN)
     row = open_session(settings, token, who)
     response = RedirectResponse(_local(next_url), status.HTTP_303_SEE_OTHER)
