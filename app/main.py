@@ -9,7 +9,7 @@ from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
 from app.api.deps import SignInLimiter
-from app.api.guard import Guard
+from app.api.guard import Guard, GuardedApp
 from app.api.handlers import install_error_handlers
 from app.api.openapi import documented_openapi
 from app.api.routes import auth, meta, pages, proposals, runs, stream
@@ -26,7 +26,7 @@ log = logging.getLogger("overseer")
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The app; without settings it reads `OVERSEER_*` (generating a token when none is set)."""
     settings = (settings or get_settings()).with_token()
-    app = FastAPI(
+    app = GuardedApp(
         title="Overseer",
         summary="Approve or block an RL agent's proposed actions until a blocker takes over.",
         version="0.1.0",

@@ -1,6 +1,9 @@
 """ASGI middleware in front of every route: security headers, a body size limit, and
 authentication of every write before its body is read.
 
+`SecurityHeaders` is the outermost layer (`GuardedApp`), so the headers are on every answer,
+the 500 of an error no handler took included (uvicorn's own 500 carried none).
+
 FastAPI reads and parses a request's body before it resolves the route's dependencies, so a check
 in a dependency comes too late: four unauthenticated 200 MB POSTs once took the server from 0.33
 to 1.82 GB. Here a write is refused before a byte of its body is taken: too large by its
@@ -16,7 +19,7 @@ from typing import Any
 from urllib.parse import quote
 
 import anyio
-from fastapi import HTTPException, status
+from fastapi import FastAPI, HTTPException, status
 from sqlalchemy.exc import DBAPIError
 from starlette.requests import Request
 
@@ -46,13 +49,54 @@ MAX_BODY_BYTES = 64 * 1024
 OPEN_WRITES = frozenset({"/signin"})
 """Writes that carry their own credential in the body (the sign-in form)."""
 
-SECURITY_HEADERS = [
+CONTENT_SECURITY_POLICY = (
+    # Scripts, styles, frames and connections from this origin only, and no inline script or
+    # handler: markup injected into a page cannot run. Frames are PNGs (Swagger's icons data:).
+    "default-src 'self'; img-src 'self' data:; object-src 'none'; base-uri 'none'; "
     # No page may be framed: a framed Approve button could be clicked by a hidden overlay.
-    (b"content-security-policy", b"frame-ancestors 'none'"),
+    "form-action 'self'; frame-ancestors 'none'"
+)
+SECURITY_HEADERS = [
+    (b"content-security-policy", CONTENT_SECURITY_POLICY.encode()),
     (b"x-frame-options", b"DENY"),
     (b"x-content-type-options", b"nosniff"),
     (b"referrer-policy", b"same-origin"),
 ]
+
+
+class SecurityHeaders:
+    """Adds `SECURITY_HEADERS` to every answer; an exception that escapes the app before it
+    answered gets a plain 500 with them (then goes on to the server, which logs it)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def send_with_headers(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+                message["headers"] = [*message.get("headers", []), *SECURITY_HEADERS]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_headers)
+        except Exception:
+            if not started:
+                await _answer(scope, send_with_headers, 500, "internal error")
+            raise
+
+
+class GuardedApp(FastAPI):
+    """FastAPI with `SecurityHeaders` outside everything, its error middleware included."""
+
+    def build_middleware_stack(self) -> ASGIApp:
+        return SecurityHeaders(super().build_middleware_stack())
 
 
 def _too_large_message(limit: int) -> str:
@@ -60,7 +104,7 @@ def _too_large_message(limit: int) -> str:
 
 
 class Guard:
-    """Security headers on every answer; size and authentication checks on every write."""
+    """Size and authentication checks on every write."""
 
     def __init__(self, app: ASGIApp, settings: Settings, max_body: int = MAX_BODY_BYTES) -> None:
         self.app, self.settings, self.max_body = app, settings, max_body
@@ -70,40 +114,35 @@ class Guard:
             await self.app(scope, receive, send)
             return
 
-        async def send_with_headers(message: Message) -> None:
-            if message["type"] == "http.response.start":
-                message["headers"] = [*message.get("headers", []), *SECURITY_HEADERS]
-            await send(message)
-
         if scope["method"] in SAFE_METHODS:
-            await self.app(scope, receive, send_with_headers)
+            await self.app(scope, receive, send)
             return
         request = Request(scope)
         length = request.headers.get("content-length")
         if length is not None and not length.isdigit():
-            await _answer(scope, send_with_headers, 400, f"malformed Content-Length {length!r}")
+            await _answer(scope, send, 400, f"malformed Content-Length {length!r}")
             return
         if length is not None and int(length) > self.max_body:
-            await _answer(scope, send_with_headers, 413, _too_large_message(self.max_body))
+            await _answer(scope, send, 413, _too_large_message(self.max_body))
             return
         if scope["path"] not in OPEN_WRITES:
             try:
                 authenticated = await self._authenticated(request)
             except HTTPException as exc:  # too many wrong tokens
                 headers = [(k.lower().encode(), v.encode()) for k, v in (exc.headers or {}).items()]
-                await _answer(scope, send_with_headers, exc.status_code, exc.detail, headers)
+                await _answer(scope, send, exc.status_code, exc.detail, headers)
                 return
             except DBAPIError as exc:
                 if not is_unreachable_error(exc):
                     raise
                 # Outside the app's handlers: the same 503 a route gives, not uvicorn's 500.
                 retry = [(b"retry-after", str(RETRY_AFTER_S).encode())]
-                await _answer(scope, send_with_headers, 503, DATABASE_AWAY, retry)
+                await _answer(scope, send, 503, DATABASE_AWAY, retry)
                 return
             if not authenticated:
-                await self._refuse(request, scope, send_with_headers)
+                await self._refuse(request, scope, send)
                 return
-        await self.app(scope, self._limited(receive), send_with_headers)
+        await self.app(scope, self._limited(receive), send)
 
     def _limited(self, receive: Receive) -> Receive:
         taken = 0

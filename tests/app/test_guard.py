@@ -7,10 +7,13 @@ import socket
 import time
 
 import pytest
+from bs4 import BeautifulSoup
 from fastapi.testclient import TestClient
 from test_pages import sign_in
 
-from app.api.guard import MAX_BODY_BYTES
+from app.api.guard import CONTENT_SECURITY_POLICY, MAX_BODY_BYTES
+from app.main import create_app
+from app.settings import Settings
 from tests.support.factories import TOKEN, add_run
 from tests.support.servers import LiveServer
 
@@ -129,15 +132,52 @@ def test_every_page_refuses_to_be_framed(anon: TestClient, db_url: str, path: st
     add_run(db_url)
     response = anon.get(path)
     assert response.status_code == 200
-    assert response.headers["content-security-policy"] == "frame-ancestors 'none'"
+    assert response.headers["content-security-policy"] == CONTENT_SECURITY_POLICY
     assert response.headers["x-frame-options"] == "DENY"
 
 
 @pytest.mark.parametrize("path", ["/healthz", "/api/runs", "/runs/99"])
 def test_errors_and_api_answers_carry_the_headers_too(anon: TestClient, path: str) -> None:
     response = anon.get(path)
-    assert response.headers["content-security-policy"] == "frame-ancestors 'none'"
+    assert response.headers["content-security-policy"] == CONTENT_SECURITY_POLICY
     assert response.headers["x-frame-options"] == "DENY"
+
+
+def test_an_unhandled_error_carries_the_headers_too(db_url: str, monkeypatch) -> None:  # noqa: ANN001
+    """The 500 of an error no route handled came from outside the guard, without them."""
+
+    def broken(*args: object) -> None:
+        raise RuntimeError("secret internals")
+
+    monkeypatch.setattr("app.services.runs.list_runs", broken)
+    app = create_app(Settings(database_url=db_url, token=TOKEN))
+    with TestClient(app, raise_server_exceptions=False) as c:
+        response = c.get("/api/runs", headers={"Authorization": f"Bearer {TOKEN}"})
+    assert response.status_code == 500
+    assert response.headers["content-security-policy"] == CONTENT_SECURITY_POLICY
+    assert response.headers["x-content-type-options"] == "nosniff"
+
+
+def test_the_policy_allows_only_this_origin_and_no_inline_script() -> None:
+    policy = dict(part.strip().split(" ", 1) for part in CONTENT_SECURITY_POLICY.split(";"))
+    assert policy["default-src"] == "'self'"
+    assert policy["frame-ancestors"] == "'none'"
+    assert "unsafe-inline" not in CONTENT_SECURITY_POLICY
+    assert "script-src" not in policy  # default-src 'self' holds for scripts
+
+
+@pytest.mark.parametrize("path", ["/runs", "/signin", "/runs/1", "/compare?runs=1", "/docs"])
+def test_no_page_has_an_inline_script_or_handler(anon: TestClient, db_url: str, path: str) -> None:
+    """`default-src 'self'` refuses them: `run.html`'s inline `onsubmit` would not have run."""
+    sign_in(anon)
+    add_run(db_url, status="running")
+    page = BeautifulSoup(anon.get(path).text, "html.parser")
+    inline = [str(s)[:80] for s in page.find_all("script") if not s.get("src")]
+    handlers = [
+        (tag.name, name) for tag in page.find_all(True) for name in tag.attrs
+        if name.startswith("on")
+    ]  # fmt: skip
+    assert (inline, handlers) == ([], [])
 
 
 def test_strangers_stream_answer_is_the_same_for_every_id(anon: TestClient, db_url: str) -> None:
@@ -147,3 +187,46 @@ def test_strangers_stream_answer_is_the_same_for_every_id(anon: TestClient, db_u
         for r in (anon.get(f"/runs/{run_id}/stream") for run_id in (existing, 999, 2**63))
     }
     assert answers == {(401, "sign in first", None)}
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_pages_work_under_the_policy_in_chromium(server: LiveServer) -> None:
+    """In Chromium under the CSP: the docs start (their script is a file now), the cancel
+    button asks first (its handler is in app.js now), and nothing the pages do is refused."""
+    from playwright.sync_api import expect, sync_playwright
+
+    run_id = add_run(server.db_url, status="running")
+    refused: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(
+            executable_path="/usr/bin/chromium", args=["--no-sandbox", "--disable-gpu"]
+        )
+        try:
+            page = browser.new_page()
+            page.on(
+                "console",
+                lambda m: refused.append(m.text) if "Content Security Policy" in m.text else None,
+            )
+            page.goto(f"{server.url}/signin?next=/docs")
+            page.fill("input[name=token]", TOKEN)
+            page.click("button[type=submit]")
+            expect(page.locator(".opblock").first).to_be_visible(timeout=30_000)
+            page.goto(f"{server.url}/runs/{run_id}")
+            asked: list[str] = []
+            answers = [False, True]  # no, then yes
+
+            def answer(dialog) -> None:  # noqa: ANN001 - a Playwright dialog
+                asked.append(dialog.message)
+                dialog.accept() if answers.pop(0) else dialog.dismiss()
+
+            page.on("dialog", answer)
+            page.click("#cancel-run button")
+            assert asked == [f"Cancel run {run_id}? Its labels and metrics are kept."]
+            expect(page.locator("#cancel-run")).to_have_count(1)
+            page.click("#cancel-run button")
+            page.wait_for_url(f"**/runs/{run_id}")
+            expect(page.locator("#cancel-run")).to_have_count(0)
+        finally:
+            browser.close()
+    assert refused == []

@@ -4,8 +4,7 @@ page."""
 from __future__ import annotations
 
 from fastapi import APIRouter, Request, status
-from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import HTMLResponse, JSONResponse, Response
 
 from app.api.deps import DATABASE_AWAY, RETRY_AFTER_S, OverseerDep, PageSessionDep, SettingsDep
 from app.core.db import database_answers
@@ -42,12 +41,24 @@ def openapi_schema(request: Request, overseer: OverseerDep) -> dict:
     return request.app.openapi()
 
 
+DOCS_PAGE = """<!doctype html>
+<html lang="en">
+<head>
+  <meta charset="utf-8">
+  <title>Overseer API</title>
+  <link rel="stylesheet" href="/vendor/swagger-ui/swagger-ui.css">
+  <link rel="icon" href="/vendor/swagger-ui/favicon-32x32.png">
+</head>
+<body>
+  <div id="swagger-ui"></div>
+  <script src="/vendor/swagger-ui/swagger-ui-bundle.js"></script>
+  <script src="/static/docs.js"></script>
+</body>
+</html>
+"""
+"""Swagger UI, started by a script file (FastAPI's page starts it inline, which the CSP refuses)."""
+
+
 @router.get("/docs", include_in_schema=False)
 def docs(me: PageSessionDep) -> Response:
-    return get_swagger_ui_html(
-        openapi_url="/openapi.json",
-        title="Overseer API",
-        swagger_js_url="/vendor/swagger-ui/swagger-ui-bundle.js",
-        swagger_css_url="/vendor/swagger-ui/swagger-ui.css",
-        swagger_favicon_url="/vendor/swagger-ui/favicon-32x32.png",
-    )
+    return HTMLResponse(DOCS_PAGE)

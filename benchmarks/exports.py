@@ -1,0 +1,114 @@
+"""Exports in constant memory: 4 concurrent `labels.csv` of 1 000 000 labels each.
+
+The labels are bulk-inserted (`tests.support.factories.add_labels`), a real server (no worker)
+serves them, four clients download the CSV at once (reading as it streams), and meanwhile a probe
+asks `/healthz` every 50 ms and the server's RSS is sampled every 0.2 s. Targets (issue 16): web
+RSS growth <= 100 MB, `/healthz` p99 <= 100 ms (before: 389 -> 3 350 MB for one, 12 440 MB peak and
+`/healthz` up to 26.6 s for four).
+
+    PYTHONPATH=. .venv/bin/python benchmarks/exports.py [--labels 1000000] [--clients 4]
+        [--engine sqlite|postgresql]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+# The test tooling (`tests.support`) is imported from the checkout, not an installed package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import httpx  # noqa: E402
+
+from app.core.db import upgrade_database  # noqa: E402
+from tests.support.factories import TOKEN, add_labels, add_run  # noqa: E402
+from tests.support.measure import percentiles  # noqa: E402
+from tests.support.postgres import PostgresServer  # noqa: E402
+from tests.support.servers import LiveServer  # noqa: E402
+
+
+def rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    raise RuntimeError(f"no VmRSS for {pid}")
+
+
+def download(server: LiveServer, run_id: int, into: list[dict]) -> None:
+    started, size, lines = time.perf_counter(), 0, 0
+    with httpx.Client(base_url=server.url, timeout=600) as client:
+        headers = {"Authorization": f"Bearer {TOKEN}"}
+        with client.stream("GET", f"/api/runs/{run_id}/labels.csv", headers=headers) as answer:
+            answer.raise_for_status()
+            for chunk in answer.iter_bytes():
+                size += len(chunk)
+                lines += chunk.count(b"\n")
+    into.append({"seconds": round(time.perf_counter() - started, 1), "mb": round(size / 2**20, 1),
+                 "rows": lines - 1})  # fmt: skip
+
+
+def measure(tmp: Path, url: str | None, labels: int, clients: int) -> dict:
+    server = LiveServer(tmp, token=TOKEN, database_url=url)
+    upgrade_database(server.db_url)
+    run_id = add_run(server.db_url, status="finished")
+    started = time.perf_counter()
+    add_labels(server.db_url, run_id, labels)
+    insert_s = time.perf_counter() - started
+    server.start_server()
+    try:
+        assert server.server is not None
+        pid = server.server.pid
+        httpx.get(f"{server.url}/healthz")
+        before = rss_mb(pid)
+        done: list[dict] = []
+        downloads = [
+            threading.Thread(target=download, args=(server, run_id, done)) for _ in range(clients)
+        ]
+        for thread in downloads:
+            thread.start()
+        health_ms, peak = [], before
+        probe = httpx.Client(base_url=server.url, timeout=60)
+        next_rss = 0.0
+        while any(thread.is_alive() for thread in downloads):
+            asked = time.perf_counter()
+            assert probe.get("/healthz").status_code == 200
+            health_ms.append((time.perf_counter() - asked) * 1000.0)
+            if asked >= next_rss:
+                peak, next_rss = max(peak, rss_mb(pid)), asked + 0.2
+            time.sleep(0.05)
+        probe.close()
+        return {
+            "labels": labels, "clients": clients, "insert_s": round(insert_s, 1),
+            "downloads": done, "rss_before_mb": round(before, 1), "rss_peak_mb": round(peak, 1),
+            "rss_growth_mb": round(peak - before, 1), "healthz": percentiles(health_ms, 100.0),
+            "healthz_max_ms": round(max(health_ms), 1),
+        }  # fmt: skip
+    finally:
+        server.stop()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--labels", type=int, default=1_000_000)
+    parser.add_argument("--clients", type=int, default=4)
+    parser.add_argument("--engine", choices=["sqlite", "postgresql"], default="sqlite")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="overseer-exports-") as tmp:
+        postgres = PostgresServer().start() if args.engine == "postgresql" else None
+        try:
+            url = postgres.new_database() if postgres else None
+            result = measure(Path(tmp), url, args.labels, args.clients)
+        finally:
+            if postgres:
+                postgres.stop()
+    print(json.dumps({"engine": args.engine, **result}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
