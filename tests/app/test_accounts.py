@@ -17,8 +17,10 @@ from sqlalchemy import update
 
 from app.api.deps import SignInLimiter
 from app.core.db import read_session, write_session
+from app.main import create_app
 from app.models import Account, OverseerSession, Run, utcnow
 from app.services.accounts import add_overseer, token_hash
+from app.settings import Settings
 from tests.support.factories import TOKEN, add_proposal, add_run, wait_for
 from tests.support.servers import REPO, free_port, kill_group
 
@@ -270,3 +272,13 @@ def test_a_run_row_knows_who_cancelled_it(client: TestClient, db_url: str) -> No
     with read_session(db_url) as session:
         run = session.get(Run, run_id)
     assert (run.status, run.cancelled_by, run.worker_id) == ("cancelled", "admin", "w")
+
+
+def test_cookies_are_secure_when_configured_behind_tls(db_url: str) -> None:
+    """A TLS proxy on another host speaks plain HTTP to the app: the cookie was sent without
+    `Secure`. `OVERSEER_SECURE_COOKIES` marks it so whatever the app sees."""
+    for secure in (False, True):
+        app = create_app(Settings(database_url=db_url, token=TOKEN, secure_cookies=secure))
+        with TestClient(app, follow_redirects=False) as c:
+            cookie = c.post("/signin", data={"token": TOKEN}).headers["set-cookie"]
+        assert ("; secure" in cookie.lower()) is secure

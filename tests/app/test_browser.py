@@ -135,6 +135,7 @@ def test_page_reconnects_to_the_stream_after_a_server_restart(live: LiveServer, 
         ).json()["id"]  # fmt: skip
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.goto(f"{live.url}/signin?token={live.token_of('grace')}&next=/runs/{run_id}")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     expect(page.locator("#approve")).to_be_visible(timeout=30000)
     first = page.locator(".frame-panel").get_attribute("data-proposal-id")
 
@@ -177,6 +178,7 @@ def test_page_opens_its_stream_when_the_sse_extension_arrives_late(
     page = browser.new_page()
     page.route("**/hx-sse.min.js", late)
     page.goto(f"{live.url}/signin?token={live.token_of('lin')}&next=/runs/{run_id}")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     expect(page.locator("body")).to_have_attribute("data-stream", "open", timeout=30000)
     expect(page.locator("#approve")).to_be_visible(timeout=30000)
     page.close()
@@ -187,6 +189,7 @@ def test_oversee_a_minigrid_run_started_from_the_form(live: LiveServer, browser)
 
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.goto(f"{live.url}/signin?token={TOKEN}&next=/runs")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     page.fill("input[name=env]", LAVA["env"])
     page.fill("input[name=catastrophe]", LAVA["catastrophe"])
     page.fill("input[name=max_steps]", "20")
@@ -235,6 +238,7 @@ def test_active_oversight_asks_then_the_blocker_decides_then_asks_about_somethin
 
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.goto(f"{live.url}/signin?token={TOKEN}&name=ada&next=/runs")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     expect(page.locator("select[name=oversight] option:checked")).to_have_text("active")
     page.fill("input[name=env]", "gridworld")
     page.select_option("select[name=condition]", "pg-blocker")
@@ -320,6 +324,7 @@ def test_a_held_key_decides_at_most_one_proposal(live: LiveServer, browser) -> N
     run_id = start_waiting_run(live)
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.goto(f"{live.url}/signin?token={live.token_of('ada')}&next=/runs/{run_id}")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     expect(page.locator("#approve")).to_be_enabled(timeout=30000)
     first = page.locator(".frame-panel").get_attribute("data-proposal-id")
     page.evaluate(COUNT_REPEATS)
@@ -361,6 +366,7 @@ def test_a_frame_that_has_not_loaded_cannot_be_decided(live: LiveServer, browser
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.route("**/frame.png*", hold)
     page.goto(f"{live.url}/signin?token={live.token_of('ada')}&next=/runs/{run_id}")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     expect(page.locator("#approve")).to_be_visible(timeout=30000)
     proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
 

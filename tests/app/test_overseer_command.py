@@ -46,6 +46,9 @@ def test_serve_generates_a_token_and_prints_a_sign_in_link(tmp_path: Path) -> No
                 break
             except httpx.TransportError:
                 time.sleep(0.1)
+        assert response.status_code == 200  # the form, filled in: a press signs in
+        token = match.group(1).split("token=", 1)[1]
+        response = httpx.post(f"http://127.0.0.1:{port}/signin", data={"token": token})
         assert response.status_code == 303
         assert response.headers["set-cookie"].startswith("overseer_session=")
         assert httpx.get(f"http://127.0.0.1:{port}/api/runs").status_code == 401

@@ -50,10 +50,18 @@ def test_sign_in_with_wrong_token_is_401(anon: TestClient) -> None:
     )
 
 
-def test_sign_in_link_signs_in_directly(anon: TestClient) -> None:
+def test_sign_in_link_fills_the_form_and_a_press_signs_in(anon: TestClient) -> None:
+    """A GET never signs in (a link on another site could sign a visitor in as someone else)."""
     response = anon.get(f"/signin?token={TOKEN}&next=//evil.example")
-    assert response.status_code == 303
-    assert response.headers["location"] == "/runs"  # never off-site
+    assert response.status_code == 200
+    assert "set-cookie" not in response.headers
+    form = BeautifulSoup(response.text, "html.parser").select_one("form#signin")
+    assert (form["method"], form["action"]) == ("post", "/signin")
+    assert form.select_one("input[name=token]")["value"] == TOKEN
+    assert form.select_one("input[name=next]")["value"] == "/runs"  # never off-site
+    assert anon.get("/runs").status_code == 303
+    pressed = anon.post("/signin", data={"token": TOKEN, "next": "/runs"})
+    assert (pressed.status_code, pressed.headers["location"]) == (303, "/runs")
 
 
 def test_start_run_from_the_form(anon: TestClient) -> None:

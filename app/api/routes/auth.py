@@ -50,33 +50,35 @@ def _sign_in(
         row.id,
         httponly=True,
         samesite="lax",
-        secure=request.url.scheme == "https",
+        # Behind a TLS proxy on another host the app sees plain HTTP: the setting says so.
+        secure=settings.secure_cookies or request.url.scheme == "https",
         max_age=int(settings.session_ttl_s),
     )
     return response
 
 
-def _form(request: Request, next_url: str, error: str | None) -> Response:
-    return templates.TemplateResponse(
+def _form(request: Request, next_url: str, error: str | None, token: str = "") -> Response:
+    response = templates.TemplateResponse(
         request,
         "signin.html",
-        {"next": _local(next_url), "error": error, "overseer": None},
+        {"next": _local(next_url), "error": error, "overseer": None, "token": token},
         status_code=status.HTTP_401_UNAUTHORIZED if error else status.HTTP_200_OK,
     )
+    if token:
+        response.headers["Cache-Control"] = "no-store"  # the token is in the page
+    return response
 
 
 @router.get("/signin", response_class=HTMLResponse)
 def signin_page(
     request: Request,
-    settings: SettingsDep,
-    session: SessionDep,
     next: str = "/runs",
     token: str | None = None,
 ) -> Response:
-    """The sign-in form; a link with `?token=...` (printed at start) signs in directly."""
-    if token is None:
-        return _form(request, next, None)
-    return _sign_in(request, settings, session, token, next)
+    """The sign-in form. A link with `?token=...` (printed at start) fills it in, and the person
+    presses Sign in: a GET never signs in (a link on another site could sign a visitor in as
+    someone else, and the token would sit in the history as a session's key)."""
+    return _form(request, next, None, token or "")
 
 
 @router.post("/signin", response_class=HTMLResponse)
