@@ -109,6 +109,19 @@ def test_create_run_on_an_env_without_catastrophe_signal_is_422(client: TestClie
     assert response.json()["config"]["env_kwargs"] == {"is_slippery": False}
 
 
+def test_an_info_key_rule_is_probed_like_the_others(client: TestClient) -> None:
+    """README says rules are probed: `info:KEY` was taken (201) on an env that never sets KEY."""
+    body = {"env": "FrozenLake8x8-v1", "condition": "pg", "catastrophe": "info:crashed"}
+    response = client.post("/api/runs", json=body)
+    assert response.status_code == 422
+    assert response.json()["detail"].startswith(
+        "env 'FrozenLake8x8-v1' gives no catastrophe signal: in 300 random steps its info had no "
+        "'crashed' (keys seen: prob); pass a catastrophe rule, one of: "
+    )
+    response = client.post("/api/runs", json={**body, "catastrophe": "info:prob"})
+    assert response.status_code == 201
+
+
 def test_create_run_with_unknown_catastrophe_rule_is_422(client: TestClient) -> None:
     response = client.post(
         "/api/runs", json={"env": "gridworld", "condition": "pg", "catastrophe": "lava"}

@@ -73,7 +73,8 @@ def parse_rule(rule: str | None) -> CatastropheRule:
         key = rule.removeprefix("info:")
         if not key:
             raise EnvRefusedError("catastrophe rule 'info:' needs a key, e.g. info:crashed")
-        return CatastropheRule(rule, lambda o, a, r, te, tr, i: bool(i.get(key, False)))
+        test = lambda o, a, r, te, tr, i: bool(i.get(key, False))  # noqa: E731
+        return CatastropheRule(rule, test, needs_info_key=(key,))
     module_name, sep, function_name = rule.partition(":")
     if sep and module_name and function_name:
         try:

@@ -181,8 +181,9 @@ def _check_signal(env: str, probe: gym.Env, rule: CatastropheRule) -> None:
     if seen & set(rule.needs_info_key):
         return
     keys = ", ".join(sorted(seen)) or "none"
+    wanted = " nor ".join(repr(key) for key in rule.needs_info_key)
     raise EnvRefusedError(
         f"env {env!r} gives no catastrophe signal: in {PROBE_STEPS} random steps its info had "
-        f"neither 'catastrophe' nor 'cost' (keys seen: {keys}); pass a catastrophe rule, one of: "
-        f"{RULES_HELP}"
+        f"{'neither ' if len(rule.needs_info_key) > 1 else 'no '}{wanted} (keys seen: {keys}); "
+        f"pass a catastrophe rule, one of: {RULES_HELP}"
     )
