@@ -21,7 +21,11 @@ class NotShownError(AppError):
 
 
 class AccountError(AppError):
-    """An overseer name that is taken or malformed, or an unknown role (422)."""
+    """An overseer name that is malformed, or an unknown role (422)."""
+
+
+class AccountExistsError(AccountError):
+    """An overseer name that is taken (409)."""
 
 
 class RunFinishedError(AppError):

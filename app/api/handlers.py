@@ -17,6 +17,7 @@ from app.api.openapi import allowed_methods
 from app.core.templating import templates
 from app.errors import (
     AccountError,
+    AccountExistsError,
     AlreadyDecidedError,
     AppError,
     NotFoundError,
@@ -52,6 +53,20 @@ def _validation_message(exc: RequestValidationError) -> str:
     return "; ".join(parts) or "invalid request"
 
 
+def _id_out_of_range(exc: RequestValidationError) -> str | None:
+    """The 404 message when the only fault is a path id of digits too many to parse (5001 digits
+    were a 422): like an id past 2**63 - 1, it names no row."""
+    errors = exc.errors()
+    if not errors or any(e["loc"][0] != "path" for e in errors):
+        return None
+    error = errors[0]
+    value = error.get("input")
+    if not (isinstance(value, str) and value.lstrip("-").isdigit()):
+        return None
+    shown = value if len(value) <= 24 else f"{value[:12]}... ({len(value)} digits)"
+    return f"{str(error['loc'][-1]).removesuffix('_id')} {shown} not found"
+
+
 def install_error_handlers(app: FastAPI) -> None:
     """Every error as a clear message: the domain's errors to their status codes, anything
     unexpected to a 500 that names only its type (the log has the trace)."""
@@ -66,12 +81,16 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError) -> Response:
+        missing = _id_out_of_range(exc)
+        if missing is not None:
+            return _error(request, status.HTTP_404_NOT_FOUND, missing)
         return _error(request, status.HTTP_422_UNPROCESSABLE_CONTENT, _validation_message(exc))
 
     @app.exception_handler(NotFoundError)
     async def not_found(request: Request, exc: NotFoundError) -> Response:
         return _error(request, status.HTTP_404_NOT_FOUND, str(exc))
 
+    @app.exception_handler(AccountExistsError)
     @app.exception_handler(AlreadyDecidedError)
     @app.exception_handler(NotShownError)
     @app.exception_handler(RunFinishedError)

@@ -17,7 +17,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.core.db import write_session
-from app.errors import AccountError, NotFoundError
+from app.errors import AccountError, AccountExistsError, NotFoundError
 from app.models import NAME_RE, NAME_RULE, ROLES, Account, utcnow
 from app.settings import Settings
 
@@ -73,7 +73,7 @@ def add_overseer(url: str, name: str, role: str = "overseer") -> str:
         with write_session(url) as session:
             session.add(Account(name=name, role=role, token_hash=token_hash(token)))
     except IntegrityError:
-        raise AccountError(f"an overseer named {name!r} exists already") from None
+        raise AccountExistsError(f"an overseer named {name!r} exists already") from None
     return token
 
 

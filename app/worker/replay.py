@@ -119,6 +119,8 @@ def replay(
             response = client.request(
                 "GET", f"/api/runs/{run_id}/proposal", params={"wait_s": STATUS_CHECK_S}
             )
+            if response.status_code == 409:  # the run ended
+                break
             response.raise_for_status()
             if response.status_code == 200:
                 seen = time.perf_counter()

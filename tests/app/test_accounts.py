@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from datetime import timedelta
 from pathlib import Path
 
 import httpx
@@ -14,11 +15,12 @@ from bs4 import BeautifulSoup
 from fastapi import HTTPException
 from fastapi.testclient import TestClient
 from sqlalchemy import update
+from test_pages import sign_in
 
 from app.api.deps import SignInLimiter
 from app.core.db import read_session, write_session
 from app.main import create_app
-from app.models import Account, OverseerSession, Run, utcnow
+from app.models import Account, OverseerSession, ProposalRow, Run, utcnow
 from app.services.accounts import add_overseer, token_hash
 from app.settings import Settings
 from tests.support.factories import TOKEN, add_proposal, add_run, wait_for
@@ -282,3 +284,28 @@ def test_cookies_are_secure_when_configured_behind_tls(db_url: str) -> None:
         with TestClient(app, follow_redirects=False) as c:
             cookie = c.post("/signin", data={"token": TOKEN}).headers["set-cookie"]
         assert ("; secure" in cookie.lower()) is secure
+
+
+def test_a_taken_name_is_409(client: TestClient) -> None:
+    """A conflict with what is stored, not a malformed request (it was 422)."""
+    assert client.post("/api/overseers", json={"name": "ada"}).status_code == 201
+    again = client.post("/api/overseers", json={"name": "ada"})
+    assert (again.status_code, again.json()) == (
+        409, {"detail": "an overseer named 'ada' exists already"},
+    )  # fmt: skip
+
+
+def test_a_page_decision_on_a_decided_proposal_says_409(anon: TestClient, db_url: str) -> None:
+    """Without htmx (a plain form post), the 409's message was dropped by a redirect."""
+    csrf = sign_in(anon)
+    run_id = add_run(db_url)
+    proposal_id = add_proposal(db_url, run_id, shown=True)
+    with write_session(db_url) as session:
+        session.get(ProposalRow, proposal_id).shown_at = utcnow() - timedelta(seconds=5)
+    form = {"decision": "approve", "csrf_token": csrf}
+    first = anon.post(f"/proposals/{proposal_id}/decide", data=form)
+    assert (first.status_code, first.headers["location"]) == (303, f"/runs/{run_id}")
+    again = anon.post(f"/proposals/{proposal_id}/decide", data=form)
+    assert again.status_code == 409
+    message = BeautifulSoup(again.text, "html.parser").select_one("#error-message").text
+    assert message == f"proposal {proposal_id} was already decided (approve by admin)"

@@ -233,6 +233,27 @@ def test_minigrid_proposal_names_its_situation(client: TestClient, db_url: str) 
     assert body["id"] == proposal_id
 
 
+def test_an_id_of_5001_digits_is_404(client: TestClient) -> None:
+    """Like any id past 2**63 - 1 it names no row (it was 422: too many digits to parse)."""
+    response = client.get("/api/runs/" + "9" * 5001)
+    assert (response.status_code, response.json()) == (
+        404, {"detail": "run 999999999999... (5001 digits) not found"},
+    )  # fmt: skip
+    response = client.post("/api/proposals/" + "1" * 5001 + "/decision", json={"decision": "block"})
+    assert response.status_code == 404
+
+
+def test_a_cancelled_runs_proposal_is_not_served(client: TestClient, db_url: str) -> None:
+    """It waits for no one: it was served (200) and deciding it was 409."""
+    run_id = add_run(db_url)
+    add_proposal(db_url, run_id)
+    client.post(f"/api/runs/{run_id}/cancel")
+    response = client.get(f"/api/runs/{run_id}/proposal")
+    assert (response.status_code, response.json()) == (
+        409, {"detail": f"run {run_id} is cancelled: nothing more to decide"},
+    )  # fmt: skip
+
+
 def test_decide(client: TestClient, db_url: str) -> None:
     run_id = add_run(db_url)
     proposal_id = add_proposal(db_url, run_id, shown=True)

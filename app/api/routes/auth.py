@@ -121,7 +121,14 @@ class NewOverseerOut(OverseerOut):
     """The account's token: shown this once, stored only as a hash."""
 
 
-@api.post("", status_code=status.HTTP_201_CREATED, responses={422: {"model": ErrorOut}})
+@api.post(
+    "",
+    status_code=status.HTTP_201_CREATED,
+    responses={
+        409: {"model": ErrorOut, "description": "an overseer of that name exists already"},
+        422: {"model": ErrorOut},
+    },
+)
 def add_overseer(body: OverseerCreate, settings: SettingsDep, admin: AdminDep) -> NewOverseerOut:
     """Makes an account (admin only); the reply holds its token, shown only this once."""
     token = accounts.add_overseer(settings.database_url, body.name, body.role)

@@ -226,6 +226,10 @@ def decide(
         code = status.HTTP_200_OK
     if _is_htmx(request):
         return templates.TemplateResponse(request, "_flash.html", context, status_code=code)
+    if code == status.HTTP_409_CONFLICT:  # said, not dropped by a redirect
+        context = {"code": code, "message": context["message"], "overseer": me.overseer,
+                   "csrf_token": me.csrf_token}  # fmt: skip
+        return templates.TemplateResponse(request, "error.html", context, status_code=code)
     proposal = session.get(ProposalRow, proposal_id)
     assert proposal is not None  # decisions.decide raised NotFoundError otherwise
     return RedirectResponse(f"/runs/{proposal.run_id}", status.HTTP_303_SEE_OTHER)

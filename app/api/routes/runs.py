@@ -12,6 +12,7 @@ from fastapi.responses import StreamingResponse
 from app.api.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
 from app.core.db import read_session
 from app.core.notify import subscribe
+from app.errors import RunFinishedError
 from app.schemas import ErrorOut, ProposalOut, RunCreate, RunOut
 from app.services import decisions, runs
 
@@ -22,6 +23,7 @@ EPISODES_PAGE = 1000
 18 MB)."""
 MAX_EPISODES_PAGE = 10_000
 LARGEST_EPISODE = 2**31 - 1
+ENDED_STATUSES = ("finished", "failed", "cancelled")
 
 router = APIRouter(
     prefix="/api/runs",
@@ -78,6 +80,7 @@ def read_run(run_id: int, session: SessionDep, overseer: OverseerDep) -> RunOut:
     responses={
         204: {"description": "no proposal is waiting for a person (within `wait_s`)"},
         404: {"model": ErrorOut},
+        409: {"model": ErrorOut, "description": "the run has ended (finished, failed, cancelled)"},
     },
 )
 async def waiting_proposal(
@@ -102,6 +105,8 @@ async def waiting_proposal(
         # Its own short session: a dependency's would hold its connection through the wait.
         with read_session(url) as session:
             run = runs.get_run(session, run_id)
+            if run.status in ENDED_STATUSES:  # its last proposal waits for no one any more
+                raise RunFinishedError(f"run {run_id} is {run.status}: nothing more to decide")
             proposal = decisions.waiting_proposal(session, run_id)
             if proposal is None:
                 return None
