@@ -57,9 +57,12 @@ def identify(session: Session, settings: Settings, token: str) -> Identity | Non
 
 
 def check_name(name: str) -> str:
-    if not NAME_RE.fullmatch(name) or name == ADMIN:
-        reason = "'admin' is the OVERSEER_TOKEN holder" if name == ADMIN else NAME_RULE
-        raise AccountError(f"overseer name {name!r} is not accepted: {reason}")
+    if not NAME_RE.fullmatch(name):
+        raise AccountError(f"overseer name {name!r} is not accepted: {NAME_RULE}")
+    if name == ADMIN:  # a well-formed name, taken (409 like any other)
+        raise AccountExistsError(
+            f"overseer name {name!r} is not accepted: 'admin' is the OVERSEER_TOKEN holder"
+        )
     return name
 
 
