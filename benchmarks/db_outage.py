@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import tempfile
 import time
@@ -92,6 +93,7 @@ def main() -> None:
     parser.add_argument("--gap-s", type=float, default=3.0)
     parser.add_argument("--handover", type=int, default=120)
     args = parser.parse_args()
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # a timeout still stops the servers
     with tempfile.TemporaryDirectory(prefix="overseer-outage-") as tmp:
         result = measure(Path(tmp), args.outage_s, args.blips, args.gap_s, args.handover)
     print(json.dumps(result, indent=2))

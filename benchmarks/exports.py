@@ -7,13 +7,17 @@ RSS growth <= 100 MB, `/healthz` p99 <= 100 ms (before: 389 -> 3 350 MB for one,
 `/healthz` up to 26.6 s for four).
 
     PYTHONPATH=. .venv/bin/python benchmarks/exports.py [--labels 1000000] [--clients 4]
-        [--engine sqlite|postgresql]
+        [--engine sqlite|postgresql] [--keep DIR]
+
+`--keep DIR` keeps the SQLite database there, and a later run with it skips the insert (a loaded
+2-core machine took about 20 minutes to insert a million labels).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import tempfile
 import threading
@@ -55,10 +59,14 @@ def download(server: LiveServer, run_id: int, into: list[dict]) -> None:
 
 def measure(tmp: Path, url: str | None, labels: int, clients: int) -> dict:
     server = LiveServer(tmp, token=TOKEN, database_url=url)
+    reused = url is None and (tmp / "overseer.sqlite").exists()
     upgrade_database(server.db_url)
-    run_id = add_run(server.db_url, status="finished")
     started = time.perf_counter()
-    add_labels(server.db_url, run_id, labels)
+    if reused:
+        run_id = 1
+    else:
+        run_id = add_run(server.db_url, status="finished")
+        add_labels(server.db_url, run_id, labels)
     insert_s = time.perf_counter() - started
     server.start_server()
     try:
@@ -98,12 +106,16 @@ def main() -> None:
     parser.add_argument("--labels", type=int, default=1_000_000)
     parser.add_argument("--clients", type=int, default=4)
     parser.add_argument("--engine", choices=["sqlite", "postgresql"], default="sqlite")
+    parser.add_argument("--keep", type=Path, help="a folder for the SQLite database, kept")
     args = parser.parse_args()
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # a timeout still stops the server
     with tempfile.TemporaryDirectory(prefix="overseer-exports-") as tmp:
+        folder = args.keep or Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
         postgres = PostgresServer().start() if args.engine == "postgresql" else None
         try:
             url = postgres.new_database() if postgres else None
-            result = measure(Path(tmp), url, args.labels, args.clients)
+            result = measure(folder, url, args.labels, args.clients)
         finally:
             if postgres:
                 postgres.stop()
