@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, JsonValue, create_model
 
-from app.models import NAME_RULE
+from app.models import NAME_RE, NAME_RULE
 from trainer.envs import DEFAULT_ENV, env_names
 from trainer.settings import CONDITIONS, Setting, api_settings, run_setting
 
@@ -203,7 +203,9 @@ class ErrorOut(BaseModel):
 
 
 class OverseerCreate(BaseModel):
-    name: str = Field(min_length=1, max_length=64, description=NAME_RULE)
+    name: str = Field(
+        min_length=1, max_length=64, pattern=f"^{NAME_RE.pattern}$", description=NAME_RULE
+    )
     role: Literal["admin", "overseer"] = "overseer"
 
 

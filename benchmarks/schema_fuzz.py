@@ -27,6 +27,8 @@ from app.models import ProposalRow, Run  # noqa: E402
 from tests.support.servers import REPO, LiveServer  # noqa: E402
 
 CONFIG = REPO / "tests" / "app" / "schemathesis.toml"
+FUZZ_SETTINGS = {"OVERSEER_SIGNIN_LIMIT": "1000000"}
+"""Its wrong-token probes, all from one address, would meet the limit (429 by design)."""
 
 
 def seed_runs(url: str, n: int = 3) -> None:
@@ -59,7 +61,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        server = LiveServer(Path(tmp))
+        server = LiveServer(Path(tmp), settings=FUZZ_SETTINGS)
         upgrade_database(server.db_url)
         seed_runs(server.db_url)
         server.start_server()

@@ -22,6 +22,9 @@ from tests.support.servers import LiveServer
 
 CONFIG = Path(__file__).with_name("schemathesis.toml")
 CASES_PER_OPERATION = 60
+FUZZ_SETTINGS = {"OVERSEER_SIGNIN_LIMIT": "1000000"}
+"""schemathesis probes every operation with wrong tokens, from one address: past the limit they
+would be 429, by design (tests/app/test_accounts.py), where its check wants 401."""
 
 
 def schemathesis_command(server: LiveServer, cases: int, deterministic: bool = True) -> list[str]:
@@ -48,7 +51,8 @@ def server(
 ) -> Iterator[LiveServer]:
     """A real server (no worker) with runs that have proposals waiting, for the links to reach."""
     tmp = tmp_path_factory.mktemp("schema")
-    live = LiveServer(tmp, token=TOKEN, database_url=fresh_database(request, request.param, tmp))
+    url = fresh_database(request, request.param, tmp)
+    live = LiveServer(tmp, token=TOKEN, database_url=url, settings=FUZZ_SETTINGS)
     for seq in range(3):
         add_proposal(live.db_url, add_run(live.db_url), seq=seq)
     live.start_server()

@@ -80,6 +80,8 @@ class LiveServer:
     lease_s: float = 5.0
     """Short, so a killed worker's run is taken over within seconds."""
     port: int = field(default_factory=free_port)
+    settings: dict[str, str] = field(default_factory=dict)
+    """More `OVERSEER_*` settings for its processes."""
     server: subprocess.Popen | None = None
     workers: list[subprocess.Popen] = field(default_factory=list)
     _tokens: dict[str, str] = field(default_factory=dict)
@@ -101,6 +103,7 @@ class LiveServer:
             "OVERSEER_STREAM_INTERVAL_S": str(self.stream_interval_s),
             "OVERSEER_LEASE_S": str(self.lease_s),
             "OVERSEER_HEARTBEAT_S": str(self.lease_s / 10),
+            **self.settings,
         }
 
     def _log(self, name: str) -> IO[bytes]:
