@@ -18,9 +18,9 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -44,17 +44,14 @@ def rss_mb(pid: int) -> float:
     raise RuntimeError(f"no VmRSS for {pid}")
 
 
-def download(server: LiveServer, run_id: int, into: list[dict]) -> None:
-    started, size, lines = time.perf_counter(), 0, 0
-    with httpx.Client(base_url=server.url, timeout=600) as client:
-        headers = {"Authorization": f"Bearer {TOKEN}"}
-        with client.stream("GET", f"/api/runs/{run_id}/labels.csv", headers=headers) as answer:
-            answer.raise_for_status()
-            for chunk in answer.iter_bytes():
-                size += len(chunk)
-                lines += chunk.count(b"\n")
-    into.append({"seconds": round(time.perf_counter() - started, 1), "mb": round(size / 2**20, 1),
-                 "rows": lines - 1})  # fmt: skip
+def download(server: LiveServer, run_id: int) -> subprocess.Popen:
+    """One client downloading the CSV: curl, in a process of its own, so the clients share no
+    interpreter lock with the probe of `/healthz`."""
+    return subprocess.Popen(
+        ["curl", "-sS", "-o", "/dev/null", "-w", "%{time_total} %{size_download}",
+         "-H", f"Authorization: Bearer {TOKEN}", f"{server.url}/api/runs/{run_id}/labels.csv"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
 
 
 def measure(tmp: Path, url: str | None, labels: int, clients: int) -> dict:
@@ -74,16 +71,11 @@ def measure(tmp: Path, url: str | None, labels: int, clients: int) -> dict:
         pid = server.server.pid
         httpx.get(f"{server.url}/healthz")
         before = rss_mb(pid)
-        done: list[dict] = []
-        downloads = [
-            threading.Thread(target=download, args=(server, run_id, done)) for _ in range(clients)
-        ]
-        for thread in downloads:
-            thread.start()
+        downloads = [download(server, run_id) for _ in range(clients)]
         health_ms, peak = [], before
         probe = httpx.Client(base_url=server.url, timeout=60)
         next_rss = 0.0
-        while any(thread.is_alive() for thread in downloads):
+        while any(process.poll() is None for process in downloads):
             asked = time.perf_counter()
             assert probe.get("/healthz").status_code == 200
             health_ms.append((time.perf_counter() - asked) * 1000.0)
@@ -91,6 +83,10 @@ def measure(tmp: Path, url: str | None, labels: int, clients: int) -> dict:
                 peak, next_rss = max(peak, rss_mb(pid)), asked + 0.2
             time.sleep(0.05)
         probe.close()
+        done = []
+        for process in downloads:
+            seconds, size = process.communicate()[0].split()
+            done.append({"seconds": round(float(seconds), 1), "mb": round(int(size) / 2**20, 1)})
         return {
             "labels": labels, "clients": clients, "insert_s": round(insert_s, 1),
             "downloads": done, "rss_before_mb": round(before, 1), "rss_peak_mb": round(peak, 1),

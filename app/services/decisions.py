@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import time
 from collections.abc import Iterator, Sequence
 from datetime import datetime
 from typing import Any
@@ -263,6 +264,7 @@ def labels_csv(url: str, run: Run) -> Iterator[str]:
             out.truncate()
             writer.writerows(_label_cells(row, names) for row in rows)
             yield out.getvalue()
+            time.sleep(0)  # hands the interpreter lock on: the server's loop answers meanwhile
 
 
 def _label_cells(row: Any, names: Sequence[str]) -> list[object]:

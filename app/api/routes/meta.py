@@ -14,8 +14,9 @@ router = APIRouter()
 
 
 @router.get("/healthz", tags=["health"])
-def healthz() -> dict[str, str]:
-    """Liveness; needs no token."""
+async def healthz() -> dict[str, str]:
+    """Liveness; needs no token. On the event loop itself (no thread pool hop): it answers as
+    long as the loop does, however busy the pool's threads are."""
     return {"status": "ok"}
 
 
