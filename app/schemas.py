@@ -204,7 +204,12 @@ class ErrorOut(BaseModel):
 
 class OverseerCreate(BaseModel):
     name: str = Field(
-        min_length=1, max_length=64, pattern=f"^{NAME_RE.pattern}$", description=NAME_RULE
+        min_length=1,
+        max_length=64,
+        description=NAME_RULE,
+        # In the schema for clients (schemathesis generates names by it); checked by
+        # `accounts.check_name`, whose 422 names the rule in words.
+        json_schema_extra={"pattern": f"^{NAME_RE.pattern}$"},
     )
     role: Literal["admin", "overseer"] = "overseer"
 

@@ -77,7 +77,7 @@ def test_bad_names_and_roles_are_refused_with_the_rule(client: TestClient) -> No
     response = client.post("/api/overseers", json={"name": "<script>"})
     assert response.status_code == 422
     assert "overseer name '<script>' is not accepted: 1-64 characters" in response.json()["detail"]
-    assert client.post("/api/overseers", json={"name": "admin"}).status_code == 422
+    assert client.post("/api/overseers", json={"name": "admin"}).status_code == 409  # taken
     assert client.post("/api/overseers", json={"name": "x", "role": "root"}).status_code == 422
 
 
