@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import signal
@@ -36,6 +37,7 @@ class WorkerPool:
         self.settings, self.size = settings, size
         self.workers: list[subprocess.Popen] = []
         self.stopping = threading.Event()
+        self.asked_at = 0.0
 
     def _start_one(self) -> subprocess.Popen:
         env = {**os.environ, "OVERSEER_DATABASE_URL": self.settings.database_url}
@@ -56,12 +58,21 @@ class WorkerPool:
                           file=sys.stderr)  # fmt: skip
                     self.workers[i] = self._start_one()
 
-    def stop(self, grace_s: float = 10.0) -> None:
-        """Asks every worker to stop and kills those still going after `grace_s` in all."""
+    def ask_to_stop(self) -> None:
+        """Sends every worker SIGTERM once (each hands its run back at its next safe point; a
+        second signal would end it at once, wherever it is)."""
+        if self.stopping.is_set():
+            return
+        self.asked_at = time.monotonic()
         self.stopping.set()
         for worker in self.workers:
-            worker.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + grace_s
+            with contextlib.suppress(ProcessLookupError):
+                worker.send_signal(signal.SIGTERM)
+
+    def stop(self, grace_s: float = 10.0) -> None:
+        """Asks every worker to stop and kills those still going `grace_s` after it first asked."""
+        self.ask_to_stop()
+        deadline = self.asked_at + grace_s
         for worker in self.workers:
             try:
                 worker.wait(timeout=max(deadline - time.monotonic(), 0.0))
@@ -80,10 +91,44 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
-def _serve(args: argparse.Namespace) -> int:
-    # Lazy: the web stack (SQLAlchemy, FastAPI) adds seconds to every `overseer` command's start.
+STOP_WITHIN_S = 4.0
+"""From SIGTERM to the end of `serve`: its streams end at once, its workers hand their runs back
+(a worker busy fitting a model past this is killed; its run then waits out its lease)."""
+
+
+def _web_server(app: object, settings: Settings, pool: WorkerPool):  # noqa: ANN202 - uvicorn's
+    """uvicorn's server for `app`, which on SIGTERM or Ctrl-C ends every open stream at once and
+    asks the workers to stop, and then returns (where plain uvicorn re-raises the signal, which
+    ended `serve` before its workers had handed their runs back)."""
     import uvicorn
 
+    from app.live import fanout
+
+    class Server(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: object) -> None:
+            if self.should_exit:
+                self.force_exit = True  # a second signal: stop waiting for anything
+            self.should_exit = True
+            pool.ask_to_stop()
+            loop = getattr(self, "loop", None)
+            if loop is not None:
+                loop.call_soon_threadsafe(lambda: loop.create_task(fanout.close_all()))
+
+        async def serve(self, sockets=None) -> None:  # noqa: ANN001 - uvicorn's signature
+            import asyncio
+
+            self.loop = asyncio.get_running_loop()
+            await super().serve(sockets)
+
+    config = uvicorn.Config(
+        app, host=settings.host, port=settings.port, log_level="warning",
+        timeout_graceful_shutdown=2,  # a response still going after the streams ended
+    )  # fmt: skip
+    return Server(config)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    # Lazy: the web stack (SQLAlchemy, FastAPI) adds seconds to every `overseer` command's start.
     from app.core.db import upgrade_database
     from app.main import create_app
 
@@ -100,11 +145,9 @@ def _serve(args: argparse.Namespace) -> int:
     else:
         print("    sign in with your OVERSEER_TOKEN", flush=True)
     try:
-        uvicorn.run(
-            create_app(settings), host=settings.host, port=settings.port, log_level="warning"
-        )
+        _web_server(create_app(settings), settings, pool).run()
     finally:
-        pool.stop()
+        pool.stop(grace_s=STOP_WITHIN_S)
     return 0
 
 
@@ -122,6 +165,11 @@ def _worker(args: argparse.Namespace) -> int:
     stop = _stop_on_signals(signal.SIGTERM) if args.parent else _stop_on_signals()
     if args.concurrency == 1:
         run_worker(settings, stop)
+        if args.parent:
+            # Its run is handed back: end now. The interpreter's own teardown (torch's included)
+            # took 2 s on a loaded machine, of the 5 s `serve` has to stop in.
+            logging.shutdown()
+            os._exit(0)
         return 0
     pool = WorkerPool(settings, args.concurrency).start()
     try:

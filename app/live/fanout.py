@@ -58,6 +58,8 @@ class RunView:
     pieces: Pieces = field(default_factory=Pieces)
     version: int = 0
     streams: int = 0
+    closed: bool = False
+    """Set when the server shuts down: its streams end (see `close_all`)."""
     _changed: asyncio.Condition = field(default_factory=asyncio.Condition)
     _task: asyncio.Task | None = None
     _curves: page.Curves | None = None
@@ -127,17 +129,36 @@ class RunView:
                 await signal.wait(FALLBACK_REFRESH_S if due is None else due - time.monotonic())
 
     async def wait_newer(self, version: int, timeout: float) -> bool:
-        """True once the view is newer than `version`; False after `timeout` seconds."""
+        """True once the view is newer than `version` or closed; False after `timeout` seconds."""
         async with self._changed:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(
-                    self._changed.wait_for(lambda: self.version > version), timeout
+                    self._changed.wait_for(lambda: self.version > version or self.closed), timeout
                 )
-            return self.version > version
+            return self.version > version or self.closed
+
+    async def close(self) -> None:
+        """Ends the view's streams (each returns once it sees `closed`)."""
+        async with self._changed:
+            self.closed = True
+            self._changed.notify_all()
 
 
 _views: dict[tuple[int, str, int], RunView] = {}
 """Views by (event loop, database URL, run id): one per run per server process."""
+_closing: set[int] = set()
+"""The event loops (by id) whose server is shutting down: their streams end, new ones too."""
+
+
+async def close_all() -> None:
+    """Ends every stream of this event loop, now and from now on: a server shutting down waits
+    for its open responses, and a stream would otherwise last as long as its page (a `serve` with
+    a run page open ignored SIGTERM for 90 s)."""
+    loop = id(asyncio.get_running_loop())
+    _closing.add(loop)
+    for key, view in list(_views.items()):
+        if key[0] == loop:
+            await view.close()
 
 
 @contextlib.asynccontextmanager
@@ -147,7 +168,7 @@ async def watch(url: str, run_id: int, min_interval_s: float) -> AsyncIterator[R
     key = (id(asyncio.get_running_loop()), url, run_id)
     view = _views.get(key)
     if view is None:
-        view = _views[key] = RunView(url, run_id, min_interval_s)
+        view = _views[key] = RunView(url, run_id, min_interval_s, closed=key[0] in _closing)
         view._task = asyncio.create_task(view._follow())
     view.streams += 1
     try:

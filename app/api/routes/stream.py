@@ -4,7 +4,8 @@ It sends one unnamed message of HTML that htmx's SSE extension swaps into the pa
 changed: the frame panel, plus `<hx-partial>`s for the counters and charts, each only when it
 changed since this stream last sent it. The run's state is read once per change for all of its
 streams (`app.live.fanout`); a stream that waits holds no database connection. When the run ends it
-sends a named `done` event, on which the page closes the stream.
+sends a named `done` event, on which the page closes the stream. A server shutting down ends
+every stream at once (`fanout.close_all`).
 """
 
 from __future__ import annotations
@@ -69,6 +70,8 @@ async def stream(
             if not await view.wait_newer(version, KEEPALIVE_S):
                 yield ServerSentEvent(comment="keep-alive")
                 continue
+            if view.closed:
+                return  # the server is shutting down; the page reconnects to its successor
             version, now = view.version, view.pieces
             parts: list[str] = []
             if now.frame_key != sent.frame_key:
