@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI
@@ -13,6 +15,7 @@ from app.api.guard import Guard
 from app.api.handlers import install_error_handlers
 from app.api.openapi import documented_openapi
 from app.api.routes import auth, meta, pages, proposals, runs, stream
+from app.live.renderer import Renderer
 from app.settings import Settings, get_settings
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,6 +24,15 @@ VENDORED = {
     "/vendor/swagger-ui": ROOT / "node_modules" / "swagger-ui-dist",
 }
 log = logging.getLogger("overseer")
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    """The render processes end with the app."""
+    try:
+        yield
+    finally:
+        app.state.renderer.close()
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -34,8 +46,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         docs_url=None,
         redoc_url=None,
         openapi_url=None,
+        lifespan=lifespan,
     )
     app.state.settings = settings
+    app.state.renderer = Renderer(
+        settings.render_processes, settings.render_timeout_s, settings.render_memory_mb
+    )
     app.state.signin_limiter = SignInLimiter(settings.signin_limit, 60.0)
     app.add_middleware(Guard, settings=settings)
     install_error_handlers(app)

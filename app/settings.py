@@ -59,6 +59,16 @@ class Settings(BaseSettings):
     probe_memory_mb: int = Field(2048, ge=64)
     """Megabytes of address space a new run's env may add while it is built and probed."""
 
+    render_processes: int = Field(2, ge=1, le=16)
+    """Processes that draw frames for the web server, one frame at a time each (pygame is not
+    thread-safe: six FrozenLake frames at once failed in the web process's threads)."""
+    render_timeout_s: float = Field(10.0, gt=0)
+    """Wall-clock seconds one frame may take to draw; a slower one is a 503 and its render
+    process is replaced (a Minigrid of size 400 took 22.7 s a frame)."""
+    render_memory_mb: int = Field(1024, ge=64)
+    """Megabytes of address space a render process may add past its imports (the same Minigrid
+    grew the web process by 1.7 GB)."""
+
     @field_validator("token")
     @classmethod
     def _token_long_enough(cls, value: str | None) -> str | None:

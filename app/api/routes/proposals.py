@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, HTTPException, Request, Response
 
 from app.api.deps import OverseerDep, SessionDep, SettingsDep
-from app.live.frames import frame_png
+from app.live.frames import spec_key
+from app.live.renderer import RenderError
 from app.schemas import DecisionIn, DecisionOut, ErrorOut
 from app.services import decisions, runs
 
@@ -43,21 +44,31 @@ def decide(
 @router.get(
     "/{proposal_id}/frame.png",
     response_class=Response,
-    responses={200: {"content": {"image/png": {}}}, 404: {"model": ErrorOut}},
+    responses={
+        200: {"content": {"image/png": {}}},
+        404: {"model": ErrorOut},
+        503: {"model": ErrorOut, "description": "drawing went past the time or memory limit"},
+    },
 )
-def frame(proposal_id: int, session: SessionDep, overseer: OverseerDep) -> Response:
-    """The env's frame with the proposed action drawn on it, and its verdict once decided."""
+def frame(
+    proposal_id: int, request: Request, session: SessionDep, overseer: OverseerDep
+) -> Response:
+    """The env's frame with the proposed action drawn on it, and its verdict once decided
+    (drawn in a render process, under the server's time and memory limits)."""
     proposal = decisions.get_proposal(session, proposal_id)
     decision = proposal.decision
-    png = frame_png(
-        runs.run_spec(proposal.run),
-        proposal.reset_seed,
-        proposal.executed,
-        proposal.action,
-        decisions.verdict_key(decision),
-        decision.decided_by if decision else None,
-        decision.score if decision else None,
-    )
+    try:
+        png = request.app.state.renderer.frame(
+            spec_key(runs.run_spec(proposal.run)),
+            proposal.reset_seed,
+            list(proposal.executed),
+            proposal.action,
+            decisions.verdict_key(decision),
+            decision.decided_by if decision else None,
+            decision.score if decision else None,
+        )
+    except RenderError as exc:
+        raise HTTPException(503, f"frame {proposal_id} could not be drawn: {exc}") from None
     # Undecided frames change once decided; decided ones never do (the URL names the verdict).
     cache = "private, max-age=86400, immutable" if decision else "no-store"
     return Response(png, media_type="image/png", headers={"Cache-Control": cache})
