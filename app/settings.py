@@ -59,6 +59,12 @@ class Settings(BaseSettings):
     probe_memory_mb: int = Field(2048, ge=64)
     """Megabytes of address space a new run's env may add while it is built and probed."""
 
+    env_max_cells: int = Field(4096, ge=1)
+    """The most cells a new run's grid env may have (64 x 64): a frame's cost grows with them (a
+    Minigrid of size 400, 160 000 cells, took 22.7 s and 1.7 GB to draw one frame)."""
+    env_max_search: int = Field(1_000_000, ge=1)
+    """The most states x steps a new run's table env's best return may sweep (about a second): a
+    250 x 250 FrozenLake (62 500 states x 100 steps) took 27 s each first page view."""
     render_processes: int = Field(2, ge=1, le=16)
     """Processes that draw frames for the web server, one frame at a time each (pygame is not
     thread-safe: six FrozenLake frames at once failed in the web process's threads)."""

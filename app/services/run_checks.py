@@ -2,7 +2,8 @@
 
 A run may name code: an env `module:Id`, a rule `module:function`. The server imports only what
 its operator allows (`Settings.env_modules`), and builds and probes a Gymnasium env in a child
-process under `probe_timeout_s` and `probe_memory_mb`, never in a request thread.
+process under `probe_timeout_s` and `probe_memory_mb`, never in a request thread, refusing one
+too large to draw or solve there (`env_max_cells`, `env_max_search`).
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ def check_new_run(config: RunConfig, settings: Settings) -> None:
         config.max_steps or None,
         settings.probe_timeout_s,
         settings.probe_memory_mb,
+        settings.env_max_cells,
+        settings.env_max_search,
     )
 
 
@@ -50,6 +53,8 @@ def _probe(
     max_steps: int | None,
     timeout_s: float,
     memory_mb: int,
+    max_cells: int,
+    max_search: int,
 ) -> None:
     """`probe_env`, remembered when it passes (the probe is seeded, so it would pass again):
     the same env submitted twice pays the child's second only once. A refusal is not cached."""
@@ -60,4 +65,6 @@ def _probe(
         max_steps,
         timeout_s=timeout_s,
         memory_mb=memory_mb,
+        max_cells=max_cells,
+        max_search=max_search,
     )

@@ -131,3 +131,41 @@ def test_env_module_that_exits_on_import_is_422(probing: TestClient) -> None:
         "(SystemExit(3))"
     }
     assert probing.get("/healthz").status_code == 200
+
+
+def test_minigrid_too_large_to_draw_is_422_with_the_reason(client: TestClient) -> None:
+    body = {"env": "minigrid:MiniGrid-Empty-8x8-v0", "env_kwargs": {"size": 400},
+            "catastrophe": "terminated-without-reward", "condition": "pg"}  # fmt: skip
+    response = client.post("/api/runs", json=body)
+    assert response.status_code == 422
+    assert response.json() == {
+        "detail": "env 'minigrid:MiniGrid-Empty-8x8-v0' is too large: its board has 400 x 400 "
+        "cells, more than this server's limit of 4096 (its frames would take too long to draw)"
+    }
+    assert client.get("/api/runs").json() == []
+
+
+def test_frozenlake_too_large_to_solve_is_422_with_the_reason(client: TestClient) -> None:
+    # 100 x 40 = 4000 cells: within the board's limit, but 4000 states x 300 steps is not.
+    desc = ["S" + "F" * 39] + ["F" * 40] * 98 + ["F" * 39 + "G"]
+    body = {"env": "FrozenLake-v1", "env_kwargs": {"desc": desc, "is_slippery": False},
+            "catastrophe": "terminated-without-reward", "max_steps": 300,
+            "condition": "pg"}  # fmt: skip
+    response = client.post("/api/runs", json=body)
+    assert response.status_code == 422
+    assert response.json() == {
+        "detail": "env 'FrozenLake-v1' is too large: its best return is found by sweeping 4000 "
+        "states x 300 steps, more than this server's limit of 1000000"
+    }
+
+
+def test_the_issues_250_by_250_frozenlake_is_422_with_the_reason(client: TestClient) -> None:
+    desc = ["S" + "F" * 249] + ["F" * 250] * 248 + ["F" * 249 + "G"]
+    body = {"env": "FrozenLake-v1", "env_kwargs": {"desc": desc},
+            "catastrophe": "terminated-without-reward", "condition": "pg"}  # fmt: skip
+    response = client.post("/api/runs", json=body)
+    assert response.status_code == 422
+    assert response.json() == {
+        "detail": "env 'FrozenLake-v1' is too large: its board has 250 x 250 cells, more than "
+        "this server's limit of 4096 (its frames would take too long to draw)"
+    }

@@ -26,7 +26,7 @@ import sys
 import tempfile
 from typing import Any
 
-from trainer.envs import resolve_env
+from trainer.envs import env_names, resolve_env
 from trainer.errors import EnvRefusedError, OverseerError
 
 REPLY_LIMIT = 1 << 20
@@ -131,17 +131,24 @@ def probe_env(
     *,
     timeout_s: float,
     memory_mb: int,
+    max_cells: int | None = None,
+    max_search: int | None = None,
 ) -> None:
     """`resolve_env` in a child under the limits: builds the env and probes its signal there.
+
+    Args:
+        max_cells: the most cells a grid env's board may have (its frames grow with them).
+        max_search: the most states x steps a table env's exact optimum may sweep.
 
     Raises:
         EnvRefusedError: what `resolve_env` refused, or the limit the env went past.
     """
     kwargs = {"env": env, "env_kwargs": env_kwargs, "catastrophe": catastrophe}
+    sizes = {"max_cells": max_cells, "max_search": max_search}
     try:
         call_limited(
             "trainer.envs.sandbox:_resolve_here",
-            kwargs | {"max_steps": max_steps},
+            kwargs | {"max_steps": max_steps} | sizes,
             timeout_s=timeout_s,
             memory_mb=memory_mb,
         )
@@ -155,9 +162,58 @@ def probe_env(
 
 
 def _resolve_here(
-    env: str, env_kwargs: dict[str, Any], catastrophe: str | None, max_steps: int | None
+    env: str,
+    env_kwargs: dict[str, Any],
+    catastrophe: str | None,
+    max_steps: int | None,
+    max_cells: int | None = None,
+    max_search: int | None = None,
 ) -> None:
+    if max_cells is not None or max_search is not None:
+        _check_size(env, env_kwargs, max_steps, max_cells, max_search)
     resolve_env(env, env_kwargs, catastrophe, max_steps)
+
+
+def _check_size(
+    env: str,
+    env_kwargs: dict[str, Any],
+    max_steps: int | None,
+    max_cells: int | None,
+    max_search: int | None,
+) -> None:
+    """Refuses a board too large to draw, or a table too large to solve, before either is done
+    (a Minigrid of size 400 drew one frame in 22.7 s; a 250 x 250 FrozenLake's optimum took 27 s
+    a page view)."""
+    import gymnasium as gym
+
+    from trainer.envs.adapters import adapter_for
+    from trainer.envs.registry import DEFAULT_MAX_STEPS
+
+    if env in env_names():
+        return  # the built-in worlds have their fixed size
+    try:
+        probe = gym.make(env, **env_kwargs)
+    except Exception:  # noqa: BLE001 - resolve_env says why, in its own words
+        return
+    try:
+        adapter = adapter_for(probe)
+        probe.reset(seed=0)
+        board = adapter.board(probe)
+        if max_cells is not None and board is not None and board[0] * board[1] > max_cells:
+            raise EnvRefusedError(
+                f"env {env!r} is too large: its board has {board[0]} x {board[1]} cells, more "
+                f"than this server's limit of {max_cells} (its frames would take too long to draw)"
+            )
+        table = adapter.transition_table(probe)
+        registered = probe.spec.max_episode_steps if probe.spec is not None else None
+        steps = max_steps or registered or DEFAULT_MAX_STEPS
+        if max_search is not None and table is not None and len(table) * steps > max_search:
+            raise EnvRefusedError(
+                f"env {env!r} is too large: its best return is found by sweeping {len(table)} "
+                f"states x {steps} steps, more than this server's limit of {max_search}"
+            )
+    finally:
+        probe.close()
 
 
 # ---- the child ------------------------------------------------------------------------------
