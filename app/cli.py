@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import logging
 import os
@@ -11,6 +12,9 @@ import subprocess
 import sys
 import threading
 import time
+from typing import NoReturn
+
+from pydantic import ValidationError
 
 from app.errors import AppError
 from app.settings import Settings
@@ -40,7 +44,11 @@ class WorkerPool:
         self.asked_at = 0.0
 
     def _start_one(self) -> subprocess.Popen:
-        env = {**os.environ, "OVERSEER_DATABASE_URL": self.settings.database_url}
+        from app.live.renderer import headless_env  # stdlib only: no web stack
+
+        # Headless: an env's pygame in a worker must not look for a display (or log, 549 times,
+        # that XDG_RUNTIME_DIR is invalid).
+        env = {**headless_env(), "OVERSEER_DATABASE_URL": self.settings.database_url}
         command = [sys.executable, "-m", "app.cli", "worker", "--no-migrate",
                    "--parent", str(os.getpid())]  # fmt: skip
         return subprocess.Popen(command, env=env)
@@ -78,6 +86,18 @@ class WorkerPool:
                 worker.wait(timeout=max(deadline - time.monotonic(), 0.0))
             except subprocess.TimeoutExpired:
                 worker.kill()
+
+
+def _exit_now() -> NoReturn:
+    """Exits 0 once the exit handlers ran and the output is flushed, skipping the interpreter's
+    teardown of its modules and heap: with everything handed back there is nothing left for it
+    to do, and on a loaded 2-core machine it took 2 s in a worker and 4 s in `serve`, of the 5 s
+    `serve` has to stop in after SIGTERM."""
+    atexit._run_exitfuncs()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -144,11 +164,13 @@ def _serve(args: argparse.Namespace) -> int:
         print(f"    sign in with this link: {url}/signin?token={settings.token}", flush=True)
     else:
         print("    sign in with your OVERSEER_TOKEN", flush=True)
+    app = create_app(settings)
+    app.state.renderer.warm()  # the first frame need not wait for a render process's imports
     try:
-        _web_server(create_app(settings), settings, pool).run()
+        _web_server(app, settings, pool).run()
     finally:
         pool.stop(grace_s=STOP_WITHIN_S)
-    return 0
+    _exit_now()
 
 
 def _worker(args: argparse.Namespace) -> int:
@@ -166,10 +188,7 @@ def _worker(args: argparse.Namespace) -> int:
     if args.concurrency == 1:
         run_worker(settings, stop)
         if args.parent:
-            # Its run is handed back: end now. The interpreter's own teardown (torch's included)
-            # took 2 s on a loaded machine, of the 5 s `serve` has to stop in.
-            logging.shutdown()
-            os._exit(0)
+            _exit_now()
         return 0
     pool = WorkerPool(settings, args.concurrency).start()
     try:
@@ -335,6 +354,19 @@ def main(argv: list[str] | None = None) -> int:
     except (OverseerError, AppError) as exc:
         print(f"overseer: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except ValidationError as exc:  # an OVERSEER_* setting out of range: say which, in a line
+        print(f"overseer: error: {_settings_error(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def _settings_error(exc: ValidationError) -> str:
+    """A settings error in one line: the variable and what is wrong with it."""
+    said = []
+    for error in exc.errors():
+        message = error["msg"].removeprefix("Value error, ")
+        name = "OVERSEER_" + "_".join(str(part) for part in error["loc"]).upper()
+        said.append(message if message.startswith(name) else f"{name}: {message}")
+    return "; ".join(said)
 
 
 if __name__ == "__main__":

@@ -12,8 +12,9 @@ from pathlib import Path
 import httpx
 import pytest
 
-from app.cli import build_parser
+from app.cli import build_parser, main
 from tests.support.servers import REPO, free_port
+from trainer.errors import EXIT_USAGE
 
 
 def test_parser_has_the_trainer_and_app_commands() -> None:
@@ -50,9 +51,9 @@ def test_serve_generates_a_token_and_prints_a_sign_in_link(tmp_path: Path) -> No
         assert response.headers["set-cookie"].startswith("overseer_session=")
         assert httpx.get(f"http://127.0.0.1:{port}/api/runs").status_code == 401
         children = subprocess.run(
-            ["pgrep", "-P", str(serve.pid)], capture_output=True, text=True
+            ["pgrep", "-P", str(serve.pid), "-f", "app.cli worker"], capture_output=True, text=True
         ).stdout.split()
-        assert len(children) == 1  # the worker
+        assert len(children) == 1  # the worker (beside it, a render process)
     finally:
         serve.terminate()
         # uvicorn re-raises the SIGTERM it handled once it has shut down cleanly.
@@ -67,3 +68,24 @@ def test_serve_generates_a_token_and_prints_a_sign_in_link(tmp_path: Path) -> No
     else:
         os.kill(worker, 9)
         raise AssertionError("the worker outlived `overseer serve`")
+
+
+def test_a_short_token_is_one_line_saying_so(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv("OVERSEER_TOKEN", "short")
+    assert main(["serve"]) == EXIT_USAGE
+    assert capsys.readouterr().err == (
+        "overseer: error: OVERSEER_TOKEN must be at least 16 characters; unset it to have one "
+        "generated\n"
+    )
+
+
+def test_a_setting_out_of_range_is_one_line_naming_it(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv("OVERSEER_PORT", "70000")
+    assert main(["serve"]) == EXIT_USAGE
+    assert capsys.readouterr().err == (
+        "overseer: error: OVERSEER_PORT: Input should be less than or equal to 65535\n"
+    )
