@@ -27,6 +27,14 @@ def _settings(args: argparse.Namespace) -> Settings:
     return Settings(**overrides)
 
 
+DEFAULT_WORKERS = 2
+"""A worker drives one run from its start to its end (1200 episodes): with one, a second run
+waited all that time with no word why."""
+WORKER_NICE = 10
+"""Workers train at a lower CPU priority than the server, so the pages a person waits on come
+first (issue 15 measured a p99 round trip of 765 ms beside 4 busy workers on 2 cores)."""
+
+
 def _positive(text: str) -> int:
     if not text.isdigit() or int(text) < 1:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of workers >= 1")
@@ -156,7 +164,7 @@ def _serve(args: argparse.Namespace) -> int:
     generated = settings.token is None
     settings = settings.with_token()
     upgrade_database(settings.database_url)
-    pool = WorkerPool(settings, 0 if args.no_worker else 1).start()
+    pool = WorkerPool(settings, 0 if args.no_worker else args.workers).start()
     shown_host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
     url = f"http://{shown_host}:{settings.port}"
     print(f"Overseer is running: open {url}/runs", flush=True)
@@ -179,6 +187,7 @@ def _worker(args: argparse.Namespace) -> int:
     from app.worker.loop import run_worker
 
     settings = Settings()
+    os.nice(WORKER_NICE)  # the pages a person waits on come first
     if args.parent:
         _exit_with_parent(args.parent)
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which stops us
@@ -275,10 +284,15 @@ def _replay(args: argparse.Namespace) -> int:
 
 def add_app_commands(sub: argparse._SubParsersAction) -> None:
     serve = sub.add_parser(
-        "serve", help="start the web app and one worker", description="Serves the web app."
+        "serve", help="start the web app and its workers", description="Serves the web app."
     )
     serve.add_argument("--host", help="bind address (default 127.0.0.1, or OVERSEER_HOST)")
     serve.add_argument("--port", type=int, help="port (default 8000, or OVERSEER_PORT)")
+    serve.add_argument(
+        "--workers", type=_positive, default=DEFAULT_WORKERS, metavar="N",
+        help=f"worker processes, each driving one run at a time (default {DEFAULT_WORKERS}: a "
+        "second run does not wait for the whole first)",
+    )  # fmt: skip
     serve.add_argument(
         "--no-worker", action="store_true", help="the web app alone (run `overseer worker` apart)"
     )

@@ -9,11 +9,12 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.core.templating import templates
 from app.live.charts import line_chart
-from app.models import DecisionRow, EpisodeMetric, ProposalRow, Run
+from app.models import ACTIVE_STATUSES, DecisionRow, EpisodeMetric, ProposalRow, Run
 from app.services import decisions, runs
 from trainer.envs.spec import EnvSpec
 
@@ -27,6 +28,8 @@ class Snapshot:
     run: Run
     proposal: ProposalRow | None
     decision: DecisionRow | None
+    waits_for: str | None = None
+    """A queued run: what it waits for, in words."""
 
     @property
     def waiting(self) -> bool:
@@ -40,6 +43,7 @@ class Snapshot:
             run.blocker_active,
             self.proposal.id if self.proposal else None,
             self.decision.id if self.decision else None,
+            self.waits_for,
         )
 
     def stats_key(self) -> tuple[Any, ...]:
@@ -60,7 +64,30 @@ def snapshot(session: Session, run_id: int) -> Snapshot:
     # The worker waits on one proposal at a time, so the newest is the one waiting, if any.
     proposal = decisions.latest_proposal(session, run_id)
     decision = proposal.decision if proposal is not None else None
-    return Snapshot(run, proposal, decision)
+    waits_for = queue_reason(session, run) if run.status == "queued" else None
+    return Snapshot(run, proposal, decision, waits_for)
+
+
+def queue_reason(session: Session, run: Run) -> str:
+    """Why a queued run waits: the runs the workers are busy with, and the queue ahead of it
+    (a run that said only "Waiting for a worker" waited the whole of another run)."""
+    busy = session.execute(
+        select(Run.id, Run.worker_id)
+        .where(Run.status.in_(ACTIVE_STATUSES), Run.worker_id.is_not(None))
+        .order_by(Run.id)
+    ).all()
+    ahead = session.scalar(select(func.count()).where(Run.status == "queued", Run.id < run.id))
+    if busy:
+        workers = len({worker for _, worker in busy})
+        ids = ", ".join(str(run_id) for run_id, _ in busy)
+        plural = "s" if len(busy) > 1 else ""
+        said = f"{workers} worker{'s' if workers > 1 else ''}, busy with run{plural} {ids}"
+    else:
+        said = "no worker has claimed it yet (is a worker running?)"
+    queue = {0: "", 1: "; 1 run is queued before it"}.get(
+        ahead, f"; {ahead} runs are queued before it"
+    )
+    return f"Waiting for a worker: {said}{queue}."
 
 
 def frame_context(snap: Snapshot, csrf_token: str) -> dict[str, Any]:
@@ -74,6 +101,7 @@ def frame_context(snap: Snapshot, csrf_token: str) -> dict[str, Any]:
         "frame_url": decisions.frame_url(proposal, snap.decision) if proposal else None,
         "frame_width": FRAME_WIDTH,
         "csrf_token": csrf_token,
+        "waits_for": snap.waits_for,
     }
 
 

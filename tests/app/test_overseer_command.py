@@ -13,6 +13,7 @@ import httpx
 import pytest
 
 from app.cli import build_parser, main
+from tests.support.factories import wait_for
 from tests.support.servers import REPO, free_port
 from trainer.errors import EXIT_USAGE
 
@@ -53,13 +54,16 @@ def test_serve_generates_a_token_and_prints_a_sign_in_link(tmp_path: Path) -> No
         children = subprocess.run(
             ["pgrep", "-P", str(serve.pid), "-f", "app.cli worker"], capture_output=True, text=True
         ).stdout.split()
-        assert len(children) == 1  # the worker (beside it, a render process)
+        assert len(children) == 2  # the workers (beside them, a render process)
+        lower = min(os.getpriority(os.PRIO_PROCESS, serve.pid) + 10, 19)
+        for child in children:  # at a lower priority than the server, once it has started
+            wait_for(lambda c=child: os.getpriority(os.PRIO_PROCESS, int(c)) == lower, 120)
     finally:
         serve.terminate()
         # uvicorn re-raises the SIGTERM it handled once it has shut down cleanly.
         assert serve.wait(20) in (0, -15)
     worker = int(children[0])
-    # The worker follows its parent out: within a second once it runs, but a loaded machine may
+    # A worker follows its parent out: within a second once it runs, but a loaded machine may
     # still be importing it when `serve` ends (it watches its parent only once imported).
     for _ in range(600):
         if not Path(f"/proc/{worker}").exists():
