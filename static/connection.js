@@ -2,7 +2,8 @@
 // sent, the page says "Connection lost, reconnecting" (a brown header alone said nothing). A
 // decision sent while the server is away is kept and sent again every second until the server
 // answers: then the page shows what it said, the decision taken or refused with its reason
-// (for example, decided meanwhile by someone else); it is never dropped without a word.
+// (for example, decided meanwhile by someone else); it is never dropped without a word. A
+// stream whose session ended says "signed out".
 (() => {
   "use strict";
 
@@ -92,6 +93,17 @@
     deliver();
   });
 
+  // The session ended (signed out elsewhere, revoked, or expired): the stream closes for good.
+  document.addEventListener("signed-out", () => {
+    lost = false;
+    document.body.dataset.connection = "signed-out";
+    for (const b of document.querySelectorAll(".decide button")) b.disabled = true;
+    say("Signed out: this session has ended (signed out, revoked or expired). ", "refused");
+    const again = document.createElement("a");
+    again.href = `/signin?next=${encodeURIComponent(location.pathname)}`;
+    again.textContent = "Sign in again";
+    note.append(again);
+  });
   document.addEventListener("htmx:sse:error", connectionLost);
   document.addEventListener("htmx:sse:after:connection", connectionBack);
   document.querySelector("main")?.prepend(note); // deferred: the document is parsed

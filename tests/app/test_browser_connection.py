@@ -97,3 +97,27 @@ def test_a_decision_made_while_away_that_the_server_refuses_is_refused_in_words(
     )
     assert labels(live, run_id) == [["approve", "human", "grace"]]
     page.close()
+
+
+def test_a_page_whose_session_is_signed_out_elsewhere_says_signed_out(
+    live: LiveServer,
+    browser,  # noqa: ANN001, F811
+) -> None:
+    from playwright.sync_api import expect
+
+    page, _, _ = open_waiting_run(live, browser)
+    # The same person signs out in another tab (the same request, sent from this one): the
+    # session ends, and this page's stream with it.
+    csrf = page.locator("form.signout input[name=csrf_token]").get_attribute("value")
+    status = page.evaluate(
+        "async (csrf) => (await fetch('/signout', {method: 'POST', redirect: 'manual',"
+        " body: new URLSearchParams({csrf_token: csrf})})).type",
+        csrf,
+    )
+    assert status == "opaqueredirect"  # the 303 to /signin
+    expect(page.locator("#connection")).to_have_text(
+        "Signed out: this session has ended (signed out, revoked or expired). Sign in again",
+        timeout=15000,
+    )
+    expect(page.locator("#approve")).to_be_disabled()
+    page.close()

@@ -5,11 +5,14 @@ changed: the frame panel, plus `<hx-partial>`s for the counters and charts, each
 changed since this stream last sent it. The run's state is read once per change for all of its
 streams (`app.live.fanout`); a stream that waits holds no database connection. When the run ends it
 sends a named `done` event, on which the page closes the stream. A server shutting down ends
-every stream at once (`fanout.close_all`).
+every stream at once (`fanout.close_all`); a stream whose session ends (signed out, revoked,
+expired) sends `signed-out` and `done` within seconds (`app.live.sessions`).
 """
 
 from __future__ import annotations
 
+import functools
+import time
 from collections.abc import AsyncIterator
 from typing import Annotated
 
@@ -18,9 +21,10 @@ from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from app.api.deps import SettingsDep, SignInRequired, browser_session
 from app.core.db import read_session
-from app.live import fanout
+from app.live import fanout, sessions
 from app.models import OverseerSession
 from app.services import runs
+from app.settings import Settings
 
 router = APIRouter(prefix="/runs", tags=["stream"], include_in_schema=False)
 
@@ -58,17 +62,39 @@ def known_run(run_id: int, me: StreamSessionDep, settings: SettingsDep) -> int:
     return run_id
 
 
+def _still_signed_in(settings: Settings, requests: dict[str, Request]) -> set[str]:
+    """The session keys whose stream's cookie still signs in (one short-lived session)."""
+    with read_session(settings.database_url) as db:
+        return {key for key, r in requests.items() if browser_session(r, settings, db) is not None}
+
+
 @router.get("/{run_id}/stream", response_class=EventSourceResponse)
 async def stream(
-    run_id: Annotated[int, Depends(known_run)], settings: SettingsDep, me: StreamSessionDep
+    run_id: Annotated[int, Depends(known_run)],
+    request: Request,
+    settings: SettingsDep,
+    me: StreamSessionDep,
 ) -> AsyncIterator[ServerSentEvent]:
     csrf = me.csrf_token
     sent = fanout.Pieces()
     version = 0
-    async with fanout.watch(settings.database_url, run_id, settings.stream_interval_s) as view:
+    quiet_since = time.monotonic()
+    check = functools.partial(_still_signed_in, settings)
+    async with (
+        sessions.watch_session(settings.database_url, me.id, request, check) as signed_out,
+        fanout.watch(settings.database_url, run_id, settings.stream_interval_s) as view,
+    ):
         while True:
-            if not await view.wait_newer(version, KEEPALIVE_S):
-                yield ServerSentEvent(comment="keep-alive")
+            changed = await view.wait_newer(version, sessions.CHECK_S)
+            if signed_out.is_set():
+                # The page says so and closes the stream (`done`) instead of reconnecting.
+                yield ServerSentEvent(event="signed-out", raw_data="")
+                yield ServerSentEvent(event="done", raw_data="")
+                return
+            if not changed:
+                if time.monotonic() - quiet_since >= KEEPALIVE_S:
+                    yield ServerSentEvent(comment="keep-alive")
+                    quiet_since = time.monotonic()
                 continue
             if view.closed:
                 return  # the server is shutting down; the page reconnects to its successor
@@ -83,6 +109,7 @@ async def stream(
             sent = now
             if parts:
                 yield ServerSentEvent(raw_data="".join(parts))
+                quiet_since = time.monotonic()
             if now.over:
                 yield ServerSentEvent(event="done", raw_data="")
                 return
