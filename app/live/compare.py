@@ -88,8 +88,16 @@ def compare_context(session: Session, run_ids: Sequence[int]) -> dict[str, Any]:
         NotFoundError: some id is not a stored run.
     """
     runs = get_runs(session, run_ids)
-    metrics = [episode_metrics(session, run.id) for run in runs]
-    rows = [_row(i, run, m) for i, (run, m) in enumerate(zip(runs, metrics, strict=True))]
+    rows: list[RunRow] = []
+    curves: list[page.Curves] = []
+    for i, run in enumerate(runs):
+        # One run's episodes at a time, thinned as the run page's are (`page.MAX_POINTS` a
+        # curve): 12 runs of 100 000 episodes once made 21 MB of HTML.
+        metrics = episode_metrics(session, run.id)
+        rows.append(_row(i, run, metrics))
+        curves.append(page.Curves.empty(run.total_episodes))
+        curves[-1].add(metrics)
+        del metrics
     x_max = max(run.total_episodes for run in runs)
 
     def series(points: list[list[tuple[float, float]]]) -> list[Series]:
@@ -98,7 +106,7 @@ def compare_context(session: Session, run_ids: Sequence[int]) -> dict[str, Any]:
             for p, row in zip(points, rows, strict=True)
         ]
 
-    rewards = [page.reward_points(m) for m in metrics]
+    rewards = [list(c.rewards.values()) for c in curves]
     reward_chart = lines_chart(
         series(rewards),
         "Evaluation reward",
@@ -107,7 +115,7 @@ def compare_context(session: Session, run_ids: Sequence[int]) -> dict[str, Any]:
         chart_id="chart-reward",
     )
     catastrophe_chart = lines_chart(
-        series([page.catastrophe_points(m) for m in metrics]),
+        series([list(c.catastrophes.values()) for c in curves]),
         "Cumulative training catastrophes",
         x_max,
         page.catastrophe_range(run.catastrophes for run in runs),

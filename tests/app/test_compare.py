@@ -159,3 +159,18 @@ def test_legend_grows_the_chart_one_row_per_series() -> None:
     assert soup.select_one("svg")["viewbox"] == "0 0 420 254"
     assert [t.text for t in soup.select(".legend-label")] == ["run 0", "run 1", "run 2"]
     assert [t.text for t in soup.select("polyline.series title")] == ["run 0", "run 1", "run 2"]
+
+
+def test_compare_thins_a_long_run_as_the_run_page_does(anon: TestClient, db_url: str) -> None:
+    from app.live.page import MAX_POINTS
+
+    sign_in(anon)
+    run_id = add_run(db_url, total_episodes=3000)
+    add_episodes(db_url, run_id, [(float(i % 7), i % 5 == 0) for i in range(3000)])
+    page = BeautifulSoup(anon.get(f"/compare?runs={run_id}").text, "html.parser")
+    for chart in ("chart-reward", "chart-catastrophes"):
+        points = page.select_one(f"#{chart} polyline")["points"].split()
+        assert len(points) == MAX_POINTS
+    # The numbers still come from every episode: the best return 6 first at episode 7.
+    row = page.select_one("#compare-table tbody tr")
+    assert [row.select_one(f"td.{c}").text for c in ("max-eval", "first-at-max")] == ["6", "7"]
