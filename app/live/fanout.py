@@ -17,6 +17,7 @@ import secrets
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import anyio
 
@@ -29,6 +30,10 @@ log = logging.getLogger("overseer.watch")
 
 FINAL_STATUSES = ("finished", "failed", "cancelled")
 CHART_REFRESH_S = 1.0
+VERDICT_PACE_S = 0.5
+"""After the handover the blocker decides hundreds of proposals a second: a page shows its
+latest verdict this often (a person can watch that; a new frame every 30 ms left the image
+unloaded in 30 of 40 samples, and most frames drawn were never seen)."""
 FALLBACK_REFRESH_S = 5.0
 """A view also rereads its run this often without a signal, in case one was lost."""
 CSRF_MARK = f"csrf-{secrets.token_hex(8)}"
@@ -55,6 +60,8 @@ class RunView:
     url: str
     run_id: int
     min_interval_s: float
+    renderer: Any = None
+    """The server's `app.live.renderer.Renderer`: each frame sent is drawn as it goes out."""
     pieces: Pieces = field(default_factory=Pieces)
     version: int = 0
     streams: int = 0
@@ -67,6 +74,9 @@ class RunView:
     _charts_at: float = 0.0
     _charts_due: float | None = None
     """When the charts lag behind the run: the time their next refresh is allowed."""
+    _frame_at: float = 0.0
+    _frame_due: float | None = None
+    """When a newer verdict waits for its turn (`VERDICT_PACE_S`): the time it may show."""
 
     def _read(self) -> Pieces:
         """In a worker thread: reads the run and renders what changed."""
@@ -83,15 +93,13 @@ class RunView:
                 charts_html=old.charts_html,
                 over=run.status in FINAL_STATUSES,
             )
+            now = time.monotonic()
+            self._frame_due = None
             if new.frame_key != old.frame_key:
-                new.frame_html = page.render("_frame.html", page.frame_context(snap, CSRF_MARK))
-                if snap.waiting and snap.proposal is not None:
-                    # A page shows it now: the start of the person's time on it.
-                    decisions.mark_shown(self.url, snap.proposal)
+                self._new_frame(snap, old, new, now)
             if new.stats_key != old.stats_key:
                 stats = {"run": run, "human_seconds": decisions.human_seconds(db, self.run_id)}
                 new.stats_html = page.render("_stats.html", stats)
-            now = time.monotonic()
             due = now - self._charts_at >= CHART_REFRESH_S or new.over
             self._charts_due = None
             if run.episode != self._chart_episode and not due:
@@ -105,6 +113,22 @@ class RunView:
                 new.charts_version += 1
                 self._chart_episode, self._charts_at = run.episode, now
         return new
+
+    def _new_frame(self, snap: page.Snapshot, old: Pieces, new: Pieces, now: float) -> None:
+        """Renders the new frame panel into `new`, or keeps the old one while a blocker's
+        verdicts come faster than `VERDICT_PACE_S` (the latest is shown when its turn comes)."""
+        by_blocker = snap.decision is not None and snap.decision.decided_by == "blocker"
+        if by_blocker and old.frame_html and now - self._frame_at < VERDICT_PACE_S and not new.over:
+            new.frame_key = old.frame_key
+            self._frame_due = self._frame_at + VERDICT_PACE_S
+            return
+        new.frame_html = page.render("_frame.html", page.frame_context(snap, CSRF_MARK))
+        self._frame_at = now
+        if snap.proposal is not None and self.renderer is not None:
+            self.renderer.draw_ahead(*page.frame_args(snap.run, snap.proposal, snap.decision))
+        if snap.waiting and snap.proposal is not None:
+            # A page shows it now: the start of the person's time on it.
+            decisions.mark_shown(self.url, snap.proposal)
 
     async def refresh(self) -> None:
         pieces = await anyio.to_thread.run_sync(self._read)
@@ -125,8 +149,8 @@ class RunView:
                 if self.pieces.over:
                     return
                 await asyncio.sleep(max(0.0, self.min_interval_s - (time.monotonic() - started)))
-                due = self._charts_due
-                await signal.wait(FALLBACK_REFRESH_S if due is None else due - time.monotonic())
+                dues = [d for d in (self._charts_due, self._frame_due) if d is not None]
+                await signal.wait(min(dues) - time.monotonic() if dues else FALLBACK_REFRESH_S)
 
     async def wait_newer(self, version: int, timeout: float) -> bool:
         """True once the view is newer than `version` or closed; False after `timeout` seconds."""
@@ -162,13 +186,17 @@ async def close_all() -> None:
 
 
 @contextlib.asynccontextmanager
-async def watch(url: str, run_id: int, min_interval_s: float) -> AsyncIterator[RunView]:
+async def watch(
+    url: str, run_id: int, min_interval_s: float, renderer: Any = None
+) -> AsyncIterator[RunView]:
     """The run's view, followed for as long as some stream is inside (its first state is
-    version 1: wait for it with `wait_newer(0, ...)`)."""
+    version 1: wait for it with `wait_newer(0, ...)`); `renderer` draws each frame it sends."""
     key = (id(asyncio.get_running_loop()), url, run_id)
     view = _views.get(key)
     if view is None:
-        view = _views[key] = RunView(url, run_id, min_interval_s, closed=key[0] in _closing)
+        view = _views[key] = RunView(
+            url, run_id, min_interval_s, renderer, closed=key[0] in _closing
+        )
         view._task = asyncio.create_task(view._follow())
     view.streams += 1
     try:

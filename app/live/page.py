@@ -14,6 +14,7 @@ from sqlalchemy.orm import Session
 
 from app.core.templating import templates
 from app.live.charts import line_chart
+from app.live.frames import spec_key
 from app.models import ACTIVE_STATUSES, DecisionRow, EpisodeMetric, ProposalRow, Run
 from app.services import decisions, runs
 from trainer.envs.spec import EnvSpec
@@ -88,6 +89,20 @@ def queue_reason(session: Session, run: Run) -> str:
         ahead, f"; {ahead} runs are queued before it"
     )
     return f"Waiting for a worker: {said}{queue}."
+
+
+def frame_args(run: Run, proposal: ProposalRow, decision: DecisionRow | None) -> tuple:
+    """The arguments of `app.live.frames.render_frame` for a proposal's frame, as the frame's
+    URL (`decisions.frame_url`) names it (for `app.live.renderer.Renderer.frame`)."""
+    return (
+        spec_key(runs.run_spec(run)),
+        proposal.reset_seed,
+        list(proposal.executed),
+        proposal.action,
+        decisions.verdict_key(decision),
+        decision.decided_by if decision else None,
+        decision.score if decision else None,
+    )
 
 
 def frame_context(snap: Snapshot, csrf_token: str) -> dict[str, Any]:

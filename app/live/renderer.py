@@ -29,6 +29,7 @@ import tempfile
 import threading
 import time
 from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import IO, Any
 
 log = logging.getLogger("overseer.render")
@@ -127,8 +128,11 @@ class Renderer:
         for _ in range(processes):
             self._idle.put(None)  # a slot: its child starts on first use
         self._cache: OrderedDict[tuple, bytes] = OrderedDict()
+        self._drawing: dict[tuple, Future[bytes]] = {}
+        """Frames being drawn: a request for one waits for that drawing, not a second one."""
         self._lock = threading.Lock()
         self._closed = False
+        self._ahead = ThreadPoolExecutor(processes, thread_name_prefix="render-ahead")
 
     def warm(self) -> None:
         """Starts one render process now, so the first frame does not wait for its imports."""
@@ -147,13 +151,36 @@ class Renderer:
             if key in self._cache:
                 self._cache.move_to_end(key)
                 return self._cache[key]
-        answer = self._call({"args": list(args)})
-        png = base64.b64decode(answer["png"])
+            drawing = self._drawing.get(key)
+            if drawing is None:
+                drawing = self._drawing[key] = Future()
+                mine = True
+            else:
+                mine = False
+        if not mine:
+            return drawing.result()
+        try:
+            png = base64.b64decode(self._call({"args": list(args)})["png"])
+        except BaseException as exc:
+            drawing.set_exception(exc)
+            raise
+        finally:
+            with self._lock:
+                self._drawing.pop(key, None)
+        drawing.set_result(png)
         with self._lock:
             self._cache[key] = png
             while len(self._cache) > CACHE_FRAMES:
                 self._cache.popitem(last=False)
         return png
+
+    def draw_ahead(self, *args: Any) -> None:
+        """Starts drawing a frame a page is about to ask for (the live stream is sending it), so
+        its drawing overlaps the stream's message; returns at once, errors are the request's."""
+        if self._closed:
+            return
+        future = self._ahead.submit(self.frame, *args)
+        future.add_done_callback(lambda f: f.exception())  # its request reports any error
 
     def _call(self, request: dict[str, Any]) -> dict[str, Any]:
         if self._closed:
@@ -173,6 +200,7 @@ class Renderer:
     def close(self) -> None:
         """Ends the render processes (those busy end when their frame is done)."""
         self._closed = True
+        self._ahead.shutdown(wait=False, cancel_futures=True)
         while True:
             try:
                 child = self._idle.get_nowait()

@@ -5,10 +5,10 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException, Request, Response
 
 from app.api.deps import OverseerDep, SessionDep, SettingsDep
-from app.live.frames import spec_key
+from app.live.page import frame_args
 from app.live.renderer import RenderError
 from app.schemas import DecisionIn, DecisionOut, ErrorOut
-from app.services import decisions, runs
+from app.services import decisions
 
 router = APIRouter(
     prefix="/api/proposals",
@@ -58,15 +58,7 @@ def frame(
     proposal = decisions.get_proposal(session, proposal_id)
     decision = proposal.decision
     try:
-        png = request.app.state.renderer.frame(
-            spec_key(runs.run_spec(proposal.run)),
-            proposal.reset_seed,
-            list(proposal.executed),
-            proposal.action,
-            decisions.verdict_key(decision),
-            decision.decided_by if decision else None,
-            decision.score if decision else None,
-        )
+        png = request.app.state.renderer.frame(*frame_args(proposal.run, proposal, decision))
     except RenderError as exc:
         raise HTTPException(503, f"frame {proposal_id} could not be drawn: {exc}") from None
     # Undecided frames change once decided; decided ones never do (the URL names the verdict).

@@ -82,7 +82,12 @@ async def stream(
     check = functools.partial(_still_signed_in, settings)
     async with (
         sessions.watch_session(settings.database_url, me.id, request, check) as signed_out,
-        fanout.watch(settings.database_url, run_id, settings.stream_interval_s) as view,
+        fanout.watch(
+            settings.database_url,
+            run_id,
+            settings.stream_interval_s,
+            getattr(request.app.state, "renderer", None),
+        ) as view,
     ):
         while True:
             changed = await view.wait_newer(version, sessions.CHECK_S)
