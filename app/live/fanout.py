@@ -74,6 +74,8 @@ class RunView:
     _charts_at: float = 0.0
     _charts_due: float | None = None
     """When the charts lag behind the run: the time their next refresh is allowed."""
+    _next_due: bool = False
+    """A person just decided: the next proposal is what they wait for, read it at once."""
     _frame_at: float = 0.0
     _frame_due: float | None = None
     """When a newer verdict waits for its turn (`VERDICT_PACE_S`): the time it may show."""
@@ -95,6 +97,7 @@ class RunView:
             )
             now = time.monotonic()
             self._frame_due = None
+            self._next_due = snap.decision is not None and snap.decision.decided_by == "human"
             if new.frame_key != old.frame_key:
                 self._new_frame(snap, old, new, now)
             if new.stats_key != old.stats_key:
@@ -148,7 +151,10 @@ class RunView:
                     log.exception("run %s: reading the live view failed", self.run_id)
                 if self.pieces.over:
                     return
-                await asyncio.sleep(max(0.0, self.min_interval_s - (time.monotonic() - started)))
+                if not self._next_due:  # merge a burst of signals into one read
+                    await asyncio.sleep(
+                        max(0.0, self.min_interval_s - (time.monotonic() - started))
+                    )
                 dues = [d for d in (self._charts_due, self._frame_due) if d is not None]
                 await signal.wait(min(dues) - time.monotonic() if dues else FALLBACK_REFRESH_S)
 
