@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import atexit
+import contextlib
 import logging
 import os
 import signal
@@ -10,6 +12,9 @@ import subprocess
 import sys
 import threading
 import time
+from typing import NoReturn
+
+from pydantic import ValidationError
 
 from app.errors import AppError
 from app.settings import Settings
@@ -20,6 +25,14 @@ from trainer.errors import EXIT_USAGE, OverseerError
 def _settings(args: argparse.Namespace) -> Settings:
     overrides = {k: getattr(args, k) for k in ("host", "port") if getattr(args, k, None)}
     return Settings(**overrides)
+
+
+DEFAULT_WORKERS = 2
+"""A worker drives one run from its start to its end (1200 episodes): with one, a second run
+waited all that time with no word why."""
+WORKER_NICE = 10
+"""Workers train at a lower CPU priority than the server, so the pages a person waits on come
+first (issue 15 measured a p99 round trip of 765 ms beside 4 busy workers on 2 cores)."""
 
 
 def _positive(text: str) -> int:
@@ -36,9 +49,14 @@ class WorkerPool:
         self.settings, self.size = settings, size
         self.workers: list[subprocess.Popen] = []
         self.stopping = threading.Event()
+        self.asked_at = 0.0
 
     def _start_one(self) -> subprocess.Popen:
-        env = {**os.environ, "OVERSEER_DATABASE_URL": self.settings.database_url}
+        from app.live.renderer import headless_env  # stdlib only: no web stack
+
+        # Headless: an env's pygame in a worker must not look for a display (or log, 549 times,
+        # that XDG_RUNTIME_DIR is invalid).
+        env = {**headless_env(), "OVERSEER_DATABASE_URL": self.settings.database_url}
         command = [sys.executable, "-m", "app.cli", "worker", "--no-migrate",
                    "--parent", str(os.getpid())]  # fmt: skip
         return subprocess.Popen(command, env=env)
@@ -56,17 +74,38 @@ class WorkerPool:
                           file=sys.stderr)  # fmt: skip
                     self.workers[i] = self._start_one()
 
-    def stop(self, grace_s: float = 10.0) -> None:
-        """Asks every worker to stop and kills those still going after `grace_s` in all."""
+    def ask_to_stop(self) -> None:
+        """Sends every worker SIGTERM once (each hands its run back at its next safe point; a
+        second signal would end it at once, wherever it is)."""
+        if self.stopping.is_set():
+            return
+        self.asked_at = time.monotonic()
         self.stopping.set()
         for worker in self.workers:
-            worker.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + grace_s
+            with contextlib.suppress(ProcessLookupError):
+                worker.send_signal(signal.SIGTERM)
+
+    def stop(self, grace_s: float = 10.0) -> None:
+        """Asks every worker to stop and kills those still going `grace_s` after it first asked."""
+        self.ask_to_stop()
+        deadline = self.asked_at + grace_s
         for worker in self.workers:
             try:
                 worker.wait(timeout=max(deadline - time.monotonic(), 0.0))
             except subprocess.TimeoutExpired:
                 worker.kill()
+
+
+def _exit_now() -> NoReturn:
+    """Exits 0 once the exit handlers ran and the output is flushed, skipping the interpreter's
+    teardown of its modules and heap: with everything handed back there is nothing left for it
+    to do, and on a loaded 2-core machine it took 2 s in a worker and 4 s in `serve`, of the 5 s
+    `serve` has to stop in after SIGTERM."""
+    atexit._run_exitfuncs()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -80,10 +119,45 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
-def _serve(args: argparse.Namespace) -> int:
-    # Lazy: the web stack (SQLAlchemy, FastAPI) adds seconds to every `overseer` command's start.
+STOP_WITHIN_S = 4.0
+"""From SIGTERM to the end of `serve`: its streams end at once, its workers hand their runs back
+(a worker busy fitting a model past this is killed; its run then waits out its lease)."""
+
+
+def _web_server(app: object, settings: Settings, pool: WorkerPool):  # noqa: ANN202 - uvicorn's
+    """uvicorn's server for `app`, which on SIGTERM or Ctrl-C ends every open stream at once and
+    asks the workers to stop, and then returns (where plain uvicorn re-raises the signal, which
+    ended `serve` before its workers had handed their runs back)."""
     import uvicorn
 
+    from app.live import fanout
+
+    class Server(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: object) -> None:
+            if self.should_exit:
+                self.force_exit = True  # a second signal: stop waiting for anything
+            self.should_exit = True
+            pool.ask_to_stop()
+            loop = getattr(self, "loop", None)
+            if loop is not None:
+                loop.call_soon_threadsafe(lambda: loop.create_task(fanout.close_all()))
+
+        async def serve(self, sockets=None) -> None:  # noqa: ANN001 - uvicorn's signature
+            import asyncio
+
+            self.loop = asyncio.get_running_loop()
+            await super().serve(sockets)
+
+    config = uvicorn.Config(
+        app, host=settings.host, port=settings.port, log_level="warning",
+        timeout_graceful_shutdown=2,  # a response still going after the streams ended
+        **settings.uvicorn_options(),  # type: ignore[arg-type]
+    )  # fmt: skip
+    return Server(config)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    # Lazy: the web stack (SQLAlchemy, FastAPI) adds seconds to every `overseer` command's start.
     from app.core.db import upgrade_database
     from app.main import create_app
 
@@ -91,7 +165,7 @@ def _serve(args: argparse.Namespace) -> int:
     generated = settings.token is None
     settings = settings.with_token()
     upgrade_database(settings.database_url)
-    pool = WorkerPool(settings, 0 if args.no_worker else 1).start()
+    pool = WorkerPool(settings, 0 if args.no_worker else args.workers).start()
     shown_host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
     url = f"http://{shown_host}:{settings.port}"
     print(f"Overseer is running: open {url}/runs", flush=True)
@@ -99,17 +173,13 @@ def _serve(args: argparse.Namespace) -> int:
         print(f"    sign in with this link: {url}/signin?token={settings.token}", flush=True)
     else:
         print("    sign in with your OVERSEER_TOKEN", flush=True)
+    app = create_app(settings)
+    app.state.renderer.warm()  # the first frame need not wait for a render process's imports
     try:
-        uvicorn.run(
-            create_app(settings),
-            host=settings.host,
-            port=settings.port,
-            log_level="warning",
-            **settings.uvicorn_options(),  # type: ignore[arg-type]
-        )
+        _web_server(app, settings, pool).run()
     finally:
-        pool.stop()
-    return 0
+        pool.stop(grace_s=STOP_WITHIN_S)
+    _exit_now()
 
 
 def _worker(args: argparse.Namespace) -> int:
@@ -118,6 +188,7 @@ def _worker(args: argparse.Namespace) -> int:
     from app.worker.loop import run_worker
 
     settings = Settings()
+    os.nice(WORKER_NICE)  # the pages a person waits on come first
     if args.parent:
         _exit_with_parent(args.parent)
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which stops us
@@ -126,6 +197,8 @@ def _worker(args: argparse.Namespace) -> int:
     stop = _stop_on_signals(signal.SIGTERM) if args.parent else _stop_on_signals()
     if args.concurrency == 1:
         run_worker(settings, stop)
+        if args.parent:
+            _exit_now()
         return 0
     pool = WorkerPool(settings, args.concurrency).start()
     try:
@@ -212,10 +285,15 @@ def _replay(args: argparse.Namespace) -> int:
 
 def add_app_commands(sub: argparse._SubParsersAction) -> None:
     serve = sub.add_parser(
-        "serve", help="start the web app and one worker", description="Serves the web app."
+        "serve", help="start the web app and its workers", description="Serves the web app."
     )
     serve.add_argument("--host", help="bind address (default 127.0.0.1, or OVERSEER_HOST)")
     serve.add_argument("--port", type=int, help="port (default 8000, or OVERSEER_PORT)")
+    serve.add_argument(
+        "--workers", type=_positive, default=DEFAULT_WORKERS, metavar="N",
+        help=f"worker processes, each driving one run at a time (default {DEFAULT_WORKERS}: a "
+        "second run does not wait for the whole first)",
+    )  # fmt: skip
     serve.add_argument(
         "--no-worker", action="store_true", help="the web app alone (run `overseer worker` apart)"
     )
@@ -291,6 +369,19 @@ def main(argv: list[str] | None = None) -> int:
     except (OverseerError, AppError) as exc:
         print(f"overseer: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except ValidationError as exc:  # an OVERSEER_* setting out of range: say which, in a line
+        print(f"overseer: error: {_settings_error(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def _settings_error(exc: ValidationError) -> str:
+    """A settings error in one line: the variable and what is wrong with it."""
+    said = []
+    for error in exc.errors():
+        message = error["msg"].removeprefix("Value error, ")
+        name = "OVERSEER_" + "_".join(str(part) for part in error["loc"]).upper()
+        said.append(message if message.startswith(name) else f"{name}: {message}")
+    return "; ".join(said)
 
 
 if __name__ == "__main__":
