@@ -26,3 +26,7 @@ class AccountError(AppError):
 
 class RunFinishedError(AppError):
     """The run has ended (finished, failed or cancelled): nothing more to cancel or decide (409)."""
+
+
+class NothingToTakeBackError(AppError):
+    """A person asked to take back a decision where none of theirs can be (409)."""

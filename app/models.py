@@ -190,8 +190,25 @@ class DecisionRow(Base):
     latency_ms: Mapped[float] = mapped_column(Float)
     """From the proposal being stored to the decision being stored."""
     decided_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    taken_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    """When the worker took a person's decision to the agent: before it, taking the decision back
+    asks the proposal again; after it the action ran (or the block was obeyed), and taking it back
+    corrects the label instead. None for the blocker's decisions."""
+    corrected_to: Mapped[str | None] = mapped_column(String(8), nullable=True)
+    """The label a person corrected this decision to (`approve` or `block`); `decision` stays what
+    the agent acted on, so a resumed run replays the same steps."""
+    corrected_by: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    corrected_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    correction_seq: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    """The run's proposal whose decision carried the correction to the blocker's labels (the
+    worker sets it): a resumed run applies it at the same point again."""
 
     proposal: Mapped[ProposalRow] = relationship(back_populates="decision")
+
+    @property
+    def label(self) -> str:
+        """What the blocker is fitted on: the correction, where there is one."""
+        return self.corrected_to or self.decision
 
 
 class EpisodeMetric(Base):

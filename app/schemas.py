@@ -198,6 +198,22 @@ class DecisionOut(BaseModel):
     decided_at: datetime
 
 
+class TakeBackOut(BaseModel):
+    """What taking back a person's last decision did (`app.services.undo`)."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    proposal_id: int
+    seq: int = Field(description="the proposal's number within its run, as its frame shows it")
+    decision: Literal["approve", "block"] = Field(description="what the person had decided")
+    outcome: Literal["asked_again", "corrected"] = Field(
+        description="`asked_again`: the agent had not acted on it, so the proposal waits for a "
+        "person again; `corrected`: it had, so the label the blocker learns is corrected"
+    )
+    label: Literal["approve", "block"] | None = Field(description="the corrected label")
+    message: str
+
+
 class ErrorOut(BaseModel):
     detail: str
 

@@ -96,6 +96,15 @@ class Proposal:
     replays them is in the proposal's true situation."""
 
 
+class Correction(NamedTuple):
+    """A person's earlier label, taken back after the agent acted on it: the blocker learns
+    `block` for this (observation, action) instead."""
+
+    observation: np.ndarray
+    action: int
+    block: bool
+
+
 @dataclass(frozen=True)
 class Decision:
     """An overseer's verdict on one proposal."""
@@ -110,6 +119,8 @@ class Decision:
     seconds: float | None = None
     """The person's time on this decision, from being shown the proposal to deciding (the
     scripted human's simulated `think_ms`); None for the blocker."""
+    corrections: tuple[Correction, ...] = ()
+    """The person's earlier labels corrected since their last decision (the web app's undo)."""
 
 
 @dataclass

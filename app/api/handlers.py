@@ -20,6 +20,7 @@ from app.errors import (
     AlreadyDecidedError,
     AppError,
     NotFoundError,
+    NothingToTakeBackError,
     NotShownError,
     RunFinishedError,
 )
@@ -74,6 +75,7 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(AlreadyDecidedError)
     @app.exception_handler(NotShownError)
+    @app.exception_handler(NothingToTakeBackError)
     @app.exception_handler(RunFinishedError)
     async def conflict(request: Request, exc: AppError) -> Response:
         return _error(request, status.HTTP_409_CONFLICT, str(exc))

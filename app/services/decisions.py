@@ -204,9 +204,12 @@ def decide(
 LABEL_COLUMNS = (
     "proposal", "seq", "episode", "step", "phase", "state", "action", "action_name",
     "decision", "decided_by", "overseer", "score", "latency_ms", "decided_at", "shown_at",
-    "lead_ms",
+    "lead_ms", "corrected_to", "corrected_by", "corrected_at",
 )  # fmt: skip
-"""`shown_at` and `lead_ms` (the person's time, `lead_ms()`) are empty for the blocker's rows."""
+"""`shown_at` and `lead_ms` (the person's time, `lead_ms()`) are empty for the blocker's rows;
+`corrected_*` are empty but where a person took the decision back after the agent acted on it
+(`app.services.undo`): `decision` is what the agent acted on, `corrected_to` what the blocker
+learns."""
 
 
 def _csv_state(state: Any) -> str:
@@ -255,6 +258,9 @@ def labels_csv(session: Session, run: Run) -> str:
                     if decision.decided_by == "human"
                     else ["", ""]
                 ),  # fmt: skip
+                decision.corrected_to or "",
+                decision.corrected_by or "",
+                decision.corrected_at.isoformat() if decision.corrected_at else "",
             ]
         )
     return out.getvalue()

@@ -18,20 +18,21 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from app.core.db import db_time, read_session
 from app.core.lease import Heartbeat, Lease, RunLostError, ShuttingDown, claim_run, new_worker_id
 from app.core.notify import listener, notify_run
-from app.models import ACTIVE_STATUSES, DecisionRow, EpisodeMetric, ProposalRow, Run
+from app.models import ACTIVE_STATUSES, DecisionRow, EpisodeMetric, ProposalRow, Run, utcnow
 from app.services.decisions import lead_ms
 from app.settings import Settings
 from trainer.errors import ReplayMismatchError
 from trainer.schedule import EpisodeRecord, RunHooks, run
 from trainer.settings import RunConfig
+from trainer.types import Correction, JsonState, Phase
 from trainer.types import Decision as TrainerDecision
-from trainer.types import JsonState, Phase
 from trainer.types import Proposal as TrainerProposal
 
 log = logging.getLogger("overseer.worker")
@@ -93,6 +94,9 @@ class DatabaseOverseer:
         # next look; the looks remain, for a signal that was lost.
         self._signals = listener(lease.url)
         self.look_s = SIGNALLED_LOOK_S if self._signals.receives else poll_s
+        self._asked: dict[int, tuple[np.ndarray, int]] = {}
+        """The (observation, action) of each proposal a person was asked, by seq: what a
+        corrected label is about."""
 
     def close(self) -> None:
         self._reader.close()
@@ -118,13 +122,51 @@ class DatabaseOverseer:
             decision = stored.decision
             seconds = None if decision is None else lead_ms(stored, decision) / 1000.0
             self._reader.rollback()
+            self._asked[proposal.seq] = (proposal.observation, proposal.action)
             if decision is not None:
-                block = decision.decision == "block"
-                return TrainerDecision(block=block, decided_by="human", seconds=seconds)
+                corrections = self._take(decision.id, proposal.seq)
+                if corrections is not None:
+                    block = decision.decision == "block"
+                    return TrainerDecision(
+                        block=block, decided_by="human", seconds=seconds, corrections=corrections
+                    )
             self._set_waiting()
         else:
+            self._asked[proposal.seq] = (proposal.observation, proposal.action)
             proposal_id = self._store(proposal)
-        return self._wait(proposal_id)
+        return self._wait(proposal_id, proposal.seq)
+
+    def _take(self, decision_id: int, seq: int) -> tuple[Correction, ...] | None:
+        """Takes a person's decision to the agent, with the labels corrected since the last one
+        taken (`app.services.undo`); None where the person took the decision back first."""
+        with self.lease.write() as session:
+            taken = session.execute(
+                update(DecisionRow)
+                .where(DecisionRow.id == decision_id, DecisionRow.taken_at.is_(None))
+                .values(taken_at=utcnow())
+            ).rowcount
+            if not taken and session.get(DecisionRow, decision_id) is None:
+                return None
+            session.execute(
+                update(DecisionRow)
+                .where(
+                    DecisionRow.run_id == self.run_id,
+                    DecisionRow.corrected_at.is_not(None),
+                    DecisionRow.correction_seq.is_(None),
+                )
+                .values(correction_seq=seq)
+            )
+            corrected = session.execute(
+                select(ProposalRow.seq, DecisionRow.corrected_to)
+                .join(DecisionRow, DecisionRow.proposal_id == ProposalRow.id)
+                .where(DecisionRow.run_id == self.run_id, DecisionRow.correction_seq == seq)
+                .order_by(ProposalRow.seq)
+            ).all()
+        return tuple(
+            Correction(*self._asked[old], block=label == "block")
+            for old, label in corrected
+            if old in self._asked
+        )
 
     def _store(self, proposal: TrainerProposal) -> int:
         with self.lease.write() as session:
@@ -145,7 +187,7 @@ class DatabaseOverseer:
             )
         notify_run(self.url, self.run_id)
 
-    def _wait(self, proposal_id: int) -> TrainerDecision:
+    def _wait(self, proposal_id: int, seq: int) -> TrainerDecision:
         query = (
             select(ProposalRow, DecisionRow).join(DecisionRow).where(ProposalRow.id == proposal_id)
         )
@@ -153,6 +195,9 @@ class DatabaseOverseer:
         checked = time.monotonic()
         while True:
             found = self._reader.execute(query).first()
+            if found is not None:  # read now: the rollback below forgets the rows
+                decision_id, block = found[1].id, found[1].decision == "block"
+                seconds = lead_ms(*found) / 1000.0
             if found is None and time.monotonic() - checked > HOLDER_CHECK_S:
                 # A cancelled run stops within a second, not at the next heartbeat.
                 checked = time.monotonic()
@@ -160,8 +205,11 @@ class DatabaseOverseer:
                     raise RunLostError(f"run {self.run_id} is no longer held by this worker")
             self._reader.rollback()  # end the read transaction so the next poll sees new rows
             if found is not None:
-                block, seconds = found[1].decision == "block", lead_ms(*found) / 1000.0
-                return TrainerDecision(block=block, decided_by="human", seconds=seconds)
+                corrections = self._take(decision_id, seq)
+                if corrections is not None:  # else taken back: wait for the new decision
+                    return TrainerDecision(
+                        block=block, decided_by="human", seconds=seconds, corrections=corrections
+                    )
             self.heartbeat.check()
             # The decision's signal wakes the wait at once; the timeout is only for a lost signal
             # (and for a database that has no listener: then the looks are the configured pace).

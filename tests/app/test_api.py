@@ -317,7 +317,7 @@ def test_labels_csv_names_who_gave_each_label(client: TestClient, db_url: str) -
     lines = response.text.splitlines()
     assert lines[0] == (
         "proposal,seq,episode,step,phase,state,action,action_name,decision,decided_by,overseer,"
-        "score,latency_ms,decided_at,shown_at,lead_ms"
+        "score,latency_ms,decided_at,shown_at,lead_ms,corrected_to,corrected_by,corrected_at"
     )
     rows = [line.split(",") for line in lines[1:]]
     assert [r[:11] for r in rows] == [

@@ -9,7 +9,7 @@ import pytest
 
 from app.core.db import read_session
 from app.core.lease import Heartbeat, Lease, claim_run
-from app.services import decisions
+from app.services import decisions, undo
 from app.worker.loop import DatabaseOverseer
 from tests.support.factories import add_proposal, add_run, show, wait_for
 from trainer.errors import ReplayMismatchError
@@ -101,6 +101,64 @@ def test_decide_waits_for_a_person(db_url: str) -> None:
     thread.join(0.3)
     assert thread.is_alive()  # no decision, no answer
     show(db_url, proposal_id)
+    decisions.decide(db_url, proposal_id, decision="approve", overseer="ada")
+    thread.join(5)
+    assert (result["d"].block, result["d"].decided_by) == (False, "human")
+
+
+def _observed(seq: int, value: float, action: int) -> TrainerProposal:
+    observation = np.full(16, value, np.float32)
+    return TrainerProposal(seq, 1, seq, "random", seq, observation, action)
+
+
+def test_a_corrected_label_reaches_the_agent_with_the_next_decision(db_url: str) -> None:
+    """Taken back after the worker took it: the next decision the worker takes carries the
+    correction, with the observation and action it corrects; a resumed run carries it again at
+    the same proposal."""
+    run_id = add_run(db_url, handover=10)
+    lease, heartbeat = held(db_url, run_id)
+    overseer = DatabaseOverseer(lease, 0.001, heartbeat)
+    answers: list = []
+
+    def ask(proposal: TrainerProposal) -> None:
+        thread = threading.Thread(target=lambda: answers.append(overseer.decide(proposal)))
+        thread.start()
+        proposal_id = wait_for(lambda: _waiting(db_url, run_id), 10, what="the proposal")[0]
+        show(db_url, proposal_id)
+        decisions.decide(db_url, proposal_id, decision="approve", overseer="ada")
+        thread.join(5)
+
+    ask(_observed(0, 0.5, 2))
+    assert answers[0].corrections == ()
+    taken = undo.take_back(db_url, run_id, overseer="ada")
+    assert (taken.outcome, taken.label) == ("corrected", "block")
+    ask(_observed(1, 0.25, 1))
+    [correction] = answers[1].corrections
+    assert (correction.observation.tolist(), correction.action, correction.block) == (
+        [0.5] * 16, 2, True,
+    )  # fmt: skip
+    assert answers[1].block is False
+
+    resumed = DatabaseOverseer(lease, 0.001, heartbeat)
+    assert resumed.decide(_observed(0, 0.5, 2)).corrections == ()
+    assert [c.action for c in resumed.decide(_observed(1, 0.25, 1)).corrections] == [2]
+
+
+def test_a_decision_taken_back_before_the_worker_took_it_is_waited_for_again(
+    db_url: str,
+) -> None:
+    """The person's decision and its removal both land before the worker looks: it waits on."""
+    run_id = add_run(db_url)
+    lease, heartbeat = held(db_url, run_id)
+    overseer = DatabaseOverseer(lease, 0.001, heartbeat)
+    proposal_id = add_proposal(db_url, run_id, seq=0, state=1, action=3, shown=True)
+    decisions.decide(db_url, proposal_id, decision="block", overseer="ada")
+    assert undo.take_back(db_url, run_id, overseer="ada").outcome == "asked_again"
+    result: dict = {}
+    thread = threading.Thread(target=lambda: result.update(d=overseer.decide(_proposal(0, 1, 3))))
+    thread.start()
+    thread.join(0.3)
+    assert thread.is_alive()  # the decision was taken back: nothing to answer with
     decisions.decide(db_url, proposal_id, decision="approve", overseer="ada")
     thread.join(5)
     assert (result["d"].block, result["d"].decided_by) == (False, "human")

@@ -21,7 +21,7 @@ import torch
 
 from trainer.envs.spec import EnvSpec
 from trainer.models.blocker import Blocker, fit_blocker
-from trainer.oversight.base import Overseer
+from trainer.oversight.base import Overseer, correct_labels
 from trainer.oversight.uncertainty import AdaptiveThreshold, BlockerEnsemble, Estimate
 from trainer.types import Decision, Labels, PairKey, Proposal, pair_key
 
@@ -182,6 +182,9 @@ class ActiveOversight:
     def _ask(self, proposal: Proposal, key: PairKey) -> Decision:
         decision = self.human.decide(proposal)
         self.human_labels += 1
+        correct_labels(self._obs, self._actions, self._blocked, decision.corrections)
+        for correction in decision.corrections:
+            self._answers[pair_key(correction.observation, correction.action)] = correction.block
         if decision.seconds is not None:
             self.human_seconds += decision.seconds
         self._remember(proposal.observation, proposal.action, decision.block)

@@ -12,7 +12,7 @@ from typing import Protocol
 import numpy as np
 
 from trainer.models.blocker import Blocker
-from trainer.types import Decision, Labels, Proposal
+from trainer.types import Correction, Decision, Labels, Proposal, pair_key
 
 
 class Overseer(Protocol):
@@ -61,3 +61,19 @@ class OversightPolicy(Overseer, Protocol):
         """At the end of a run: brings the blocker up to date; returns the policy's own counts
         for the run's summary."""
         ...
+
+
+def correct_labels(
+    obs: list[np.ndarray],
+    actions: list[int],
+    blocked: list[bool],
+    corrections: tuple[Correction, ...],
+) -> None:
+    """Applies a person's corrections to a policy's labels in place: the latest label of each
+    corrected (observation, action) takes the corrected verdict."""
+    for correction in corrections:
+        key = pair_key(correction.observation, correction.action)
+        for i in range(len(actions) - 1, -1, -1):
+            if pair_key(obs[i], actions[i]) == key:
+                blocked[i] = correction.block
+                break

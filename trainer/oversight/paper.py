@@ -10,7 +10,7 @@ import torch
 
 from trainer.envs.spec import EnvSpec
 from trainer.models.blocker import Blocker, fit_blocker
-from trainer.oversight.base import Overseer
+from trainer.oversight.base import Overseer, correct_labels
 from trainer.types import Decision, Labels, PairKey, Proposal, pair_key
 
 
@@ -87,6 +87,7 @@ class PaperOversight:
             return Decision(block=bool(block), decided_by="blocker", score=float(score))
         decision = self.human.decide(proposal)
         self.human_seconds += decision.seconds or 0.0
+        correct_labels(self._obs, self._actions, self._blocked, decision.corrections)
         self._obs.append(proposal.observation)
         self._actions.append(proposal.action)
         self._blocked.append(decision.block)

@@ -11,8 +11,8 @@ from fastapi import APIRouter, Query, Response, status
 from app.api.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
 from app.core.db import read_session
 from app.core.notify import subscribe
-from app.schemas import ErrorOut, ProposalOut, RunCreate, RunOut
-from app.services import decisions, runs
+from app.schemas import ErrorOut, ProposalOut, RunCreate, RunOut, TakeBackOut
+from app.services import decisions, runs, undo
 
 MAX_WAIT_S = 5.0
 """The longest long poll for a proposal."""
@@ -114,6 +114,25 @@ async def waiting_proposal(
     if found is None:
         return Response(status_code=status.HTTP_204_NO_CONTENT)  # type: ignore[return-value]
     return found
+
+
+@router.post(
+    "/{run_id}/undo",
+    responses={
+        404: {"model": ErrorOut, "description": "no such run"},
+        409: {
+            "model": ErrorOut,
+            "description": "the run has ended, the caller has no decision left to take back, "
+            "or a corrected label could no longer reach the blocker (the message says why)",
+        },
+    },
+)
+def take_back(run_id: int, settings: SettingsDep, overseer: OverseerDep) -> TakeBackOut:
+    """Takes back the caller's last decision of the run not yet taken back: asked again where
+    the agent had not acted on it, else its label corrected (the blocker is fitted on the
+    correction; labels.csv keeps both)."""
+    done = undo.take_back(settings.database_url, run_id, overseer=overseer.name)
+    return TakeBackOut.model_validate(done)
 
 
 @router.get(
