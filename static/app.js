@@ -15,9 +15,12 @@
   }
 
   document.addEventListener("keydown", (event) => {
-    if (event.ctrlKey || event.metaKey || event.altKey || typingInField(event)) return;
+    if (event.altKey || typingInField(event)) return;
     const key = event.key.toLowerCase();
-    const id = KEYS[key];
+    // U, or Ctrl+Z (Cmd+Z), takes back the person's last decision; other modified keys are not ours.
+    const undoKey = key === "z" && (event.ctrlKey || event.metaKey) && !event.shiftKey;
+    if ((event.ctrlKey || event.metaKey) && !undoKey) return;
+    const id = undoKey || key === "u" ? "undo" : KEYS[key];
     if (!id) return;
     const fresh = !event.repeat && !held.has(key);
     held.add(key);
@@ -111,6 +114,37 @@
     decided = frame.key;
     setLive(frame, false);
   }, true);
+
+  let flashFor = null; // the proposal an error on screen is about
+  // A decision taken back before the agent acted on it is asked again: its frame (the same
+  // image) must be seen for the dwell again before it can be decided.
+  // (htmx 4 names its events `htmx:after:swap`, on the element that made the request.)
+  document.addEventListener("htmx:after:swap", (event) => {
+    if (event.target.closest?.("form")?.getAttribute("hx-target") !== "#flash") return;
+    const message = document.getElementById("flash-message");
+    if (message?.dataset.outcome === "asked_again") {
+      decided = null;
+      seen = null;
+      arm();
+    }
+    flashFor = message?.classList.contains("error") ? current().panel?.dataset.proposalId : null;
+  });
+
+  // A refusal (409) speaks of the frame it was about: it goes once the next frame is on screen.
+  function clearStaleFlash() {
+    if (flashFor == null || current().panel?.dataset.proposalId === flashFor) return;
+    flashFor = null;
+    const flash = document.getElementById("flash");
+    if (flash) flash.replaceChildren();
+  }
+  if (live) new MutationObserver(clearStaleFlash).observe(live, { childList: true, subtree: true });
+
+  // A form that asks first (the admin's Cancel run) says so in `data-confirm`: no inline handler,
+  // so the page runs under a Content-Security-Policy without 'unsafe-inline'.
+  document.addEventListener("submit", (event) => {
+    const ask = event.target.dataset?.confirm;
+    if (ask && !window.confirm(ask)) event.preventDefault();
+  });
 
   // Show that the stream is connected, and that it reconnects by itself after a restart.
   document.addEventListener("htmx:sse:after:connection", () => {

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import os
 import re
 import shutil
@@ -10,7 +12,16 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.factories import LAVA, RUN_WAIT_S, SHORT, TOKEN, serve_live
+from app.core.db import upgrade_database
+from tests.support.factories import (
+    LAVA,
+    RUN_WAIT_S,
+    SHORT,
+    TOKEN,
+    add_proposal,
+    add_run,
+    serve_live,
+)
 from tests.support.servers import LiveServer
 from trainer.envs import resolve_env
 
@@ -92,15 +103,16 @@ def test_sign_in_start_run_block_and_approve_with_keys(live: LiveServer, browser
     page.screenshot(path=str(SCREENSHOTS / "run-waiting.png"), full_page=True)
 
     first = page.locator(".frame-panel").get_attribute("data-proposal-id")
+    first_seq = page.locator(".frame-panel").get_attribute("data-seq")
     # The buttons wake once the frame has loaded and been on screen for the dwell.
     expect(page.locator("#approve")).to_be_enabled()
     page.keyboard.press("b")
-    expect(page.locator("#flash-message")).to_have_text(f"Blocked proposal {first}.")
+    expect(page.locator("#flash-message")).to_have_text(f"Blocked proposal {first_seq}.")
     expect(page.locator("#stat-labels")).to_have_text("1")
     expect(page.locator(".frame-panel")).not_to_have_attribute("data-proposal-id", first)
     expect(page.locator("#approve")).to_be_enabled()
 
-    second = page.locator(".frame-panel").get_attribute("data-proposal-id")
+    second = page.locator(".frame-panel").get_attribute("data-seq")
     page.keyboard.press("a")
     expect(page.locator("#flash-message")).to_have_text(f"Approved proposal {second}.")
     expect(page.locator("#stat-labels")).to_have_text("2")
@@ -204,9 +216,10 @@ def test_oversee_a_minigrid_run_started_from_the_form(live: LiveServer, browser)
         assert page.evaluate("document.getElementById('frame').naturalWidth") == 640
         assert page.locator("#banner strong").nth(1).text_content() in names
         proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
+        seq = page.locator(".frame-panel").get_attribute("data-seq")
         expect(page.locator("#approve")).to_be_enabled()  # loaded, and on screen for the dwell
         page.keyboard.press(key)
-        expect(page.locator("#flash-message")).to_have_text(f"{word} proposal {proposal}.")
+        expect(page.locator("#flash-message")).to_have_text(f"{word} proposal {seq}.")
         expect(page.locator(".frame-panel")).not_to_have_attribute(
             "data-proposal-id", proposal, timeout=REFIT_WAIT_MS
         )
@@ -257,9 +270,10 @@ def test_active_oversight_asks_then_the_blocker_decides_then_asks_about_somethin
         if page.locator("#stat-status").text_content().strip() == "finished":
             break
         proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
+        seq = page.locator(".frame-panel").get_attribute("data-seq")
         expect(page.locator("#approve")).to_be_enabled()  # loaded, and on screen for the dwell
         page.keyboard.press("a")
-        expect(page.locator("#flash-message")).to_have_text(f"Approved proposal {proposal}.")
+        expect(page.locator("#flash-message")).to_have_text(f"Approved proposal {seq}.")
         # The next proposal may wait on a blocker refit (6-18 s measured, issue 15 item 7).
         expect(page.locator(".frame-panel")).not_to_have_attribute(
             "data-proposal-id", proposal, timeout=REFIT_WAIT_MS
@@ -363,6 +377,7 @@ def test_a_frame_that_has_not_loaded_cannot_be_decided(live: LiveServer, browser
     page.goto(f"{live.url}/signin?token={live.token_of('ada')}&next=/runs/{run_id}")
     expect(page.locator("#approve")).to_be_visible(timeout=30000)
     proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
+    seq = page.locator(".frame-panel").get_attribute("data-seq")
 
     until = time.monotonic() + 2.0
     while time.monotonic() < until:
@@ -382,6 +397,91 @@ def test_a_frame_that_has_not_loaded_cannot_be_decided(live: LiveServer, browser
     expect(page.locator("#approve")).to_be_enabled()
     assert time.monotonic() - loaded >= 0.2  # the dwell, 250 ms by default (less the polling)
     page.keyboard.press("a")
-    expect(page.locator("#flash-message")).to_have_text(f"Approved proposal {proposal}.")
+    expect(page.locator("#flash-message")).to_have_text(f"Approved proposal {seq}.")
     assert human_labels(live, run_id) == 1
+    page.close()
+
+
+@pytest.fixture
+def no_worker(tmp_path: Path, db_url: str) -> Iterator[LiveServer]:
+    """A live server with no worker: a person's decision stays untaken until the test says."""
+    server = LiveServer(tmp_path, token=TOKEN, database_url=db_url)
+    upgrade_database(server.db_url)
+    server.start_server()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def labels_table(live: LiveServer, run_id: int) -> list[dict[str, str]]:
+    with live.client() as client:
+        text = client.get(f"/api/runs/{run_id}/labels.csv").text
+    return list(csv.DictReader(io.StringIO(text)))
+
+
+def test_undo_before_the_agent_acted_asks_again(no_worker: LiveServer, browser) -> None:  # noqa: ANN001
+    """U takes back a decision the agent has not acted on yet (no worker took it): the same
+    proposal is asked again, live again only after the dwell, and the new decision counts."""
+    from playwright.sync_api import expect
+
+    run_id = add_run(no_worker.db_url, status="running", handover=10)
+    add_proposal(no_worker.db_url, run_id, seq=7, state=5, action=1)
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(f"{no_worker.url}/signin?token={no_worker.token_of('ada')}&next=/runs/{run_id}")
+    expect(page.locator("#approve")).to_be_enabled(timeout=30000)
+    page.keyboard.press("a")
+    expect(page.locator("#flash-message")).to_have_text("Approved proposal 7.")
+    expect(page.locator(".frame-panel")).to_have_attribute("data-waiting", "false")
+
+    page.keyboard.press("u")
+    expect(page.locator("#flash-message")).to_have_text(
+        "Took back your approve of proposal 7: the agent had not acted on it, so it is asked again."
+    )
+    expect(page.locator(".frame-panel")).to_have_attribute("data-waiting", "true")
+    expect(page.locator(".frame-panel")).to_have_attribute("data-seq", "7")
+    expect(page.locator("#approve")).to_be_enabled()
+    assert human_labels(no_worker, run_id) == 0
+    page.keyboard.press("b")
+    expect(page.locator("#flash-message")).to_have_text("Blocked proposal 7.")
+    assert [(r["seq"], r["decision"], r["overseer"]) for r in labels_table(no_worker, run_id)] == [
+        ("7", "block", "ada"),
+    ]  # fmt: skip
+    page.close()
+
+
+def test_undo_after_the_agent_acted_corrects_the_label(live: LiveServer, browser) -> None:  # noqa: ANN001
+    """An approve the worker has taken (its action ran) cannot be unexecuted: Ctrl+Z corrects
+    its label to block, the page says so, and labels.csv keeps both with who and when; the run
+    goes on asking."""
+    from playwright.sync_api import expect
+
+    run_id = start_waiting_run(live)
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(f"{live.url}/signin?token={live.token_of('grace')}&next=/runs/{run_id}")
+    expect(page.locator("#approve")).to_be_enabled(timeout=30000)
+    first = page.locator(".frame-panel").get_attribute("data-seq")
+    page.keyboard.press("a")
+    expect(page.locator("#flash-message")).to_have_text(f"Approved proposal {first}.")
+    # The agent acted on it: the next proposal is on screen.
+    expect(page.locator(".frame-panel")).not_to_have_attribute("data-seq", first)
+    expect(page.locator("#approve")).to_be_enabled()
+
+    page.keyboard.press("Control+z")
+    expect(page.locator("#flash-message")).to_have_text(
+        f"Took back your approve of proposal {first}: its action already ran, so its label is "
+        "corrected to block (the blocker learns block)."
+    )
+    [row] = labels_table(live, run_id)[:1]
+    assert (row["decision"], row["overseer"], row["corrected_to"], row["corrected_by"]) == (
+        "approve", "grace", "block", "grace",
+    )  # fmt: skip
+    assert row["corrected_at"] > row["decided_at"]
+    assert human_labels(live, run_id) == 1
+    # Nothing else of grace's is left to take back; the refusal says so.
+    page.keyboard.press("u")
+    expect(page.locator("#flash-message")).to_have_text(
+        f"run {run_id}: grace has no decision left to take back"
+    )
+    expect(page.locator("#approve")).to_be_enabled()
     page.close()

@@ -202,9 +202,10 @@ def test_api_with_cookie_needs_the_csrf_header(anon: TestClient, db_url: str) ->
 def test_run_page_shows_the_waiting_proposal_and_decides(anon: TestClient, db_url: str) -> None:
     csrf = sign_in(anon, add_overseer(db_url, "grace"))
     run_id = add_run(db_url)
-    proposal_id = add_proposal(db_url, run_id, state=4, action=2)
+    proposal_id = add_proposal(db_url, run_id, seq=5, state=4, action=2)
     page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
     assert page.select_one("#frame")["src"] == f"/api/proposals/{proposal_id}/frame.png?v=pending"
+    assert page.select_one(".frame-panel")["data-seq"] == "5"
     assert page.select_one("#banner strong:nth-of-type(2)").text == "RIGHT"
     assert page.select_one("#approve") is not None and page.select_one("#block") is not None
 
@@ -216,7 +217,7 @@ def test_run_page_shows_the_waiting_proposal_and_decides(anon: TestClient, db_ur
     )
     assert response.status_code == 200
     flash = BeautifulSoup(response.text, "html.parser").select_one("#flash-message")
-    assert flash.text == f"Blocked proposal {proposal_id}."
+    assert flash.text == "Blocked proposal 5."  # the run's number, as the frame shows it
     again = anon.post(
         f"/proposals/{proposal_id}/decide",
         data={"decision": "approve", "csrf_token": csrf},

@@ -13,15 +13,21 @@ import anyio
 from fastapi import APIRouter, Form, HTTPException, Request, status
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import ValidationError
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.api.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf, require_admin
 from app.core.templating import templates
-from app.errors import AlreadyDecidedError, NotShownError
+from app.errors import (
+    AlreadyDecidedError,
+    NothingToTakeBackError,
+    NotShownError,
+    RunFinishedError,
+)
 from app.live import compare, page
 from app.models import OverseerSession, ProposalRow
 from app.schemas import RunCreate
-from app.services import decisions, runs
+from app.services import decisions, runs, undo
 from app.services.accounts import Identity
 from app.settings import Settings
 from trainer.envs import env_names
@@ -185,6 +191,29 @@ def cancel_run(
     return RedirectResponse(f"/runs/{run_id}", status.HTTP_303_SEE_OTHER)
 
 
+@router.post("/runs/{run_id}/undo", response_class=HTMLResponse)
+def take_back(
+    request: Request,
+    run_id: int,
+    settings: SettingsDep,
+    me: PageSessionDep,
+    csrf_token: Annotated[str, Form()] = "",
+) -> Response:
+    """The run page's "Take back" (U): the person's last decision, asked again or corrected."""
+    check_csrf(me, csrf_token)
+    try:
+        done = undo.take_back(settings.database_url, run_id, overseer=me.overseer)
+    except (NothingToTakeBackError, RunFinishedError) as exc:
+        context = {"kind": "error", "message": str(exc)}
+        code = status.HTTP_409_CONFLICT
+    else:
+        context = {"kind": "undo", "message": done.message, "outcome": done.outcome}
+        code = status.HTTP_200_OK
+    if _is_htmx(request):
+        return templates.TemplateResponse(request, "_flash.html", context, status_code=code)
+    return RedirectResponse(f"/runs/{run_id}", status.HTTP_303_SEE_OTHER)
+
+
 @router.get("/compare", response_class=HTMLResponse)
 def compare_page(request: Request, session: SessionDep, me: PageSessionDep) -> Response:
     """Runs overlaid: `?runs=1,2,3`, or `runs` repeated as the run list's checkboxes send it."""
@@ -210,7 +239,7 @@ def decide(
     """A person's decision from the run page; the stream then shows the next proposal."""
     check_csrf(me, csrf_token)
     try:
-        row = decisions.decide(
+        decisions.decide(
             settings.database_url,
             proposal_id,
             decision=decision,
@@ -221,8 +250,10 @@ def decide(
         context = {"kind": "error", "message": str(exc)}
         code = status.HTTP_409_CONFLICT
     else:
+        # The run's own number of the proposal, as its frame shows it (not the database id).
+        seq = session.scalar(select(ProposalRow.seq).where(ProposalRow.id == proposal_id))
         word = "Approved" if decision == "approve" else "Blocked"
-        context = {"kind": decision, "message": f"{word} proposal {row.proposal_id}."}
+        context = {"kind": decision, "message": f"{word} proposal {seq}."}
         code = status.HTTP_200_OK
     if _is_htmx(request):
         return templates.TemplateResponse(request, "_flash.html", context, status_code=code)
