@@ -376,7 +376,6 @@ def test_a_frame_that_has_not_loaded_cannot_be_decided(live: LiveServer, browser
     page.route("**/frame.png*", hold)
     page.goto(f"{live.url}/signin?token={live.token_of('ada')}&next=/runs/{run_id}")
     expect(page.locator("#approve")).to_be_visible(timeout=30000)
-    proposal = page.locator(".frame-panel").get_attribute("data-proposal-id")
     seq = page.locator(".frame-panel").get_attribute("data-seq")
 
     until = time.monotonic() + 2.0
