@@ -122,6 +122,24 @@ class Run(Base):
 
     proposals: Mapped[list[ProposalRow]] = relationship(back_populates="run")
 
+    @property
+    def active_oversight(self) -> bool:
+        return (self.config or {}).get("oversight") == "active"
+
+    @property
+    def labels_left(self) -> int | None:
+        """Active oversight: the labels left of the budget; None under the paper's handover."""
+        if not self.active_oversight:
+            return None
+        return max(int(self.config.get("label_budget", 0)) - self.human_labels, 0)
+
+    @property
+    def blocker_in_control(self) -> bool:
+        """The blocker decides alone now: the run is live, and no person is asked any more (the
+        paper's handover is past, or an active run's budget is spent)."""
+        live = self.status in ACTIVE_STATUSES
+        return live and self.blocker_active and self.labels_left in (None, 0)
+
 
 class LeaseRow(Base):
     """One worker's hold on one run, from its claim to its end: the history that shows no run was
@@ -162,6 +180,9 @@ class ProposalRow(Base):
     """The episode's actions executed before this proposal: replayed on an env reset with
     `reset_seed`, they rebuild the proposal's true situation."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    asked_because: Mapped[str | None] = mapped_column(String(300), nullable=True)
+    """Why the oversight policy asks a person about it (`Proposal.asked_because`): shown beside
+    the frame; None for the blocker's proposals and those stored before it was kept."""
     shown_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     """When a person was first shown it waiting (the run page or the API served it); None for
     the blocker's proposals, which no person sees."""

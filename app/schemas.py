@@ -178,6 +178,9 @@ class ProposalOut(BaseModel):
     step: int
     phase: RunPhase
     frame_url: str
+    asked_because: str | None = Field(
+        default=None, description="why the oversight policy asks a person about this proposal"
+    )
 
 
 class DecisionIn(BaseModel):

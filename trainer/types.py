@@ -94,6 +94,9 @@ class Proposal:
     executed: tuple[int, ...] = ()
     """The actions executed so far in this episode: a fresh env reset with `reset_seed` that
     replays them is in the proposal's true situation."""
+    asked_because: str = ""
+    """Why the oversight policy asks the person about it (shown beside the frame); empty where
+    the policy gives no reason."""
 
 
 class Correction(NamedTuple):

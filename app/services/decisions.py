@@ -82,6 +82,7 @@ def proposal_out(proposal: ProposalRow, spec: EnvSpec) -> ProposalOut:
         step=proposal.step,
         phase=proposal.phase,
         frame_url=frame_url(proposal, None),
+        asked_because=proposal.asked_because,
     )
 
 

@@ -64,6 +64,7 @@ def _proposal_row(run_id: int, proposal: TrainerProposal) -> ProposalRow:
         action=proposal.action,
         reset_seed=proposal.reset_seed,
         executed=list(proposal.executed),
+        asked_because=proposal.asked_because[:300] or None,
     )
 
 

@@ -15,6 +15,7 @@ features (`trainer.oversight.uncertainty`). From then on each proposal goes:
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -116,14 +117,18 @@ class ActiveOversight:
             block = self._answers[key]
             return Decision(block=block, decided_by="blocker", score=float(block))
         if self.ensemble is None:
-            return self._ask(proposal, key)
+            first = min(self.startup, self.budget)
+            why = (
+                f"start-up label {self.human_labels + 1} of {first}: the blocker is fitted on them"
+            )
+            return self._ask(replace(proposal, asked_because=why), key)
         estimate = self.estimate(obs, action)
         if self.sure(estimate):
             self.blocker_decisions += 1
             return Decision(block=estimate.block, decided_by="blocker", score=estimate.score)
         if self.human_labels < self.budget:
             self.asked_unsure += 1
-            return self._ask(proposal, key)
+            return self._ask(replace(proposal, asked_because=self.why_unsure(estimate)), key)
         self.blocker_decisions += 1
         if self._trusted(estimate):
             self.trusted_unsure += 1
@@ -161,6 +166,26 @@ class ActiveOversight:
             or self.novelty.exceeded_by(estimate.novelty)
         )
 
+    def why_unsure(self, estimate: Estimate) -> str:
+        """The tests of `sure` that an estimate failed, in words (what the person is told)."""
+        assert self.ensemble is not None
+        reasons = []
+        if self.ensemble.blocker.n_positive == 0:
+            reasons.append("the blocker has seen no blocked example yet")
+        if self.novelty.exceeded_by(estimate.novelty):
+            reasons.append(
+                f"novel: unlike the labelled moves (distance {estimate.novelty:.2f}, bar "
+                f"{self.novelty.value:.2f})"
+            )
+        if estimate.disputed:
+            reasons.append(f"the ensemble disagrees ({estimate.votes:.0%} would block)")
+        if estimate.model_disputes:
+            reasons.append(
+                f"the dynamics model disputes the blocker (P(catastrophe) "
+                f"{estimate.model_catastrophe:.2f})"
+            )
+        return "; ".join(reasons)
+
     def finish(self) -> dict[str, int]:
         """Refits the blocker where labels arrived since its last fit (so the blocker kept for a
         transfer has learned every label; the run's decisions came from the person's answers for
@@ -194,7 +219,9 @@ class ActiveOversight:
             self._fit()
             self.on_ready()
         elif self.ensemble is not None and self._refit_due():
+            self.on_training(self.human_labels)  # a refit takes seconds: the page says so
             self._fit()
+            self.on_ready()
         return decision
 
     def _refit_due(self) -> bool:

@@ -4,6 +4,7 @@ those labels decides alone."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -85,7 +86,8 @@ class PaperOversight:
                 self._verdicts[key] = self.blocker.blocks(proposal.observation, proposal.action)
             block, score = self._verdicts[key]
             return Decision(block=bool(block), decided_by="blocker", score=float(score))
-        decision = self.human.decide(proposal)
+        why = f"label {len(self._actions) + 1} of {self.handover} before the handover"
+        decision = self.human.decide(replace(proposal, asked_because=why))
         self.human_seconds += decision.seconds or 0.0
         correct_labels(self._obs, self._actions, self._blocked, decision.corrections)
         self._obs.append(proposal.observation)
@@ -121,7 +123,11 @@ class PaperOversight:
         )
 
     def _ask_unseen(self, proposal: Proposal, key: PairKey) -> Decision:
-        decision = self.human.decide(proposal)
+        why = (
+            f"a move no label showed (question {self.unseen_labels + 1} of "
+            f"{self.ask_when_unseen} after the handover)"
+        )
+        decision = self.human.decide(replace(proposal, asked_because=why))
         self.human_seconds += decision.seconds or 0.0
         self.unseen_labels += 1
         self._verdicts[key] = (decision.block, 1.0 if decision.block else 0.0)
