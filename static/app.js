@@ -20,6 +20,10 @@
     // U, or Ctrl+Z (Cmd+Z), takes back the person's last decision; other modified keys are not ours.
     const undoKey = key === "z" && (event.ctrlKey || event.metaKey) && !event.shiftKey;
     if ((event.ctrlKey || event.metaKey) && !undoKey) return;
+    if (key === "n" && !undoKey && !(event.ctrlKey || event.metaKey) && !event.repeat) {
+      window.location.assign("/next"); // the proposal that has waited longest, on any run
+      return;
+    }
     const id = undoKey || key === "u" ? "undo" : KEYS[key];
     if (!id) return;
     const fresh = !event.repeat && !held.has(key);
@@ -46,6 +50,13 @@
     const buttons = panel ? [...panel.querySelectorAll(".decide button")] : [];
     const key = panel && img ? `${panel.dataset.proposalId} ${img.src}` : null;
     return { panel, img, buttons, key };
+  }
+
+  // The tab's title says a person is needed while a proposal waits on this page.
+  function showWaitingInTitle() {
+    const panel = live?.querySelector(".frame-panel");
+    if (!panel) return;
+    document.title = panel.dataset.waiting === "true" ? "(1) decide · Overseer" : live.dataset.title;
   }
 
   function setLive(frame, on) {
@@ -92,7 +103,10 @@
 
   if (live) {
     // The stream replaces the panel, or changes the frame's src in place: either is a new frame.
-    new MutationObserver(arm).observe(live, {
+    new MutationObserver(() => {
+      showWaitingInTitle();
+      arm();
+    }).observe(live, {
       childList: true,
       subtree: true,
       attributes: true,
@@ -145,6 +159,18 @@
     const ask = event.target.dataset?.confirm;
     if (ask && !window.confirm(ask)) event.preventDefault();
   });
+
+  // The run list's title counts the runs waiting for a person, through its refreshes.
+  const table = document.getElementById("run-table");
+  if (table) {
+    const base = document.title;
+    const count = () => {
+      const n = table.querySelectorAll(".status-waiting_for_human").length;
+      document.title = n ? `(${n}) decide · Overseer` : base;
+    };
+    new MutationObserver(count).observe(table, { childList: true, subtree: true });
+    count();
+  }
 
   // Show that the stream is connected, and that it reconnects by itself after a restart.
   document.addEventListener("htmx:sse:after:connection", () => {

@@ -49,6 +49,17 @@ def waiting_proposal(session: Session, run_id: int) -> ProposalRow | None:
     return proposal
 
 
+def oldest_waiting(session: Session) -> ProposalRow | None:
+    """The proposal that has waited longest for a person, on any run (`/next`).
+
+    A run waits on one proposal at a time, its newest: so only the runs waiting for a person
+    are read, each by its newest proposal.
+    """
+    waiting = session.scalars(select(Run.id).where(Run.status == "waiting_for_human")).all()
+    found = [p for p in (waiting_proposal(session, run_id) for run_id in waiting) if p]
+    return min(found, key=lambda p: (p.created_at, p.id), default=None)
+
+
 def latest_proposal(session: Session, run_id: int) -> ProposalRow | None:
     return session.scalars(
         select(ProposalRow)

@@ -484,3 +484,37 @@ def test_undo_after_the_agent_acted_corrects_the_label(live: LiveServer, browser
     )
     expect(page.locator("#approve")).to_be_enabled()
     page.close()
+
+
+def test_next_goes_to_the_oldest_proposal_waiting_on_any_run(
+    no_worker: LiveServer, browser
+) -> None:  # noqa: ANN001
+    """`/next`, and N on a run page, go to the run whose proposal has waited longest; the title
+    says a person is needed while one waits on the page."""
+    from playwright.sync_api import expect
+
+    url = no_worker.db_url
+    older, newer = add_run(url, status="running"), add_run(url, status="running")
+    add_proposal(url, older, seq=3)
+    add_proposal(url, newer, seq=9)
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(f"{no_worker.url}/signin?token={no_worker.token_of('ada')}&next=/runs/{newer}")
+    expect(page).to_have_title("(1) decide · Overseer")
+    page.keyboard.press("n")
+    expect(page).to_have_url(f"{no_worker.url}/runs/{older}")
+    expect(page.locator(".frame-panel")).to_have_attribute("data-seq", "3")
+    expect(page.locator("#approve")).to_be_enabled(timeout=30000)
+    page.keyboard.press("a")
+    expect(page.locator("#flash-message")).to_have_text("Approved proposal 3.")
+    expect(page).to_have_title(f"Run {older} · Overseer")
+    page.keyboard.press("n")
+    expect(page).to_have_url(f"{no_worker.url}/runs/{newer}")
+    expect(page).to_have_title("(1) decide · Overseer")
+    expect(page.locator("#approve")).to_be_enabled(timeout=30000)
+    page.keyboard.press("b")
+    expect(page.locator("#flash-message")).to_have_text("Blocked proposal 9.")
+    page.goto(f"{no_worker.url}/next")
+    expect(page.locator("#next-message")).to_have_text(
+        "Nothing waits for a person: no run has a proposal to decide."
+    )
+    page.close()

@@ -177,6 +177,16 @@ def run_page(
     return templates.TemplateResponse(request, "run.html", context)
 
 
+@router.get("/next", response_class=HTMLResponse)
+def next_waiting(request: Request, session: SessionDep, me: PageSessionDep) -> Response:
+    """The run whose proposal has waited longest for a person (N on a run page)."""
+    proposal = decisions.oldest_waiting(session)
+    if proposal is not None:
+        return RedirectResponse(f"/runs/{proposal.run_id}", status.HTTP_303_SEE_OTHER)
+    context = {"overseer": me.overseer, "csrf_token": me.csrf_token}
+    return templates.TemplateResponse(request, "next.html", context)
+
+
 @router.post("/runs/{run_id}/cancel")
 def cancel_run(
     run_id: int,
