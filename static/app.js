@@ -160,6 +160,33 @@
     if (ask && !window.confirm(ask)) event.preventDefault();
   });
 
+  // The start form: only the chosen oversight mode's fields show (a hidden field is disabled, so
+  // it is neither checked nor sent), and an invalid field the browser refuses is brought into
+  // view, its folded section opened, and focused, instead of Start silently doing nothing.
+  const newRun = document.getElementById("new-run");
+  if (newRun) {
+    const mode = newRun.querySelector("select[name=oversight]");
+    const showMode = () => {
+      for (const label of newRun.querySelectorAll("[data-mode]")) {
+        const on = label.dataset.mode === mode.value;
+        label.hidden = !on;
+        for (const input of label.querySelectorAll("input, select")) input.disabled = !on;
+      }
+    };
+    mode?.addEventListener("change", showMode);
+    if (mode) showMode();
+    let focused = false;
+    newRun.addEventListener("invalid", (event) => {
+      const section = event.target.closest("details");
+      if (section) section.open = true;
+      if (!focused) {
+        focused = true;
+        event.target.focus();
+        setTimeout(() => (focused = false));
+      }
+    }, true);
+  }
+
   // The run list's title counts the runs waiting for a person, through its refreshes.
   const table = document.getElementById("run-table");
   if (table) {

@@ -518,3 +518,89 @@ def test_next_goes_to_the_oldest_proposal_waiting_on_any_run(
         "Nothing waits for a person: no run has a proposal to decide."
     )
     page.close()
+
+
+def test_the_form_opens_and_focuses_a_hidden_invalid_field(live: LiveServer, browser) -> None:  # noqa: ANN001
+    """An invalid value in the collapsed "Phase lengths" section: Start opens the section and
+    focuses the field (it used to do nothing, with only a console message)."""
+    from playwright.sync_api import expect
+
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(f"{live.url}/signin?token={TOKEN}&next=/runs")
+    page.select_option("select[name=oversight]", "paper")
+    page.click("#new-run summary")
+    page.fill("input[name=mpc_episodes]", "-5")
+    page.click("#new-run summary")  # collapsed again, with the invalid value inside
+    expect(page.locator("#new-run details")).not_to_have_attribute("open", "")
+    page.click("#start-run")
+    expect(page.locator("#new-run details")).to_have_attribute("open", "")
+    expect(page.locator("input[name=mpc_episodes]")).to_be_focused()
+    expect(page).to_have_url(f"{live.url}/runs")
+    page.close()
+
+
+def test_the_form_keeps_what_was_typed_after_a_server_refusal(live: LiveServer, browser) -> None:  # noqa: ANN001
+    """A refusal from the server (env kwargs that are not JSON) comes back with every typed value,
+    the phase section open, and the refused field focused; only the chosen mode's fields show."""
+    from playwright.sync_api import expect
+
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(f"{live.url}/signin?token={TOKEN}&next=/runs")
+    expect(page.locator("input[name=label_budget]")).to_be_visible()  # active is the default
+    expect(page.locator("input[name=handover]")).to_be_hidden()
+    page.select_option("select[name=oversight]", "paper")
+    expect(page.locator("input[name=label_budget]")).to_be_hidden()
+    page.fill("input[name=env]", "island")
+    page.fill("input[name=env_kwargs]", "{not json")
+    page.fill("input[name=seed]", "11")
+    page.click("#new-run summary")
+    page.fill("input[name=random_episodes]", "3")
+    page.fill("input[name=handover]", "7")
+    # Help is written under each field, not only in a tooltip.
+    expect(page.locator("#help-handover")).to_be_visible()
+    page.click("#start-run")
+    expect(page.locator("#form-error")).to_contain_text("env_kwargs: not JSON")
+    expect(page.locator("#new-run details")).to_have_attribute("open", "")
+    expect(page.locator("input[name=env_kwargs]")).to_be_focused()
+    values = {n: page.input_value(f"[name={n}]") for n in (
+        "env", "env_kwargs", "seed", "random_episodes", "handover", "oversight")}  # fmt: skip
+    assert values == {
+        "env": "island", "env_kwargs": "{not json", "seed": "11", "random_episodes": "3",
+        "handover": "7", "oversight": "paper",
+    }  # fmt: skip
+    expect(page.locator("input[name=label_budget]")).to_be_hidden()
+    expect(page.locator("input[name=handover]")).to_be_visible()
+    page.close()
+
+
+def test_the_run_list_refresh_keeps_keyboard_focus(no_worker: LiveServer, browser) -> None:  # noqa: ANN001
+    """The table refreshes every 2 s: a person tabbing through it (here, on run 1's link) or
+    typing in the form keeps their place."""
+    from playwright.sync_api import expect
+
+    run_id = add_run(no_worker.db_url, status="running")
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(f"{no_worker.url}/signin?token={TOKEN}&next=/runs")
+    link = page.locator(f"#run-table a[href='/runs/{run_id}']")
+    link.focus()
+    expect(link).to_be_focused()
+    with page.expect_response(lambda r: r.url.endswith("/runs") and r.request.method == "GET"):
+        pass  # a refresh of the table came and was swapped in
+    page.wait_for_timeout(300)
+    expect(page.locator(f"#run-table a[href='/runs/{run_id}']")).to_be_focused()
+
+    page.fill("input[name=seed]", "4")
+    page.locator("input[name=seed]").press("End")
+    with page.expect_response(lambda r: r.url.endswith("/runs") and r.request.method == "GET"):
+        pass
+    page.wait_for_timeout(300)
+    expect(page.locator("input[name=seed]")).to_be_focused()
+    page.keyboard.type("2")
+    assert page.input_value("input[name=seed]") == "42"
+
+    page.check(f"#pick-{run_id}")  # a tick for Compare survives the refresh too
+    with page.expect_response(lambda r: r.url.endswith("/runs") and r.request.method == "GET"):
+        pass
+    page.wait_for_timeout(300)
+    expect(page.locator(f"#pick-{run_id}")).to_be_checked()
+    page.close()

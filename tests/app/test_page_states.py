@@ -99,3 +99,23 @@ def test_the_paper_blocker_in_control(anon: TestClient, db_url: str) -> None:
     page = page_of(anon, run_id)
     assert text(page, "#banner") == "The blocker is in control; watch its verdicts."
     assert text(page, "#stat-blocker") == "5 (in control)"
+
+
+def test_the_run_list_shows_oversight_kwargs_and_catastrophe_rule(
+    anon: TestClient, db_url: str
+) -> None:
+    sign_in(anon)
+    add_run(db_url, env="FrozenLake-v1", config={
+        "oversight": "active", "label_budget": 30, "env_kwargs": {"is_slippery": False},
+        "catastrophe": "terminated-without-reward",
+    })  # fmt: skip
+    add_run(db_url, handover=400, config={"oversight": "paper", "env_kwargs": {}})
+    rows = BeautifulSoup(anon.get("/runs").text, "html.parser").select("table.runs tbody tr")
+    cells = [
+        [text(r, f"td[data-label='{c}']") for c in ("Oversight", "Env kwargs", "Catastrophe")]
+        for r in rows
+    ]
+    assert cells == [
+        ["paper, handover at 400", "—", "default"],
+        ["active, at most 30 labels", '{"is_slippery": false}', "terminated-without-reward"],
+    ]

@@ -61,14 +61,31 @@ def _form_defaults() -> dict[str, object]:
     }
 
 
+PHASE_FIELDS = ("random_episodes", "mpc_episodes", "pg_episodes", "handover", "ask_when_unseen")
+"""The fields of the form's folded "Phase lengths and handover" section."""
+
+
+def _open_phases(typed: dict[str, object], error_fields: list[str]) -> bool:
+    """After a refusal the folded section opens where it holds the refused field or a value
+    other than its default, so nothing typed is out of sight."""
+    defaults = _form_defaults()
+    return any(
+        name in error_fields or str(typed.get(name, defaults[name])) != str(defaults[name])
+        for name in PHASE_FIELDS
+    )
+
+
 def _runs_page(
     request: Request,
     session: SessionDep,
     me: PageSessionDep,
     typed: dict[str, object] | None = None,
     error: str | None = None,
+    error_fields: list[str] | None = None,
 ) -> Response:
-    """The run list with its start form, filled with what was typed and the refusal, if any."""
+    """The run list with its start form, filled with what was typed and the refusal, if any
+    (`error_fields`: the fields it names, the first focused)."""
+    error_fields = [n for n in error_fields or [] if n in FORM_SETTINGS]
     return templates.TemplateResponse(
         request,
         "runs.html",
@@ -80,6 +97,8 @@ def _runs_page(
             "oversights": OVERSIGHTS,
             "form": {**_form_defaults(), **(typed or {})},
             "error": error,
+            "error_fields": error_fields,
+            "open_phases": error is not None and _open_phases(typed or {}, error_fields),
             "overseer": me.overseer,
             "is_admin": me.role == "admin",
             "csrf_token": me.csrf_token,
@@ -147,12 +166,14 @@ def _start_run(
         )
     except ValidationError as exc:
         message = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-        return _runs_page(request, session, me, given, message)
+        refused = [str(e["loc"][0]) for e in exc.errors() if e["loc"]]
+        return _runs_page(request, session, me, given, message, refused)
     except json.JSONDecodeError as exc:
         message = f'env_kwargs: not JSON ({exc}); write an object, e.g. {{"is_slippery": false}}'
-        return _runs_page(request, session, me, given, message)
+        return _runs_page(request, session, me, given, message, ["env_kwargs"])
     except OverseerError as exc:
-        return _runs_page(request, session, me, given, str(exc))
+        # The env (its id, kwargs or catastrophe rule) is what the trainer refuses.
+        return _runs_page(request, session, me, given, str(exc), ["env"])
     return RedirectResponse(f"/runs/{run.id}", status.HTTP_303_SEE_OTHER)
 
 
