@@ -15,6 +15,7 @@ import pytest
 from app.core.db import upgrade_database
 from tests.support.factories import (
     LAVA,
+    LAVA_CONFIG,
     RUN_WAIT_S,
     SHORT,
     TOKEN,
@@ -603,4 +604,38 @@ def test_the_run_list_refresh_keeps_keyboard_focus(no_worker: LiveServer, browse
         pass
     page.wait_for_timeout(300)
     expect(page.locator(f"#pick-{run_id}")).to_be_checked()
+    page.close()
+
+
+NO_SIDEWAYS_SCROLL = "() => document.documentElement.scrollWidth <= window.innerWidth"
+
+
+def test_no_sideways_scroll_at_400_px_and_compare_with_nothing_ticked(
+    no_worker: LiveServer,
+    browser,  # noqa: ANN001
+) -> None:
+    """At 400 px wide the run list and the compare page fit (no sideways scroll); Compare with
+    nothing ticked is a page that says what to do, not a bare 422."""
+    from playwright.sync_api import expect
+
+    url = no_worker.db_url
+    first = add_run(url, env="FrozenLake8x8-v1", config={
+        **LAVA_CONFIG, "oversight": "active", "label_budget": 50,
+        "env_kwargs": {"is_slippery": False, "success_rate": 0.5},
+    })  # fmt: skip
+    second = add_run(url, status="running")
+    page = browser.new_page(viewport={"width": 400, "height": 800})
+    page.goto(f"{no_worker.url}/signin?token={TOKEN}&next=/runs")
+    expect(page.locator(f"tr[data-run-id='{first}']")).to_be_visible()
+    assert page.evaluate(NO_SIDEWAYS_SCROLL), page.evaluate("document.documentElement.scrollWidth")
+
+    page.click("#compare-runs")  # nothing ticked
+    expect(page.locator("#compare-message")).to_have_text(
+        "Nothing to compare yet: tick one or more runs in the list, then press Compare."
+    )
+    assert page.evaluate(NO_SIDEWAYS_SCROLL)
+
+    page.goto(f"{no_worker.url}/compare?runs={first},{second}")
+    expect(page.locator("#compare-table tbody tr")).to_have_count(2)
+    assert page.evaluate(NO_SIDEWAYS_SCROLL), page.evaluate("document.documentElement.scrollWidth")
     page.close()

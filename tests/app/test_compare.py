@@ -102,8 +102,6 @@ def test_compare_needs_sign_in(anon: TestClient) -> None:
         ("?runs=1,x", 422, f"'x' is not a run id: {ACCEPTED}"),
         ("?runs=1;2", 422, f"'1;2' is not a run id: {ACCEPTED}"),
         ("?runs=-1", 422, f"'-1' is not a run id: {ACCEPTED}"),
-        ("?runs=", 422, f"no runs chosen to compare: {ACCEPTED}"),
-        ("", 422, f"no runs chosen to compare: {ACCEPTED}"),
         (f"?runs={','.join(map(str, range(1, 14)))}", 422,
          "at most 12 runs can be compared at once; got 13"),
     ],
@@ -159,3 +157,15 @@ def test_legend_grows_the_chart_one_row_per_series() -> None:
     assert soup.select_one("svg")["viewbox"] == "0 0 420 254"
     assert [t.text for t in soup.select(".legend-label")] == ["run 0", "run 1", "run 2"]
     assert [t.text for t in soup.select("polyline.series title")] == ["run 0", "run 1", "run 2"]
+
+
+@pytest.mark.parametrize("query", ["", "?runs=", "?runs=,"])
+def test_compare_with_nothing_ticked_says_what_to_do(anon: TestClient, query: str) -> None:
+    """The run list's Compare with no run ticked: a page that says what to do, not a 422."""
+    sign_in(anon)
+    response = anon.get(f"/compare{query}")
+    assert response.status_code == 200
+    soup = BeautifulSoup(response.text, "html.parser")
+    assert soup.select_one("#compare-message").text == (
+        "Nothing to compare yet: tick one or more runs in the list, then press Compare."
+    )

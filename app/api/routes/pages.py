@@ -204,8 +204,24 @@ def next_waiting(request: Request, session: SessionDep, me: PageSessionDep) -> R
     proposal = decisions.oldest_waiting(session)
     if proposal is not None:
         return RedirectResponse(f"/runs/{proposal.run_id}", status.HTTP_303_SEE_OTHER)
-    context = {"overseer": me.overseer, "csrf_token": me.csrf_token}
-    return templates.TemplateResponse(request, "next.html", context)
+    return _notice(
+        request, me, "Next decision", "next-message",
+        "Nothing waits for a person: no run has a proposal to decide.", again="/next",
+    )  # fmt: skip
+
+
+def _notice(
+    request: Request,
+    me: OverseerSession,
+    heading: str,
+    message_id: str,
+    message: str,
+    again: str | None = None,
+) -> Response:
+    """A page of one message (with `message_id` on it) and the way back to the runs."""
+    context = {"heading": heading, "message_id": message_id, "message": message, "again": again}
+    context |= {"overseer": me.overseer, "csrf_token": me.csrf_token}
+    return templates.TemplateResponse(request, "notice.html", context)
 
 
 @router.post("/runs/{run_id}/cancel")
@@ -248,8 +264,14 @@ def take_back(
 @router.get("/compare", response_class=HTMLResponse)
 def compare_page(request: Request, session: SessionDep, me: PageSessionDep) -> Response:
     """Runs overlaid: `?runs=1,2,3`, or `runs` repeated as the run list's checkboxes send it."""
+    asked = [v for v in request.query_params.getlist("runs") if v.strip(" ,")]
+    if not asked:  # the run list's Compare with nothing ticked
+        return _notice(
+            request, me, "Compare runs", "compare-message",
+            "Nothing to compare yet: tick one or more runs in the list, then press Compare.",
+        )  # fmt: skip
     try:
-        run_ids = compare.parse_run_ids(request.query_params.getlist("runs"))
+        run_ids = compare.parse_run_ids(asked)
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
     context = compare.compare_context(session, run_ids)
