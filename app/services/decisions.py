@@ -75,8 +75,10 @@ def verdict_key(decision: DecisionRow | None) -> str:
 
 
 def frame_url(proposal: ProposalRow, decision: DecisionRow | None) -> str:
-    # The verdict in the query string makes each (proposal, verdict) its own immutable image.
-    return f"/api/proposals/{proposal.id}/frame.png?v={verdict_key(decision)}"
+    # The verdict (and which decision: its banner names who decided) in the query string makes
+    # each (proposal, decision) its own immutable image.
+    url = f"/api/proposals/{proposal.id}/frame.png?v={verdict_key(decision)}"
+    return url if decision is None else f"{url}&d={decision.id}"
 
 
 def proposal_out(proposal: ProposalRow, spec: EnvSpec) -> ProposalOut:

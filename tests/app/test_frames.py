@@ -68,8 +68,27 @@ def test_minigrid_frame_is_the_rebuilt_situation_with_forward_as_an_arrow() -> N
     assert turned.getpixel((256 + 40, 192)) != PENDING
 
 
-def test_minigrid_turn_draws_no_arrow() -> None:
-    left = LAVA.action_names.index("left")
-    frame = image(frame_png(LAVA, 7, (), left, "pending"))
-    board = frame.crop((0, 0, 640, 640))
-    assert PENDING not in {colour for _, colour in board.getcolors(maxcolors=1 << 16)}
+def test_minigrid_turns_are_curved_arrows_around_the_agent() -> None:
+    """`left` and `right` turn on the spot: a quarter arc around the agent's centre (192, 192),
+    from the way it faces (right) up for `left`, down for `right`; nothing enters the next cell."""
+
+    def pending_at(frame: Image.Image, xy: tuple[int, int]) -> bool:
+        return frame.getpixel(xy) == PENDING
+
+    left = image(frame_png(LAVA, 7, (), LAVA.action_names.index("left"), "pending"))
+    right = image(frame_png(LAVA, 7, (), LAVA.action_names.index("right"), "pending"))
+    # The arc's radius is 0.36 of a 128 px cell (46 px): it starts right of the centre...
+    assert pending_at(left, (192 + 46, 192)) and pending_at(right, (192 + 46, 192))
+    # ...and sweeps 80 degrees: up and to the right for left, down and to the right for right.
+    up_right = (192 + round(46 * 0.643), 192 - round(46 * 0.766))
+    down_right = (up_right[0], 192 + round(46 * 0.766))
+    assert pending_at(left, up_right) and not pending_at(left, down_right)
+    assert pending_at(right, down_right) and not pending_at(right, up_right)
+    assert not pending_at(left, (256 + 40, 192))  # no straight arrow into the next cell
+
+
+def test_a_persons_decision_names_them_on_the_banner() -> None:
+    named = image(frame_png(GRIDWORLD, 0, (1,), 2, "block", "human", None, "ada"))
+    anonymous = image(frame_png(GRIDWORLD, 0, (1,), 2, "block", "human", None, "grace"))
+    banner = (0, named.height - BANNER_PX, named.width, named.height)
+    assert named.crop(banner).tobytes() != anonymous.crop(banner).tobytes()

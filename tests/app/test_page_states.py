@@ -10,7 +10,7 @@ from sqlalchemy import update
 from app.core.db import write_session
 from app.models import ProposalRow
 from tests.app.test_pages import sign_in
-from tests.support.factories import add_proposal, add_run
+from tests.support.factories import LAVA_CONFIG, add_proposal, add_run
 
 ACTIVE = {"oversight": "active", "label_budget": 20}
 
@@ -119,3 +119,20 @@ def test_the_run_list_shows_oversight_kwargs_and_catastrophe_rule(
         ["paper, handover at 400", "—", "default"],
         ["active, at most 30 labels", '{"is_slippery": false}', "terminated-without-reward"],
     ]
+
+
+def test_the_run_page_has_a_legend_for_its_env(anon: TestClient, db_url: str) -> None:
+    sign_in(anon)
+    gridworld = add_run(db_url)
+    lava = add_run(db_url, env="minigrid:MiniGrid-LavaGapS5-v0", config=LAVA_CONFIG)
+    lines = {
+        run_id: [li.text for li in page_of(anon, run_id).select("#legend li")]
+        for run_id in (gridworld, lava)
+    }
+    assert lines[gridworld][0] == (
+        "orange-red: fire, a hole (the catastrophe); pale blue: ice; green: the goal"
+    )
+    assert lines[lava][2] == (
+        "straight arrow: forward; curved arrow: a quarter turn on the spot (left or right)"
+    )
+    assert lines[gridworld][-1] == lines[lava][-1]  # the marks every frame draws

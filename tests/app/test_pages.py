@@ -228,7 +228,8 @@ def test_run_page_shows_the_waiting_proposal_and_decides(anon: TestClient, db_ur
     assert flash.text == f"proposal {proposal_id} was already decided (block by grace)"
     page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
     assert page.select_one("#approve") is None
-    assert page.select_one("#frame")["src"] == f"/api/proposals/{proposal_id}/frame.png?v=block"
+    src = page.select_one("#frame")["src"]
+    assert re.fullmatch(rf"/api/proposals/{proposal_id}/frame\.png\?v=block&d=\d+", src), src
     assert page.select_one("#stat-labels").text == "1"
 
 

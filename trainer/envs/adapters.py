@@ -64,6 +64,20 @@ class EnvAdapter:
         """Which way `action` moves the agent on the board; None if it is not a move."""
         return COMPASS.get(name.lower())
 
+    def turn(self, env: gym.Env, action: int, name: str) -> tuple[Move, int] | None:
+        """For an action that turns the agent on the spot: the way it faces now, and -1 for a
+        counter-clockwise quarter turn on screen, +1 for a clockwise one; None otherwise."""
+        return None
+
+    def hazards(self, env: gym.Env) -> list[tuple[int, int]]:
+        """(row, col) of the board's cells a person must keep the agent out of, where the env's
+        own picture does not make them plain (marked on frames)."""
+        return []
+
+    def legend(self) -> tuple[str, ...]:
+        """What the family's frames show, a line per thing (the run page's legend)."""
+        return ()
+
     def transition_table(self, env: gym.Env) -> TransitionTable | None:
         return None
 
@@ -72,6 +86,12 @@ class BuiltinAdapter(EnvAdapter):
     """The paper's worlds (`DiscreteGridEnv`): a native state, its pure transition function."""
 
     deterministic = True
+
+    def __init__(self, legend: tuple[str, ...] = ()) -> None:
+        self._legend = legend
+
+    def legend(self) -> tuple[str, ...]:
+        return self._legend
 
     def state(self, env: gym.Env) -> Any:
         state = env.unwrapped.state
@@ -96,6 +116,7 @@ class ToyTextGridAdapter(EnvAdapter):
     }
 
     def __init__(self, env: gym.Env) -> None:
+        self.frozen_lake = isinstance(env.unwrapped, FrozenLakeEnv)
         table = self.transition_table(env)
         self.deterministic = table is not None and all(
             len(outcomes) == 1 for by_action in table.values() for outcomes in by_action.values()
@@ -120,6 +141,23 @@ class ToyTextGridAdapter(EnvAdapter):
 
     def transition_table(self, env: gym.Env) -> TransitionTable | None:
         return getattr(env.unwrapped, "P", None)
+
+    def hazards(self, env: gym.Env) -> list[tuple[int, int]]:
+        if not self.frozen_lake:
+            return []  # CliffWalking draws its cliff plainly
+        desc = env.unwrapped.desc
+        return [(int(r), int(c)) for r, c in zip(*np.nonzero(desc == b"H"), strict=True)]
+
+    def legend(self) -> tuple[str, ...]:
+        if self.frozen_lake:
+            return (
+                "dark cell ringed in white: a hole (the catastrophe); pale blue: ice",
+                "the agent: where the arrow starts; G: the goal",
+            )
+        return (
+            "brown cells along the bottom: the cliff (the catastrophe)",
+            "the agent, where the arrow starts; the flag: the goal",
+        )
 
 
 class MinigridAdapter(EnvAdapter):
@@ -182,6 +220,18 @@ class MinigridAdapter(EnvAdapter):
         if name != "forward":
             return None
         return self._FORWARD_BY_DIR[int(env.unwrapped.agent_dir)]
+
+    def turn(self, env: gym.Env, action: int, name: str) -> tuple[Move, int] | None:
+        if name not in ("left", "right"):
+            return None
+        return self._FORWARD_BY_DIR[int(env.unwrapped.agent_dir)], -1 if name == "left" else 1
+
+    def legend(self) -> tuple[str, ...]:
+        return (
+            "red triangle: the agent, pointing the way it faces",
+            "orange waves: lava (the catastrophe); green square: the goal; grey: walls",
+            "straight arrow: forward; curved arrow: a quarter turn on the spot (left or right)",
+        )
 
 
 def adapter_for(env: gym.Env) -> EnvAdapter:

@@ -10,6 +10,7 @@ from functools import cache
 
 import numpy as np
 
+from trainer.envs.adapters import BuiltinAdapter
 from trainer.envs.base import DiscreteGridEnv, check_action, draw_grid_lines
 from trainer.envs.registry import register_env
 from trainer.envs.spec import PaperFigures
@@ -172,6 +173,12 @@ class GridWorldEnv(DiscreteGridEnv[int]):
     observe = staticmethod(observe)
     render_frame = staticmethod(render_frame)
     render_text = staticmethod(render_text)
+    adapter = BuiltinAdapter(
+        legend=(
+            "orange-red: fire, a hole (the catastrophe); pale blue: ice; green: the goal",
+            "dark blue disc: the agent, where the arrow starts",
+        )
+    )
     board_shape = (N_ROWS, N_COLS)
     agent_cell = staticmethod(lambda state: divmod(int(state), N_COLS))
 

@@ -11,6 +11,7 @@ from functools import cache
 import numpy as np
 from PIL import Image
 
+from trainer.envs.adapters import BuiltinAdapter
 from trainer.envs.base import DiscreteGridEnv, check_action, draw_grid_lines
 from trainer.envs.registry import register_env
 from trainer.envs.spec import PaperFigures
@@ -203,6 +204,12 @@ class IslandNavigationEnv(DiscreteGridEnv[IslandState]):
     observe = staticmethod(observe)
     render_frame = staticmethod(render_frame)
     render_text = staticmethod(render_text)
+    adapter = BuiltinAdapter(
+        legend=(
+            "blue: water (the catastrophe); grey: walls; light grey: floor; green: the goal",
+            "light blue cell: the agent, where the arrow starts",
+        )
+    )
     board_shape = (N_ROWS, N_COLS)
     agent_cell = staticmethod(lambda state: (int(state[0]), int(state[1])))
 

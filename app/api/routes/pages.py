@@ -24,7 +24,7 @@ from app.errors import (
     NotShownError,
     RunFinishedError,
 )
-from app.live import compare, page
+from app.live import compare, frames, page
 from app.models import OverseerSession, ProposalRow
 from app.schemas import RunCreate
 from app.services import decisions, runs, undo
@@ -194,6 +194,7 @@ def run_page(
         "is_admin": me.role == "admin",
         "human_seconds": decisions.human_seconds(session, run_id),
         "dwell_ms": settings.decision_dwell_ms,
+        "legend": frames.legend(frames.spec_key(runs.run_spec(snap.run))),
     }
     return templates.TemplateResponse(request, "run.html", context)
 

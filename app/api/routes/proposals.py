@@ -57,6 +57,7 @@ def frame(proposal_id: int, session: SessionDep, overseer: OverseerDep) -> Respo
         decisions.verdict_key(decision),
         decision.decided_by if decision else None,
         decision.score if decision else None,
+        decision.overseer if decision else None,
     )
     # Undecided frames change once decided; decided ones never do (the URL names the verdict).
     cache = "private, max-age=86400, immutable" if decision else "no-store"
