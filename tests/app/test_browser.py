@@ -639,3 +639,40 @@ def test_no_sideways_scroll_at_400_px_and_compare_with_nothing_ticked(
     expect(page.locator("#compare-table tbody tr")).to_have_count(2)
     assert page.evaluate(NO_SIDEWAYS_SCROLL), page.evaluate("document.documentElement.scrollWidth")
     page.close()
+
+
+def test_the_pages_work_under_a_strict_content_security_policy(
+    no_worker: LiveServer,
+    browser,  # noqa: ANN001
+) -> None:
+    """Under `default-src 'self'` (no inline script, handler or style), the run list's form
+    switches modes, and a run page decides, takes back and decides again, with no violation."""
+    from playwright.sync_api import expect
+
+    run_id = add_run(no_worker.db_url, status="running", handover=10)
+    add_proposal(no_worker.db_url, run_id, seq=2)
+    violations: list[str] = []
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.on("console", lambda m: violations.append(m.text) if "Content Security" in m.text else 0)
+
+    def strict(route) -> None:  # noqa: ANN001
+        response = route.fetch()
+        headers = {**response.headers, "content-security-policy": "default-src 'self'"}
+        route.fulfill(response=response, headers=headers)
+
+    page.route(lambda url: "/api/" not in url and "/static/" not in url and "/vendor/" not in url,
+               strict)  # fmt: skip
+    page.goto(f"{no_worker.url}/signin?token={TOKEN}&next=/runs")
+    page.select_option("select[name=oversight]", "paper")
+    expect(page.locator("input[name=label_budget]")).to_be_hidden()
+    page.goto(f"{no_worker.url}/runs/{run_id}")
+    expect(page.locator("#approve")).to_be_enabled(timeout=30000)
+    page.keyboard.press("a")
+    expect(page.locator("#flash-message")).to_have_text("Approved proposal 2.")
+    page.keyboard.press("u")
+    expect(page.locator("#flash-message")).to_contain_text("so it is asked again")
+    expect(page.locator("#approve")).to_be_enabled()
+    page.keyboard.press("b")
+    expect(page.locator("#flash-message")).to_have_text("Blocked proposal 2.")
+    assert violations == []
+    page.close()
