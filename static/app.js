@@ -3,6 +3,8 @@
 // frame's image has loaded, been painted, and stayed on screen for the dwell (`data-dwell-ms` on
 // #live, the server's OVERSEER_DECISION_DWELL_MS). A key decides on a fresh press only: its
 // repeats while held never do, so a held key decides one proposal, not the ones after it.
+// U (or Ctrl+Z) takes back the person's last decision; N goes to the proposal that has waited
+// longest on any run (`/next`).
 (() => {
   "use strict";
 
@@ -20,7 +22,7 @@
     // U, or Ctrl+Z (Cmd+Z), takes back the person's last decision; other modified keys are not ours.
     const undoKey = key === "z" && (event.ctrlKey || event.metaKey) && !event.shiftKey;
     if ((event.ctrlKey || event.metaKey) && !undoKey) return;
-    if (key === "n" && !undoKey && !(event.ctrlKey || event.metaKey) && !event.repeat) {
+    if (key === "n" && !event.repeat) {
       window.location.assign("/next"); // the proposal that has waited longest, on any run
       return;
     }

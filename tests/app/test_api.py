@@ -187,6 +187,7 @@ def test_waiting_proposal(client: TestClient, db_url: str) -> None:
         "id": proposal_id, "run_id": run_id, "seq": 0, "state": 5, "reset_seed": 0,
         "executed": [], "action": 1, "action_name": "DOWN", "episode": 1, "step": 0,
         "phase": "random", "frame_url": f"/api/proposals/{proposal_id}/frame.png?v=pending",
+        "asked_because": None,
     }  # fmt: skip
 
 

@@ -676,3 +676,30 @@ def test_the_pages_work_under_a_strict_content_security_policy(
     expect(page.locator("#flash-message")).to_have_text("Blocked proposal 2.")
     assert violations == []
     page.close()
+
+
+def test_a_refusal_goes_once_the_next_frame_is_on_screen(no_worker: LiveServer, browser) -> None:  # noqa: ANN001
+    """A 409 (someone else decided first) speaks of the frame it was about: it is cleared when
+    the next proposal's frame arrives, instead of staying for minutes."""
+    from playwright.sync_api import expect
+
+    url = no_worker.db_url
+    run_id = add_run(url, status="running", handover=10)
+    first = add_proposal(url, run_id, seq=0)
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.route("**/stream", lambda route: route.abort())  # the page hears of no change for now
+    page.goto(f"{no_worker.url}/signin?token={no_worker.token_of('ada')}&next=/runs/{run_id}")
+    expect(page.locator("#approve")).to_be_enabled(timeout=30000)
+    with no_worker.client() as client:
+        assert client.post(
+            f"/api/proposals/{first}/decision", json={"decision": "block"}
+        ).is_success
+    page.keyboard.press("a")
+    expect(page.locator("#flash-message")).to_have_text(
+        f"proposal {first} was already decided (block by admin)"
+    )
+    add_proposal(url, run_id, seq=1)
+    page.unroute("**/stream")  # the stream reconnects and brings the next frame
+    expect(page.locator(".frame-panel")).to_have_attribute("data-seq", "1", timeout=60000)
+    expect(page.locator("#flash-message")).to_have_count(0)
+    page.close()
