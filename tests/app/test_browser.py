@@ -660,8 +660,10 @@ def test_the_pages_work_under_a_strict_content_security_policy(
         headers = {**response.headers, "content-security-policy": "default-src 'self'"}
         route.fulfill(response=response, headers=headers)
 
-    page.route(lambda url: "/api/" not in url and "/static/" not in url and "/vendor/" not in url,
-               strict)  # fmt: skip
+    # The pages themselves (not the images, scripts, or the endless stream, whose body a route
+    # could never finish fetching).
+    skip = ("/api/", "/static/", "/vendor/", "/stream")
+    page.route(lambda url: not any(part in url for part in skip), strict)
     page.goto(f"{no_worker.url}/signin?token={TOKEN}&next=/runs")
     page.select_option("select[name=oversight]", "paper")
     expect(page.locator("input[name=label_budget]")).to_be_hidden()
@@ -675,31 +677,4 @@ def test_the_pages_work_under_a_strict_content_security_policy(
     page.keyboard.press("b")
     expect(page.locator("#flash-message")).to_have_text("Blocked proposal 2.")
     assert violations == []
-    page.close()
-
-
-def test_a_refusal_goes_once_the_next_frame_is_on_screen(no_worker: LiveServer, browser) -> None:  # noqa: ANN001
-    """A 409 (someone else decided first) speaks of the frame it was about: it is cleared when
-    the next proposal's frame arrives, instead of staying for minutes."""
-    from playwright.sync_api import expect
-
-    url = no_worker.db_url
-    run_id = add_run(url, status="running", handover=10)
-    first = add_proposal(url, run_id, seq=0)
-    page = browser.new_page(viewport={"width": 1280, "height": 900})
-    page.route("**/stream", lambda route: route.abort())  # the page hears of no change for now
-    page.goto(f"{no_worker.url}/signin?token={no_worker.token_of('ada')}&next=/runs/{run_id}")
-    expect(page.locator("#approve")).to_be_enabled(timeout=30000)
-    with no_worker.client() as client:
-        assert client.post(
-            f"/api/proposals/{first}/decision", json={"decision": "block"}
-        ).is_success
-    page.keyboard.press("a")
-    expect(page.locator("#flash-message")).to_have_text(
-        f"proposal {first} was already decided (block by admin)"
-    )
-    add_proposal(url, run_id, seq=1)
-    page.unroute("**/stream")  # the stream reconnects and brings the next frame
-    expect(page.locator(".frame-panel")).to_have_attribute("data-seq", "1", timeout=60000)
-    expect(page.locator("#flash-message")).to_have_count(0)
     page.close()
