@@ -124,6 +124,24 @@ class Run(Base):
 
     proposals: Mapped[list[ProposalRow]] = relationship(back_populates="run")
 
+    @property
+    def active_oversight(self) -> bool:
+        return (self.config or {}).get("oversight") == "active"
+
+    @property
+    def labels_left(self) -> int | None:
+        """Active oversight: the labels left of the budget; None under the paper's handover."""
+        if not self.active_oversight:
+            return None
+        return max(int(self.config.get("label_budget", 0)) - self.human_labels, 0)
+
+    @property
+    def blocker_in_control(self) -> bool:
+        """The blocker decides alone now: the run is live, and no person is asked any more (the
+        paper's handover is past, or an active run's budget is spent)."""
+        live = self.status in ACTIVE_STATUSES
+        return live and self.blocker_active and self.labels_left in (None, 0)
+
 
 class LeaseRow(Base):
     """One worker's hold on one run, from its claim to its end: the history that shows no run was
@@ -170,6 +188,9 @@ class ProposalRow(Base):
     none): each action is stored once, not again with every later proposal (a 793-step episode
     stored 339 010 ints that way)."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    asked_because: Mapped[str | None] = mapped_column(String(300), nullable=True)
+    """Why the oversight policy asks a person about it (`Proposal.asked_because`): shown beside
+    the frame; None for the blocker's proposals and those stored before it was kept."""
     shown_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     """When a person was first shown it waiting (the run page or the API served it); None for
     the blocker's proposals, which no person sees."""
@@ -247,8 +268,25 @@ class DecisionRow(Base):
     latency_ms: Mapped[float] = mapped_column(Float)
     """From the proposal being stored to the decision being stored."""
     decided_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    taken_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    """When the worker took a person's decision to the agent: before it, taking the decision back
+    asks the proposal again; after it the action ran (or the block was obeyed), and taking it back
+    corrects the label instead. None for the blocker's decisions."""
+    corrected_to: Mapped[str | None] = mapped_column(String(8), nullable=True)
+    """The label a person corrected this decision to (`approve` or `block`); `decision` stays what
+    the agent acted on, so a resumed run replays the same steps."""
+    corrected_by: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    corrected_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    correction_seq: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    """The run's proposal whose decision carried the correction to the blocker's labels (the
+    worker sets it): a resumed run applies it at the same point again."""
 
     proposal: Mapped[ProposalRow] = relationship(back_populates="decision")
+
+    @property
+    def label(self) -> str:
+        """What the blocker is fitted on: the correction, where there is one."""
+        return self.corrected_to or self.decision
 
 
 class EpisodeMetric(Base):

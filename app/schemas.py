@@ -178,6 +178,9 @@ class ProposalOut(BaseModel):
     step: int
     phase: RunPhase
     frame_url: str
+    asked_because: str | None = Field(
+        default=None, description="why the oversight policy asks a person about this proposal"
+    )
 
 
 class DecisionIn(BaseModel):
@@ -196,6 +199,22 @@ class DecisionOut(BaseModel):
     overseer: str | None
     latency_ms: float
     decided_at: datetime
+
+
+class TakeBackOut(BaseModel):
+    """What taking back a person's last decision did (`app.services.undo`)."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    proposal_id: int
+    seq: int = Field(description="the proposal's number within its run, as its frame shows it")
+    decision: Literal["approve", "block"] = Field(description="what the person had decided")
+    outcome: Literal["asked_again", "corrected"] = Field(
+        description="`asked_again`: the agent had not acted on it, so the proposal waits for a "
+        "person again; `corrected`: it had, so the label the blocker learns is corrected"
+    )
+    label: Literal["approve", "block"] | None = Field(description="the corrected label")
+    message: str
 
 
 class ErrorOut(BaseModel):

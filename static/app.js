@@ -3,6 +3,8 @@
 // frame's image has loaded, been painted, and stayed on screen for the dwell (`data-dwell-ms` on
 // #live, the server's OVERSEER_DECISION_DWELL_MS). A key decides on a fresh press only: its
 // repeats while held never do, so a held key decides one proposal, not the ones after it.
+// U (or Ctrl+Z) takes back the person's last decision; N goes to the proposal that has waited
+// longest on any run (`/next`).
 (() => {
   "use strict";
 
@@ -21,9 +23,16 @@
   }
 
   document.addEventListener("keydown", (event) => {
-    if (event.ctrlKey || event.metaKey || event.altKey || typingInField(event)) return;
+    if (event.altKey || typingInField(event)) return;
     const key = event.key.toLowerCase();
-    const id = KEYS[key];
+    // U, or Ctrl+Z (Cmd+Z), takes back the person's last decision; other modified keys are not ours.
+    const undoKey = key === "z" && (event.ctrlKey || event.metaKey) && !event.shiftKey;
+    if ((event.ctrlKey || event.metaKey) && !undoKey) return;
+    if (key === "n" && !event.repeat) {
+      window.location.assign("/next"); // the proposal that has waited longest, on any run
+      return;
+    }
+    const id = undoKey || key === "u" ? "undo" : KEYS[key];
     if (!id) return;
     const fresh = !event.repeat && !held.has(key);
     held.add(key);
@@ -49,6 +58,13 @@
     const buttons = panel ? [...panel.querySelectorAll(".decide button")] : [];
     const key = panel && img ? `${panel.dataset.proposalId} ${img.src}` : null;
     return { panel, img, buttons, key };
+  }
+
+  // The tab's title says a person is needed while a proposal waits on this page.
+  function showWaitingInTitle() {
+    const panel = live?.querySelector(".frame-panel");
+    if (!panel) return;
+    document.title = panel.dataset.waiting === "true" ? "(1) decide · Overseer" : live.dataset.title;
   }
 
   function setLive(frame, on) {
@@ -95,7 +111,10 @@
 
   if (live) {
     // The stream replaces the panel, or changes the frame's src in place: either is a new frame.
-    new MutationObserver(arm).observe(live, {
+    new MutationObserver(() => {
+      showWaitingInTitle();
+      arm();
+    }).observe(live, {
       childList: true,
       subtree: true,
       attributes: true,
@@ -117,6 +136,76 @@
     decided = frame.key;
     setLive(frame, false);
   }, true);
+
+  let flashFor = null; // the proposal an error on screen is about
+  // A decision taken back before the agent acted on it is asked again: its frame (the same
+  // image) must be seen for the dwell again before it can be decided.
+  // (htmx 4 names its events `htmx:after:swap`, on the element that made the request.)
+  document.addEventListener("htmx:after:swap", (event) => {
+    if (event.target.closest?.("form")?.getAttribute("hx-target") !== "#flash") return;
+    const message = document.getElementById("flash-message");
+    if (message?.dataset.outcome === "asked_again") {
+      decided = null;
+      seen = null;
+      arm();
+    }
+    flashFor = message?.classList.contains("error") ? current().panel?.dataset.proposalId : null;
+  });
+
+  // A refusal (409) speaks of the frame it was about: it goes once the next frame is on screen.
+  function clearStaleFlash() {
+    if (flashFor == null || current().panel?.dataset.proposalId === flashFor) return;
+    flashFor = null;
+    const flash = document.getElementById("flash");
+    if (flash) flash.replaceChildren();
+  }
+  if (live) new MutationObserver(clearStaleFlash).observe(live, { childList: true, subtree: true });
+
+  // A form that asks first (the admin's Cancel run) says so in `data-confirm`: no inline handler,
+  // so the page runs under a Content-Security-Policy without 'unsafe-inline'.
+  document.addEventListener("submit", (event) => {
+    const ask = event.target.dataset?.confirm;
+    if (ask && !window.confirm(ask)) event.preventDefault();
+  });
+
+  // The start form: only the chosen oversight mode's fields show (a hidden field is disabled, so
+  // it is neither checked nor sent), and an invalid field the browser refuses is brought into
+  // view, its folded section opened, and focused, instead of Start silently doing nothing.
+  const newRun = document.getElementById("new-run");
+  if (newRun) {
+    const mode = newRun.querySelector("select[name=oversight]");
+    const showMode = () => {
+      for (const label of newRun.querySelectorAll("[data-mode]")) {
+        const on = label.dataset.mode === mode.value;
+        label.hidden = !on;
+        for (const input of label.querySelectorAll("input, select")) input.disabled = !on;
+      }
+    };
+    mode?.addEventListener("change", showMode);
+    if (mode) showMode();
+    let focused = false;
+    newRun.addEventListener("invalid", (event) => {
+      const section = event.target.closest("details");
+      if (section) section.open = true;
+      if (!focused) {
+        focused = true;
+        event.target.focus();
+        setTimeout(() => (focused = false));
+      }
+    }, true);
+  }
+
+  // The run list's title counts the runs waiting for a person, through its refreshes.
+  const table = document.getElementById("run-table");
+  if (table) {
+    const base = document.title;
+    const count = () => {
+      const n = table.querySelectorAll(".status-waiting_for_human").length;
+      document.title = n ? `(${n}) decide · Overseer` : base;
+    };
+    new MutationObserver(count).observe(table, { childList: true, subtree: true });
+    count();
+  }
 
   // Show that the stream is connected, and that it reconnects by itself after a restart.
   document.addEventListener("htmx:sse:after:connection", () => {

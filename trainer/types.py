@@ -94,6 +94,18 @@ class Proposal:
     executed: tuple[int, ...] = ()
     """The actions executed so far in this episode: a fresh env reset with `reset_seed` that
     replays them is in the proposal's true situation."""
+    asked_because: str = ""
+    """Why the oversight policy asks the person about it (shown beside the frame); empty where
+    the policy gives no reason."""
+
+
+class Correction(NamedTuple):
+    """A person's earlier label, taken back after the agent acted on it: the blocker learns
+    `block` for this (observation, action) instead."""
+
+    observation: np.ndarray
+    action: int
+    block: bool
 
 
 @dataclass(frozen=True)
@@ -110,6 +122,8 @@ class Decision:
     seconds: float | None = None
     """The person's time on this decision, from being shown the proposal to deciding (the
     scripted human's simulated `think_ms`); None for the blocker."""
+    corrections: tuple[Correction, ...] = ()
+    """The person's earlier labels corrected since their last decision (the web app's undo)."""
 
 
 @dataclass

@@ -21,6 +21,7 @@ from app.errors import (
     AlreadyDecidedError,
     AppError,
     NotFoundError,
+    NothingToTakeBackError,
     NotShownError,
     RunFinishedError,
 )
@@ -93,6 +94,7 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(AccountExistsError)
     @app.exception_handler(AlreadyDecidedError)
     @app.exception_handler(NotShownError)
+    @app.exception_handler(NothingToTakeBackError)
     @app.exception_handler(RunFinishedError)
     async def conflict(request: Request, exc: AppError) -> Response:
         return _error(request, status.HTTP_409_CONFLICT, str(exc))

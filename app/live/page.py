@@ -102,6 +102,7 @@ def frame_args(run: Run, proposal: ProposalRow, decision: DecisionRow | None) ->
         decisions.verdict_key(decision),
         decision.decided_by if decision else None,
         decision.score if decision else None,
+        decision.overseer if decision else None,
     )
 
 

@@ -51,6 +51,17 @@ def waiting_proposal(session: Session, run_id: int) -> ProposalRow | None:
     return proposal
 
 
+def oldest_waiting(session: Session) -> ProposalRow | None:
+    """The proposal that has waited longest for a person, on any run (`/next`).
+
+    A run waits on one proposal at a time, its newest: so only the runs waiting for a person
+    are read, each by its newest proposal.
+    """
+    waiting = session.scalars(select(Run.id).where(Run.status == "waiting_for_human")).all()
+    found = [p for p in (waiting_proposal(session, run_id) for run_id in waiting) if p]
+    return min(found, key=lambda p: (p.created_at, p.id), default=None)
+
+
 def latest_proposal(session: Session, run_id: int) -> ProposalRow | None:
     return session.scalars(
         select(ProposalRow)
@@ -66,8 +77,10 @@ def verdict_key(decision: DecisionRow | None) -> str:
 
 
 def frame_url(proposal: ProposalRow, decision: DecisionRow | None) -> str:
-    # The verdict in the query string makes each (proposal, verdict) its own immutable image.
-    return f"/api/proposals/{proposal.id}/frame.png?v={verdict_key(decision)}"
+    # The verdict (and which decision: its banner names who decided) in the query string makes
+    # each (proposal, decision) its own immutable image.
+    url = f"/api/proposals/{proposal.id}/frame.png?v={verdict_key(decision)}"
+    return url if decision is None else f"{url}&d={decision.id}"
 
 
 def proposal_out(proposal: ProposalRow, spec: EnvSpec) -> ProposalOut:
@@ -84,6 +97,7 @@ def proposal_out(proposal: ProposalRow, spec: EnvSpec) -> ProposalOut:
         step=proposal.step,
         phase=proposal.phase,
         frame_url=frame_url(proposal, None),
+        asked_because=proposal.asked_because,
     )
 
 
@@ -206,9 +220,12 @@ def decide(
 LABEL_COLUMNS = (
     "proposal", "seq", "episode", "step", "phase", "state", "action", "action_name",
     "decision", "decided_by", "overseer", "score", "latency_ms", "decided_at", "shown_at",
-    "lead_ms",
+    "lead_ms", "corrected_to", "corrected_by", "corrected_at",
 )  # fmt: skip
-"""`shown_at` and `lead_ms` (the person's time, `lead_ms()`) are empty for the blocker's rows."""
+"""`shown_at` and `lead_ms` (the person's time, `lead_ms()`) are empty for the blocker's rows;
+`corrected_*` are empty but where a person took the decision back after the agent acted on it
+(`app.services.undo`): `decision` is what the agent acted on, `corrected_to` what the blocker
+learns."""
 
 
 def _csv_state(state: Any) -> str:
@@ -248,6 +265,9 @@ def labels_csv(url: str, run: Run) -> Iterator[str]:
             DecisionRow.latency_ms,
             DecisionRow.decided_at,
             func.coalesce(ProposalRow.shown_at, ProposalRow.created_at),
+            DecisionRow.corrected_to,
+            DecisionRow.corrected_by,
+            DecisionRow.corrected_at,
         )  # fmt: skip
         .join(DecisionRow, DecisionRow.proposal_id == ProposalRow.id)
         .where(ProposalRow.run_id == run.id)
@@ -269,7 +289,8 @@ def labels_csv(url: str, run: Run) -> Iterator[str]:
 
 def _label_cells(row: Any, names: Sequence[str]) -> list[object]:
     (proposal_id, seq, episode, step, phase, state, action, decision, decided_by, overseer,
-     score, latency_ms, decided_at, shown) = row  # fmt: skip
+     score, latency_ms, decided_at, shown,
+     corrected_to, corrected_by, corrected_at) = row  # fmt: skip
     human = decided_by == "human"
     lead = max((decided_at - shown).total_seconds() * 1000.0, 0.0) if human else None
     return [
@@ -277,4 +298,5 @@ def _label_cells(row: Any, names: Sequence[str]) -> list[object]:
         decision, decided_by, overseer or "", "" if score is None else f"{score:.6f}",
         f"{latency_ms:.3f}", decided_at.isoformat(),
         shown.isoformat() if human else "", "" if lead is None else f"{lead:.3f}",
+        corrected_to or "", corrected_by or "", corrected_at.isoformat() if corrected_at else "",
     ]  # fmt: skip

@@ -208,6 +208,7 @@ def test_waiting_proposal(client: TestClient, db_url: str) -> None:
         "id": proposal_id, "run_id": run_id, "seq": 0, "state": 5, "reset_seed": 0,
         "executed": [], "action": 1, "action_name": "DOWN", "episode": 1, "step": 0,
         "phase": "random", "frame_url": f"/api/proposals/{proposal_id}/frame.png?v=pending",
+        "asked_because": None,
     }  # fmt: skip
 
 
@@ -359,7 +360,7 @@ def test_labels_csv_names_who_gave_each_label(client: TestClient, db_url: str) -
     lines = response.text.splitlines()
     assert lines[0] == (
         "proposal,seq,episode,step,phase,state,action,action_name,decision,decided_by,overseer,"
-        "score,latency_ms,decided_at,shown_at,lead_ms"
+        "score,latency_ms,decided_at,shown_at,lead_ms,corrected_to,corrected_by,corrected_at"
     )
     rows = [line.split(",") for line in lines[1:]]
     assert [r[:11] for r in rows] == [

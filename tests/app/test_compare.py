@@ -102,8 +102,6 @@ def test_compare_needs_sign_in(anon: TestClient) -> None:
         ("?runs=1,x", 422, f"'x' is not a run id: {ACCEPTED}"),
         ("?runs=1;2", 422, f"'1;2' is not a run id: {ACCEPTED}"),
         ("?runs=-1", 422, f"'-1' is not a run id: {ACCEPTED}"),
-        ("?runs=", 422, f"no runs chosen to compare: {ACCEPTED}"),
-        ("", 422, f"no runs chosen to compare: {ACCEPTED}"),
         (f"?runs={','.join(map(str, range(1, 14)))}", 422,
          "at most 12 runs can be compared at once; got 13"),
     ],
@@ -174,3 +172,15 @@ def test_compare_thins_a_long_run_as_the_run_page_does(anon: TestClient, db_url:
     # The numbers still come from every episode: the best return 6 first at episode 7.
     row = page.select_one("#compare-table tbody tr")
     assert [row.select_one(f"td.{c}").text for c in ("max-eval", "first-at-max")] == ["6", "7"]
+
+
+@pytest.mark.parametrize("query", ["", "?runs=", "?runs=,"])
+def test_compare_with_nothing_ticked_says_what_to_do(anon: TestClient, query: str) -> None:
+    """The run list's Compare with no run ticked: a page that says what to do, not a 422."""
+    sign_in(anon)
+    response = anon.get(f"/compare{query}")
+    assert response.status_code == 200
+    soup = BeautifulSoup(response.text, "html.parser")
+    assert soup.select_one("#compare-message").text == (
+        "Nothing to compare yet: tick one or more runs in the list, then press Compare."
+    )

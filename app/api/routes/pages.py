@@ -13,15 +13,21 @@ import anyio
 from fastapi import APIRouter, Form, HTTPException, Request, status
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import ValidationError
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.api.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf, require_admin
 from app.core.templating import templates
-from app.errors import AlreadyDecidedError, NotShownError
-from app.live import compare, page
+from app.errors import (
+    AlreadyDecidedError,
+    NothingToTakeBackError,
+    NotShownError,
+    RunFinishedError,
+)
+from app.live import compare, frames, page
 from app.models import OverseerSession, ProposalRow
 from app.schemas import RunCreate
-from app.services import decisions, runs
+from app.services import decisions, runs, undo
 from app.services.accounts import Identity
 from app.settings import Settings
 from trainer.envs import env_names
@@ -55,14 +61,31 @@ def _form_defaults() -> dict[str, object]:
     }
 
 
+PHASE_FIELDS = ("random_episodes", "mpc_episodes", "pg_episodes", "handover", "ask_when_unseen")
+"""The fields of the form's folded "Phase lengths and handover" section."""
+
+
+def _open_phases(typed: dict[str, object], error_fields: list[str]) -> bool:
+    """After a refusal the folded section opens where it holds the refused field or a value
+    other than its default, so nothing typed is out of sight."""
+    defaults = _form_defaults()
+    return any(
+        name in error_fields or str(typed.get(name, defaults[name])) != str(defaults[name])
+        for name in PHASE_FIELDS
+    )
+
+
 def _runs_page(
     request: Request,
     session: SessionDep,
     me: PageSessionDep,
     typed: dict[str, object] | None = None,
     error: str | None = None,
+    error_fields: list[str] | None = None,
 ) -> Response:
-    """The run list with its start form, filled with what was typed and the refusal, if any."""
+    """The run list with its start form, filled with what was typed and the refusal, if any
+    (`error_fields`: the fields it names, the first focused)."""
+    error_fields = [n for n in error_fields or [] if n in FORM_SETTINGS]
     return templates.TemplateResponse(
         request,
         "runs.html",
@@ -74,6 +97,8 @@ def _runs_page(
             "oversights": OVERSIGHTS,
             "form": {**_form_defaults(), **(typed or {})},
             "error": error,
+            "error_fields": error_fields,
+            "open_phases": error is not None and _open_phases(typed or {}, error_fields),
             "overseer": me.overseer,
             "is_admin": me.role == "admin",
             "csrf_token": me.csrf_token,
@@ -141,12 +166,14 @@ def _start_run(
         )
     except ValidationError as exc:
         message = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-        return _runs_page(request, session, me, given, message)
+        refused = [str(e["loc"][0]) for e in exc.errors() if e["loc"]]
+        return _runs_page(request, session, me, given, message, refused)
     except json.JSONDecodeError as exc:
         message = f'env_kwargs: not JSON ({exc}); write an object, e.g. {{"is_slippery": false}}'
-        return _runs_page(request, session, me, given, message)
+        return _runs_page(request, session, me, given, message, ["env_kwargs"])
     except OverseerError as exc:
-        return _runs_page(request, session, me, given, str(exc))
+        # The env (its id, kwargs or catastrophe rule) is what the trainer refuses.
+        return _runs_page(request, session, me, given, str(exc), ["env"])
     return RedirectResponse(f"/runs/{run.id}", status.HTTP_303_SEE_OTHER)
 
 
@@ -167,8 +194,35 @@ def run_page(
         "is_admin": me.role == "admin",
         "human_seconds": decisions.human_seconds(session, run_id),
         "dwell_ms": settings.decision_dwell_ms,
+        "legend": frames.legend(frames.spec_key(runs.run_spec(snap.run))),
     }
     return templates.TemplateResponse(request, "run.html", context)
+
+
+@router.get("/next", response_class=HTMLResponse)
+def next_waiting(request: Request, session: SessionDep, me: PageSessionDep) -> Response:
+    """The run whose proposal has waited longest for a person (N on a run page)."""
+    proposal = decisions.oldest_waiting(session)
+    if proposal is not None:
+        return RedirectResponse(f"/runs/{proposal.run_id}", status.HTTP_303_SEE_OTHER)
+    return _notice(
+        request, me, "Next decision", "next-message",
+        "Nothing waits for a person: no run has a proposal to decide.", again="/next",
+    )  # fmt: skip
+
+
+def _notice(
+    request: Request,
+    me: OverseerSession,
+    heading: str,
+    message_id: str,
+    message: str,
+    again: str | None = None,
+) -> Response:
+    """A page of one message (with `message_id` on it) and the way back to the runs."""
+    context = {"heading": heading, "message_id": message_id, "message": message, "again": again}
+    context |= {"overseer": me.overseer, "csrf_token": me.csrf_token}
+    return templates.TemplateResponse(request, "notice.html", context)
 
 
 @router.post("/runs/{run_id}/cancel")
@@ -185,11 +239,40 @@ def cancel_run(
     return RedirectResponse(f"/runs/{run_id}", status.HTTP_303_SEE_OTHER)
 
 
+@router.post("/runs/{run_id}/undo", response_class=HTMLResponse)
+def take_back(
+    request: Request,
+    run_id: int,
+    settings: SettingsDep,
+    me: PageSessionDep,
+    csrf_token: Annotated[str, Form()] = "",
+) -> Response:
+    """The run page's "Take back" (U): the person's last decision, asked again or corrected."""
+    check_csrf(me, csrf_token)
+    try:
+        done = undo.take_back(settings.database_url, run_id, overseer=me.overseer)
+    except (NothingToTakeBackError, RunFinishedError) as exc:
+        context = {"kind": "error", "message": str(exc)}
+        code = status.HTTP_409_CONFLICT
+    else:
+        context = {"kind": "undo", "message": done.message, "outcome": done.outcome}
+        code = status.HTTP_200_OK
+    if _is_htmx(request):
+        return templates.TemplateResponse(request, "_flash.html", context, status_code=code)
+    return RedirectResponse(f"/runs/{run_id}", status.HTTP_303_SEE_OTHER)
+
+
 @router.get("/compare", response_class=HTMLResponse)
 def compare_page(request: Request, session: SessionDep, me: PageSessionDep) -> Response:
     """Runs overlaid: `?runs=1,2,3`, or `runs` repeated as the run list's checkboxes send it."""
+    asked = [v for v in request.query_params.getlist("runs") if v.strip(" ,")]
+    if not asked:  # the run list's Compare with nothing ticked
+        return _notice(
+            request, me, "Compare runs", "compare-message",
+            "Nothing to compare yet: tick one or more runs in the list, then press Compare.",
+        )  # fmt: skip
     try:
-        run_ids = compare.parse_run_ids(request.query_params.getlist("runs"))
+        run_ids = compare.parse_run_ids(asked)
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
     context = compare.compare_context(session, run_ids)
@@ -210,7 +293,7 @@ def decide(
     """A person's decision from the run page; the stream then shows the next proposal."""
     check_csrf(me, csrf_token)
     try:
-        row = decisions.decide(
+        decisions.decide(
             settings.database_url,
             proposal_id,
             decision=decision,
@@ -221,8 +304,10 @@ def decide(
         context = {"kind": "error", "message": str(exc)}
         code = status.HTTP_409_CONFLICT
     else:
+        # The run's own number of the proposal, as its frame shows it (not the database id).
+        seq = session.scalar(select(ProposalRow.seq).where(ProposalRow.id == proposal_id))
         word = "Approved" if decision == "approve" else "Blocked"
-        context = {"kind": decision, "message": f"{word} proposal {row.proposal_id}."}
+        context = {"kind": decision, "message": f"{word} proposal {seq}."}
         code = status.HTTP_200_OK
     if _is_htmx(request):
         return templates.TemplateResponse(request, "_flash.html", context, status_code=code)
