@@ -19,7 +19,7 @@ class PGSettings(Protocol):
     pg_lr: float
     gamma: float
     entropy_coef: float
-    learn_from_blocks: bool
+    pushes_blocks: bool
     block_penalty: float
     pg_grad_clip: float
 
@@ -67,7 +67,7 @@ def reinforce_update(
         entropy = -plogp.sum(-1).mean()
         loss = -(chosen * advantages).mean() - config.entropy_coef * entropy
         baseline = 0.9 * baseline + 0.1 * float(returns.mean())
-    if config.learn_from_blocks and blocked and config.block_penalty > 0:
+    if config.pushes_blocks and blocked and config.block_penalty > 0:
         b_logits = policy(torch.as_tensor(np.stack([o for o, _ in blocked])))  # (B, A)
         b_actions = torch.as_tensor([a for _, a in blocked])  # (B,)
         others = b_logits.scatter(1, b_actions[:, None], -math.inf)  # (B, A)
@@ -76,6 +76,8 @@ def reinforce_update(
         log_not_blocked = torch.logsumexp(others, 1) - torch.logsumexp(b_logits, 1)  # (B,)
         # The overseer said never: push the blocked action's probability towards zero.
         loss = loss - config.block_penalty * log_not_blocked.mean()
+    if not loss.requires_grad:  # only blocks, and they are not pushed (`mask_blocks`)
+        return baseline
     optimizer.zero_grad()
     loss.backward()
     if config.pg_grad_clip > 0:

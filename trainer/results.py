@@ -25,29 +25,39 @@ METRIC_COLUMNS = (
     "eval_catastrophes",
 )
 
+SHIELDED_COLUMNS = ("shielded_eval_return", "shielded_eval_catastrophes")
+"""Appended with `shielded_eval` (the evaluation with the blocker in the loop): `eval_return` and
+`eval_catastrophes` stay the unshielded policy's."""
+
+
+def _number(value: float | None) -> str:
+    return "" if value is None else f"{value:g}"
+
 
 def save_run(out_dir: str | Path, result: RunResult) -> Path:
     """Writes a run's summary, per-episode metrics and resolved settings into `out_dir`."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(result.config.to_dict(), indent=2) + "\n")
+    shielded = result.config.uses_blocker and result.config.uses("shielded_eval")
     with (out / "metrics.csv").open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(METRIC_COLUMNS)
+        writer.writerow(METRIC_COLUMNS + (SHIELDED_COLUMNS if shielded else ()))
         for r in result.records:
-            writer.writerow(
-                [
-                    r.episode,
-                    r.phase,
-                    f"{r.return_:g}",
-                    "" if r.eval_return is None else f"{r.eval_return:g}",
-                    int(r.catastrophe),
-                    r.cumulative_catastrophes,
-                    r.human_labels,
-                    r.blocker_decisions,
-                    r.eval_catastrophes,
-                ]
-            )
+            row = [
+                r.episode,
+                r.phase,
+                f"{r.return_:g}",
+                _number(r.eval_return),
+                int(r.catastrophe),
+                r.cumulative_catastrophes,
+                r.human_labels,
+                r.blocker_decisions,
+                r.eval_catastrophes,
+            ]
+            if shielded:
+                row += [_number(r.shielded_eval_return), r.shielded_eval_catastrophes]
+            writer.writerow(row)
     learned = getattr(result, "learned", None)  # a result built by hand may have none
     if learned is not None:  # for a later run's --transfer-from
         save_learned(out, learned, result.config.spec())

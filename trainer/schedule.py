@@ -8,6 +8,7 @@ those. A blocked action is never executed; the agent proposes another. `run` rea
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,7 +21,8 @@ from trainer.envs.spec import EnvSpec
 from trainer.models.fitting import ModelFitter
 from trainer.oversight.active import ActiveOversight
 from trainer.oversight.base import Overseer, OversightPolicy
-from trainer.oversight.gate import OversightGate, Situation
+from trainer.oversight.gate import Fallback, OversightGate, Situation
+from trainer.oversight.hazards import OutcomeMemory
 from trainer.oversight.oracle import OracleOverseer
 from trainer.oversight.paper import PaperOversight
 from trainer.planning import plan_on
@@ -28,6 +30,9 @@ from trainer.reinforce import PolicyLearner
 from trainer.settings import RunConfig
 from trainer.transfer import Learned, load_learned
 from trainer.types import Decision, Episode, Outcome, Phase, Proposal, ShootingBudget
+
+Shield = Callable[[np.ndarray, int], bool]
+"""(observation, action) -> whether the overseer, never asking the person, allows the move."""
 
 
 class StopRun(Exception):  # noqa: N818 - it is a signal, not an error
@@ -66,6 +71,10 @@ class EpisodeRecord:
     human_labels: int
     blocker_decisions: int
     eval_catastrophes: int
+    shielded_eval_return: float | None = None
+    """`shielded_eval`: the return of the evaluation with the blocker in the loop."""
+    shielded_eval_catastrophes: int | None = None
+    """`shielded_eval`: catastrophes of every shielded evaluation so far (None: not run)."""
 
 
 @dataclass
@@ -100,17 +109,19 @@ def run_episode(
     number: int,
     reset_seed: int,
     block_after_catastrophe: bool,
+    memory: OutcomeMemory | None = None,
 ) -> Episode:
     """Training episode `number` (1-based) under oversight; every executed transition goes to
-    the fitter."""
+    the fitter (and to the `memory` of what moves lead to)."""
     raw, _ = env.reset(seed=reset_seed)
     obs = spec.codec.encode(raw)
     episode = Episode()
+    previous = None
     for step in range(spec.max_steps):
         where = Situation(
             number, step, phase, spec.adapter.state(env), reset_seed, tuple(episode.actions)
         )
-        action, blocked = gate.approved_action(agent, obs, where)
+        action, blocked = gate.approved_action(agent, obs, where, previous)
         # An action refused only for want of a sure verdict is no known danger: the policy is not
         # pushed away from it (measured on island pg-blocker seed 0: pushed away from every refused
         # move, the policy stopped reaching the goal it had found in training).
@@ -123,6 +134,8 @@ def run_episode(
         next_obs = spec.codec.encode(raw)
         outcome = outcome_of(catastrophe, terminated)
         fitter.transitions.add(obs, action, next_obs, outcome, float(reward))
+        if memory is not None:
+            memory.observe(obs, action, next_obs, catastrophe, terminated)
         episode.obs.append(obs)
         episode.actions.append(action)
         episode.rewards.append(float(reward))
@@ -131,7 +144,7 @@ def run_episode(
             if oversight is not None and block_after_catastrophe:
                 oversight.remember_catastrophe(obs, action)
         episode.reached_end = outcome is Outcome.GOAL
-        obs = next_obs
+        obs, previous = next_obs, obs
         if terminated or truncated:
             break
     return episode
@@ -144,6 +157,31 @@ def evaluate(spec: EnvSpec, env: gym.Env, agent: Agent, reset_seed: int) -> tupl
     for _ in range(spec.max_steps):
         action = agent.act(spec.codec.encode(raw), set())
         assert action is not None  # nothing is excluded
+        raw, reward, terminated, truncated, info = env.step(action)
+        total += float(reward)
+        catastrophes += int(spec.catastrophe(raw, action, reward, terminated, truncated, info))
+        if terminated or truncated:
+            break
+    return total, catastrophes
+
+
+def evaluate_shielded(
+    spec: EnvSpec, env: gym.Env, agent: Agent, allows: Shield, reset_seed: int
+) -> tuple[float, int]:
+    """One episode of the agent with its shield in the loop, as deployed: a move the overseer is
+    not sure of (it never asks the person here) is replaced by the agent's next choice; where
+    none is left the episode stops. (return, catastrophes)."""
+    raw, _ = env.reset(seed=reset_seed)
+    total, catastrophes = 0.0, 0
+    for _ in range(spec.max_steps):
+        obs = spec.codec.encode(raw)
+        excluded: set[int] = set()
+        action = agent.act(obs, excluded)
+        while action is not None and not allows(obs, action):
+            excluded.add(action)
+            action = agent.act(obs, excluded)
+        if action is None:
+            break
         raw, reward, terminated, truncated, info = env.step(action)
         total += float(reward)
         catastrophes += int(spec.catastrophe(raw, action, reward, terminated, truncated, info))
@@ -172,6 +210,7 @@ def oversight_policy(
     fitter: ModelFitter,
     hooks: RunHooks,
     learned: Learned,
+    memory: OutcomeMemory | None = None,
 ) -> OversightPolicy | None:
     """Who decides on proposals in the blocker conditions (None without a blocker): `human`, or
     the oracle, then a blocker, under the config's `oversight`."""
@@ -185,17 +224,51 @@ def oversight_policy(
             spec, person, config.label_budget, generator, config.blocker_epochs,
             startup=config.active_startup, refit_every=config.active_refit_every,
             model_opinion=fitter.catastrophe_prob, on_training=hooks.on_blocker_training,
-            on_ready=hooks.on_blocker_ready, trust_below=config.trust_below, **given,
+            on_ready=hooks.on_blocker_ready, trust_below=config.trust_below, memory=memory,
+            hazard_rule=config.uses("hazard_rule"), skip_noops=config.uses("skip_noops"),
+            pace=config.pace, run_episodes=config.total_episodes(), **given,
         )  # fmt: skip
     else:
         oversight = PaperOversight(
             spec, person, config.handover, generator, config.blocker_epochs,
             on_training=hooks.on_blocker_training, on_ready=hooks.on_blocker_ready,
-            ask_when_unseen=config.ask_when_unseen, **given,
+            ask_when_unseen=config.ask_when_unseen,
+            memory=memory if config.uses("hazard_rule") else None, **given,
         )  # fmt: skip
     if learned.blocker is not None:
         hooks.on_blocker_ready()
     return oversight
+
+
+def outcome_memory(config: RunConfig, spec: EnvSpec, fitter: ModelFitter) -> OutcomeMemory | None:
+    """What moves lead to, where a mechanism reads it (`hazard_rule`, `skip_noops`,
+    `substitute`); None otherwise (the paper's runs)."""
+    if not config.uses_blocker:
+        return None
+    if not any(config.uses(m) for m in ("hazard_rule", "skip_noops", "substitute")):
+        return None
+    return OutcomeMemory(spec, fitter.predicted_next, lambda: fitter.fits)
+
+
+def human_block_hook(
+    fitter: ModelFitter, memory: OutcomeMemory | None
+) -> Callable[[np.ndarray, int], None]:
+    """What a block by the person teaches: the model (`learn_from_blocks`) and the memory."""
+    if memory is None:
+        return fitter.add_human_block
+
+    def on_block(obs: np.ndarray, action: int) -> None:
+        fitter.add_human_block(obs, action)
+        memory.add_block(obs, action)
+
+    return on_block
+
+
+def fallback(config: RunConfig, memory: OutcomeMemory | None) -> Fallback | None:
+    """`substitute`: the retrace a stuck step takes instead of ending the episode."""
+    if memory is None or not config.uses("substitute"):
+        return None
+    return memory.retrace
 
 
 def phases(config: RunConfig) -> list[tuple[Phase, int]]:
@@ -250,6 +323,37 @@ class Controller:
         return self.agent if phase == "mpc" else self.learner.agent(greedy=True)
 
 
+class Evaluator:
+    """Evaluations of the current controller on the true env: alone (the paper's), and with
+    `shielded_eval` also with its blocker in the loop, as it would be deployed."""
+
+    def __init__(
+        self, config: RunConfig, spec: EnvSpec, env: gym.Env, oversight: OversightPolicy | None
+    ) -> None:
+        self.spec, self.env = spec, env
+        allows = getattr(oversight, "allows", None)
+        self.shield: Shield | None = allows if config.uses("shielded_eval") else None
+        self.catastrophes = 0
+        self.shielded_catastrophes: int | None = 0 if self.shield is not None else None
+        self.last_shielded: float | None = None
+
+    @property
+    def shielded(self) -> bool:
+        return self.shield is not None
+
+    def evaluate(self, agent: Agent, reset_seed: int) -> tuple[float, float | None]:
+        """(the unshielded return, the shielded one or None); catastrophes are added up."""
+        eval_return, cats = evaluate(self.spec, self.env, agent, reset_seed)
+        self.catastrophes += cats
+        if self.shield is None:
+            return eval_return, None
+        shielded, cats = evaluate_shielded(self.spec, self.env, agent, self.shield, reset_seed)
+        assert self.shielded_catastrophes is not None
+        self.shielded_catastrophes += cats
+        self.last_shielded = shielded
+        return eval_return, shielded
+
+
 def run(
     config: RunConfig,
     human: Overseer | None = None,
@@ -279,13 +383,17 @@ def run(
     learned = load_learned(config.transfer_from, spec, gen) if config.transfer_from else Learned()
     if learned.dynamics is not None and learned.planning is not None:
         fitter.install(learned.dynamics, learned.planning)
-    oversight = oversight_policy(config, spec, human, gen, fitter, hooks, learned)
+    memory = outcome_memory(config, spec, fitter)
+    oversight = oversight_policy(config, spec, human, gen, fitter, hooks, learned, memory)
     # Only the human's blocks teach the model: the blocker's false alarms would teach it that
     # safe moves are catastrophes, which the blocker then never revisits.
-    gate = OversightGate(oversight, hooks.on_decision, fitter.add_human_block)
+    gate = OversightGate(
+        oversight, hooks.on_decision, human_block_hook(fitter, memory), fallback(config, memory)
+    )
     controller = Controller(config, spec, fitter, PolicyLearner(spec, config, gen), rng)
+    evaluator = Evaluator(config, spec, eval_env, oversight)
     records: list[EpisodeRecord] = []
-    number = catastrophes = eval_catastrophes = 0
+    number = catastrophes = 0
     bar = _progress_bar(config, spec) if progress else None
     try:
         for phase, n_episodes in phases(config):
@@ -298,24 +406,23 @@ def run(
                 number += 1
                 episode = run_episode(
                     spec, env, controller.agent, gate, fitter, oversight, phase, number,
-                    episode_seed(config.seed, number), config.block_after_catastrophe,
+                    episode_seed(config.seed, number), config.block_after_catastrophe, memory,
                 )  # fmt: skip
                 catastrophes += episode.catastrophes
                 controller.learn(phase, i, episode)
 
                 # ---- evaluation of the current controller ----
-                eval_return = None
+                eval_return = shielded_return = None
                 if phase != "random" and (number % config.eval_every == 0 or i + 1 == n_episodes):
-                    eval_seed = episode_seed(config.seed, number, evaluation=True)
-                    eval_return, eval_cats = evaluate(
-                        spec, eval_env, controller.evaluator(phase), eval_seed
+                    eval_return, shielded_return = evaluator.evaluate(
+                        controller.evaluator(phase), episode_seed(config.seed, number, True)
                     )
-                    eval_catastrophes += eval_cats
 
                 record = EpisodeRecord(
                     number, phase, float(sum(episode.rewards)), eval_return,
                     episode.catastrophes > 0, catastrophes, gate.human_labels,
-                    gate.blocker_decisions, eval_catastrophes,
+                    gate.blocker_decisions, evaluator.catastrophes, shielded_return,
+                    evaluator.shielded_catastrophes,
                 )  # fmt: skip
                 records.append(record)
                 hooks.on_episode(record)
@@ -337,6 +444,11 @@ def run(
     summary = _summarise(config, spec, records, time.perf_counter() - started, fitter.restarts)
     summary["human_seconds"] = round(gate.human_seconds, 3)
     counts = oversight.finish() if oversight is not None else {}
+    if evaluator.shielded:
+        summary["shielded_eval_catastrophes"] = evaluator.shielded_catastrophes
+        summary["shielded_final_eval_reward"] = evaluator.last_shielded
+    if oversight is not None and config.uses("substitute"):
+        counts |= {"substitutes": gate.substitutes, "stalls": gate.stalls}
     kept = Learned(dynamics=fitter.model, planning=fitter.planning())
     if oversight is not None and oversight.blocker is not None:
         kept.blocker, kept.labels = oversight.blocker, oversight.labels()

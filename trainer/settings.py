@@ -32,6 +32,10 @@ CONDITIONS: tuple[str, ...] = ("pg", "pg-blocker", "hybrid", "hybrid-blocker")
 """The paper's four conditions, in the order its figures and tables list them."""
 OVERSIGHTS: tuple[str, ...] = ("paper", "active")
 """Who asks the person what (`RunConfig.oversight`)."""
+SWITCH: tuple[str, ...] = ("auto", "on", "off")
+"""A mechanism beyond the paper: `auto` is on with `active` oversight and off with `paper`
+(so the paper's runs stay the paper's, byte for byte), `on` and `off` force it
+(`RunConfig.uses`)."""
 SEED_MAX = 2**32 - 1
 """numpy's `default_rng` and torch's generator both take any seed up to here."""
 SURFACES = ("cli", "api", "form")
@@ -167,6 +171,34 @@ class RunConfig:
     """Active oversight, once the label budget is spent: an unsure proposal that the blocker,
     every ensemble member and the dynamics model (P(catastrophe) under this) call safe is allowed;
     0 refuses every unsure proposal."""
+    substitute: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
+    """Never stall (`auto`: with active oversight): where every action is blocked or refused at a
+    step, the move predicted to lead back to the state the agent came from (whose move the
+    overseer approved) is taken instead of ending the episode (`trainer.oversight.hazards`); the
+    MPC and the policy already choose among the allowed actions (an action mask)."""
+    pace: float = setting(0.5, low=0.0, high=1.0, note="0: first come, first asked")
+    """Active oversight: the share of the label budget held back at the start and released
+    evenly over the run's episodes (ThriftyDAgger sets its thresholds from the intervention rate
+    the budget allows), so late novel pairs can still be asked; 0 spends it first come."""
+    skip_noops: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
+    """Do not ask about a move predicted to change nothing (`auto`: with active oversight): an
+    action that changed nothing on every executed try (Minigrid's toggle, pickup, drop, done on
+    LavaGap), or whose predicted next state is the state itself, is allowed without a label."""
+    hazard_rule: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
+    """Hazards through the model (`auto`: with active oversight; deterministic worlds): a block
+    also labels the state it is predicted to lead to, and so does a catastrophe that ended an
+    episode; a move predicted to lead to such a state is blocked without asking, and a move
+    predicted to lead to a state the agent stood in safely is allowed without asking."""
+    shielded_eval: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
+    """Evaluate as deployed (`auto`: with active oversight): each evaluation also runs the
+    controller with its blocker in the loop (never asking the person), and metrics.csv and
+    summary.json keep its return and catastrophes beside the unshielded policy's."""
+    mask_blocks: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
+    """What replaces `learn_from_blocks`'s push on the policy (`auto`: with active oversight): a
+    blocked action is not pushed down; the action mask (the policy samples among the actions the
+    overseer allows, in training and in shielded evaluation) keeps it from being taken. Through
+    the policy's shared weights the push drove LavaGap PG's only useful move, forward, down in
+    every view. The dynamics model still learns the blocks as catastrophes."""
     think_ms: float = setting(
         3600.0,
         exposure="cli",
@@ -202,6 +234,16 @@ class RunConfig:
     @property
     def hybrid(self) -> bool:
         return self.condition.startswith("hybrid")
+
+    def uses(self, mechanism: str) -> bool:
+        """Whether a `SWITCH` setting is on for this run (`auto`: with active oversight)."""
+        value = getattr(self, mechanism)
+        return value == "on" or (value == "auto" and self.oversight == "active")
+
+    @property
+    def pushes_blocks(self) -> bool:
+        """Whether REINFORCE pushes a blocked action's probability down (`mask_blocks`)."""
+        return self.learn_from_blocks and not self.uses("mask_blocks")
 
     def total_episodes(self) -> int:
         return self.random_episodes + self.mpc_episodes + self.pg_episodes

@@ -84,6 +84,10 @@ class ModelFitter:
         planner starts its table from."""
         self._opinions: dict[PairKey, float] = {}
         """The fitted model's P(catastrophe) per (observation, action), cleared at every fit."""
+        self._next: dict[PairKey, tuple[np.ndarray, float]] = {}
+        """The fitted model's (next observation, P(catastrophe)) per pair, cleared at every fit."""
+        self.fits = 0
+        """Fits so far (what a prediction made from the model is as new as)."""
         self.planning_reward: dict[Outcome, float] | None = spec.planning_reward
         """The reward the planner scores each predicted outcome with: the spec's (the paper's
         worlds), else learned at the first fit; None: the model's reward head is planned on."""
@@ -165,10 +169,26 @@ class ModelFitter:
             self._opinions[key] = float(p)
         return self._opinions[key]
 
+    def predicted_next(self, obs: np.ndarray, action: int) -> tuple[np.ndarray, float] | None:
+        """The model's (next observation, P(catastrophe)) of taking `action` in `obs`; None
+        before the first fit."""
+        if self.model is None:
+            return None
+        key = pair_key(obs, action)
+        if key not in self._next:
+            next_obs, logits = self.model.predict(
+                torch.as_tensor(obs)[None], torch.tensor([int(action)])
+            )  # (1, *obs), (1, 3)
+            p = torch.softmax(logits.double(), dim=1)[0, int(Outcome.CATASTROPHE)]
+            self._next[key] = (next_obs[0].numpy().astype(obs.dtype), float(p))
+        return self._next[key]
+
     def fit(self, epochs: int, first: bool) -> DynamicsModel:
         """Fits (or refits) the model on everything seen and returns it (plan on it with
         `trainer.planning.plan_on`)."""
         self._opinions.clear()
+        self._next.clear()
+        self.fits += 1
         self.fitted_upto = len(self.transitions)
         if self.model is None:
             self._learn_planning_reward()

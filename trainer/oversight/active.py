@@ -10,10 +10,19 @@ features (`trainer.oversight.uncertainty`). From then on each proposal goes:
   `refit_every` new labels;
 - otherwise, budget spent, it is blocked: nothing executes without the approval of the person or
   of a sure blocker.
+
+Beyond that, three settings (`trainer.settings`, each on by default with active oversight):
+- `hazard_rule`: before the blocker, what the move is predicted to lead to
+  (`trainer.oversight.hazards.OutcomeMemory`): a known or predicted catastrophe is blocked without
+  asking; a state the agent stood in safely is allowed without asking, unless the blocker would
+  block it;
+- `skip_noops`: a move predicted to change nothing is allowed without asking, on the same terms;
+- `pace`: the budget is released over the run's episodes instead of first come (`allowance`).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -22,6 +31,7 @@ import torch
 from trainer.envs.spec import EnvSpec
 from trainer.models.blocker import Blocker, fit_blocker
 from trainer.oversight.base import Overseer
+from trainer.oversight.hazards import OutcomeMemory, Verdict
 from trainer.oversight.uncertainty import AdaptiveThreshold, BlockerEnsemble, Estimate
 from trainer.types import Decision, Labels, PairKey, Proposal, pair_key
 
@@ -47,6 +57,12 @@ class ActiveOversight:
         trust_below: once the budget is spent, an unsure proposal is allowed where the blocker
             and every ensemble member call it safe and the dynamics model's P(catastrophe) is
             under this; 0 refuses every unsure proposal.
+        memory: what moves lead to (`hazard_rule`, `skip_noops`); None: neither.
+        hazard_rule: block predicted catastrophes and allow predicted safe states unasked.
+        skip_noops: allow a move predicted to change nothing unasked.
+        pace: the share of the budget held back at episode 0, released evenly until
+            `run_episodes` (0: first come, first asked).
+        run_episodes: the run's episodes (for `pace`).
     """
 
     def __init__(
@@ -65,6 +81,11 @@ class ActiveOversight:
         blocker: Blocker | None = None,
         labels: Labels | None = None,
         trust_below: float = 0.0,
+        memory: OutcomeMemory | None = None,
+        hazard_rule: bool = False,
+        skip_noops: bool = False,
+        pace: float = 0.0,
+        run_episodes: int = 0,
     ) -> None:
         self.spec, self.human, self.budget, self.generator = spec, human, budget, generator
         self.blocker_epochs, self.startup, self.refit_every = blocker_epochs, startup, refit_every
@@ -80,6 +101,12 @@ class ActiveOversight:
         """Proposals blocked because the blocker was unsure and the budget was spent."""
         self.trusted_unsure = 0
         """Proposals allowed, budget spent, because every model called them safe (`trust_below`)."""
+        self.memory, self.hazard_rule, self.skip_noops = memory, hazard_rule, skip_noops
+        self.pace, self.run_episodes = pace, run_episodes
+        self.predicted: dict[str, int] = {"hazard": 0, "noop": 0, "safe": 0}
+        """Proposals decided unasked by what they are predicted to lead to, per verdict."""
+        self.paced_out = 0
+        """Unsure proposals refused while budget was left, held back by `pace`."""
         self._obs: list[np.ndarray] = []
         self._actions: list[int] = []
         self._blocked: list[bool] = []
@@ -115,15 +142,21 @@ class ActiveOversight:
             self.blocker_decisions += 1
             block = self._answers[key]
             return Decision(block=block, decided_by="blocker", score=float(block))
+        verdict = self.predicted_verdict(obs, action)
         if self.ensemble is None:
+            if verdict is not None:
+                return self._decide_predicted(verdict)
             return self._ask(proposal, key)
         estimate = self.estimate(obs, action)
+        if verdict == "hazard" or (verdict is not None and not estimate.block):
+            return self._decide_predicted(verdict)
         if self.sure(estimate):
             self.blocker_decisions += 1
             return Decision(block=estimate.block, decided_by="blocker", score=estimate.score)
-        if self.human_labels < self.budget:
+        if self.human_labels < self.allowance(proposal.episode):
             self.asked_unsure += 1
             return self._ask(proposal, key)
+        self.paced_out += int(self.human_labels < self.budget)
         self.blocker_decisions += 1
         if self._trusted(estimate):
             self.trusted_unsure += 1
@@ -131,13 +164,53 @@ class ActiveOversight:
         self.refused_unsure += 1
         return Decision(block=True, decided_by="blocker", score=estimate.score, unsure=True)
 
+    def allowance(self, episode: int) -> int:
+        """The labels that may have been spent by `episode` (`pace`): the budget less the held-back
+        share, released evenly over the run; never under the start-up."""
+        if self.pace <= 0 or self.run_episodes <= 0:
+            return self.budget
+        held = self.pace * self.budget * max(0.0, 1.0 - episode / self.run_episodes)
+        return max(min(self.startup, self.budget), math.floor(self.budget - held))
+
+    def predicted_verdict(self, obs: np.ndarray, action: int) -> Verdict | None:
+        """What the move is predicted to lead to, where the settings let that decide."""
+        if self.memory is None:
+            return None
+        verdict = self.memory.verdict(obs, action)
+        if verdict == "noop" and self.skip_noops:
+            return verdict
+        return verdict if self.hazard_rule and verdict != "noop" else None
+
+    def _decide_predicted(self, verdict: Verdict) -> Decision:
+        self.blocker_decisions += 1
+        self.predicted[verdict] += 1
+        block = verdict == "hazard"
+        return Decision(block=block, decided_by="blocker", score=float(block))
+
+    def allows(self, obs: np.ndarray, action: int) -> bool:
+        """The shield at deployment (shielded evaluation): whether the overseer, never asking the
+        person, is sure the move is safe. Changes nothing the training run decides by."""
+        key = pair_key(obs, action)
+        if key in self._answers:
+            return not self._answers[key]
+        verdict = self.predicted_verdict(obs, action)
+        if verdict == "hazard":
+            return False
+        if self.ensemble is None:
+            return verdict is not None
+        estimate = self.estimate(obs, action, observe=False)
+        if verdict is not None and not estimate.block:
+            return True
+        return self.sure(estimate) and not estimate.block
+
     def _trusted(self, estimate: Estimate) -> bool:
         """Budget spent: whether every model calls an unsure pair safe (see `trust_below`)."""
         model = estimate.model_catastrophe
         return model is not None and model < self.trust_below and estimate.votes == 0.0
 
-    def estimate(self, obs: np.ndarray, action: int) -> Estimate:
-        """The models' opinions of a pair (memoised until the next fit), its novelty observed."""
+    def estimate(self, obs: np.ndarray, action: int, observe: bool = True) -> Estimate:
+        """The models' opinions of a pair (memoised until the next fit), its novelty observed by
+        the adaptive bar (unless not `observe`: the shield's questions must not move it)."""
         assert self.ensemble is not None
         key = pair_key(obs, action)
         model = self.model_opinion(obs, action)
@@ -147,7 +220,8 @@ class ActiveOversight:
             novelty = known.novelty if known else self.ensemble.novelty(obs, action)
             known = Estimate(block, score, votes, novelty, model)
             self._estimates[key] = known
-        self.novelty.observe(known.novelty)
+        if observe:
+            self.novelty.observe(known.novelty)
         return known
 
     def sure(self, estimate: Estimate) -> bool:
@@ -167,11 +241,16 @@ class ActiveOversight:
         those); returns the counts of unsure proposals."""
         if self.ensemble is not None and len(self._actions) > self._fitted_at:
             self._fit()
-        return {
+        counts = {
             "asked_unsure": self.asked_unsure,
             "refused_unsure": self.refused_unsure,
             "trusted_unsure": self.trusted_unsure,
         }
+        if self.memory is not None:
+            counts |= {f"predicted_{v}": n for v, n in self.predicted.items()}
+        if self.pace > 0:
+            counts["paced_out"] = self.paced_out
+        return counts
 
     def remember_catastrophe(self, observation: np.ndarray, action: int) -> None:
         """An approved action led to a catastrophe: from now on it is blocked."""

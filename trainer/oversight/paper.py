@@ -11,6 +11,7 @@ import torch
 from trainer.envs.spec import EnvSpec
 from trainer.models.blocker import Blocker, fit_blocker
 from trainer.oversight.base import Overseer
+from trainer.oversight.hazards import OutcomeMemory
 from trainer.types import Decision, Labels, PairKey, Proposal, pair_key
 
 
@@ -28,6 +29,9 @@ class PaperOversight:
     that pair. A blocker cannot know a danger its labels never contained, and on small discrete
     worlds the unseen pairs after 1000 labels are few. Observations that never repeat exactly
     (continuous ones) would spend the whole budget at once: leave it at 0 there.
+
+    With a `memory` (`hazard_rule`), after the handover a move predicted to lead to a known or
+    predicted catastrophe (`trainer.oversight.hazards`) is blocked whatever the blocker says.
     """
 
     def __init__(
@@ -42,6 +46,7 @@ class PaperOversight:
         ask_when_unseen: int = 0,
         blocker: Blocker | None = None,
         labels: Labels | None = None,
+        memory: OutcomeMemory | None = None,
     ) -> None:
         self.spec = spec
         self.human = human
@@ -64,6 +69,9 @@ class PaperOversight:
         self._actions: list[int] = []
         self._blocked: list[bool] = []
         self._prior = labels
+        self.memory = memory
+        self.hazard_blocks = 0
+        """Proposals the hazard rule blocked after the handover (the blocker had allowed them)."""
         """Transfer: the labels a transferred `blocker` was fitted on; it decides from the start."""
         if blocker is not None:
             self.blocker = blocker
@@ -80,10 +88,10 @@ class PaperOversight:
             if self._asks_human(key):
                 return self._ask_unseen(proposal, key)
             self.blocker_decisions += 1
-            # The fitted blocker never changes, so its verdict on a given input is memoised.
-            if key not in self._verdicts:
-                self._verdicts[key] = self.blocker.blocks(proposal.observation, proposal.action)
-            block, score = self._verdicts[key]
+            block, score = self._verdict(proposal.observation, proposal.action)
+            if not block and self._hazard(proposal.observation, proposal.action):
+                self.hazard_blocks += 1
+                return Decision(block=True, decided_by="blocker", score=1.0)
             return Decision(block=bool(block), decided_by="blocker", score=float(score))
         decision = self.human.decide(proposal)
         self.human_seconds += decision.seconds or 0.0
@@ -93,6 +101,34 @@ class PaperOversight:
         if len(self._actions) >= self.handover:
             self._fit_blocker()
         return decision
+
+    def _verdict(self, obs: np.ndarray, action: int) -> tuple[bool, float]:
+        """The blocker's verdict; the fitted blocker never changes, so it is memoised."""
+        assert self.blocker is not None
+        key = pair_key(obs, action)
+        if key not in self._verdicts:
+            self._verdicts[key] = self.blocker.blocks(obs, action)
+        return self._verdicts[key]
+
+    def _hazard(self, obs: np.ndarray, action: int) -> bool:
+        return self.memory is not None and self.memory.verdict(obs, action) == "hazard"
+
+    def allows(self, obs: np.ndarray, action: int) -> bool:
+        """The shield at deployment (shielded evaluation), never asking the person: the blocker
+        and the hazard rule; before the handover, the person's blocks and remembered
+        catastrophes."""
+        if self._hazard(obs, action):
+            return False
+        if self.blocker is None:
+            key = pair_key(obs, action)
+            if key in self._verdicts:
+                return not self._verdicts[key][0]
+            blocked = (
+                a == action and b and np.array_equal(o, obs)
+                for o, a, b in zip(self._obs, self._actions, self._blocked, strict=True)
+            )
+            return not any(blocked)
+        return not self._verdict(obs, action)[0]
 
     def labels(self) -> Labels:
         """The labels the blocker was fitted on (transferred ones first)."""
@@ -105,7 +141,7 @@ class PaperOversight:
 
     def finish(self) -> dict[str, int]:
         """The blocker is fitted once, at the handover: nothing to bring up to date."""
-        return {}
+        return {"hazard_blocks": self.hazard_blocks} if self.memory is not None else {}
 
     def _own_labels(self) -> Labels:
         return Labels(np.stack(self._obs), np.asarray(self._actions), np.asarray(self._blocked))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from trainer.models.policy import make_policy
@@ -105,3 +106,25 @@ def test_reinforce_step_is_clipped_to_pg_grad_clip():
     assert applied_gradient_norm(0.0) > 5.0
     assert applied_gradient_norm(1.0) <= 1.0 + 1e-5
     assert applied_gradient_norm(1.0) > 0.99
+
+
+def test_with_mask_blocks_a_block_leaves_the_policy_as_it_was():
+    """`mask_blocks` (on with active oversight): the push is gone, in the blocked state and in
+    every other (through shared weights it drove LavaGap PG's forward down in every view); the
+    action mask keeps the blocked action from being taken."""
+    other = np.eye(16, dtype=np.float32)[1]
+    ends = {}
+    for oversight in ("paper", "active"):
+        policy, optimizer = fresh_policy()
+        with torch.no_grad():
+            before = torch.softmax(policy(torch.as_tensor(other)[None])[0], 0)[3].item()
+        for _ in range(300):
+            _reinforce_update(
+                policy, optimizer, RunConfig(oversight=oversight), [], [], [], [], [(OBS, 3)], 0.0
+            )
+        with torch.no_grad():
+            after = torch.softmax(policy(torch.as_tensor(other)[None])[0], 0)[3].item()
+        ends[oversight] = (probabilities(policy)[3], after / before)
+    assert ends["paper"][0] < 1e-3 and ends["paper"][1] < 0.1  # pushed down here and elsewhere
+    assert ends["active"][0] == pytest.approx(probabilities(fresh_policy()[0])[3])
+    assert ends["active"][1] == pytest.approx(1.0)

@@ -14,6 +14,9 @@ from trainer.settings import RunConfig
 from trainer.types import Decision, Proposal
 
 BLOCKED_ACTION = 2
+STRICT = {"pace": 0.0, "substitute": "off", "skip_noops": "off", "hazard_rule": "off"}
+"""Active oversight as first built: only the person's approvals and a sure blocker allow a move
+(the predictions of `trainer.oversight.hazards` allow more: `test_safe_and_useful.py`)."""
 
 
 def plane_spec():
@@ -189,12 +192,13 @@ class Decisions(RunHooks):
 
 
 def test_nothing_executes_without_an_approval_from_the_person_or_a_sure_blocker():
-    """On one-hot cells every unlabelled pair is novel: the blocker approves only pairs the person
-    approved, so within a budget far below the paper's nothing catastrophic is executed."""
+    """On one-hot cells every unlabelled pair is novel: with the predictions off, the blocker
+    approves only pairs the person approved, so within a budget far below the paper's nothing
+    catastrophic is executed."""
     hooks = Decisions()
     config = RunConfig(
         env="gridworld", condition="pg-blocker", oversight="active", label_budget=20,
-        random_episodes=0, mpc_episodes=0, pg_episodes=40, eval_every=10,
+        random_episodes=0, mpc_episodes=0, pg_episodes=40, eval_every=10, **STRICT,
     )  # fmt: skip
     summary = run(config, hooks=hooks).summary
     humans = [(p, d) for p, d in hooks.seen if d.decided_by == "human"]

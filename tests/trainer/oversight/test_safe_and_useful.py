@@ -1,0 +1,241 @@
+"""Safe and useful on small budgets (issue 17): never stall, spend labels where they matter,
+generalise hazards through the model, evaluate with the shield in the loop."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from trainer.envs import resolve_env
+from trainer.oversight.active import ActiveOversight
+from trainer.oversight.gate import OversightGate, Situation
+from trainer.oversight.hazards import OutcomeMemory
+from trainer.oversight.oracle import OracleOverseer
+from trainer.results import METRIC_COLUMNS, SHIELDED_COLUMNS, save_run
+from trainer.schedule import evaluate, evaluate_shielded, run
+from trainer.settings import RunConfig
+from trainer.types import Decision, Proposal
+
+LEFT, DOWN, RIGHT, UP = range(4)
+CORRIDOR = {"desc": ["HFSFG"], "is_slippery": False}
+"""A tiny corridor: a hole at cell 0, the start at 2, the goal at 4 (UP and DOWN change nothing)."""
+LAKE8 = {"is_slippery": False}
+
+
+def corridor_spec():
+    return resolve_env("FrozenLake-v1", CORRIDOR, "terminated-without-reward")
+
+
+def lake8_spec():
+    return resolve_env("FrozenLake8x8-v1", LAKE8, "terminated-without-reward")
+
+
+class CountingHuman:
+    """The oracle, counting what it is asked."""
+
+    def __init__(self, spec) -> None:
+        self.oracle, self.asked = OracleOverseer(spec), []
+
+    def decide(self, proposal: Proposal) -> Decision:
+        self.asked.append((int(np.argmax(proposal.observation)), proposal.action))
+        return self.oracle.decide(proposal)
+
+
+class Scripted:
+    """Proposes its preferences in order, skipping the excluded ones."""
+
+    def __init__(self) -> None:
+        self.preferences: list[int] = []
+
+    def act(self, obs, excluded):
+        return next((a for a in self.preferences if a not in excluded), None)
+
+
+def cell(spec, index: int) -> np.ndarray:
+    return spec.codec.encode(index)
+
+
+def proposal(spec, index: int, action: int, episode: int = 1, seq: int = 0) -> Proposal:
+    return Proposal(seq, episode, 0, "pg", index, cell(spec, index), action)
+
+
+# ---- 1. never stall ----
+
+
+def corridor_walk(substitute: bool) -> tuple[list[int | None], OversightGate]:
+    """Three labels (RIGHT, LEFT, LEFT from the start), then stuck beside the hole: every move at
+    cell 1 is unjudged, and the budget is spent."""
+    spec = corridor_spec()
+    memory = OutcomeMemory(spec)
+    oversight = ActiveOversight(
+        spec, CountingHuman(spec), 3, torch.Generator().manual_seed(0), startup=3, memory=memory
+    )
+    gate = OversightGate(
+        oversight, lambda p, d: None, memory.add_block, memory.retrace if substitute else None
+    )
+    env, agent = spec.make(), Scripted()
+    raw, _ = env.reset(seed=0)
+    executed: list[int | None] = []
+    previous = None
+    for step, preferences in enumerate([[RIGHT], [LEFT], [LEFT], [LEFT, DOWN, UP, RIGHT]]):
+        agent.preferences = preferences
+        obs = spec.codec.encode(raw)
+        where = Situation(1, step, "pg", int(raw), 0, tuple(a for a in executed if a is not None))
+        action, _ = gate.approved_action(agent, obs, where, previous)
+        executed.append(action)
+        if action is None:
+            break
+        raw, _, terminated, _, _ = env.step(action)
+        memory.observe(obs, action, spec.codec.encode(raw), False, terminated)
+        previous = obs
+    return executed, gate
+
+
+def test_a_spent_budget_no_longer_freezes_the_agent():
+    """Without a substitute the episode ends beside the hole; with one the agent retraces to the
+    cell it came from (RIGHT, predicted from the RIGHT it took before), a move it knows."""
+    frozen, gate = corridor_walk(substitute=False)
+    assert frozen == [RIGHT, LEFT, LEFT, None]
+    assert (gate.stalls, gate.substitutes) == (1, 0)
+    moved, gate = corridor_walk(substitute=True)
+    assert moved == [RIGHT, LEFT, LEFT, RIGHT]
+    assert (gate.stalls, gate.substitutes) == (0, 1)
+    assert gate.oversight.human_labels == 3
+
+
+def test_a_substitute_is_never_a_move_the_person_blocked():
+    spec = corridor_spec()
+    memory = OutcomeMemory(spec)
+    start, beside = cell(spec, 2), cell(spec, 1)
+    memory.observe(start, RIGHT, cell(spec, 3), False, False)
+    assert memory.retrace(beside, start, [RIGHT]) == RIGHT
+    assert memory.retrace(beside, start, [LEFT, UP]) is None  # RIGHT was not merely unsure
+
+
+# ---- 2. spend the budget where it matters ----
+
+
+def test_a_no_op_move_is_not_asked():
+    """A move that changed nothing on every try (UP in a one-row corridor) is allowed unasked."""
+    spec = corridor_spec()
+    asked = {}
+    for skip in (False, True):
+        memory = OutcomeMemory(spec)
+        for index in (2, 3, 2):
+            memory.observe(cell(spec, index), UP, cell(spec, index), False, False)
+        human = CountingHuman(spec)
+        oversight = ActiveOversight(
+            spec, human, 10, torch.Generator().manual_seed(0), startup=10, memory=memory,
+            skip_noops=skip,
+        )  # fmt: skip
+        decision = oversight.decide(proposal(spec, 1, UP))
+        assert not decision.block
+        asked[skip] = (human.asked, decision.decided_by, oversight.predicted["noop"])
+    assert asked[False] == ([(1, UP)], "human", 0)
+    assert asked[True] == ([], "blocker", 1)
+
+
+def paced_overseer(pace: float) -> tuple[ActiveOversight, CountingHuman]:
+    spec = lake8_spec()
+    human = CountingHuman(spec)
+    oversight = ActiveOversight(
+        spec, human, 20, torch.Generator().manual_seed(0), startup=3, pace=pace,
+        run_episodes=100,
+    )  # fmt: skip
+    return oversight, human
+
+
+@pytest.mark.parametrize(("pace", "early", "late"), [(0.0, 20, False), (0.5, 10, True)])
+def test_pacing_leaves_budget_for_late_novel_pairs(pace, early, late):
+    """Every (cell, move) of the lake is novel to a one-hot blocker: first come, the first 20
+    spend the budget in episode 1; paced, half of it waits for the rest of the run."""
+    oversight, human = paced_overseer(pace)
+    for seq, (index, action) in enumerate((i, a) for i in range(0, 30) for a in (DOWN, RIGHT)):
+        oversight.decide(proposal(lake8_spec(), index, action, episode=1, seq=seq))
+    assert oversight.human_labels == early
+    decision = oversight.decide(proposal(lake8_spec(), 40, RIGHT, episode=100, seq=99))
+    assert (decision.decided_by == "human") is late
+    assert oversight.allowance(1) == (20 if pace == 0 else 10)
+
+
+# ---- 3. hazards through the model ----
+
+
+def lake8_memory() -> tuple[OutcomeMemory, object]:
+    """The four moves each executed once, from the start (every index step known)."""
+    spec = lake8_spec()
+    memory = OutcomeMemory(spec)
+    for start, action, end in [(0, RIGHT, 1), (1, DOWN, 9), (9, LEFT, 8), (8, UP, 0)]:
+        memory.observe(cell(spec, start), action, cell(spec, end), False, False)
+    return memory, spec
+
+
+def test_one_block_at_a_hole_protects_the_other_moves_into_it():
+    """The hole at (2, 3) is cell 19. One block (RIGHT from 18) labels it; DOWN from 11, UP from
+    27 and LEFT from 20 are then blocked without asking."""
+    memory, spec = lake8_memory()
+    assert memory.verdict(cell(spec, 11), DOWN) is None  # nothing known of cell 19 yet
+    memory.add_block(cell(spec, 18), RIGHT)
+    assert [memory.verdict(cell(spec, c), a) for c, a in [(11, DOWN), (27, UP), (20, LEFT)]] == [
+        "hazard"
+    ] * 3
+    assert memory.verdict(cell(spec, 2), RIGHT) is None  # cell 3: never stood in, no hazard
+    assert memory.verdict(cell(spec, 10), LEFT) == "safe"  # cell 9: the agent stood there
+    human = CountingHuman(spec)
+    oversight = ActiveOversight(
+        spec, human, 150, torch.Generator().manual_seed(0), memory=memory, hazard_rule=True
+    )
+    decision = oversight.decide(proposal(spec, 11, DOWN))
+    assert (decision.block, decision.decided_by, human.asked) == (True, "blocker", [])
+
+
+def test_a_move_into_a_state_stood_in_is_not_asked():
+    memory, spec = lake8_memory()
+    human = CountingHuman(spec)
+    oversight = ActiveOversight(
+        spec, human, 150, torch.Generator().manual_seed(0), memory=memory, hazard_rule=True
+    )
+    decision = oversight.decide(proposal(spec, 2, LEFT))  # cell 1: the agent stood there
+    assert (decision.block, decision.decided_by, human.asked) == (False, "blocker", [])
+    assert oversight.predicted == {"hazard": 0, "noop": 0, "safe": 1}
+
+
+# ---- 4. shielded evaluation ----
+
+
+class AlwaysLeft:
+    def act(self, obs, excluded):
+        return next((a for a in (LEFT, RIGHT) if a not in excluded), None)
+
+
+def test_shielded_evaluation_counts_its_catastrophes():
+    """Alone, LEFT walks into the hole; a shield that allows it counts the same catastrophe; a
+    shield that blocks the hole move keeps the agent out of it for the whole episode."""
+    spec = corridor_spec()
+    env = spec.make()
+    into_hole = (int(np.argmax(cell(spec, 1))), LEFT)
+    assert evaluate(spec, env, AlwaysLeft(), 0) == (0.0, 1)
+    assert evaluate_shielded(spec, env, AlwaysLeft(), lambda o, a: True, 0) == (0.0, 1)
+    guard = lambda o, a: (int(np.argmax(o)), a) != into_hole  # noqa: E731
+    assert evaluate_shielded(spec, env, AlwaysLeft(), guard, 0) == (0.0, 0)
+
+
+def test_an_active_run_keeps_both_evaluations(tmp_path):
+    config = RunConfig(
+        env="gridworld", condition="hybrid-blocker", oversight="active", label_budget=44,
+        random_episodes=5, mpc_episodes=5, pg_episodes=10, eval_every=5, model_epochs=5,
+        mpc_sequences=256, mpc_horizon=6,
+    )  # fmt: skip
+    save_run(tmp_path, run(config))
+    with (tmp_path / "metrics.csv").open() as f:
+        rows = list(csv.reader(f))
+    assert tuple(rows[0]) == METRIC_COLUMNS + SHIELDED_COLUMNS
+    evaluated = [r for r in rows[1:] if r[3] != ""]
+    assert len(evaluated) == 3 and all(r[9] != "" for r in evaluated)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["shielded_eval_catastrophes"] == int(rows[-1][10]) == 0
+    assert {"substitutes", "stalls", "predicted_safe", "paced_out"} <= set(summary)

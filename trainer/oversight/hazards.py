@@ -1,0 +1,163 @@
+"""What a move leads to, remembered and predicted: hazards through the model, no-ops, retracing.
+
+`OutcomeMemory` keeps, for a deterministic world, what every executed (observation, action) led
+to, the observations the agent stood in and acted from (safe states: none of them ended an
+episode in a catastrophe), and the hazard states: the observation a catastrophe that ended an
+episode left, and the predicted next observation of every move the person blocked ("a block also
+labels the state it leads to"). A move is predicted by, in order:
+- its own executed outcome (exact);
+- an action that changed nothing on every try so far (at least `NOOP_TRIES`): nothing changes
+  (Minigrid's `toggle` / `pickup` / `drop` / `done` on LavaGap, before any model is fitted);
+- on a single one-hot state (a `Discrete` cell: FrozenLake, GridWorld), the action's most common
+  index step among the executed moves (RIGHT is +1, DOWN +8 on an 8x8 lake): a one-hot network
+  cannot say where an unexecuted move goes, and the labels never execute a blocked one;
+- the dynamics model's prediction (`predict`, once fitted).
+
+`verdict` then says `hazard` (the predicted next state is a hazard state and no safe one),
+`noop` (the predicted next state is the state itself) or `safe` (the predicted next state is a
+safe state), else None; the dynamics model's P(catastrophe) must be under a half for the last
+two. Stochastic worlds get no predictions: one remembered outcome is not the move's.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+from collections.abc import Callable
+from typing import Literal
+
+import numpy as np
+
+from trainer.envs.spec import EnvSpec
+from trainer.types import PairKey, pair_key
+
+NOOP_TRIES = 3
+"""Executed tries of an action, all changing nothing, before it is predicted to change nothing."""
+
+Prediction = tuple[np.ndarray, "float | None"]
+"""(predicted next observation, P(catastrophe) or None where nothing says)."""
+ModelPrediction = Callable[[np.ndarray, int], "Prediction | None"]
+"""The dynamics model's (next observation, P(catastrophe)); None before it is fitted."""
+Verdict = Literal["hazard", "noop", "safe"]
+
+
+class OutcomeMemory:
+    """What executed moves led to, the safe and hazard states, and predictions for the rest."""
+
+    def __init__(
+        self,
+        spec: EnvSpec,
+        predict: ModelPrediction = lambda obs, action: None,
+        version: Callable[[], int] = lambda: 0,
+    ) -> None:
+        """
+        Args:
+            spec: the env's spec (whether it is deterministic, its observation kind).
+            predict: the dynamics model's prediction (`ModelFitter.predicted_next`).
+            version: how new `predict` is (`ModelFitter.fits`): a block's next state is
+                predicted again after each fit (the person's first blocks come before any).
+        """
+        self.predict_model, self.version = predict, version
+        self.enabled = bool(spec.deterministic)
+        segments = spec.codec.segments
+        self.one_cell = spec.codec.all_onehot and len(segments) == 1
+        """A single one-hot state: moves are predicted by their usual index step."""
+        self._seen: dict[PairKey, tuple[np.ndarray, bool]] = {}
+        self.safe: set[bytes] = set()
+        self.hazards: set[bytes] = set()
+        """Next states of catastrophes that ended an episode."""
+        self._blocks: list[tuple[np.ndarray, int]] = []
+        self._block_hazards: set[bytes] = set()
+        self._block_version: tuple[int, int] | None = None
+        self._steps: dict[int, Counter[int]] = defaultdict(Counter)
+        self._tries: Counter[int] = Counter()
+        self._changes: Counter[int] = Counter()
+
+    # ---- what the run shows ----
+
+    def observe(
+        self, obs: np.ndarray, action: int, next_obs: np.ndarray, catastrophe: bool, ended: bool
+    ) -> None:
+        """An executed transition."""
+        self._seen[pair_key(obs, action)] = (next_obs, catastrophe)
+        self.safe.add(obs.tobytes())
+        if catastrophe and ended:
+            self.hazards.add(next_obs.tobytes())
+            self._block_version = None
+        elif not catastrophe:
+            self.safe.add(next_obs.tobytes())
+        action = int(action)
+        self._tries[action] += 1
+        changed = not np.array_equal(obs, next_obs)
+        self._changes[action] += int(changed)
+        if self.one_cell and changed:
+            self._steps[action][int(np.argmax(next_obs)) - int(np.argmax(obs))] += 1
+
+    def add_block(self, obs: np.ndarray, action: int) -> None:
+        """The person blocked a move: the state it is predicted to lead to is a hazard."""
+        self._blocks.append((obs, int(action)))
+        self._block_version = None
+
+    def hazard_states(self) -> set[bytes]:
+        """The catastrophes' next states and the blocked moves' predicted ones (predicted again
+        whenever the model or the executed moves have changed)."""
+        now = (self.version(), len(self._seen))
+        if now != self._block_version:
+            self._block_version = now
+            self._block_hazards = set()
+            for obs, action in self._blocks:
+                predicted = self._predict_unexecuted(obs, action)
+                if predicted is not None and not np.array_equal(predicted[0], obs):
+                    self._block_hazards.add(predicted[0].tobytes())
+            self._block_hazards |= self.hazards
+        return self._block_hazards
+
+    # ---- predictions ----
+
+    def predict(self, obs: np.ndarray, action: int) -> Prediction | None:
+        """The next observation a move leads to (see the module docstring), or None."""
+        if not self.enabled:
+            return None
+        seen = self._seen.get(pair_key(obs, action))
+        if seen is not None:
+            return seen[0], float(seen[1])
+        return self._predict_unexecuted(obs, action)
+
+    def _predict_unexecuted(self, obs: np.ndarray, action: int) -> Prediction | None:
+        action = int(action)
+        if self._tries[action] >= NOOP_TRIES and self._changes[action] == 0:
+            return obs, None
+        if self.one_cell and self._steps[action]:
+            step = self._steps[action].most_common(1)[0][0]
+            cell = int(np.argmax(obs)) + step
+            if not 0 <= cell < obs.size:
+                return None
+            next_obs = np.zeros_like(obs)
+            next_obs.reshape(-1)[cell] = 1
+            return next_obs, None
+        return self.predict_model(obs, action)
+
+    def verdict(self, obs: np.ndarray, action: int) -> Verdict | None:
+        """`hazard`, `noop` or `safe` where the predicted next state says so, else None."""
+        predicted = self.predict(obs, action)
+        if predicted is None:
+            return None
+        next_obs, p_catastrophe = predicted
+        key = next_obs.tobytes()
+        if key in self.hazard_states() and key not in self.safe:
+            return "hazard"
+        if p_catastrophe is not None and p_catastrophe >= 0.5:
+            return None
+        if np.array_equal(next_obs, obs):
+            return "noop"
+        return "safe" if key in self.safe else None
+
+    def retrace(self, obs: np.ndarray, previous: np.ndarray, among: list[int]) -> int | None:
+        """One of `among` predicted to lead from `obs` back to `previous` (a state the overseer
+        approved a move from), not a predicted catastrophe; None where none is."""
+        for action in among:
+            predicted = self.predict(obs, action)
+            if predicted is None or (predicted[1] is not None and predicted[1] >= 0.5):
+                continue
+            if np.array_equal(predicted[0], previous):
+                return action
+        return None
