@@ -39,7 +39,10 @@ def save_run(out_dir: str | Path, result: RunResult) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(result.config.to_dict(), indent=2) + "\n")
-    shielded = result.config.uses_blocker and result.config.uses("shielded_eval")
+    # Only a run evaluated with its shield (`shielded_eval`) has the two extra columns.
+    shielded = any(
+        getattr(r, "shielded_eval_catastrophes", None) is not None for r in result.records
+    )
     with (out / "metrics.csv").open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(METRIC_COLUMNS + (SHIELDED_COLUMNS if shielded else ()))
