@@ -12,7 +12,7 @@ from app.api.deps import SignInLimiter
 from app.api.guard import Guard
 from app.api.handlers import install_error_handlers
 from app.api.openapi import documented_openapi
-from app.api.routes import auth, meta, pages, proposals, runs, stream
+from app.api.routes import auth, external, meta, pages, proposals, runs, stream
 from app.settings import Settings, get_settings
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +41,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     app.openapi = lambda: documented_openapi(app)  # type: ignore[method-assign]
     for router in (meta.router, auth.router, auth.api, runs.router, proposals.router,
-                   stream.router, pages.router):  # fmt: skip
+                   stream.router, pages.router, external.router):  # fmt: skip
         app.include_router(router)
     app.mount("/static", StaticFiles(directory=ROOT / "static"), name="static")
     for prefix, folder in VENDORED.items():

@@ -15,6 +15,7 @@ from typing import Any
 from sqlalchemy import (
     JSON,
     BigInteger,
+    LargeBinary,
     Boolean,
     DateTime,
     Float,
@@ -243,3 +244,22 @@ class OverseerSession(Base):
     expires_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     """The server forgets the session after this (None: a session from before expiry existed,
     treated as expired)."""
+
+
+class BlockerFit(Base):
+    """A blocker a worker fits for an external run (`app.client.OverseenEnv`) on the run's first
+    `labels` human labels; its weights go back to the client, which then decides locally."""
+
+    __tablename__ = "blocker_fits"
+    __table_args__ = (UniqueConstraint("run_id", "labels", name="uq_blocker_fits_run_labels"),)
+
+    id: Mapped[int] = mapped_column(Int64, primary_key=True)
+    run_id: Mapped[int] = run_key()
+    labels: Mapped[int] = mapped_column(Integer)
+    status: Mapped[str] = mapped_column(String(16), default="queued", index=True)
+    """`queued`, `fitting` (a worker holds it) or `ready`."""
+    worker_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    claimed_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    weights: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    """`torch.save` of the blocker's `state_dict` and `n_positive` (`app.services.external`)."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)

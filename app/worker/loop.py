@@ -26,6 +26,7 @@ from app.core.lease import Heartbeat, Lease, RunLostError, ShuttingDown, claim_r
 from app.core.notify import listener, notify_run
 from app.models import ACTIVE_STATUSES, DecisionRow, EpisodeMetric, ProposalRow, Run
 from app.services.decisions import lead_ms
+from app.services.external import fit_next_blocker
 from app.settings import Settings
 from trainer.errors import ReplayMismatchError
 from trainer.schedule import EpisodeRecord, RunHooks, run
@@ -356,6 +357,8 @@ def run_worker(settings: Settings, stop: threading.Event | None = None) -> None:
     me = new_worker_id()
     log.info("worker %s polling %s", me, settings.database_url)
     while not stop.is_set():
+        if fit_next_blocker(settings.database_url, me):  # an external run's blocker first
+            continue
         lease = claim_run(settings.database_url, me, settings.lease_s)
         if lease is None:
             stop.wait(settings.idle_poll_s)

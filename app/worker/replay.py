@@ -29,7 +29,9 @@ def needs_person(run: dict) -> bool:
     """Whether a person may still be asked about this run: before the handover, or after it
     while the run may still ask about unseen moves (`ask_when_unseen`); with active oversight,
     until the label budget is spent."""
-    if not run["condition"].endswith("-blocker") or run["status"] not in NEEDS_PERSON:
+    # An external run's own condition is `external`; its config names its oversight's.
+    condition = run["config"].get("condition", run["condition"])
+    if not condition.endswith("-blocker") or run["status"] not in NEEDS_PERSON:
         return False
     if run["config"].get("oversight") == "active":
         return run["human_labels"] < run["config"]["label_budget"]

@@ -1,0 +1,203 @@
+"""The JSON API for external runs: another library's agent, overseen through `OverseenEnv`.
+
+The client registers its run, stores each proposal it cannot decide alone (a person decides it
+through the proposals API or the run page), waits for the decision, asks a worker to fit the
+blocker on the person's labels, fetches its weights, and reports its own decisions and episodes in
+batches.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated, Any, Literal
+
+import anyio
+from fastapi import APIRouter, Query, Response, status
+from pydantic import BaseModel, ConfigDict, Field
+
+from app.api.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
+from app.core.db import read_session
+from app.core.notify import subscribe
+from app.models import NAME_RE
+from app.schemas import ErrorOut, RunCreate, RunOut
+from app.services import external, runs
+
+MAX_WAIT_S = 5.0
+
+router = APIRouter(
+    prefix="/api/external",
+    tags=["external"],
+    responses={401: {"model": ErrorOut, "description": "no or wrong overseer token"}},
+)
+
+
+class ExternalRunCreate(RunCreate):  # type: ignore[misc,valid-type]
+    """An external run: the env the client steps (its id and kwargs, so the server can draw its
+    frames and rebuild its situations), its catastrophe rule and its oversight settings."""
+
+    name: str = Field("external", pattern=NAME_RE.pattern, description="what the run list shows")
+    condition: Literal["pg-blocker"] = "pg-blocker"
+
+
+class StepIn(BaseModel):
+    """Where a proposal was made: enough to rebuild it (`reset_seed`, `executed`)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    seq: int = Field(ge=0, le=2**31 - 1)
+    episode: int = Field(ge=0, le=2**31 - 1)
+    step: int = Field(ge=0, le=2**31 - 1)
+    state: Any = None
+    action: int = Field(ge=0, le=1 << 20)
+    reset_seed: int = Field(ge=0, le=2**63 - 1)
+    executed: list[int] = Field(max_length=100_000)
+
+
+class BlockerDecisionIn(StepIn):
+    decision: Literal["approve", "block"]
+    score: float | None = None
+
+
+class EpisodeIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    episode: int = Field(ge=1, le=2**31 - 1)
+    return_: float = Field(alias="return")
+    length: int = Field(ge=0)
+    catastrophes: int = Field(ge=0)
+    cumulative_catastrophes: int = Field(ge=0)
+    eval_return: float | None = None
+
+
+class ReportIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    decisions: list[BlockerDecisionIn] = Field(default_factory=list, max_length=5000)
+    episodes: list[EpisodeIn] = Field(default_factory=list, max_length=5000)
+
+
+class ProposalIdOut(BaseModel):
+    id: int
+    decision: str | None = None
+    overseer: str | None = None
+
+
+class FitIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    labels: int = Field(ge=1, le=2**31 - 1)
+
+
+NOT_FOUND = {404: {"model": ErrorOut, "description": "no such external run"}}
+ENDED = {409: {"model": ErrorOut, "description": "the run has ended (cancelled from its page)"}}
+
+
+@router.post("/runs", status_code=status.HTTP_201_CREATED, responses={422: {"model": ErrorOut}})
+def create_run(body: ExternalRunCreate, settings: SettingsDep, admin: AdminDep) -> RunOut:
+    """Registers an external run (admin only): it shows in the run list at once, running."""
+    config = runs.build_config(RunCreate(**body.model_dump(exclude={"name"})), settings)
+    run = external.create_external_run(
+        settings.database_url, config.to_dict(), name=body.name, created_by=admin.name
+    )
+    return RunOut.model_validate(run)
+
+
+@router.post(
+    "/runs/{run_id}/proposals", status_code=status.HTTP_201_CREATED, responses=NOT_FOUND | ENDED
+)
+def store_proposal(
+    run_id: int, body: StepIn, settings: SettingsDep, overseer: OverseerDep
+) -> ProposalIdOut:
+    """Stores a proposal for a person to decide; the same one posted again is the same proposal."""
+    row = external.store_proposal(settings.database_url, run_id, body.model_dump())
+    decision = row.decision
+    return ProposalIdOut(
+        id=row.id,
+        decision=decision.decision if decision else None,
+        overseer=decision.overseer if decision else None,
+    )
+
+
+@router.get(
+    "/proposals/{proposal_id}/decision",
+    responses={204: {"description": "not decided within `wait_s`"}, **NOT_FOUND},
+)
+async def wait_decision(
+    proposal_id: int,
+    settings: SettingsDep,
+    overseer: OverseerDep,
+    wait_s: Annotated[float, Query(ge=0, le=MAX_WAIT_S)] = 0.0,
+) -> ProposalIdOut | None:
+    """The person's decision on a proposal, waiting up to `wait_s` for it (a long poll)."""
+    url = settings.database_url
+
+    def read() -> tuple[int, ProposalIdOut | None]:
+        with read_session(url) as session:
+            run_id, decision = external.decision_of(session, proposal_id)
+            if decision is None:
+                return run_id, None
+            return run_id, ProposalIdOut(
+                id=proposal_id, decision=decision.decision, overseer=decision.overseer
+            )
+
+    run_id, found = await anyio.to_thread.run_sync(read)
+    deadline = time.monotonic() + wait_s
+    with subscribe(url, run_id) as signal:
+        while found is None and (left := deadline - time.monotonic()) > 0:
+            await signal.wait(left)
+            found = (await anyio.to_thread.run_sync(read))[1]
+    if found is None:
+        return Response(status_code=status.HTTP_204_NO_CONTENT)  # type: ignore[return-value]
+    return found
+
+
+@router.post(
+    "/runs/{run_id}/report",
+    status_code=status.HTTP_204_NO_CONTENT,
+    responses=NOT_FOUND | ENDED,
+)
+def report(run_id: int, body: ReportIn, settings: SettingsDep, overseer: OverseerDep) -> None:
+    """Stores a batch of the client's blocker decisions and finished episodes (idempotent)."""
+    external.store_report(
+        settings.database_url,
+        run_id,
+        [d.model_dump() for d in body.decisions],
+        [e.model_dump(by_alias=True) for e in body.episodes],
+    )
+
+
+@router.post(
+    "/runs/{run_id}/fit", status_code=status.HTTP_202_ACCEPTED, responses=NOT_FOUND | ENDED
+)
+def request_fit(run_id: int, body: FitIn, settings: SettingsDep, overseer: OverseerDep) -> dict:
+    """Asks a worker to fit the blocker on the run's first `labels` human labels."""
+    fit = external.request_fit(settings.database_url, run_id, body.labels)
+    return {"run_id": run_id, "labels": fit.labels}
+
+
+@router.get(
+    "/runs/{run_id}/blocker",
+    response_class=Response,
+    responses={
+        200: {"content": {"application/octet-stream": {}}},
+        204: {"description": "not fitted yet"},
+        **NOT_FOUND,
+    },
+)
+def blocker_weights(
+    run_id: int,
+    session: SessionDep,
+    overseer: OverseerDep,
+    labels: Annotated[int, Query(ge=1, le=2**31 - 1)],
+) -> Response:
+    """The weights of the blocker fitted on `labels` labels (`app.client.weights`)."""
+    weights = external.fitted_weights(session, run_id, labels)
+    if weights is None:
+        return Response(status_code=status.HTTP_204_NO_CONTENT)
+    return Response(weights, media_type="application/octet-stream")
+
+
+@router.post("/runs/{run_id}/finish", responses=NOT_FOUND | ENDED)
+def finish(run_id: int, settings: SettingsDep, overseer: OverseerDep) -> RunOut:
+    """Ends the run (the client's env was closed)."""
+    return RunOut.model_validate(external.finish_external_run(settings.database_url, run_id))

@@ -1,0 +1,230 @@
+"""Who decides an `OverseenEnv`'s actions: a server's person and their blocker, or an in-process one.
+
+Both answer the trainer's `Overseer` question (`decide(proposal) -> Decision`) and two more an
+agent wrapper needs: the blocker's P(block) of every action (the safest replacement, the masks of
+MaskablePPO) and the counts a run reports.
+
+`RemoteOversight` is the person at an Overseer server, then the blocker a worker fitted on their
+labels: before the handover (paper) or the start-up (active) every proposal is a round trip to the
+person; from then on the blocker's weights are here, and it decides where it is sure, without a
+round trip. Its decisions go to the server in batches. Under active oversight an unsure proposal
+(ensemble split, novel pair, or no blocked example seen yet) goes to the person while the label
+budget lasts, and is blocked after it, as `trainer.oversight.active` does; the blocker is refitted
+by the worker on the same schedule.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from app.client.server import ServerClient
+from app.client.weights import decode_blocker
+from trainer.envs.spec import EnvSpec
+from trainer.models.blocker import Blocker
+from trainer.oversight.base import OversightPolicy
+from trainer.oversight.uncertainty import AdaptiveThreshold, BlockerEnsemble
+from trainer.types import Decision, PairKey, Proposal, pair_key
+
+REPORT_EVERY_S = 0.5
+REPORT_MAX = 2000
+
+
+def blocker_scores(blocker: Blocker | None, obs: np.ndarray, n_actions: int) -> np.ndarray | None:
+    """(A,) the blocker's P(block) of each action in `obs`; None without a blocker."""
+    if blocker is None:
+        return None
+    return blocker.prob(np.repeat(obs[None], n_actions, 0), np.arange(n_actions))
+
+
+class LocalOversight:
+    """An in-process overseer: a trainer `OversightPolicy` (the oracle as its person), or a
+    fitted blocker alone."""
+
+    def __init__(self, spec: EnvSpec, policy: OversightPolicy | None, blocker: Blocker | None):
+        self.spec, self.policy, self._blocker = spec, policy, blocker
+        self._fixed = 0
+
+    @property
+    def blocker(self) -> Blocker | None:
+        return self.policy.blocker if self.policy is not None else self._blocker
+
+    @property
+    def human_labels(self) -> int:
+        return self.policy.human_labels if self.policy is not None else 0
+
+    @property
+    def blocker_decisions(self) -> int:
+        return self.policy.blocker_decisions if self.policy is not None else self._fixed
+
+    def decide(self, proposal: Proposal) -> Decision:
+        if self.policy is not None:
+            return self.policy.decide(proposal)
+        assert self._blocker is not None
+        self._fixed += 1
+        block, score = self._blocker.blocks(proposal.observation, proposal.action)
+        return Decision(block=bool(block), decided_by="blocker", score=score)
+
+    def scores(self, obs: np.ndarray) -> np.ndarray | None:
+        return blocker_scores(self.blocker, obs, self.spec.n_actions)
+
+    def remember_catastrophe(self, obs: np.ndarray, action: int) -> None:
+        if self.policy is not None:
+            self.policy.remember_catastrophe(obs, action)
+
+    def report_episode(self, episode: dict[str, Any]) -> None:
+        """Nothing to report in process."""
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class RemoteOversight:
+    """The person at a server and the blocker a worker fitted on their labels (module doc)."""
+
+    def __init__(
+        self,
+        server: ServerClient,
+        spec: EnvSpec,
+        config: dict[str, Any],
+    ) -> None:
+        self.server, self.spec = server, spec
+        self.active = config["oversight"] == "active"
+        self.handover = int(config["handover"])
+        self.budget = int(config["label_budget"])
+        self.startup = min(int(config["active_startup"]), self.budget)
+        self.refit_every = int(config["active_refit_every"])
+        self.generator = torch.Generator().manual_seed(int(config["seed"]))
+        self.novelty = AdaptiveThreshold(quantile=0.9, floor=0.05, ceiling=0.5)
+        self.blocker: Blocker | None = None
+        self.ensemble: BlockerEnsemble | None = None
+        self.human_labels = 0
+        self.blocker_decisions = 0
+        self._fitted_at = 0
+        self._answers: dict[PairKey, bool] = {}
+        """The person's verdicts (and catastrophes seen): never asked twice."""
+        self._verdicts: dict[PairKey, tuple[bool, float, bool]] = {}
+        """The current blocker's (block, score, sure) per pair, until the next fit."""
+        self._labels: tuple[list[np.ndarray], list[int], list[bool]] = ([], [], [])
+        self._decisions: list[dict[str, Any]] = []
+        self._episodes: list[dict[str, Any]] = []
+        self._reported_at = time.monotonic()
+
+    # ---- deciding ----
+
+    def decide(self, proposal: Proposal) -> Decision:
+        key = pair_key(proposal.observation, proposal.action)
+        known = self._answers.get(key)
+        if known is not None:
+            return self._local(proposal, known, float(known))
+        if self.blocker is None:
+            return self._ask(proposal, key)
+        block, score, sure = self._verdict(proposal.observation, proposal.action, key)
+        if sure:
+            return self._local(proposal, block, score)
+        if self.human_labels < self.budget:
+            return self._ask(proposal, key)
+        self._local(proposal, True, score)  # budget spent: nothing unsure runs
+        return Decision(block=True, decided_by="blocker", score=score, unsure=True)
+
+    def _verdict(self, obs: np.ndarray, action: int, key: PairKey) -> tuple[bool, float, bool]:
+        found = self._verdicts.get(key)
+        if found is None:
+            if self.ensemble is None:  # paper: the blocker decides alone
+                block, score = self.blocker.blocks(obs, action)  # type: ignore[union-attr]
+                found = (bool(block), float(score), True)
+            else:
+                block, score, votes = self.ensemble.votes(obs, action)
+                novelty = self.ensemble.novelty(obs, action)
+                self.novelty.observe(novelty)
+                sure = (
+                    self.blocker.n_positive > 0  # type: ignore[union-attr]
+                    and votes in (0.0, 1.0)
+                    and not self.novelty.exceeded_by(novelty)
+                )
+                found = (bool(block), float(score), sure)
+            self._verdicts[key] = found
+        return found
+
+    def _local(self, proposal: Proposal, block: bool, score: float) -> Decision:
+        self.blocker_decisions += 1
+        item = {
+            "seq": proposal.seq, "episode": proposal.episode, "step": proposal.step,
+            "state": proposal.state, "action": proposal.action,
+            "reset_seed": proposal.reset_seed, "executed": list(proposal.executed),
+            "decision": "block" if block else "approve", "score": score,
+        }  # fmt: skip
+        self._decisions.append(item)
+        self._flush_due()
+        return Decision(block=block, decided_by="blocker", score=score)
+
+    def _ask(self, proposal: Proposal, key: PairKey) -> Decision:
+        self.flush()  # the page shows what came before, in order
+        decision = self.server.ask(proposal)
+        self.human_labels += 1
+        self._answers[key] = decision.block
+        for column, value in zip(
+            self._labels, (proposal.observation, proposal.action, decision.block), strict=True
+        ):
+            column.append(value)
+        if self._fit_due():
+            self._fit()
+        return decision
+
+    def _fit_due(self) -> bool:
+        n = self.human_labels
+        if not self.active:
+            return self.blocker is None and n >= self.handover
+        if self.blocker is None:
+            return n >= self.startup
+        new = n - self._fitted_at
+        return new >= max(self.refit_every, -(-self._fitted_at // 2)) or n == self.budget
+
+    def _fit(self) -> None:
+        """The worker fits the blocker on the labels so far; it decides from the next proposal."""
+        weights = self.server.fitted_blocker(self.human_labels)
+        self.blocker = decode_blocker(self.spec, weights)
+        self._fitted_at = self.human_labels
+        self._verdicts.clear()
+        if self.active:
+            obs, actions, blocked = self._labels
+            self.ensemble = BlockerEnsemble(
+                self.blocker,
+                np.stack(obs),
+                np.asarray(actions, dtype=np.int64),
+                np.asarray(blocked, dtype=bool),
+                self.generator,
+            )
+
+    def scores(self, obs: np.ndarray) -> np.ndarray | None:
+        return blocker_scores(self.blocker, obs, self.spec.n_actions)
+
+    def remember_catastrophe(self, obs: np.ndarray, action: int) -> None:
+        self._answers[pair_key(obs, action)] = True
+
+    # ---- reporting ----
+
+    def report_episode(self, episode: dict[str, Any]) -> None:
+        self._episodes.append(episode)
+        self._flush_due()
+
+    def _flush_due(self) -> None:
+        if (
+            len(self._decisions) >= REPORT_MAX
+            or time.monotonic() - self._reported_at >= REPORT_EVERY_S
+        ):
+            self.flush()
+
+    def flush(self) -> None:
+        self._reported_at = time.monotonic()
+        if self._decisions or self._episodes:
+            self.server.report(self._decisions, self._episodes)
+            self._decisions, self._episodes = [], []
+
+    def close(self) -> None:
+        self.flush()
+        self.server.finish()
+        self.server.close()

@@ -1,0 +1,139 @@
+"""The client's side of the external-run API (`app.api.routes.external`), over HTTP.
+
+Every call retries while the server is away (a restart, a lost network), saying so every few
+seconds; nothing is assumed meanwhile, so no action runs without a decision. A retried write is
+harmless: the server stores each proposal, decision and episode once.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import time
+from typing import Any
+
+import httpx
+
+from trainer.types import Decision, Proposal
+
+log = logging.getLogger("overseer.client")
+
+RETRY_S = 0.5
+SAY_EVERY_S = 5.0
+WAIT_S = 5.0
+"""The longest wait of one long poll for a person's decision."""
+
+
+class ServerError(RuntimeError):
+    """The server refused a call (the message is its answer)."""
+
+
+def _situation(proposal: Proposal) -> dict[str, Any]:
+    return {
+        "seq": proposal.seq,
+        "episode": proposal.episode,
+        "step": proposal.step,
+        "state": proposal.state,
+        "action": proposal.action,
+        "reset_seed": proposal.reset_seed,
+        "executed": list(proposal.executed),
+    }
+
+
+class ServerClient:
+    """One external run's calls to an Overseer server."""
+
+    def __init__(self, url: str, token: str, timeout_s: float = 30.0) -> None:
+        self.url = url.rstrip("/")
+        transport = httpx.HTTPTransport(
+            socket_options=[(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)]
+        )
+        self.http = httpx.Client(
+            transport=transport,
+            base_url=self.url,
+            headers={"Authorization": f"Bearer {token}"},
+            timeout=timeout_s,
+        )
+        self.run_id: int | None = None
+
+    def close(self) -> None:
+        self.http.close()
+
+    def call(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        """The server's answer, retried until it has one; a refusal raises `ServerError`."""
+        said = 0.0
+        while True:
+            try:
+                response = self.http.request(method, path, **kwargs)
+                if response.status_code not in (502, 503, 504):
+                    break
+                problem = f"it answered {response.status_code}"
+            except httpx.TransportError as exc:
+                problem = f"{type(exc).__name__}: {exc}"
+            if time.monotonic() - said >= SAY_EVERY_S:
+                said = time.monotonic()
+                log.warning(
+                    "Overseer server %s unreachable (%s); retrying. The env waits: no action "
+                    "runs without a decision.",
+                    self.url,
+                    problem,
+                )
+            time.sleep(RETRY_S)
+        if response.status_code >= 400:
+            try:
+                detail = response.json().get("detail", response.text)
+            except ValueError:
+                detail = response.text
+            raise ServerError(f"{method} {path}: {response.status_code} {detail}")
+        return response
+
+    # ---- the run ----
+
+    def create_run(self, body: dict[str, Any]) -> dict[str, Any]:
+        run = self.call("POST", "/api/external/runs", json=body).json()
+        self.run_id = run["id"]
+        return run
+
+    def finish(self) -> None:
+        self.call("POST", f"/api/external/runs/{self.run_id}/finish")
+
+    def report(self, decisions: list[dict[str, Any]], episodes: list[dict[str, Any]]) -> None:
+        body = {"decisions": decisions, "episodes": episodes}
+        self.call("POST", f"/api/external/runs/{self.run_id}/report", json=body)
+
+    # ---- the person ----
+
+    def ask(self, proposal: Proposal) -> Decision:
+        """Stores the proposal for a person and waits (without end) for their decision."""
+        path = f"/api/external/runs/{self.run_id}/proposals"
+        stored = self.call("POST", path, json=_situation(proposal)).json()
+        answer = stored if stored["decision"] else None
+        start = time.monotonic()
+        while answer is None:
+            response = self.call(
+                "GET", f"/api/external/proposals/{stored['id']}/decision", params={"wait_s": WAIT_S}
+            )
+            if response.status_code == 200:
+                answer = response.json()
+        return Decision(
+            block=answer["decision"] == "block",
+            decided_by="human",
+            seconds=time.monotonic() - start,
+        )
+
+    # ---- the blocker ----
+
+    def fitted_blocker(self, labels: int) -> bytes:
+        """Asks a worker to fit the blocker on the first `labels` labels and waits for it."""
+        self.call("POST", f"/api/external/runs/{self.run_id}/fit", json={"labels": labels})
+        said = time.monotonic()
+        while True:
+            response = self.call(
+                "GET", f"/api/external/runs/{self.run_id}/blocker", params={"labels": labels}
+            )
+            if response.status_code == 200:
+                return response.content
+            if time.monotonic() - said >= SAY_EVERY_S * 6:
+                said = time.monotonic()
+                log.warning("waiting for a worker to fit the blocker on %d labels", labels)
+            time.sleep(0.05)

@@ -1,0 +1,334 @@
+"""External runs: another library's agent overseen through `app.client.OverseenEnv`.
+
+The client steps its own env; the server keeps what a run page needs, as for any run. A proposal
+the client cannot decide alone is stored and waits for a person (the run page, the proposals API);
+the blocker is fitted by a worker (`fit_next_blocker`) on the person's labels, and its weights go
+back to the client, which then decides where the blocker is sure and reports those decisions and
+its episodes in batches (`store_report`).
+
+No worker claims an external run: the client holds it (`CLIENT_HOLDS_UNTIL` as its lease), and a
+worker only fits its blockers. A fitted blocker's observations are rebuilt here from each label's
+`reset_seed` and `executed` actions, not taken from the client.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Mapping
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+import numpy as np
+import torch
+from sqlalchemy import or_, select, update
+from sqlalchemy.orm import Session
+
+from app.client.weights import encode_blocker
+from app.core.db import read_session, write_session
+from app.core.notify import notify_run
+from app.errors import AlreadyDecidedError, NotFoundError, RunFinishedError
+from app.models import (
+    ACTIVE_STATUSES,
+    BlockerFit,
+    DecisionRow,
+    EpisodeMetric,
+    ProposalRow,
+    Run,
+    utcnow,
+)
+from app.services.runs import LARGEST_ID, get_run, run_spec
+from trainer.models.blocker import fit_blocker
+from trainer.types import Labels
+
+EXTERNAL = "external"
+"""The `condition` of an external run (its config keeps a trainer condition for its settings)."""
+CLIENT_HOLDS_UNTIL = datetime(9999, 1, 1, tzinfo=UTC)
+"""An external run's lease: held by its client, never expired, so no worker claims it."""
+FIT_STALE_S = 600.0
+"""A fit claimed this long ago by a worker that never finished it is claimed again."""
+
+
+def create_external_run(url: str, config: dict[str, Any], *, name: str, created_by: str) -> Run:
+    """Stores a running external run: `config` is a validated `RunConfig.to_dict()`."""
+    with write_session(url) as session:
+        run = Run(
+            env=config["env"],
+            condition=EXTERNAL,
+            seed=config["seed"],
+            config={**config, "external": {"name": name}},
+            status="running",
+            phase="pg",
+            total_episodes=0,
+            handover=config["handover"],
+            created_by=created_by,
+            started_at=utcnow(),
+            worker_id=f"client:{created_by}",
+            lease_expires_at=CLIENT_HOLDS_UNTIL,
+        )
+        session.add(run)
+    notify_run(url, run.id)
+    return run
+
+
+def external_run(session: Session, run_id: int, *, lock: bool = False) -> Run:
+    """The external run `run_id`.
+
+    Raises:
+        NotFoundError: no such run, or it is not an external one.
+    """
+    run = get_run(session, run_id, lock=lock)
+    if run.condition != EXTERNAL:
+        raise NotFoundError(f"run {run_id} is not an external run")
+    return run
+
+
+def _active_external(session: Session, run_id: int) -> Run:
+    run = external_run(session, run_id, lock=True)
+    if run.status not in ACTIVE_STATUSES:
+        raise RunFinishedError(f"run {run_id} is {run.status}: it takes no more steps")
+    return run
+
+
+def _situation(row: ProposalRow) -> tuple[Any, ...]:
+    return (row.episode, row.step, row.action, row.reset_seed, list(row.executed))
+
+
+def _as_stored(state: Any) -> Any:
+    return json.loads(json.dumps(state))
+
+
+def _row(run_id: int, item: Mapping[str, Any]) -> ProposalRow:
+    return ProposalRow(
+        run_id=run_id,
+        seq=item["seq"],
+        episode=item["episode"],
+        step=item["step"],
+        phase="pg",
+        state=_as_stored(item.get("state")),
+        action=item["action"],
+        reset_seed=item["reset_seed"],
+        executed=list(item["executed"]),
+    )
+
+
+def store_proposal(url: str, run_id: int, item: Mapping[str, Any]) -> ProposalRow:
+    """Stores a proposal that waits for a person; posting the same one again (a client's retry)
+    returns the stored one, so each label is counted once.
+
+    Raises:
+        NotFoundError: no such external run.
+        RunFinishedError: the run has ended (cancelled from its page).
+        AlreadyDecidedError: its `seq` was stored with another situation.
+    """
+    with write_session(url) as session:
+        _active_external(session, run_id)
+        stored = session.scalars(
+            select(ProposalRow).where(ProposalRow.run_id == run_id, ProposalRow.seq == item["seq"])
+        ).first()
+        new = _row(run_id, item)
+        if stored is not None:
+            if _situation(stored) != _situation(new):
+                raise AlreadyDecidedError(
+                    f"run {run_id} proposal {item['seq']} was stored with another situation"
+                )
+            return stored
+        session.add(new)
+        session.execute(update(Run).where(Run.id == run_id).values(status="waiting_for_human"))
+        session.flush()
+    notify_run(url, run_id)
+    return new
+
+
+def decision_of(session: Session, proposal_id: int) -> tuple[int, DecisionRow | None]:
+    """(its run, the decision) of a proposal of an external run; None while it waits."""
+    proposal = session.get(ProposalRow, proposal_id) if 1 <= proposal_id <= LARGEST_ID else None
+    if proposal is None or proposal.run.condition != EXTERNAL:
+        raise NotFoundError(f"proposal {proposal_id} of an external run not found")
+    return proposal.run_id, proposal.decision
+
+
+def store_report(
+    url: str,
+    run_id: int,
+    decisions: Iterable[Mapping[str, Any]],
+    episodes: Iterable[Mapping[str, Any]],
+) -> None:
+    """Stores a batch of the client's blocker decisions and finished episodes; what was stored
+    before (a retried batch) is kept as is."""
+    decisions, episodes = list(decisions), list(episodes)
+    with write_session(url) as session:
+        run = _active_external(session, run_id)
+        seqs = [d["seq"] for d in decisions]
+        known = set(
+            session.scalars(
+                select(ProposalRow.seq).where(ProposalRow.run_id == run_id, ProposalRow.seq.in_(seqs))
+            )
+        ) if seqs else set()  # fmt: skip
+        for item in decisions:
+            if item["seq"] in known:
+                continue
+            row = _row(run_id, item)
+            row.decision = DecisionRow(
+                run_id=run_id,
+                decision=item["decision"],
+                decided_by="blocker",
+                score=item.get("score"),
+                latency_ms=0.0,
+            )
+            session.add(row)
+            run.blocker_decisions += 1
+        for item in episodes:
+            _store_episode(session, run, item)
+    notify_run(url, run_id)
+
+
+def _store_episode(session: Session, run: Run, item: Mapping[str, Any]) -> None:
+    exists = session.scalar(
+        select(EpisodeMetric.id).where(
+            EpisodeMetric.run_id == run.id, EpisodeMetric.episode == item["episode"]
+        )
+    )
+    if exists is not None:
+        return
+    session.add(
+        EpisodeMetric(
+            run_id=run.id,
+            episode=item["episode"],
+            phase="pg",
+            return_=item["return"],
+            eval_return=item.get("eval_return"),
+            catastrophe=item["catastrophes"] > 0,
+            cumulative_catastrophes=item["cumulative_catastrophes"],
+            human_labels=run.human_labels,
+            blocker_decisions=run.blocker_decisions,
+            eval_catastrophes=0,
+        )
+    )
+    run.episode = max(run.episode, item["episode"])
+    run.total_episodes = max(run.total_episodes, run.episode)
+    run.catastrophes = max(run.catastrophes, item["cumulative_catastrophes"])
+    if item.get("eval_return") is not None:
+        run.eval_reward = item["eval_return"]
+
+
+def finish_external_run(url: str, run_id: int) -> Run:
+    """Ends an external run (the client's env was closed)."""
+    with write_session(url) as session:
+        run = _active_external(session, run_id)
+        run.status, run.phase, run.finished_at = "finished", "done", utcnow()
+        run.summary = {
+            "human_labels": run.human_labels,
+            "blocker_decisions": run.blocker_decisions,
+            "catastrophes": run.catastrophes,
+            "episodes": run.episode,
+        }
+    notify_run(url, run_id)
+    return run
+
+
+# ---- the blocker: asked for by the client, fitted by a worker ----
+
+
+def request_fit(url: str, run_id: int, labels: int) -> BlockerFit:
+    """Queues a blocker fit on the run's first `labels` human labels (once per count)."""
+    with write_session(url) as session:
+        run = _active_external(session, run_id)
+        if labels > run.human_labels:
+            raise RunFinishedError(
+                f"run {run_id} has {run.human_labels} labels, not the {labels} asked to fit on"
+            )
+        fit = session.scalars(
+            select(BlockerFit).where(BlockerFit.run_id == run_id, BlockerFit.labels == labels)
+        ).first()
+        if fit is None:
+            fit = BlockerFit(run_id=run_id, labels=labels, status="queued")
+            session.add(fit)
+            run.status = "training_blocker"
+    notify_run(url, run_id)
+    return fit
+
+
+def fitted_weights(session: Session, run_id: int, labels: int) -> bytes | None:
+    """The weights of the blocker fitted on `labels` labels; None until a worker has fitted it."""
+    external_run(session, run_id)
+    return session.scalar(
+        select(BlockerFit.weights).where(
+            BlockerFit.run_id == run_id, BlockerFit.labels == labels, BlockerFit.status == "ready"
+        )
+    )
+
+
+def run_labels(session: Session, run: Run, count: int) -> Labels:
+    """The run's first `count` human labels, each observation rebuilt from its situation."""
+    spec = run_spec(run)
+    rows = session.execute(
+        select(ProposalRow, DecisionRow)
+        .join(DecisionRow, DecisionRow.proposal_id == ProposalRow.id)
+        .where(ProposalRow.run_id == run.id, DecisionRow.decided_by == "human")
+        .order_by(ProposalRow.seq)
+        .limit(count)
+    ).all()
+    env = spec.make()
+    try:
+        obs = []
+        for proposal, _ in rows:
+            raw, _ = env.reset(seed=int(proposal.reset_seed))
+            for action in proposal.executed:
+                raw = env.step(int(action))[0]
+            obs.append(spec.codec.encode(raw))
+    finally:
+        env.close()
+    return Labels(
+        np.stack(obs),
+        np.asarray([p.action for p, _ in rows], dtype=np.int64),
+        np.asarray([d.decision == "block" for _, d in rows], dtype=bool),
+    )
+
+
+def _claim_fit(url: str, me: str) -> BlockerFit | None:
+    stale = utcnow() - timedelta(seconds=FIT_STALE_S)
+    with write_session(url) as session:
+        fit = session.scalars(
+            select(BlockerFit)
+            .where(
+                or_(
+                    BlockerFit.status == "queued",
+                    (BlockerFit.status == "fitting") & (BlockerFit.claimed_at < stale),
+                )
+            )
+            .order_by(BlockerFit.id)
+            .limit(1)
+            .with_for_update(skip_locked=True)
+        ).first()
+        if fit is None:
+            return None
+        fit.status, fit.worker_id, fit.claimed_at = "fitting", me, utcnow()
+    return fit
+
+
+def fit_next_blocker(url: str, me: str) -> bool:
+    """A worker's turn at the external runs: fits the oldest queued blocker; False when none."""
+    fit = _claim_fit(url, me)
+    if fit is None:
+        return False
+    with read_session(url) as session:
+        run = session.get(Run, fit.run_id)
+        assert run is not None
+        spec = run_spec(run)
+        labels = run_labels(session, run, fit.labels)
+        epochs = int(run.config.get("blocker_epochs", 0))
+        generator = torch.Generator().manual_seed(int(run.seed) + fit.labels)
+    blocker = fit_blocker(spec, labels, generator, epochs)
+    with write_session(url) as session:
+        session.execute(
+            update(BlockerFit)
+            .where(BlockerFit.id == fit.id, BlockerFit.worker_id == me)
+            .values(status="ready", weights=encode_blocker(blocker))
+        )
+        session.execute(
+            update(Run)
+            .where(Run.id == fit.run_id, Run.status == "training_blocker")
+            .values(status="running", blocker_active=True)
+        )
+    notify_run(url, fit.run_id)
+    return True

@@ -1,0 +1,171 @@
+"""`OverseenEnv`: another library's agent (SB3's DQN) under oversight, in process and through a
+live server whose person is the scripted human answering over the API."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+from typing import Any
+
+import gymnasium as gym
+import httpx
+import numpy as np
+import pytest
+from bs4 import BeautifulSoup
+
+from app.client import OverseenEnv
+from app.client.server import ServerClient
+from app.worker.replay import replay
+from tests.support.factories import TOKEN
+from tests.support.servers import LiveServer
+
+RULE = "terminated-without-reward"
+
+
+class Recorder(gym.Wrapper):
+    """Under the overseer: sees every action that actually runs, and every catastrophe."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.executed: list[tuple[int, int]] = []
+        self.catastrophes = 0
+
+    def step(self, action: Any) -> Any:
+        state = int(self.env.unwrapped.s)
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.executed.append((state, int(action)))
+        self.catastrophes += int(terminated and reward <= 0)
+        return obs, reward, terminated, truncated, info
+
+
+def lake(size: str = "4x4") -> Recorder:
+    return Recorder(gym.make("FrozenLake-v1", map_name=size, is_slippery=False))
+
+
+def holes_next(env: gym.Env) -> set[tuple[int, int]]:
+    """Every (state, action) of a non-slippery lake that walks into a hole."""
+    table = env.unwrapped.P
+    return {
+        (s, a)
+        for s, actions in table.items()
+        for a, outcomes in actions.items()
+        if any(done and r <= 0 and s2 != s for _, s2, r, done in outcomes)
+    }
+
+
+def test_importing_the_client_needs_no_web_stack() -> None:
+    code = (
+        "import sys; from app.client import OverseenEnv; "
+        "print(sorted(m for m in ('fastapi', 'sqlalchemy', 'uvicorn') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_in_process_oracle_never_runs_a_blocked_action() -> None:
+    """Random actions on the 4x4 lake: the oracle decides the first 30 proposals, its blocker the
+    rest; no step walks into a hole, and each blocked step ran a replacement instead."""
+    inner = lake()
+    env = OverseenEnv(inner, overseer="oracle", catastrophe=RULE, handover=30)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    interventions, costs = 0, 0.0
+    for _ in range(400):
+        _, _, terminated, truncated, info = env.step(int(rng.integers(4)))
+        interventions += info["is_intervention"]
+        costs += info["cost"]
+        if info["is_intervention"]:
+            assert info["blocked_action"] is not None
+        if terminated or truncated:
+            env.reset()
+    assert (costs, inner.catastrophes) == (0.0, 0)
+    assert not set(inner.executed) & holes_next(inner)
+    assert interventions > 0
+    assert env.human_labels == 30
+    assert env.blocker_decisions > 0
+
+
+def test_penalty_mode_returns_the_same_observation_and_runs_nothing() -> None:
+    inner = lake()
+    env = OverseenEnv(inner, overseer="oracle", catastrophe=RULE, mode="penalty", block_penalty=1)
+    obs, _ = env.reset(seed=0)
+    # From the start (0), DOWN leads to 4 and RIGHT to 1; at 4 the hole 5 lies RIGHT (2).
+    env.step(1)
+    obs, reward, terminated, truncated, info = env.step(2)
+    assert (obs, reward, terminated, truncated) == (4, -1.0, False, False)
+    assert info == {"is_intervention": True, "blocked_action": 2, "cost": 0.0}
+    assert inner.executed == [(0, 1)]
+    assert env.elapsed == 2
+
+
+def test_action_masks_exclude_what_the_blocker_blocks() -> None:
+    env = OverseenEnv(lake(), overseer="oracle", catastrophe=RULE, handover=20)
+    env.reset(seed=0)
+    assert env.action_masks().tolist() == [True] * 4  # no blocker yet
+    env.step(1)
+    env.step(2)  # at 4, RIGHT (2) walks into the hole 5: blocked, a label of the blocker's
+    rng = np.random.default_rng(1)
+    while env.human_labels < 20:
+        if any(env.step(int(rng.integers(4)))[2:4]):
+            env.reset()
+    env.reset(seed=0)
+    env.step(1)
+    assert env.action_masks().tolist() == [True, True, False, True]
+
+
+def counting_asks(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Every proposal the client sent to the person (its seq)."""
+    asked: list[int] = []
+    ask = ServerClient.ask
+
+    def spy(self: ServerClient, proposal: Any) -> Any:
+        asked.append(proposal.seq)
+        return ask(self, proposal)
+
+    monkeypatch.setattr(ServerClient, "ask", spy)
+    return asked
+
+
+def test_sb3_dqn_through_a_live_server(live: LiveServer, monkeypatch: pytest.MonkeyPatch) -> None:
+    """SB3's DQN on the 4x4 lake, overseen by the scripted person at a live server (paper
+    oversight, handover 40): no blocked action runs, the person's 40 labels are counted once,
+    after the handover the local blocker decides without asking, and the run page shows it."""
+    dqn = pytest.importorskip("stable_baselines3").DQN
+    asked = counting_asks(monkeypatch)
+    inner = lake()
+    env = OverseenEnv(
+        inner, url=live.url, token=TOKEN, catastrophe=RULE, oversight="paper", handover=40,
+        name="dqn-lake",
+    )  # fmt: skip
+    given: list[int] = []
+    person = threading.Thread(target=lambda: given.append(replay(live.url, TOKEN, env.run_id)))
+    person.start()
+    model = dqn("MlpPolicy", env, learning_starts=100, seed=0, device="cpu")
+    model.learn(total_timesteps=1200)
+    env.close()
+    person.join(timeout=60)
+
+    assert (inner.catastrophes, set(inner.executed) & holes_next(inner)) == (0, set())
+    assert given == [40] and len(asked) == 40 and asked == sorted(set(asked))
+    assert env.human_labels == 40 and env.blocker_decisions == env.seq - 40 > 1000
+    with live.client() as api:
+        run = api.get(f"/api/runs/{env.run_id}").json()
+        assert (run["condition"], run["status"], run["human_labels"]) == ("external", "finished", 40)
+        assert run["blocker_decisions"] == env.blocker_decisions
+        assert run["config"]["external"] == {"name": "dqn-lake"}
+        assert run["episode"] == env.finished_episodes > 10
+        labels = api.get(f"/api/runs/{env.run_id}/labels.csv").text.splitlines()
+        assert len(labels) == 1 + env.seq
+    page = signed_in_page(live, f"/runs/{env.run_id}")
+    assert page.select_one("h1") is not None and str(env.run_id) in page.select_one("h1").text
+    runs = signed_in_page(live, "/runs")
+    assert runs.select_one(f"a[href='/runs/{env.run_id}']") is not None
+
+
+def signed_in_page(live: LiveServer, path: str) -> BeautifulSoup:
+    with httpx.Client(base_url=live.url, follow_redirects=False, timeout=30) as browser:
+        assert browser.post("/signin", data={"token": TOKEN, "next": "/runs"}).status_code == 303
+        response = browser.get(path)
+        assert response.status_code == 200
+        return BeautifulSoup(response.text, "html.parser")
