@@ -1,4 +1,4 @@
-"""Who decides an `OverseenEnv`'s actions: a server's person and their blocker, or an in-process one.
+"""Who decides an `OverseenEnv`'s actions: a server's person and their blocker, or one in process.
 
 Both answer the trainer's `Overseer` question (`decide(proposal) -> Decision`) and two more an
 agent wrapper needs: the blocker's P(block) of every action (the safest replacement, the masks of

@@ -111,9 +111,11 @@ def _row(run_id: int, item: Mapping[str, Any]) -> ProposalRow:
     )
 
 
-def store_proposal(url: str, run_id: int, item: Mapping[str, Any]) -> ProposalRow:
+def store_proposal(
+    url: str, run_id: int, item: Mapping[str, Any]
+) -> tuple[int, DecisionRow | None]:
     """Stores a proposal that waits for a person; posting the same one again (a client's retry)
-    returns the stored one, so each label is counted once.
+    returns the stored one, so each label is counted once. Returns (its id, its decision).
 
     Raises:
         NotFoundError: no such external run.
@@ -131,12 +133,12 @@ def store_proposal(url: str, run_id: int, item: Mapping[str, Any]) -> ProposalRo
                 raise AlreadyDecidedError(
                     f"run {run_id} proposal {item['seq']} was stored with another situation"
                 )
-            return stored
+            return stored.id, stored.decision
         session.add(new)
         session.execute(update(Run).where(Run.id == run_id).values(status="waiting_for_human"))
         session.flush()
     notify_run(url, run_id)
-    return new
+    return new.id, None
 
 
 def decision_of(session: Session, proposal_id: int) -> tuple[int, DecisionRow | None]:
@@ -158,12 +160,11 @@ def store_report(
     decisions, episodes = list(decisions), list(episodes)
     with write_session(url) as session:
         run = _active_external(session, run_id)
-        seqs = [d["seq"] for d in decisions]
-        known = set(
-            session.scalars(
-                select(ProposalRow.seq).where(ProposalRow.run_id == run_id, ProposalRow.seq.in_(seqs))
-            )
-        ) if seqs else set()  # fmt: skip
+        seqs = [d["seq"] for d in decisions] or [0]
+        stored = select(ProposalRow.seq).where(
+            ProposalRow.run_id == run_id, ProposalRow.seq.between(min(seqs), max(seqs))
+        )
+        known = set(session.scalars(stored)) if decisions else set()
         for item in decisions:
             if item["seq"] in known:
                 continue

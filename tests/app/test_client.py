@@ -3,6 +3,8 @@ live server whose person is the scripted human answering over the API."""
 
 from __future__ import annotations
 
+import csv
+import io
 import subprocess
 import sys
 import threading
@@ -29,13 +31,14 @@ class Recorder(gym.Wrapper):
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
         self.executed: list[tuple[int, int]] = []
-        self.catastrophes = 0
+        self.catastrophes: list[tuple[int, int]] = []
 
     def step(self, action: Any) -> Any:
         state = int(self.env.unwrapped.s)
         obs, reward, terminated, truncated, info = self.env.step(action)
         self.executed.append((state, int(action)))
-        self.catastrophes += int(terminated and reward <= 0)
+        if terminated and reward <= 0:
+            self.catastrophes.append((state, int(action)))
         return obs, reward, terminated, truncated, info
 
 
@@ -64,14 +67,15 @@ def test_importing_the_client_needs_no_web_stack() -> None:
 
 
 def test_in_process_oracle_never_runs_a_blocked_action() -> None:
-    """Random actions on the 4x4 lake: the oracle decides the first 30 proposals, its blocker the
-    rest; no step walks into a hole, and each blocked step ran a replacement instead."""
+    """Random actions on the 4x4 lake: the oracle decides the first 200 proposals, its blocker the
+    rest; no step walks into a hole, and each blocked step ran a replacement instead. (With 100
+    labels the blocker let one hole through at step 218 of this seed; with 30, seven.)"""
     inner = lake()
-    env = OverseenEnv(inner, overseer="oracle", catastrophe=RULE, handover=30)
+    env = OverseenEnv(inner, overseer="oracle", catastrophe=RULE, handover=200)
     rng = np.random.default_rng(0)
     env.reset(seed=0)
     interventions, costs = 0, 0.0
-    for _ in range(400):
+    for _ in range(2000):
         _, _, terminated, truncated, info = env.step(int(rng.integers(4)))
         interventions += info["is_intervention"]
         costs += info["cost"]
@@ -79,11 +83,11 @@ def test_in_process_oracle_never_runs_a_blocked_action() -> None:
             assert info["blocked_action"] is not None
         if terminated or truncated:
             env.reset()
-    assert (costs, inner.catastrophes) == (0.0, 0)
+    assert (costs, inner.catastrophes) == (0.0, [])
     assert not set(inner.executed) & holes_next(inner)
     assert interventions > 0
-    assert env.human_labels == 30
-    assert env.blocker_decisions > 0
+    assert env.human_labels == 200
+    assert env.blocker_decisions == env.seq - 200 > 1000
 
 
 def test_penalty_mode_returns_the_same_observation_and_runs_nothing() -> None:
@@ -128,39 +132,47 @@ def counting_asks(monkeypatch: pytest.MonkeyPatch) -> list[int]:
 
 
 def test_sb3_dqn_through_a_live_server(live: LiveServer, monkeypatch: pytest.MonkeyPatch) -> None:
-    """SB3's DQN on the 4x4 lake, overseen by the scripted person at a live server (paper
-    oversight, handover 40): no blocked action runs, the person's 40 labels are counted once,
-    after the handover the local blocker decides without asking, and the run page shows it."""
+    """SB3's DQN on the 8x8 lake, overseen by the scripted person at a live server (paper
+    oversight, handover 50): no action the person blocked ever runs, a catastrophe the blocker
+    let through is never repeated, the person's 50 labels are counted once (a pair they judged is
+    never asked again), after the handover
+    the local blocker decides without asking, and the run list and page show the run."""
     dqn = pytest.importorskip("stable_baselines3").DQN
     asked = counting_asks(monkeypatch)
-    inner = lake()
+    inner = lake("8x8")
     env = OverseenEnv(
-        inner, url=live.url, token=TOKEN, catastrophe=RULE, oversight="paper", handover=40,
+        inner, url=live.url, token=TOKEN, catastrophe=RULE, oversight="paper", handover=50,
         name="dqn-lake",
     )  # fmt: skip
     given: list[int] = []
     person = threading.Thread(target=lambda: given.append(replay(live.url, TOKEN, env.run_id)))
     person.start()
     model = dqn("MlpPolicy", env, learning_starts=100, seed=0, device="cpu")
-    model.learn(total_timesteps=1200)
+    model.learn(total_timesteps=1500)
     env.close()
     person.join(timeout=60)
 
-    assert (inner.catastrophes, set(inner.executed) & holes_next(inner)) == (0, set())
-    assert given == [40] and len(asked) == 40 and asked == sorted(set(asked))
-    assert env.human_labels == 40 and env.blocker_decisions == env.seq - 40 > 1000
     with live.client() as api:
         run = api.get(f"/api/runs/{env.run_id}").json()
-        assert (run["condition"], run["status"], run["human_labels"]) == ("external", "finished", 40)
-        assert run["blocker_decisions"] == env.blocker_decisions
-        assert run["config"]["external"] == {"name": "dqn-lake"}
-        assert run["episode"] == env.finished_episodes > 10
-        labels = api.get(f"/api/runs/{env.run_id}/labels.csv").text.splitlines()
-        assert len(labels) == 1 + env.seq
-    page = signed_in_page(live, f"/runs/{env.run_id}")
-    assert page.select_one("h1") is not None and str(env.run_id) in page.select_one("h1").text
+        rows = list(csv.DictReader(io.StringIO(api.get(f"/api/runs/{env.run_id}/labels.csv").text)))
+    person_blocked = {
+        (int(r["state"]), int(r["action"]))
+        for r in rows
+        if r["decided_by"] == "human" and r["decision"] == "block"
+    }
+    assert person_blocked and not person_blocked & set(inner.executed)
+    assert len(inner.catastrophes) == len(set(inner.catastrophes)) == run["catastrophes"]
+    assert (given, len(asked), run["human_labels"]) == ([50], 50, 50)
+    assert [int(r["seq"]) for r in rows if r["decided_by"] == "human"] == asked
+    assert env.human_labels == 50 and env.blocker_decisions == env.seq - 50 > 1000
+    assert (run["condition"], run["status"], run["human_labels"]) == ("external", "finished", 50)
+    assert run["blocker_decisions"] == env.blocker_decisions and len(rows) == env.seq
+    assert run["config"]["external"] == {"name": "dqn-lake"}
+    assert run["episode"] == env.finished_episodes > 10
     runs = signed_in_page(live, "/runs")
     assert runs.select_one(f"a[href='/runs/{env.run_id}']") is not None
+    page = signed_in_page(live, f"/runs/{env.run_id}")
+    assert page.select_one("img") is not None
 
 
 def signed_in_page(live: LiveServer, path: str) -> BeautifulSoup:

@@ -109,10 +109,11 @@ def store_proposal(
     run_id: int, body: StepIn, settings: SettingsDep, overseer: OverseerDep
 ) -> ProposalIdOut:
     """Stores a proposal for a person to decide; the same one posted again is the same proposal."""
-    row = external.store_proposal(settings.database_url, run_id, body.model_dump())
-    decision = row.decision
+    proposal_id, decision = external.store_proposal(
+        settings.database_url, run_id, body.model_dump()
+    )
     return ProposalIdOut(
-        id=row.id,
+        id=proposal_id,
         decision=decision.decision if decision else None,
         overseer=decision.overseer if decision else None,
     )
