@@ -80,7 +80,8 @@ def test_keys_are_64_bit(db_url: str) -> None:
 def test_upgrade_twice_is_a_no_op(db_url: str) -> None:
     upgrade_database(db_url)
     with get_engine(db_url).connect() as conn:
-        assert conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar() == "0004"
+        version = conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar()
+    assert version == "hagent_external_runs"
 
 
 def test_upgrade_keeps_old_proposals_with_reset_seed_0_nothing_executed(tmp_path: Path) -> None:

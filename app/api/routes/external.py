@@ -92,7 +92,14 @@ NOT_FOUND = {404: {"model": ErrorOut, "description": "no such external run"}}
 ENDED = {409: {"model": ErrorOut, "description": "the run has ended (cancelled from its page)"}}
 
 
-@router.post("/runs", status_code=status.HTTP_201_CREATED, responses={422: {"model": ErrorOut}})
+@router.post(
+    "/runs",
+    status_code=status.HTTP_201_CREATED,
+    responses={
+        422: {"model": ErrorOut, "description": "an env that cannot be run, or a bad field"},
+        403: {"model": ErrorOut, "description": "the caller is not an admin"},
+    },
+)
 def create_run(body: ExternalRunCreate, settings: SettingsDep, admin: AdminDep) -> RunOut:
     """Registers an external run (admin only): it shows in the run list at once, running."""
     config = runs.build_config(RunCreate(**body.model_dump(exclude={"name"})), settings)
