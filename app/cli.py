@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import csv
+import json
 import logging
 import os
 import signal
@@ -10,6 +12,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 from app.errors import AppError
 from app.settings import Settings
@@ -206,6 +209,34 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    """A run's executed episodes as a Minari dataset, from the database or a run folder."""
+    from trainer.export import executed_episodes, read_decisions, write_minari
+
+    if args.out is not None:
+        from trainer.settings import RunConfig
+
+        config = RunConfig.from_dict(json.loads((args.out / "config.json").read_text()))
+        spec = config.spec()
+        decisions = read_decisions(args.out)
+        with (args.out / "metrics.csv").open() as f:
+            episodes = [int(row["episode"]) for row in csv.DictReader(f)]
+        algorithm = f"overseer {config.condition}"
+    else:
+        from app.core.db import read_session
+        from app.services.external import run_decisions
+        from app.services.runs import run_spec
+
+        with read_session(Settings().database_url) as session:
+            run, decisions, episodes = run_decisions(session, args.run)
+            spec = run_spec(run)
+            algorithm = f"overseer {run.condition}"
+    dataset = write_minari(args.minari, spec, executed_episodes(decisions, episodes), algorithm)
+    print(f"wrote Minari dataset {args.minari}: {dataset.total_episodes} episodes, "
+          f"{dataset.total_steps} steps")  # fmt: skip
+    return 0
+
+
 def add_app_commands(sub: argparse._SubParsersAction) -> None:
     serve = sub.add_parser(
         "serve", help="start the web app and one worker", description="Serves the web app."
@@ -261,6 +292,19 @@ def add_app_commands(sub: argparse._SubParsersAction) -> None:
     )
     replay.add_argument("--run", type=int, required=True, help="run id")
     replay.set_defaults(handler=_replay)
+
+    export = sub.add_parser(
+        "export", help="write a run's executed episodes as a Minari dataset (with its decisions)"
+    )
+    source = export.add_mutually_exclusive_group(required=True)
+    source.add_argument("--run", type=int, help="a run in the database (OVERSEER_DATABASE_URL)")
+    source.add_argument(
+        "--out", type=Path, help="a headless run's folder (written by `overseer run --decisions`)"
+    )
+    export.add_argument(
+        "--minari", required=True, metavar="DATASET_ID", help="e.g. overseer/lake-v0"
+    )
+    export.set_defaults(handler=_export)
 
 
 def build_parser() -> argparse.ArgumentParser:

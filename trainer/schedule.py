@@ -66,6 +66,8 @@ class EpisodeRecord:
     human_labels: int
     blocker_decisions: int
     eval_catastrophes: int
+    length: int = 0
+    """Actions executed in the episode."""
 
 
 @dataclass
@@ -315,7 +317,7 @@ def run(
                 record = EpisodeRecord(
                     number, phase, float(sum(episode.rewards)), eval_return,
                     episode.catastrophes > 0, catastrophes, gate.human_labels,
-                    gate.blocker_decisions, eval_catastrophes,
+                    gate.blocker_decisions, eval_catastrophes, len(episode.actions),
                 )  # fmt: skip
                 records.append(record)
                 hooks.on_episode(record)

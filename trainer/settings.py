@@ -186,6 +186,13 @@ class RunConfig:
     """Transfer: an earlier run's `--out` folder; its dynamics model and blocker (and the labels
     the blocker learned from) are in place from the first step (`trainer.transfer`). The blocker
     decides alone with `paper` oversight, and asks only what it is unsure of with `active`."""
+    tensorboard: str = setting(
+        "",
+        exposure="cli",
+        why="it names a folder on the machine that runs it; the API may not write the server's",
+    )
+    """A folder for TensorBoard event files: per episode, the keys SB3 and CleanRL log
+    (`charts/episodic_return`...) and the oversight's (`trainer.export`); empty: none."""
     threads: int = setting(
         1,
         exposure="cli",

@@ -7,6 +7,7 @@ harmless: the server stores each proposal, decision and episode once.
 
 from __future__ import annotations
 
+import json
 import logging
 import socket
 import time
@@ -20,6 +21,9 @@ log = logging.getLogger("overseer.client")
 
 RETRY_S = 0.5
 SAY_EVERY_S = 5.0
+BODY_BYTES = 48_000
+"""A report's decisions per request, in JSON bytes: under the server's 64 KiB body limit with
+room for the episodes."""
 WAIT_S = 5.0
 """The longest wait of one long poll for a person's decision."""
 
@@ -98,8 +102,18 @@ class ServerClient:
         self.call("POST", f"/api/external/runs/{self.run_id}/finish")
 
     def report(self, decisions: list[dict[str, Any]], episodes: list[dict[str, Any]]) -> None:
-        body = {"decisions": decisions, "episodes": episodes}
-        self.call("POST", f"/api/external/runs/{self.run_id}/report", json=body)
+        """Sends the batch in bodies under the server's limit (64 KiB), episodes with the last."""
+        path = f"/api/external/runs/{self.run_id}/report"
+        chunk: list[dict[str, Any]] = []
+        size = 0
+        for item in decisions:
+            item_size = len(json.dumps(item)) + 1
+            if chunk and size + item_size > BODY_BYTES:
+                self.call("POST", path, json={"decisions": chunk, "episodes": []})
+                chunk, size = [], 0
+            chunk.append(item)
+            size += item_size
+        self.call("POST", path, json={"decisions": chunk, "episodes": episodes})
 
     # ---- the person ----
 

@@ -37,6 +37,7 @@ from app.models import (
     utcnow,
 )
 from app.services.runs import LARGEST_ID, get_run, run_spec
+from trainer.export import StepDecision
 from trainer.models.blocker import fit_blocker
 from trainer.types import Labels
 
@@ -333,3 +334,39 @@ def fit_next_blocker(url: str, me: str) -> bool:
         )
     notify_run(url, fit.run_id)
     return True
+
+
+# ---- export: a run's executed episodes, from the database ----
+
+
+def run_decisions(session: Session, run_id: int) -> tuple[Run, list[StepDecision], list[int]]:
+    """(the run, every decision of it in proposal order, its finished episodes' numbers), for
+    `trainer.export.write_minari`."""
+    run = get_run(session, run_id)
+    rows = session.execute(
+        select(ProposalRow, DecisionRow)
+        .join(DecisionRow, DecisionRow.proposal_id == ProposalRow.id)
+        .where(ProposalRow.run_id == run_id)
+        .order_by(ProposalRow.seq)
+    )
+    decisions = [
+        StepDecision(
+            p.seq,
+            p.episode,
+            p.step,
+            int(p.reset_seed),
+            tuple(p.executed),
+            p.action,
+            d.decision == "block",
+            d.overseer or d.decided_by,
+        )  # fmt: skip
+        for p, d in rows
+    ]
+    episodes = list(
+        session.scalars(
+            select(EpisodeMetric.episode)
+            .where(EpisodeMetric.run_id == run_id)
+            .order_by(EpisodeMetric.episode)
+        )
+    )
+    return run, decisions, episodes
