@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import csv
 import io
+import logging
 import subprocess
 import sys
 import threading
+import time
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -16,10 +19,11 @@ import numpy as np
 import pytest
 from bs4 import BeautifulSoup
 
+from app.cli import main as overseer
 from app.client import OverseenEnv
 from app.client.server import ServerClient
 from app.worker.replay import replay
-from tests.support.factories import TOKEN
+from tests.support.factories import TOKEN, wait_for
 from tests.support.servers import LiveServer
 
 RULE = "terminated-without-reward"
@@ -181,3 +185,74 @@ def signed_in_page(live: LiveServer, path: str) -> BeautifulSoup:
         response = browser.get(path)
         assert response.status_code == 200
         return BeautifulSoup(response.text, "html.parser")
+
+
+def random_steps(env: OverseenEnv, steps: int, seed: int = 0) -> None:
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    for _ in range(steps):
+        if any(env.step(int(rng.integers(env.action_space.n)))[2:4]):
+            env.reset()
+
+
+def test_minari_export_of_an_external_run(
+    live: LiveServer, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`overseer export --run ID --minari`: the run's finished episodes, whose proposals and
+    labels add up to labels.csv's rows of those episodes."""
+    minari = pytest.importorskip("minari")
+    env = OverseenEnv(lake(), url=live.url, token=TOKEN, catastrophe=RULE, handover=20)
+    person = threading.Thread(target=replay, args=(live.url, TOKEN, env.run_id))
+    person.start()
+    random_steps(env, 300)
+    env.close()
+    person.join(timeout=60)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    monkeypatch.setenv("OVERSEER_DATABASE_URL", live.db_url)
+    assert overseer(["export", "--run", str(env.run_id), "--minari", "overseer/lake-v0"]) == 0
+    dataset = minari.load_dataset("overseer/lake-v0")
+    with live.client() as api:
+        rows = list(csv.DictReader(io.StringIO(api.get(f"/api/runs/{env.run_id}/labels.csv").text)))
+        stored = api.get(f"/api/runs/{env.run_id}/episodes").json()
+    done = [r for r in rows if int(r["episode"]) <= env.finished_episodes]
+    episodes = list(dataset.iterate_episodes())
+    assert dataset.total_episodes == env.finished_episodes
+    assert sum(int(e.infos["proposals"].sum()) for e in episodes) == len(done)
+    humans = [r for r in done if r["decided_by"] == "human"]
+    assert sum(int(e.infos["labels"].sum()) for e in episodes) == len(humans) == 20
+    deciders = {d for e in episodes for d in e.infos["decided_by"][1:]}
+    assert deciders == {b"admin", b"blocker"}
+    catastrophes = sum(int(e.infos["catastrophe"].sum()) for e in episodes)
+    assert catastrophes == stored[-1]["cumulative_catastrophes"]
+    assert [pytest.approx(float(e.rewards.sum())) for e in episodes] == [
+        m["return"] for m in stored
+    ]
+
+
+def test_the_env_waits_while_the_server_is_away(
+    live: LiveServer, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The server stops while a step waits for the person: the step waits (saying so), nothing
+    runs, and once the server is back and the person decides, the step completes."""
+    inner = lake()
+    env = OverseenEnv(inner, url=live.url, token=TOKEN, catastrophe=RULE, handover=5)
+    env.reset(seed=0)
+    result: list[Any] = []
+    stepping = threading.Thread(target=lambda: result.append(env.step(1)))
+    with caplog.at_level(logging.WARNING, logger="overseer.client"):
+        stepping.start()
+        wait_for(lambda: live_status(live, env.run_id) == "waiting_for_human")
+        live.stop_server()
+        time.sleep(7)
+        assert (result, inner.executed) == ([], [])
+        live.start_server()
+        assert replay(live.url, TOKEN, env.run_id, max_labels=1) == 1
+        stepping.join(timeout=30)
+    assert inner.executed == [(0, 1)] and result[0][0] == 4
+    assert "unreachable" in caplog.text and "no action runs without a decision" in caplog.text
+    env.close()
+
+
+def live_status(live: LiveServer, run_id: int) -> str:
+    with live.client() as api:
+        return api.get(f"/api/runs/{run_id}").json()["status"]
