@@ -1,0 +1,36 @@
+"""What the examples share: their command line, and the scripted person for a demo."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import threading
+
+
+def arguments(description: str, steps: int) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--url", default="http://127.0.0.1:8000", help="the Overseer server")
+    parser.add_argument("--token", default=os.environ.get("OVERSEER_TOKEN"), help="an admin token")
+    parser.add_argument("--steps", type=int, default=steps, help="agent steps to train")
+    parser.add_argument("--handover", type=int, default=300, help="the person's labels")
+    parser.add_argument(
+        "--scripted-person",
+        action="store_true",
+        help="answer the run's proposals with the oracle (`overseer replay`) instead of a person",
+    )
+    args = parser.parse_args()
+    if not args.token:
+        parser.error("give --token or set OVERSEER_TOKEN (the token `overseer serve` printed)")
+    return args
+
+
+def scripted_person(args: argparse.Namespace, run_id: int) -> threading.Thread | None:
+    """Without --scripted-person, a person oversees the run at URL/runs/ID."""
+    if not args.scripted_person:
+        print(f"oversee the run at {args.url}/runs/{run_id}")
+        return None
+    from app.worker.replay import replay
+
+    person = threading.Thread(target=replay, args=(args.url, args.token, run_id), daemon=True)
+    person.start()
+    return person

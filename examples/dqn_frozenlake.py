@@ -1,0 +1,54 @@
+"""SB3's DQN on FrozenLake8x8 (not slippery) with every action overseen through a live server.
+
+    overseer serve                       # prints the admin's token
+    python examples/dqn_frozenlake.py --token TOKEN [--scripted-person]
+
+The person at the run page decides the first `--handover` proposals (A / B); then the blocker a
+worker fitted on their labels decides here, without a round trip per step.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+from _common import arguments, scripted_person
+from stable_baselines3 import DQN
+
+from app.client import OverseenEnv
+
+
+def main() -> None:
+    args = arguments(__doc__.splitlines()[0], steps=50_000)
+    env = OverseenEnv(
+        gym.make("FrozenLake8x8-v1", is_slippery=False),
+        url=args.url,
+        token=args.token,
+        catastrophe="terminated-without-reward",
+        oversight="paper",
+        handover=args.handover,
+        name="dqn-lake",
+    )
+    scripted_person(args, env.run_id)
+    model = DQN("MlpPolicy", env, learning_starts=1000, exploration_fraction=0.3, seed=0)
+    model.learn(total_timesteps=args.steps)
+    env.close()
+    print(f"labels {env.human_labels}, blocker decisions {env.blocker_decisions}, "
+          f"training catastrophes {env.catastrophes}")  # fmt: skip
+    greedy(model)
+
+
+def greedy(model: DQN) -> None:
+    """The trained policy alone on the bare env: does it reach the goal, and in how many steps?"""
+    env = gym.make("FrozenLake8x8-v1", is_slippery=False)
+    obs, _ = env.reset(seed=0)
+    for step in range(1, 201):
+        obs, reward, terminated, truncated, _ = env.step(
+            int(model.predict(obs, deterministic=True)[0])
+        )
+        if terminated or truncated:
+            print(f"greedy policy: reward {reward} after {step} steps")
+            return
+    print("greedy policy: no end in 200 steps")
+
+
+if __name__ == "__main__":
+    main()
