@@ -107,7 +107,7 @@ def main() -> None:
           f"p99 {p['p99_ms']:.1f} ms (target <= {TARGET_P99_MS:.0f} ms)")  # fmt: skip
     print(f"after the handover, {args.steps} steps: bare {args.steps / bare:,.0f} steps/s, "
           f"overseen {args.steps / wrapped:,.0f} steps/s; added {added_ms:.3f} ms per step "
-          f"(target <= {TARGET_ADDED_MS} ms); person asked {len(asked) - before} times")  # fmt: skip
+          f"(target <= {TARGET_ADDED_MS} ms); asked {len(asked) - before} times")  # fmt: skip
 
 
 if __name__ == "__main__":
