@@ -34,7 +34,7 @@ def test_every_api_setting_is_a_field_with_its_range_and_default() -> None:
 
 def test_settings_the_api_may_not_set_are_no_fields() -> None:
     refused = {s.name for s in run_settings()} - {s.name for s in exposed("api")}
-    assert refused == {"think_ms", "transfer_from", "threads"}
+    assert refused == {"think_ms", "transfer_from", "threads", "tensorboard"}
     assert refused.isdisjoint(RunCreate.model_fields)
 
 
