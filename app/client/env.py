@@ -123,7 +123,7 @@ class OverseenEnv(gym.Wrapper):
             self.run_id = stored["id"]
             self.env_spec = self._spec(stored["config"])
             self.oversight: LocalOversight | RemoteOversight = RemoteOversight(
-                server, self.env_spec, stored["config"]
+                server, token, self.env_spec, stored["config"]
             )
         else:
             self.env_spec = self._spec(config.to_dict())

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from app.client.server import ServerClient
+from app.client.server import Reporter, ServerClient
 from app.client.weights import decode_blocker
 from trainer.envs.spec import EnvSpec
 from trainer.models.blocker import Blocker
@@ -33,11 +33,29 @@ REPORT_EVERY_S = 0.5
 REPORT_MAX = 2000
 
 
-def blocker_scores(blocker: Blocker | None, obs: np.ndarray, n_actions: int) -> np.ndarray | None:
-    """(A,) the blocker's P(block) of each action in `obs`; None without a blocker."""
-    if blocker is None:
-        return None
-    return blocker.prob(np.repeat(obs[None], n_actions, 0), np.arange(n_actions))
+class ScoreCache:
+    """(A,) a blocker's P(block) of each action in an observation, memoised until the blocker
+    changes: a step that needs them (a replacement, MaskablePPO's masks) then costs a lookup, not
+    a forward pass (a millisecond or more on a busy CPU)."""
+
+    def __init__(self, n_actions: int) -> None:
+        self.n_actions = n_actions
+        self._blocker: Blocker | None = None
+        self._scores: dict[bytes, np.ndarray] = {}
+
+    def __call__(self, blocker: Blocker | None, obs: np.ndarray) -> np.ndarray | None:
+        if blocker is None:
+            return None
+        if blocker is not self._blocker:
+            self._blocker, self._scores = blocker, {}
+        key = obs.tobytes()
+        found = self._scores.get(key)
+        if found is None:
+            actions = np.arange(self.n_actions)
+            found = self._scores[key] = blocker.prob(
+                np.repeat(obs[None], self.n_actions, 0), actions
+            )
+        return found
 
 
 class LocalOversight:
@@ -47,6 +65,7 @@ class LocalOversight:
     def __init__(self, spec: EnvSpec, policy: OversightPolicy | None, blocker: Blocker | None):
         self.spec, self.policy, self._blocker = spec, policy, blocker
         self._fixed = 0
+        self._cache = ScoreCache(spec.n_actions)
 
     @property
     def blocker(self) -> Blocker | None:
@@ -69,7 +88,7 @@ class LocalOversight:
         return Decision(block=bool(block), decided_by="blocker", score=score)
 
     def scores(self, obs: np.ndarray) -> np.ndarray | None:
-        return blocker_scores(self.blocker, obs, self.spec.n_actions)
+        return self._cache(self.blocker, obs)
 
     def remember_catastrophe(self, obs: np.ndarray, action: int) -> None:
         if self.policy is not None:
@@ -88,10 +107,14 @@ class RemoteOversight:
     def __init__(
         self,
         server: ServerClient,
+        token: str,
         spec: EnvSpec,
         config: dict[str, Any],
     ) -> None:
         self.server, self.spec = server, spec
+        assert server.run_id is not None
+        self.reporter = Reporter(server.url, token, server.run_id)
+        self.reporter.start()
         self.active = config["oversight"] == "active"
         self.handover = int(config["handover"])
         self.budget = int(config["label_budget"])
@@ -110,8 +133,11 @@ class RemoteOversight:
         """The current blocker's (block, score, sure) per pair, until the next fit."""
         self._labels: tuple[list[np.ndarray], list[int], list[bool]] = ([], [], [])
         self._decisions: list[dict[str, Any]] = []
+        self._executed: dict[int, tuple[int, ...]] = {}
+        """Per episode of the pending decisions, the actions executed before the latest."""
         self._episodes: list[dict[str, Any]] = []
         self._reported_at = time.monotonic()
+        self._cache = ScoreCache(spec.n_actions)
 
     # ---- deciding ----
 
@@ -154,15 +180,16 @@ class RemoteOversight:
         item = {
             "seq": proposal.seq, "episode": proposal.episode, "step": proposal.step,
             "state": proposal.state, "action": proposal.action,
-            "reset_seed": proposal.reset_seed, "executed": list(proposal.executed),
-            "decision": "block" if block else "approve", "score": score,
+            "reset_seed": proposal.reset_seed, "decision": "block" if block else "approve",
+            "score": score,
         }  # fmt: skip
         self._decisions.append(item)
+        self._executed[proposal.episode] = proposal.executed
         self._flush_due()
         return Decision(block=block, decided_by="blocker", score=score)
 
     def _ask(self, proposal: Proposal, key: PairKey) -> Decision:
-        self.flush()  # the page shows what came before, in order
+        self.flush()  # the page lists what came before (the proposal waits as the newest)
         decision = self.server.ask(proposal)
         self.human_labels += 1
         self._answers[key] = decision.block
@@ -200,7 +227,7 @@ class RemoteOversight:
             )
 
     def scores(self, obs: np.ndarray) -> np.ndarray | None:
-        return blocker_scores(self.blocker, obs, self.spec.n_actions)
+        return self._cache(self.blocker, obs)
 
     def remember_catastrophe(self, obs: np.ndarray, action: int) -> None:
         self._answers[pair_key(obs, action)] = True
@@ -218,13 +245,19 @@ class RemoteOversight:
         ):
             self.flush()
 
-    def flush(self) -> None:
+    def flush(self, wait: bool = False) -> None:
+        """Hands the pending decisions and episodes to the reporter; with `wait`, returns once
+        the server stored them."""
         self._reported_at = time.monotonic()
         if self._decisions or self._episodes:
-            self.server.report(self._decisions, self._episodes)
-            self._decisions, self._episodes = [], []
+            executed = {e: list(actions) for e, actions in self._executed.items()}
+            self.reporter.send(self._decisions, executed, self._episodes)
+            self._decisions, self._executed, self._episodes = [], {}, []
+        if wait:
+            self.reporter.drain()
 
     def close(self) -> None:
-        self.flush()
+        self.flush(wait=True)
+        self.reporter.stop()
         self.server.finish()
         self.server.close()

@@ -7,9 +7,10 @@ harmless: the server stores each proposal, decision and episode once.
 
 from __future__ import annotations
 
-import json
 import logging
+import queue
 import socket
+import threading
 import time
 from typing import Any
 
@@ -24,6 +25,8 @@ SAY_EVERY_S = 5.0
 BODY_BYTES = 48_000
 """A report's decisions per request, in JSON bytes: under the server's 64 KiB body limit with
 room for the episodes."""
+DECISION_BYTES = 200
+"""The most one decision takes in a report's JSON (its numbers at their longest)."""
 WAIT_S = 5.0
 """The longest wait of one long poll for a person's decision."""
 
@@ -101,19 +104,41 @@ class ServerClient:
     def finish(self) -> None:
         self.call("POST", f"/api/external/runs/{self.run_id}/finish")
 
-    def report(self, decisions: list[dict[str, Any]], episodes: list[dict[str, Any]]) -> None:
-        """Sends the batch in bodies under the server's limit (64 KiB), episodes with the last."""
+    def report(
+        self,
+        decisions: list[dict[str, Any]],
+        executed: dict[int, list[int]],
+        episodes: list[dict[str, Any]],
+    ) -> None:
+        """Sends a batch of decisions (each episode's executed actions once: a decision at step
+        k was made after the first k) in bodies under the server's limit, episodes with the last."""
         path = f"/api/external/runs/{self.run_id}/report"
         chunk: list[dict[str, Any]] = []
+        prefixes: dict[int, list[int]] = {}
         size = 0
         for item in decisions:
-            item_size = len(json.dumps(item)) + 1
-            if chunk and size + item_size > BODY_BYTES:
-                self.call("POST", path, json={"decisions": chunk, "episodes": []})
-                chunk, size = [], 0
+            grows = DECISION_BYTES
+            if item["episode"] not in prefixes:
+                grows += 12 * len(executed[item["episode"]]) + 40
+            if chunk and size + grows > BODY_BYTES:
+                self._post_report(path, chunk, prefixes, [])
+                chunk, prefixes, size = [], {}, 0
+                grows = DECISION_BYTES + 12 * len(executed[item["episode"]]) + 40
             chunk.append(item)
-            size += item_size
-        self.call("POST", path, json={"decisions": chunk, "episodes": episodes})
+            prefixes[item["episode"]] = executed[item["episode"]]
+            size += grows
+        self._post_report(path, chunk, prefixes, episodes)
+
+    def _post_report(
+        self,
+        path: str,
+        decisions: list[dict[str, Any]],
+        executed: dict[int, list[int]],
+        episodes: list[dict[str, Any]],
+    ) -> None:
+        prefixes = [{"episode": e, "executed": actions} for e, actions in executed.items()]
+        body = {"decisions": decisions, "executed": prefixes, "episodes": episodes}
+        self.call("POST", path, json=body)
 
     # ---- the person ----
 
@@ -151,3 +176,44 @@ class ServerClient:
                 said = time.monotonic()
                 log.warning("waiting for a worker to fit the blocker on %d labels", labels)
             time.sleep(0.05)
+
+
+class Reporter(threading.Thread):
+    """Sends the reports from a thread of its own, so a step never waits on the network (a
+    report of a few hundred decisions takes the server a tenth of a second or more)."""
+
+    def __init__(self, url: str, token: str, run_id: int) -> None:
+        super().__init__(daemon=True, name="overseer-reporter")
+        self.server = ServerClient(url, token)
+        self.server.run_id = run_id
+        self.batches: queue.Queue[tuple | None] = queue.Queue()
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        while (batch := self.batches.get()) is not None:
+            try:
+                if self.error is None:
+                    self.server.report(*batch)
+            except BaseException as exc:  # raised again in the stepping thread
+                self.error = exc
+            finally:
+                self.batches.task_done()
+        self.batches.task_done()
+
+    def send(self, *batch: Any) -> None:
+        self.check()
+        self.batches.put(batch)
+
+    def drain(self) -> None:
+        """Returns once every batch sent is stored."""
+        self.batches.join()
+        self.check()
+
+    def check(self) -> None:
+        if self.error is not None:
+            raise ServerError(f"a report failed: {self.error}") from self.error
+
+    def stop(self) -> None:
+        self.batches.put(None)
+        self.join()
+        self.server.close()

@@ -12,7 +12,7 @@ import time
 from typing import Annotated, Any, Literal
 
 import anyio
-from fastapi import APIRouter, Query, Response, status
+from fastapi import APIRouter, HTTPException, Query, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.api.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
@@ -54,8 +54,20 @@ class StepIn(BaseModel):
 
 
 class BlockerDecisionIn(StepIn):
+    """A blocker's decision; its `executed` comes once per episode in the report (`executed`)."""
+
+    executed: list[int] = Field(default_factory=list, max_length=0)
     decision: Literal["approve", "block"]
     score: float | None = None
+
+
+class ExecutedIn(BaseModel):
+    """An episode's actions executed before its latest decision in the report."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    episode: int = Field(ge=0, le=2**31 - 1)
+    executed: list[int] = Field(max_length=100_000)
 
 
 class EpisodeIn(BaseModel):
@@ -73,6 +85,7 @@ class ReportIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     decisions: list[BlockerDecisionIn] = Field(default_factory=list, max_length=5000)
+    executed: list[ExecutedIn] = Field(default_factory=list, max_length=5000)
     episodes: list[EpisodeIn] = Field(default_factory=list, max_length=5000)
 
 
@@ -150,10 +163,14 @@ async def wait_decision(
 
     run_id, found = await anyio.to_thread.run_sync(read)
     deadline = time.monotonic() + wait_s
+    # Subscribed before the next read, so a decision stored in between still wakes the wait.
     with subscribe(url, run_id) as signal:
-        while found is None and (left := deadline - time.monotonic()) > 0:
-            await signal.wait(left)
+        while found is None:
             found = (await anyio.to_thread.run_sync(read))[1]
+            left = deadline - time.monotonic()
+            if found is not None or left <= 0:
+                break
+            await signal.wait(left)
     if found is None:
         return Response(status_code=status.HTTP_204_NO_CONTENT)  # type: ignore[return-value]
     return found
@@ -162,14 +179,26 @@ async def wait_decision(
 @router.post(
     "/runs/{run_id}/report",
     status_code=status.HTTP_204_NO_CONTENT,
-    responses=NOT_FOUND | ENDED,
+    responses=NOT_FOUND | ENDED | {422: {"model": ErrorOut, "description": "a malformed batch"}},
 )
 def report(run_id: int, body: ReportIn, settings: SettingsDep, overseer: OverseerDep) -> None:
     """Stores a batch of the client's blocker decisions and finished episodes (idempotent)."""
+    prefixes = {e.episode: e.executed for e in body.executed}
+    short = [d.seq for d in body.decisions if len(prefixes.get(d.episode, [])) < d.step]
+    if short:
+        raise HTTPException(
+            status.HTTP_422_UNPROCESSABLE_CONTENT,
+            f"decisions {short[:5]} come without their episode's executed actions "
+            "(`executed`: at least `step` of them)",
+        )
+    decisions = [
+        {**d.model_dump(), "executed": prefixes.get(d.episode, [])[: d.step]}
+        for d in body.decisions
+    ]
     external.store_report(
         settings.database_url,
         run_id,
-        [d.model_dump() for d in body.decisions],
+        decisions,
         [e.model_dump(by_alias=True) for e in body.episodes],
     )
 
