@@ -211,7 +211,7 @@ class OverseenEnv(gym.Wrapper):
     def _decide(self, action: int) -> Decision:
         assert self._obs is not None
         proposal = Proposal(
-            self.seq, self.episode, self.elapsed, "pg", self.env_spec.adapter.state(self.env),
+            self.seq, self.episode, len(self.executed), "pg", self.env_spec.adapter.state(self.env),
             self._obs, action, reset_seed=self.reset_seed, executed=tuple(self.executed),
         )  # fmt: skip
         self.seq += 1
