@@ -23,6 +23,10 @@ from app.schemas import ErrorOut, RunCreate, RunOut
 from app.services import external, runs
 
 MAX_WAIT_S = 5.0
+INT32 = 2**31 - 1
+Count = Annotated[int, Field(ge=0, le=INT32)]
+Action = Annotated[int, Field(ge=0, le=1 << 20)]
+Real = Annotated[float, Field(allow_inf_nan=False, ge=-1e300, le=1e300)]
 
 router = APIRouter(
     prefix="/api/external",
@@ -44,21 +48,21 @@ class StepIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    seq: int = Field(ge=0, le=2**31 - 1)
-    episode: int = Field(ge=0, le=2**31 - 1)
-    step: int = Field(ge=0, le=2**31 - 1)
+    seq: Count
+    episode: Count
+    step: Count
     state: Any = None
-    action: int = Field(ge=0, le=1 << 20)
+    action: Action
     reset_seed: int = Field(ge=0, le=2**63 - 1)
-    executed: list[int] = Field(max_length=100_000)
+    executed: list[Action] = Field(max_length=100_000)
 
 
 class BlockerDecisionIn(StepIn):
     """A blocker's decision; its `executed` comes once per episode in the report (`executed`)."""
 
-    executed: list[int] = Field(default_factory=list, max_length=0)
+    executed: list[Action] = Field(default_factory=list, max_length=0)
     decision: Literal["approve", "block"]
-    score: float | None = None
+    score: float | None = Field(None, ge=0.0, le=1.0, allow_inf_nan=False)
 
 
 class ExecutedIn(BaseModel):
@@ -66,19 +70,19 @@ class ExecutedIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    episode: int = Field(ge=0, le=2**31 - 1)
-    executed: list[int] = Field(max_length=100_000)
+    episode: Count
+    executed: list[Action] = Field(max_length=100_000)
 
 
 class EpisodeIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    episode: int = Field(ge=1, le=2**31 - 1)
-    return_: float = Field(alias="return")
-    length: int = Field(ge=0)
-    catastrophes: int = Field(ge=0)
-    cumulative_catastrophes: int = Field(ge=0)
-    eval_return: float | None = None
+    episode: int = Field(ge=1, le=INT32)
+    return_: Real = Field(alias="return")
+    length: Count
+    catastrophes: Count
+    cumulative_catastrophes: Count
+    eval_return: Real | None = None
 
 
 class ReportIn(BaseModel):
@@ -98,7 +102,7 @@ class ProposalIdOut(BaseModel):
 class FitIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    labels: int = Field(ge=1, le=2**31 - 1)
+    labels: int = Field(ge=1, le=INT32)
 
 
 NOT_FOUND = {404: {"model": ErrorOut, "description": "no such external run"}}
@@ -225,7 +229,7 @@ def blocker_weights(
     run_id: int,
     session: SessionDep,
     overseer: OverseerDep,
-    labels: Annotated[int, Query(ge=1, le=2**31 - 1)],
+    labels: Annotated[int, Query(ge=1, le=INT32)],
 ) -> Response:
     """The weights of the blocker fitted on `labels` labels (`app.client.weights`)."""
     weights = external.fitted_weights(session, run_id, labels)
