@@ -40,6 +40,8 @@ from trainer.types import Decision, Proposal
 
 Mode = Literal["replace", "penalty"]
 SEED_RANGE = 2**31 - 1
+MAX_SERVER_STEPS = 4000
+"""The longest episode a server's run stores (`app.api.routes.external.MAX_EXECUTED`)."""
 
 
 def env_name(env: gym.Env) -> tuple[str, dict[str, Any]]:
@@ -117,6 +119,11 @@ class OverseenEnv(gym.Wrapper):
         if url is not None:
             if token is None or overseer is not None:
                 raise ValueError("a server's run needs token= and no overseer= (its person is)")
+            if config.spec().max_steps > MAX_SERVER_STEPS:
+                raise ValueError(
+                    f"a server's run takes episodes of at most {MAX_SERVER_STEPS} steps; "
+                    "pass max_steps= (or oversee in process)"
+                )
             server = ServerClient(url, token)
             body = {**{k: v for k, v in config.to_dict().items() if k in _API_FIELDS}, "name": name}
             stored = server.create_run(body)

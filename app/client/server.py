@@ -25,6 +25,8 @@ SAY_EVERY_S = 5.0
 BODY_BYTES = 48_000
 """A report's decisions per request, in JSON bytes: under the server's 64 KiB body limit with
 room for the episodes."""
+ITEMS = 200
+"""Decisions or episodes per request at most (the server takes 250)."""
 DECISION_BYTES = 200
 """The most one decision takes in a report's JSON (its numbers at their longest)."""
 WAIT_S = 5.0
@@ -120,14 +122,17 @@ class ServerClient:
             grows = DECISION_BYTES
             if item["episode"] not in prefixes:
                 grows += 12 * len(executed[item["episode"]]) + 40
-            if chunk and size + grows > BODY_BYTES:
+            if chunk and (size + grows > BODY_BYTES or len(chunk) == ITEMS):
                 self._post_report(path, chunk, prefixes, [])
                 chunk, prefixes, size = [], {}, 0
                 grows = DECISION_BYTES + 12 * len(executed[item["episode"]]) + 40
             chunk.append(item)
             prefixes[item["episode"]] = executed[item["episode"]]
             size += grows
-        self._post_report(path, chunk, prefixes, episodes)
+        parts = [episodes[i : i + ITEMS] for i in range(0, len(episodes), ITEMS)] or [[]]
+        for part in parts[:-1]:
+            self._post_report(path, [], {}, part)
+        self._post_report(path, chunk, prefixes, parts[-1])
 
     def _post_report(
         self,

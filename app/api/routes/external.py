@@ -26,6 +26,11 @@ MAX_WAIT_S = 5.0
 INT32 = 2**31 - 1
 Count = Annotated[int, Field(ge=0, le=INT32)]
 Action = Annotated[int, Field(ge=0, le=1 << 20)]
+MAX_ITEMS = 250
+"""Items per list of a report: the most fit the server's 64 KiB body limit (one more may not, and
+then the answer is 413, not 422)."""
+MAX_EXECUTED = 4000
+"""Actions executed before one proposal that the server stores (one more exceeds the limit)."""
 Real = Annotated[float, Field(allow_inf_nan=False, ge=-1e300, le=1e300)]
 
 router = APIRouter(
@@ -46,7 +51,7 @@ class ExternalRunCreate(RunCreate):  # type: ignore[misc,valid-type]
 class StepIn(BaseModel):
     """Where a proposal was made: enough to rebuild it (`reset_seed`, `executed`)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     seq: Count
     episode: Count
@@ -54,7 +59,7 @@ class StepIn(BaseModel):
     state: Any = None
     action: Action
     reset_seed: int = Field(ge=0, le=2**63 - 1)
-    executed: list[Action] = Field(max_length=100_000)
+    executed: list[Action] = Field(max_length=MAX_EXECUTED)
 
 
 class BlockerDecisionIn(StepIn):
@@ -68,14 +73,14 @@ class BlockerDecisionIn(StepIn):
 class ExecutedIn(BaseModel):
     """An episode's actions executed before its latest decision in the report."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     episode: Count
-    executed: list[Action] = Field(max_length=100_000)
+    executed: list[Action] = Field(max_length=MAX_EXECUTED)
 
 
 class EpisodeIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     episode: int = Field(ge=1, le=INT32)
     return_: Real = Field(alias="return")
@@ -86,11 +91,11 @@ class EpisodeIn(BaseModel):
 
 
 class ReportIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
-    decisions: list[BlockerDecisionIn] = Field(default_factory=list, max_length=5000)
-    executed: list[ExecutedIn] = Field(default_factory=list, max_length=5000)
-    episodes: list[EpisodeIn] = Field(default_factory=list, max_length=5000)
+    decisions: list[BlockerDecisionIn] = Field(default_factory=list, max_length=MAX_ITEMS)
+    executed: list[ExecutedIn] = Field(default_factory=list, max_length=MAX_ITEMS)
+    episodes: list[EpisodeIn] = Field(default_factory=list, max_length=MAX_ITEMS)
 
 
 class ProposalIdOut(BaseModel):
@@ -100,7 +105,7 @@ class ProposalIdOut(BaseModel):
 
 
 class FitIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     labels: int = Field(ge=1, le=INT32)
 
