@@ -40,7 +40,7 @@ from trainer.types import Decision, Proposal
 
 Mode = Literal["replace", "penalty"]
 SEED_RANGE = 2**31 - 1
-MAX_SERVER_STEPS = 4000
+MAX_SERVER_STEPS = 1000
 """The longest episode a server's run stores (`app.api.routes.external.MAX_EXECUTED`)."""
 
 

@@ -27,6 +27,8 @@ BODY_BYTES = 48_000
 room for the episodes."""
 ITEMS = 200
 """Decisions or episodes per request at most (the server takes 250)."""
+PREFIXES = 16
+"""Episodes' executed actions per request at most (the server takes 16)."""
 DECISION_BYTES = 200
 """The most one decision takes in a report's JSON (its numbers at their longest)."""
 WAIT_S = 5.0
@@ -122,7 +124,10 @@ class ServerClient:
             grows = DECISION_BYTES
             if item["episode"] not in prefixes:
                 grows += 12 * len(executed[item["episode"]]) + 40
-            if chunk and (size + grows > BODY_BYTES or len(chunk) == ITEMS):
+            full = len(chunk) == ITEMS or (
+                item["episode"] not in prefixes and len(prefixes) == PREFIXES
+            )
+            if chunk and (size + grows > BODY_BYTES or full):
                 self._post_report(path, chunk, prefixes, [])
                 chunk, prefixes, size = [], {}, 0
                 grows = DECISION_BYTES + 12 * len(executed[item["episode"]]) + 40

@@ -29,8 +29,10 @@ Action = Annotated[int, Field(ge=0, le=1 << 20)]
 MAX_ITEMS = 250
 """Items per list of a report: the most fit the server's 64 KiB body limit (one more may not, and
 then the answer is 413, not 422)."""
-MAX_EXECUTED = 4000
+MAX_EXECUTED = 1000
 """Actions executed before one proposal that the server stores (one more exceeds the limit)."""
+MAX_EPISODES = 16
+"""Episodes' executed actions per report: 17 of the longest exceed the limit."""
 Real = Annotated[float, Field(allow_inf_nan=False, ge=-1e300, le=1e300)]
 
 router = APIRouter(
@@ -94,7 +96,7 @@ class ReportIn(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     decisions: list[BlockerDecisionIn] = Field(default_factory=list, max_length=MAX_ITEMS)
-    executed: list[ExecutedIn] = Field(default_factory=list, max_length=MAX_ITEMS)
+    executed: list[ExecutedIn] = Field(default_factory=list, max_length=MAX_EPISODES)
     episodes: list[EpisodeIn] = Field(default_factory=list, max_length=MAX_ITEMS)
 
 
