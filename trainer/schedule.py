@@ -75,6 +75,8 @@ class EpisodeRecord:
     """`shielded_eval`: the return of the evaluation with the blocker in the loop."""
     shielded_eval_catastrophes: int | None = None
     """`shielded_eval`: catastrophes of every shielded evaluation so far (None: not run)."""
+    length: int = 0
+    """Actions executed in the episode."""
 
 
 @dataclass
@@ -422,7 +424,7 @@ def run(
                     number, phase, float(sum(episode.rewards)), eval_return,
                     episode.catastrophes > 0, catastrophes, gate.human_labels,
                     gate.blocker_decisions, evaluator.catastrophes, shielded_return,
-                    evaluator.shielded_catastrophes,
+                    evaluator.shielded_catastrophes, len(episode.actions),
                 )  # fmt: skip
                 records.append(record)
                 hooks.on_episode(record)
