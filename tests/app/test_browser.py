@@ -435,6 +435,7 @@ def test_undo_before_the_agent_acted_asks_again(no_worker: LiveServer, browser) 
     add_proposal(no_worker.db_url, run_id, seq=7, state=5, action=1)
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.goto(f"{no_worker.url}/signin?token={no_worker.token_of('ada')}&next=/runs/{run_id}")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     expect(page.locator("#approve")).to_be_enabled(timeout=30000)
     page.keyboard.press("a")
     expect(page.locator("#flash-message")).to_have_text("Approved proposal 7.")
@@ -465,6 +466,7 @@ def test_undo_after_the_agent_acted_corrects_the_label(live: LiveServer, browser
     run_id = start_waiting_run(live)
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.goto(f"{live.url}/signin?token={live.token_of('grace')}&next=/runs/{run_id}")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     expect(page.locator("#approve")).to_be_enabled(timeout=30000)
     first = page.locator(".frame-panel").get_attribute("data-seq")
     page.keyboard.press("a")
@@ -506,6 +508,7 @@ def test_next_goes_to_the_oldest_proposal_waiting_on_any_run(
     add_proposal(url, newer, seq=9)
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.goto(f"{no_worker.url}/signin?token={no_worker.token_of('ada')}&next=/runs/{newer}")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     expect(page).to_have_title("(1) decide · Overseer")
     page.keyboard.press("n")
     expect(page).to_have_url(f"{no_worker.url}/runs/{older}")
@@ -534,6 +537,7 @@ def test_the_form_opens_and_focuses_a_hidden_invalid_field(live: LiveServer, bro
 
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.goto(f"{live.url}/signin?token={TOKEN}&next=/runs")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     page.select_option("select[name=oversight]", "paper")
     page.click("#new-run summary")
     page.fill("input[name=mpc_episodes]", "-5")
@@ -553,6 +557,7 @@ def test_the_form_keeps_what_was_typed_after_a_server_refusal(live: LiveServer, 
 
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.goto(f"{live.url}/signin?token={TOKEN}&next=/runs")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     expect(page.locator("input[name=label_budget]")).to_be_visible()  # active is the default
     expect(page.locator("input[name=handover]")).to_be_hidden()
     page.select_option("select[name=oversight]", "paper")
@@ -588,6 +593,7 @@ def test_the_run_list_refresh_keeps_keyboard_focus(no_worker: LiveServer, browse
     run_id = add_run(no_worker.db_url, status="running")
     page = browser.new_page(viewport={"width": 1280, "height": 900})
     page.goto(f"{no_worker.url}/signin?token={TOKEN}&next=/runs")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     link = page.locator(f"#run-table a[href='/runs/{run_id}']")
     link.focus()
     expect(link).to_be_focused()
@@ -632,6 +638,7 @@ def test_no_sideways_scroll_at_400_px_and_compare_with_nothing_ticked(
     second = add_run(url, status="running")
     page = browser.new_page(viewport={"width": 400, "height": 800})
     page.goto(f"{no_worker.url}/signin?token={TOKEN}&next=/runs")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     expect(page.locator(f"tr[data-run-id='{first}']")).to_be_visible()
     assert page.evaluate(NO_SIDEWAYS_SCROLL), page.evaluate("document.documentElement.scrollWidth")
 
@@ -671,6 +678,7 @@ def test_the_pages_work_under_a_strict_content_security_policy(
     skip = ("/api/", "/static/", "/vendor/", "/stream")
     page.route(lambda url: not any(part in url for part in skip), strict)
     page.goto(f"{no_worker.url}/signin?token={TOKEN}&next=/runs")
+    page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     page.select_option("select[name=oversight]", "paper")
     expect(page.locator("input[name=label_budget]")).to_be_hidden()
     page.goto(f"{no_worker.url}/runs/{run_id}")
