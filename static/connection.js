@@ -85,7 +85,9 @@
     const form = event.target.closest?.(".decide form");
     if (!form || pending || event.detail?.ctx?.response) return;
     const body = new URLSearchParams(new FormData(form));
-    const proposal = document.querySelector(".frame-panel")?.dataset.proposalId;
+    // The run's own proposal number, as the frame and the flash name it (not the database id).
+    const panel = document.querySelector(".frame-panel");
+    const proposal = panel?.dataset.seq || panel?.dataset.proposalId;
     const what = `${body.get("decision")} of proposal ${proposal}`;
     pending = { url: form.getAttribute("hx-post") || form.action, body, what };
     lost = false; // say it again, now with the decision kept

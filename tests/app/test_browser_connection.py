@@ -49,7 +49,8 @@ def test_a_lost_server_is_said_and_a_decision_meanwhile_is_delivered_on_its_retu
 ) -> None:
     from playwright.sync_api import expect
 
-    page, run_id, proposal = open_waiting_run(live, browser)
+    page, run_id, proposal_id = open_waiting_run(live, browser)
+    proposal = page.locator(".frame-panel").get_attribute("data-seq")  # the number the page shows
     note = page.locator("#connection")
     live.stop_server()
     expect(note).to_have_text("Connection lost, reconnecting…", timeout=15000)
@@ -68,7 +69,7 @@ def test_a_lost_server_is_said_and_a_decision_meanwhile_is_delivered_on_its_retu
     assert labels(live, run_id) == [["approve", "human", "admin"]]
     # The stream is back too: the next proposal arrives without a reload.
     expect(page.locator(".frame-panel")).not_to_have_attribute(
-        "data-proposal-id", proposal, timeout=60000
+        "data-proposal-id", proposal_id, timeout=60000
     )
     page.close()
 
@@ -79,14 +80,15 @@ def test_a_decision_made_while_away_that_the_server_refuses_is_refused_in_words(
 ) -> None:
     from playwright.sync_api import expect
 
-    page, run_id, proposal = open_waiting_run(live, browser)
+    page, run_id, proposal_id = open_waiting_run(live, browser)
+    proposal = page.locator(".frame-panel").get_attribute("data-seq")  # the number the page shows
     note = page.locator("#connection")
     live.stop_server()
     expect(note).to_have_text("Connection lost, reconnecting…", timeout=15000)
     page.keyboard.press("b")
     expect(note).to_contain_text(f"Your block of proposal {proposal} is kept")
     # Meanwhile another person's approve of it lands (their server was up).
-    decisions.decide(live.db_url, int(proposal), decision="approve", overseer="grace")
+    decisions.decide(live.db_url, int(proposal_id), decision="approve", overseer="grace")
     live.start_server()
     expect(note).to_have_text(
         re.compile(
