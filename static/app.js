@@ -8,12 +8,6 @@
 (() => {
   "use strict";
 
-  // A form that asks first (`data-confirm`): no inline handler, which the CSP would refuse.
-  document.addEventListener("submit", (event) => {
-    const question = event.target.dataset && event.target.dataset.confirm;
-    if (question && !window.confirm(question)) event.preventDefault();
-  });
-
   const KEYS = { a: "approve", b: "block" };
   const held = new Set(); // keys down now (a key pressed before a frame woke is still held)
 

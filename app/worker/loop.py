@@ -28,7 +28,15 @@ from sqlalchemy.orm import Session
 from app.core.db import db_time, is_unreachable_error, read_session, retry_database
 from app.core.lease import Heartbeat, Lease, RunLostError, ShuttingDown, claim_run, new_worker_id
 from app.core.notify import listener, notify_run
-from app.models import ACTIVE_STATUSES, DecisionRow, EpisodeMetric, ProposalRow, Run, utcnow
+from app.models import (
+    ACTIVE_STATUSES,
+    DecisionRow,
+    EpisodeMetric,
+    ProposalRow,
+    Run,
+    split_executed,
+    utcnow,
+)
 from app.services.decisions import lead_ms
 from app.services.external import fit_next_blocker
 from app.settings import Settings
@@ -57,9 +65,29 @@ def _as_stored(state: JsonState) -> JsonState:
     return json.loads(json.dumps(state))
 
 
-def _proposal_row(run_id: int, proposal: TrainerProposal) -> ProposalRow:
-    """The database row of a trainer's proposal, without its decision."""
-    return ProposalRow(
+@dataclass
+class EpisodeHistory:
+    """The executed actions of the last proposal seen, seen in `seq` order, so each proposal
+    stores only what is new since its episode's previous one (`split_executed`): storage linear
+    in episode length (a 793-step episode stored 339 010 ints when every row held the whole
+    history). A fresh worker starts empty: its first row of an episode holds the whole history."""
+
+    episode: int | None = None
+    executed: list[int] = field(default_factory=list)
+
+    def split(self, proposal: TrainerProposal) -> tuple[int, list[int]]:
+        before = self.executed if proposal.episode == self.episode else []
+        start, tail = split_executed(before, proposal.executed)
+        self.episode, self.executed = proposal.episode, list(proposal.executed)
+        return start, tail
+
+
+def _proposal_row(
+    run_id: int, proposal: TrainerProposal, stored: tuple[int, list[int]]
+) -> ProposalRow:
+    """The database row of a trainer's proposal, without its decision; `stored` is what it keeps
+    of its history (`EpisodeHistory.split`)."""
+    row = ProposalRow(
         run_id=run_id,
         seq=proposal.seq,
         episode=proposal.episode,
@@ -68,9 +96,10 @@ def _proposal_row(run_id: int, proposal: TrainerProposal) -> ProposalRow:
         state=_as_stored(proposal.state),
         action=proposal.action,
         reset_seed=proposal.reset_seed,
-        executed=list(proposal.executed),
         asked_because=proposal.asked_because[:300] or None,
     )
+    row.executed_from, row.executed_tail = stored
+    return row
 
 
 def _differences(
@@ -92,8 +121,13 @@ class DatabaseOverseer:
     `decide` blocks until a decision is stored; nothing approves by timeout.
     """
 
-    def __init__(self, lease: Lease, poll_s: float, heartbeat: Heartbeat) -> None:
+    def __init__(
+        self, lease: Lease, poll_s: float, heartbeat: Heartbeat, hooks: DbHooks | None = None
+    ) -> None:
         self.lease, self.poll_s, self.heartbeat = lease, poll_s, heartbeat
+        # The run's hooks, whose pending blocker rows go first (rows land in `seq` order, so a
+        # row's history is whole once it is read) and whose `EpisodeHistory` is shared.
+        self.hooks = hooks if hooks is not None else DbHooks(lease, heartbeat)
         self.url, self.run_id = lease.url, lease.run_id
         self._reader = read_session(lease.url)
         # A decision's commit signals the run: the wait below wakes at once instead of at its
@@ -130,6 +164,7 @@ class DatabaseOverseer:
         return None if stored is None else (stored, stored.decision)
 
     def decide(self, proposal: TrainerProposal) -> TrainerDecision:
+        stored_history = self.hooks.history.split(proposal)
         found = self._read(lambda _: self._stored(proposal.seq))
         if found is not None:
             stored, decision = found
@@ -155,7 +190,7 @@ class DatabaseOverseer:
             self._set_waiting()
         else:
             self._asked[proposal.seq] = (proposal.observation, proposal.action)
-            proposal_id = self._store(proposal)
+            proposal_id = self._store(proposal, stored_history)
         return self._wait(proposal_id, proposal.seq)
 
     def _take(self, decision_id: int, seq: int) -> tuple[Correction, ...] | None:
@@ -190,9 +225,10 @@ class DatabaseOverseer:
             if old in self._asked
         )
 
-    def _store(self, proposal: TrainerProposal) -> int:
+    def _store(self, proposal: TrainerProposal, history: tuple[int, list[int]]) -> int:
         def work() -> int:
             with self.lease.write() as session:
+                self.hooks._flush(session)
                 # A try whose commit landed but whose answer was lost stored it already.
                 row = session.scalars(
                     select(ProposalRow).where(
@@ -200,7 +236,7 @@ class DatabaseOverseer:
                     )
                 ).first()
                 if row is None:
-                    row = _proposal_row(self.run_id, proposal)
+                    row = _proposal_row(self.run_id, proposal, history)
                     session.add(row)
                 session.execute(
                     update(Run).where(Run.id == self.run_id).values(status="waiting_for_human")
@@ -209,6 +245,7 @@ class DatabaseOverseer:
                 return row.id
 
         proposal_id = retry_database(self.url, work, between=self.heartbeat.check)
+        self.hooks._pending.clear()  # committed with the proposal
         notify_run(self.url, self.run_id)
         return proposal_id
 
@@ -263,7 +300,10 @@ class DbHooks(RunHooks):
 
     lease: Lease
     heartbeat: Heartbeat
-    _pending: list[tuple[TrainerProposal, TrainerDecision]] = field(default_factory=list)
+    _pending: list[tuple[TrainerProposal, TrainerDecision, tuple[int, list[int]]]] = field(
+        default_factory=list
+    )
+    history: EpisodeHistory = field(default_factory=EpisodeHistory)
     _flushed_at: float = 0.0
     _blocker_decisions: int = 0
 
@@ -312,7 +352,7 @@ class DbHooks(RunHooks):
         if decision.decided_by == "human":
             return  # the API stored it, before the person saw it acknowledged
         self._blocker_decisions += 1
-        self._pending.append((proposal, decision))
+        self._pending.append((proposal, decision, self.history.split(proposal)))
         now = time.monotonic()
         if len(self._pending) >= FLUSH_MAX or now - self._flushed_at >= FLUSH_EVERY_S:
             self._write()
@@ -356,7 +396,7 @@ class DbHooks(RunHooks):
         self._flushed_at = time.monotonic()
         if not self._pending:
             return
-        seqs = [p.seq for p, _ in self._pending]
+        seqs = [p.seq for p, _, _ in self._pending]
         known = set(
             session.scalars(
                 select(ProposalRow.seq).where(
@@ -365,10 +405,10 @@ class DbHooks(RunHooks):
             )
         )
         rows = []
-        for proposal, decision in self._pending:
+        for proposal, decision, history in self._pending:
             if proposal.seq in known:
                 continue
-            row = _proposal_row(self.run_id, proposal)
+            row = _proposal_row(self.run_id, proposal, history)
             row.decision = DecisionRow(
                 run_id=self.run_id,
                 decision="block" if decision.block else "approve",
@@ -397,7 +437,7 @@ def process_run(settings: Settings, lease: Lease, stop: threading.Event | None =
     heartbeat.start()
     notify_run(lease.url, lease.run_id)  # claimed: its pages show it running
     hooks = DbHooks(lease, heartbeat)
-    human = DatabaseOverseer(lease, settings.worker_poll_s, heartbeat)
+    human = DatabaseOverseer(lease, settings.worker_poll_s, heartbeat, hooks)
     try:
         result = run(config, human=human, hooks=hooks)
 
