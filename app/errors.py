@@ -34,3 +34,7 @@ class RunFinishedError(AppError):
 
 class NothingToTakeBackError(AppError):
     """A person asked to take back a decision where none of theirs can be (409)."""
+
+
+class UnknownActionError(AppError):
+    """An external client named an action its env does not have (422)."""

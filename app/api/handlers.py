@@ -24,6 +24,7 @@ from app.errors import (
     NothingToTakeBackError,
     NotShownError,
     RunFinishedError,
+    UnknownActionError,
 )
 from trainer.errors import OverseerError
 
@@ -100,6 +101,7 @@ def install_error_handlers(app: FastAPI) -> None:
         return _error(request, status.HTTP_409_CONFLICT, str(exc))
 
     @app.exception_handler(AccountError)
+    @app.exception_handler(UnknownActionError)
     @app.exception_handler(OverseerError)
     async def misuse(request: Request, exc: Exception) -> Response:
         return _error(request, status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc))

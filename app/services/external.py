@@ -26,7 +26,7 @@ from sqlalchemy.orm import Session
 from app.client.weights import encode_blocker
 from app.core.db import read_session, write_session
 from app.core.notify import notify_run
-from app.errors import AlreadyDecidedError, NotFoundError, RunFinishedError
+from app.errors import AlreadyDecidedError, NotFoundError, RunFinishedError, UnknownActionError
 from app.models import (
     ACTIVE_STATUSES,
     BlockerFit,
@@ -90,6 +90,18 @@ def _active_external(session: Session, run_id: int) -> Run:
     return run
 
 
+def _check_actions(run: Run, items: Iterable[Mapping[str, Any]]) -> None:
+    """Every action named (proposed or executed) is one of the env's: a frame or a replay of
+    any other fails."""
+    n = len(run_spec(run).action_names)
+    for item in items:
+        for action in (item["action"], *item.get("executed", ())):
+            if not 0 <= action < n:
+                raise UnknownActionError(
+                    f"action {action} is not one of the env's {n} actions (0 to {n - 1})"
+                )
+
+
 def _situation(row: ProposalRow) -> tuple[Any, ...]:
     return (row.episode, row.step, row.action, row.reset_seed, list(row.executed))
 
@@ -124,7 +136,7 @@ def store_proposal(
         AlreadyDecidedError: its `seq` was stored with another situation.
     """
     with write_session(url) as session:
-        _active_external(session, run_id)
+        _check_actions(_active_external(session, run_id), [item])
         stored = session.scalars(
             select(ProposalRow).where(ProposalRow.run_id == run_id, ProposalRow.seq == item["seq"])
         ).first()
@@ -161,6 +173,7 @@ def store_report(
     decisions, episodes = list(decisions), list(episodes)
     with write_session(url) as session:
         run = _active_external(session, run_id)
+        _check_actions(run, decisions)
         seqs = [d["seq"] for d in decisions] or [0]
         stored = select(ProposalRow.seq).where(
             ProposalRow.run_id == run_id, ProposalRow.seq.between(min(seqs), max(seqs))
