@@ -31,8 +31,11 @@ import socket
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
-from typing import Protocol
+from typing import Protocol, TypeVar
+
+import anyio
 
 log = logging.getLogger("overseer.notify")
 
@@ -448,3 +451,22 @@ def subscribe(url: str, run_id: int) -> Subscription:
 
 def listener(url: str) -> BlockingListener:
     return get_notifier(url).listener()
+
+
+T = TypeVar("T")
+
+
+async def poll_until_found(
+    url: str, run_id: int, read: Callable[[], T | None], wait_s: float
+) -> T | None:
+    """A long poll: `read()` (blocking: run in a thread) until it finds something or `wait_s`
+    has passed, woken at once by the run's signal. Subscribed before the first read, so
+    something stored in between still wakes the wait."""
+    deadline = time.monotonic() + wait_s
+    with subscribe(url, run_id) as signal:
+        while True:
+            found = await anyio.to_thread.run_sync(read)
+            left = deadline - time.monotonic()
+            if found is not None or left <= 0:
+                return found
+            await signal.wait(left)

@@ -8,7 +8,6 @@ batches.
 
 from __future__ import annotations
 
-import time
 from typing import Annotated, Any, Literal
 
 import anyio
@@ -17,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.api.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
 from app.core.db import read_session
-from app.core.notify import subscribe
+from app.core.notify import poll_until_found
 from app.models import NAME_RE
 from app.schemas import ErrorOut, RunCreate, RunOut
 from app.services import external, runs
@@ -172,16 +171,9 @@ async def wait_decision(
                 id=proposal_id, decision=decision.decision, overseer=decision.overseer
             )
 
-    run_id, found = await anyio.to_thread.run_sync(read)
-    deadline = time.monotonic() + wait_s
-    # Subscribed before the next read, so a decision stored in between still wakes the wait.
-    with subscribe(url, run_id) as signal:
-        while found is None:
-            found = (await anyio.to_thread.run_sync(read))[1]
-            left = deadline - time.monotonic()
-            if found is not None or left <= 0:
-                break
-            await signal.wait(left)
+    run_id, found = await anyio.to_thread.run_sync(read)  # which run's signal to wait on
+    if found is None:
+        found = await poll_until_found(url, run_id, lambda: read()[1], wait_s)
     if found is None:
         return Response(status_code=status.HTTP_204_NO_CONTENT)  # type: ignore[return-value]
     return found

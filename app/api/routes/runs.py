@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import time
 from typing import Annotated
 
-import anyio
 from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.responses import StreamingResponse
 
 from app.api.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
 from app.core.db import read_session
-from app.core.notify import subscribe
+from app.core.notify import poll_until_found
 from app.errors import RunFinishedError
 from app.schemas import ErrorOut, ProposalOut, RunCreate, RunOut, TakeBackOut
 from app.services import decisions, runs, undo
@@ -113,15 +111,7 @@ async def waiting_proposal(
             decisions.mark_shown(url, proposal)
             return decisions.proposal_out(proposal, runs.run_spec(run))
 
-    deadline = time.monotonic() + wait_s
-    # Subscribed before the first read, so a proposal stored in between still wakes the wait.
-    with subscribe(url, run_id) as signal:
-        while True:
-            found = await anyio.to_thread.run_sync(read)
-            left = deadline - time.monotonic()
-            if found is not None or left <= 0:
-                break
-            await signal.wait(left)
+    found = await poll_until_found(url, run_id, read, wait_s)
     if found is None:
         return Response(status_code=status.HTTP_204_NO_CONTENT)  # type: ignore[return-value]
     return found
