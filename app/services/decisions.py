@@ -116,8 +116,11 @@ def mark_shown(url: str, proposal: ProposalRow) -> None:
 def lead_ms(proposal: ProposalRow, decision: DecisionRow) -> float:
     """A person's time on a decision: from being shown the proposal (else its being stored) to
     deciding, in milliseconds."""
-    shown = proposal.shown_at or proposal.created_at
-    return max((decision.decided_at - shown).total_seconds() * 1000.0, 0.0)
+    return _lead_ms(proposal.shown_at or proposal.created_at, decision.decided_at)
+
+
+def _lead_ms(shown: datetime, decided_at: datetime) -> float:
+    return max((decided_at - shown).total_seconds() * 1000.0, 0.0)
 
 
 def human_seconds(session: Session, run_id: int) -> float:
@@ -292,7 +295,7 @@ def _label_cells(row: Any, names: Sequence[str]) -> list[object]:
      score, latency_ms, decided_at, shown,
      corrected_to, corrected_by, corrected_at) = row  # fmt: skip
     human = decided_by == "human"
-    lead = max((decided_at - shown).total_seconds() * 1000.0, 0.0) if human else None
+    lead = _lead_ms(shown, decided_at) if human else None
     return [
         proposal_id, seq, episode, step, phase, _csv_state(state), action, names[action],
         decision, decided_by, overseer or "", "" if score is None else f"{score:.6f}",
