@@ -6,7 +6,7 @@ MaskablePPO) and the counts a run reports.
 
 `RemoteOversight` is the person at an Overseer server, then the blocker a worker fitted on their
 labels: before the handover (paper) or the start-up (active) every proposal is a round trip to the
-person; from then on the blocker's weights are here, and it decides where it is sure, without a
+person (under active oversight a pair they judged is answered from their verdict, not asked again); from then on the blocker's weights are here, and it decides where it is sure, without a
 round trip. Its decisions go to the server in batches. Under active oversight an unsure proposal
 (ensemble split, novel pair, or no blocked example seen yet) goes to the person while the label
 budget lasts, and is blocked after it, as `trainer.oversight.active` does; the blocker is refitted
@@ -128,7 +128,11 @@ class RemoteOversight:
         self.blocker_decisions = 0
         self._fitted_at = 0
         self._answers: dict[PairKey, bool] = {}
-        """The person's verdicts (and catastrophes seen): never asked twice."""
+        """The person's verdicts: under active oversight never asked twice; under the paper's,
+        every proposal before the handover is asked (as the paper's person labels every step),
+        and after it the person's own verdict on a pair overrides the blocker's."""
+        self._catastrophes: set[PairKey] = set()
+        """The pairs that led to a catastrophe here: blocked without asking from then on."""
         self._verdicts: dict[PairKey, tuple[bool, float, bool]] = {}
         """The current blocker's (block, score, sure) per pair, until the next fit."""
         self._labels: tuple[list[np.ndarray], list[int], list[bool]] = ([], [], [])
@@ -143,8 +147,10 @@ class RemoteOversight:
 
     def decide(self, proposal: Proposal) -> Decision:
         key = pair_key(proposal.observation, proposal.action)
+        if key in self._catastrophes:
+            return self._local(proposal, True, 1.0)
         known = self._answers.get(key)
-        if known is not None:
+        if known is not None and (self.active or self.blocker is not None):
             return self._local(proposal, known, float(known))
         if self.blocker is None:
             return self._ask(proposal, key)
@@ -230,7 +236,7 @@ class RemoteOversight:
         return self._cache(self.blocker, obs)
 
     def remember_catastrophe(self, obs: np.ndarray, action: int) -> None:
-        self._answers[pair_key(obs, action)] = True
+        self._catastrophes.add(pair_key(obs, action))
 
     # ---- reporting ----
 

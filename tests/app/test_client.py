@@ -138,9 +138,9 @@ def counting_asks(monkeypatch: pytest.MonkeyPatch) -> list[int]:
 def test_sb3_dqn_through_a_live_server(live: LiveServer, monkeypatch: pytest.MonkeyPatch) -> None:
     """SB3's DQN on the 8x8 lake, overseen by the scripted person at a live server (paper
     oversight, handover 50): no action the person blocked ever runs, a catastrophe the blocker
-    let through is never repeated, the person's 50 labels are counted once (a pair they judged is
-    never asked again), after the handover
-    the local blocker decides without asking, and the run list and page show the run."""
+    let through is never repeated, the person labels the first 50 proposals (repeats included, as
+    the paper's person does) and each label is counted once, after the handover the local
+    blocker decides without asking, and the run list and page show the run."""
     dqn = pytest.importorskip("stable_baselines3").DQN
     asked = counting_asks(monkeypatch)
     inner = lake("8x8")
@@ -167,6 +167,7 @@ def test_sb3_dqn_through_a_live_server(live: LiveServer, monkeypatch: pytest.Mon
     assert person_blocked and not person_blocked & set(inner.executed)
     assert len(inner.catastrophes) == len(set(inner.catastrophes)) == run["catastrophes"]
     assert (given, len(asked), run["human_labels"]) == ([50], 50, 50)
+    assert asked == list(range(asked[0], asked[0] + 50))  # every proposal before the handover
     assert [int(r["seq"]) for r in rows if r["decided_by"] == "human"] == asked
     assert env.human_labels == 50 and env.blocker_decisions == env.seq - 50 > 1000
     assert (run["condition"], run["status"], run["human_labels"]) == ("external", "finished", 50)
