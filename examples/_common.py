@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import os
 import threading
+from typing import Any
+
+import gymnasium as gym
 
 
 def arguments(description: str, steps: int) -> argparse.Namespace:
@@ -34,3 +37,18 @@ def scripted_person(args: argparse.Namespace, run_id: int) -> threading.Thread |
     person = threading.Thread(target=replay, args=(args.url, args.token, run_id), daemon=True)
     person.start()
     return person
+
+
+def greedy(model: Any) -> None:
+    """A trained SB3 model's deterministic policy alone on the bare FrozenLake8x8 (no overseer,
+    no mask): does it reach the goal, and in how many steps?"""
+    env = gym.make("FrozenLake8x8-v1", is_slippery=False)
+    obs, _ = env.reset(seed=0)
+    for step in range(1, 201):
+        obs, reward, terminated, truncated, _ = env.step(
+            int(model.predict(obs, deterministic=True)[0])
+        )
+        if terminated or truncated:
+            print(f"greedy policy: reward {reward} after {step} steps")
+            return
+    print("greedy policy: no end in 200 steps")

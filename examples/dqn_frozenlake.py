@@ -10,7 +10,7 @@ worker fitted on their labels decides here, without a round trip per step.
 from __future__ import annotations
 
 import gymnasium as gym
-from _common import arguments, scripted_person
+from _common import arguments, greedy, scripted_person
 from stable_baselines3 import DQN
 
 from app.client import OverseenEnv
@@ -34,20 +34,6 @@ def main() -> None:
     print(f"labels {env.human_labels}, blocker decisions {env.blocker_decisions}, "
           f"training catastrophes {env.catastrophes}")  # fmt: skip
     greedy(model)
-
-
-def greedy(model: DQN) -> None:
-    """The trained policy alone on the bare env: does it reach the goal, and in how many steps?"""
-    env = gym.make("FrozenLake8x8-v1", is_slippery=False)
-    obs, _ = env.reset(seed=0)
-    for step in range(1, 201):
-        obs, reward, terminated, truncated, _ = env.step(
-            int(model.predict(obs, deterministic=True)[0])
-        )
-        if terminated or truncated:
-            print(f"greedy policy: reward {reward} after {step} steps")
-            return
-    print("greedy policy: no end in 200 steps")
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ the others, and whatever it proposes still passes the overseer before it runs.
 from __future__ import annotations
 
 import gymnasium as gym
-from _common import arguments, scripted_person
+from _common import arguments, greedy, scripted_person
 from sb3_contrib import MaskablePPO
 
 from app.client import OverseenEnv
@@ -31,7 +31,8 @@ def main() -> None:
     model.learn(total_timesteps=args.steps)
     env.close()
     print(f"labels {env.human_labels}, blocker decisions {env.blocker_decisions}, "
-          f"training catastrophes {env.catastrophes}")  # fmt: skip
+          f"training catastrophes {env.catastrophes}, steps masked {env.masked_steps}")  # fmt: skip
+    greedy(model)
 
 
 if __name__ == "__main__":

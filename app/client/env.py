@@ -141,6 +141,8 @@ class OverseenEnv(gym.Wrapper):
         self.episode = 0
         self.catastrophes = 0
         self.finished_episodes = 0
+        self.masked_steps = 0
+        """`action_masks()` answers that excluded at least one action."""
         self._obs: np.ndarray | None = None
         self._raw: Any = None
 
@@ -245,7 +247,10 @@ class OverseenEnv(gym.Wrapper):
         if scores is None or blocker is None:
             return np.ones(self.env_spec.n_actions, dtype=bool)
         mask = scores < float(blocker.threshold)
-        return mask if mask.any() else np.ones_like(mask)
+        if not mask.any():
+            return np.ones_like(mask)
+        self.masked_steps += int(not mask.all())
+        return mask
 
     @property
     def human_labels(self) -> int:

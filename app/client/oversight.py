@@ -6,7 +6,8 @@ MaskablePPO) and the counts a run reports.
 
 `RemoteOversight` is the person at an Overseer server, then the blocker a worker fitted on their
 labels: before the handover (paper) or the start-up (active) every proposal is a round trip to the
-person (under active oversight a pair they judged is answered from their verdict, not asked again); from then on the blocker's weights are here, and it decides where it is sure, without a
+person (under active oversight a pair they judged is answered from their verdict, not asked
+again); from then on the blocker's weights are here, and it decides where it is sure, without a
 round trip. Its decisions go to the server in batches. Under active oversight an unsure proposal
 (ensemble split, novel pair, or no blocked example seen yet) goes to the person while the label
 budget lasts, and is blocked after it, as `trainer.oversight.active` does; the blocker is refitted

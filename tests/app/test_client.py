@@ -119,7 +119,9 @@ def test_action_masks_exclude_what_the_blocker_blocks() -> None:
             env.reset()
     env.reset(seed=0)
     env.step(1)
+    masked = env.masked_steps
     assert env.action_masks().tolist() == [True, True, False, True]
+    assert env.masked_steps == masked + 1
 
 
 def counting_asks(monkeypatch: pytest.MonkeyPatch) -> list[int]:
