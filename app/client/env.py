@@ -287,5 +287,8 @@ def _local_oversight(spec: EnvSpec, config: RunConfig, overseer: object) -> Loca
             startup=config.active_startup, refit_every=config.active_refit_every,
         )  # fmt: skip
     else:
-        policy = PaperOversight(spec, human, config.handover, generator, config.blocker_epochs)
+        policy = PaperOversight(
+            spec, human, config.handover, generator, config.blocker_epochs,
+            ask_when_unseen=config.ask_when_unseen,
+        )  # fmt: skip
     return LocalOversight(spec, policy, None)

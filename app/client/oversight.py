@@ -118,6 +118,10 @@ class RemoteOversight:
         self.reporter.start()
         self.active = config["oversight"] == "active"
         self.handover = int(config["handover"])
+        self.ask_when_unseen = int(config.get("ask_when_unseen") or 0)
+        self.unseen_labels = 0
+        """Labels after the paper's handover, on pairs the person had not judged (`ask_when_unseen`
+        of them at most, as `trainer.oversight.paper.PaperOversight`)."""
         self.budget = int(config["label_budget"])
         self.startup = min(int(config["active_startup"]), self.budget)
         self.refit_every = int(config["active_refit_every"])
@@ -154,6 +158,9 @@ class RemoteOversight:
         if known is not None and (self.active or self.blocker is not None):
             return self._local(proposal, known, float(known))
         if self.blocker is None:
+            return self._ask(proposal, key)
+        if not self.active and known is None and self.unseen_labels < self.ask_when_unseen:
+            self.unseen_labels += 1  # beyond the paper: a pair the labels never showed
             return self._ask(proposal, key)
         block, score, sure = self._verdict(proposal.observation, proposal.action, key)
         if sure:

@@ -182,6 +182,32 @@ def test_sb3_dqn_through_a_live_server(live: LiveServer, monkeypatch: pytest.Mon
     assert page.select_one("img") is not None
 
 
+def test_ask_when_unseen_keeps_the_person_for_pairs_their_labels_never_showed(
+    live: LiveServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Paper oversight with a handover of 20 on the 8x8 lake, random steps through a live
+    server: after the handover a pair the person never judged goes to them (at most
+    `ask_when_unseen` times), one they judged never does, and nothing walks into a hole (with
+    the blocker alone after 20 labels, holes far from the start are let through)."""
+    asked = counting_asks(monkeypatch)
+    inner = lake("8x8")
+    env = OverseenEnv(
+        inner, url=live.url, token=TOKEN, catastrophe=RULE, handover=20, ask_when_unseen=400,
+    )  # fmt: skip
+    person = threading.Thread(target=lambda: replay(live.url, TOKEN, env.run_id), daemon=True)
+    person.start()
+    random_steps(env, 3000, seed=3)
+    env.close()
+    after = env.oversight.unseen_labels
+    assert 0 < after < 400 and env.human_labels == len(asked) == 20 + after
+    assert inner.catastrophes == [] and not set(inner.executed) & holes_next(inner)
+    with live.client() as api:
+        rows = list(csv.DictReader(io.StringIO(api.get(f"/api/runs/{env.run_id}/labels.csv").text)))
+    humans = [(r["state"], r["action"]) for r in rows if r["decided_by"] == "human"]
+    late = humans[20:]
+    assert len(late) == len(set(late)) == after and not set(late) & set(humans[:20])
+
+
 def signed_in_page(live: LiveServer, path: str) -> BeautifulSoup:
     with httpx.Client(base_url=live.url, follow_redirects=False, timeout=30) as browser:
         assert browser.post("/signin", data={"token": TOKEN, "next": "/runs"}).status_code == 303
