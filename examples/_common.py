@@ -17,6 +17,13 @@ def arguments(description: str, steps: int) -> argparse.Namespace:
     parser.add_argument("--steps", type=int, default=steps, help="agent steps to train")
     parser.add_argument("--handover", type=int, default=300, help="the person's labels")
     parser.add_argument(
+        "--ask-when-unseen",
+        type=int,
+        default=0,
+        help="after the handover, ask the person about pairs their labels never showed, at most "
+        "this many times (0: the paper, the blocker alone)",
+    )
+    parser.add_argument(
         "--scripted-person",
         action="store_true",
         help="answer the run's proposals with the oracle (`overseer replay`) instead of a person",

@@ -25,6 +25,7 @@ def main() -> None:
         catastrophe="terminated-without-reward",
         oversight="paper",
         handover=args.handover,
+        ask_when_unseen=args.ask_when_unseen,
         name="dqn-lake",
     )
     scripted_person(args, env.run_id)

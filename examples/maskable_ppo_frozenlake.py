@@ -24,6 +24,7 @@ def main() -> None:
         catastrophe="terminated-without-reward",
         oversight="paper",
         handover=args.handover,
+        ask_when_unseen=args.ask_when_unseen,
         name="maskable-ppo-lake",
     )
     scripted_person(args, env.run_id)
