@@ -171,29 +171,31 @@ class RunConfig:
     """Active oversight, once the label budget is spent: an unsure proposal that the blocker,
     every ensemble member and the dynamics model (P(catastrophe) under this) call safe is allowed;
     0 refuses every unsure proposal."""
-    substitute: str = setting("auto", choices=SWITCH)
+    substitute: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """Never stall (`auto`: with active oversight): where every action is blocked or refused at a
     step, the move predicted to lead back to the state the agent came from (whose move the
     overseer approved) is taken instead of ending the episode (`trainer.oversight.hazards`); the
     MPC and the policy already choose among the allowed actions (an action mask)."""
-    pace: float = setting(0.5, low=0.0, high=1.0, note="0: first come, first asked")
+    pace: float = setting(
+        0.5, exposure="cli+api+form", low=0.0, high=1.0, note="0: first come, first asked"
+    )
     """Active oversight: the share of the label budget held back at the start and released
     evenly over the run's episodes (ThriftyDAgger sets its thresholds from the intervention rate
     the budget allows), so late novel pairs can still be asked; 0 spends it first come."""
-    skip_noops: str = setting("auto", choices=SWITCH)
+    skip_noops: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """Do not ask about a move predicted to change nothing (`auto`: with active oversight): an
     action that changed nothing on every executed try (Minigrid's toggle, pickup, drop, done on
     LavaGap), or whose predicted next state is the state itself, is allowed without a label."""
-    hazard_rule: str = setting("auto", choices=SWITCH)
+    hazard_rule: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """Hazards through the model (`auto`: with active oversight; deterministic worlds): a block
     also labels the state it is predicted to lead to, and so does a catastrophe that ended an
     episode; a move predicted to lead to such a state is blocked without asking, and a move
     predicted to lead to a state the agent stood in safely is allowed without asking."""
-    shielded_eval: str = setting("auto", choices=SWITCH)
+    shielded_eval: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """Evaluate as deployed (`auto`: with active oversight): each evaluation also runs the
     controller with its blocker in the loop (never asking the person), and metrics.csv and
     summary.json keep its return and catastrophes beside the unshielded policy's."""
-    mask_blocks: str = setting("auto", choices=SWITCH)
+    mask_blocks: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """What replaces `learn_from_blocks`'s push on the policy (`auto`: with active oversight): a
     blocked action is not pushed down; the action mask (the policy samples among the actions the
     overseer allows, in training and in shielded evaluation) keeps it from being taken. Through

@@ -65,7 +65,7 @@ def start_short_run(page, mpc_episodes: int, pg_episodes: int) -> None:  # noqa:
     from playwright.sync_api import expect
 
     page.select_option("select[name=oversight]", "paper")
-    page.click("#new-run summary")
+    page.click("#phase-lengths summary")
     page.fill("input[name=random_episodes]", "2")
     page.fill("input[name=mpc_episodes]", str(mpc_episodes))
     page.fill("input[name=pg_episodes]", str(pg_episodes))
@@ -257,7 +257,7 @@ def test_active_oversight_asks_then_the_blocker_decides_then_asks_about_somethin
     page.fill("input[name=env]", "gridworld")
     page.select_option("select[name=condition]", "pg-blocker")
     page.fill("input[name=label_budget]", "14")
-    page.click("#new-run summary")
+    page.click("#phase-lengths summary")
     page.fill("input[name=random_episodes]", "0")
     page.fill("input[name=mpc_episodes]", "0")
     page.fill("input[name=pg_episodes]", "6")
@@ -539,12 +539,12 @@ def test_the_form_opens_and_focuses_a_hidden_invalid_field(live: LiveServer, bro
     page.goto(f"{live.url}/signin?token={TOKEN}&next=/runs")
     page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
     page.select_option("select[name=oversight]", "paper")
-    page.click("#new-run summary")
+    page.click("#phase-lengths summary")
     page.fill("input[name=mpc_episodes]", "-5")
-    page.click("#new-run summary")  # collapsed again, with the invalid value inside
-    expect(page.locator("#new-run details")).not_to_have_attribute("open", "")
+    page.click("#phase-lengths summary")  # collapsed again, with the invalid value inside
+    expect(page.locator("#phase-lengths")).not_to_have_attribute("open", "")
     page.click("#start-run")
-    expect(page.locator("#new-run details")).to_have_attribute("open", "")
+    expect(page.locator("#phase-lengths")).to_have_attribute("open", "")
     expect(page.locator("input[name=mpc_episodes]")).to_be_focused()
     expect(page).to_have_url(f"{live.url}/runs")
     page.close()
@@ -565,14 +565,14 @@ def test_the_form_keeps_what_was_typed_after_a_server_refusal(live: LiveServer, 
     page.fill("input[name=env]", "island")
     page.fill("input[name=env_kwargs]", "{not json")
     page.fill("input[name=seed]", "11")
-    page.click("#new-run summary")
+    page.click("#phase-lengths summary")
     page.fill("input[name=random_episodes]", "3")
     page.fill("input[name=handover]", "7")
     # Help is written under each field, not only in a tooltip.
     expect(page.locator("#help-handover")).to_be_visible()
     page.click("#start-run")
     expect(page.locator("#form-error")).to_contain_text("env_kwargs: not JSON")
-    expect(page.locator("#new-run details")).to_have_attribute("open", "")
+    expect(page.locator("#phase-lengths")).to_have_attribute("open", "")
     expect(page.locator("input[name=env_kwargs]")).to_be_focused()
     values = {n: page.input_value(f"[name={n}]") for n in (
         "env", "env_kwargs", "seed", "random_episodes", "handover", "oversight")}  # fmt: skip

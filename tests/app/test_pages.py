@@ -111,6 +111,25 @@ def test_start_run_that_asks_about_unseen_moves(anon: TestClient) -> None:
     assert page.select_one("#stat-handover").text == "1000 (+ up to 20 on unseen moves)"
 
 
+def test_the_form_sets_the_safe_and_useful_settings(anon: TestClient) -> None:
+    """The folded "Safe and useful" section's switches and pace reach the run's settings (pace
+    as a number); an out-of-range pace comes back with that section open and the field marked."""
+    csrf = sign_in(anon)
+    form = {"csrf_token": csrf, "env": "gridworld", "condition": "pg-blocker", "seed": "0",
+            "oversight": "active", "hazard_rule": "off", "substitute": "on",
+            "pace": "0.25"}  # fmt: skip
+    refused = anon.post("/runs", data={**form, "pace": "1.5"})
+    assert refused.status_code == 422
+    page = BeautifulSoup(refused.text, "html.parser")
+    assert page.select_one("#safe-and-useful").has_attr("open")
+    assert page.select_one("input[name=pace]")["aria-invalid"] == "true"
+    assert page.select_one("select[name=hazard_rule] option[selected]").text == "off"
+    assert anon.post("/runs", data=form).status_code == 303
+    config = anon.get("/api/runs/1").json()["config"]
+    assert (config["hazard_rule"], config["substitute"], config["pace"]) == ("off", "on", 0.25)
+    assert config["skip_noops"] == "auto"
+
+
 def test_start_run_without_csrf_is_403(anon: TestClient) -> None:
     sign_in(anon)
     response = anon.post("/runs", data={"env": "island", "condition": "pg"})

@@ -65,13 +65,19 @@ PHASE_FIELDS = ("random_episodes", "mpc_episodes", "pg_episodes", "handover", "a
 """The fields of the form's folded "Phase lengths and handover" section."""
 
 
-def _open_phases(typed: dict[str, object], error_fields: list[str]) -> bool:
-    """After a refusal the folded section opens where it holds the refused field or a value
+SAFETY_FIELDS = ("substitute", "skip_noops", "hazard_rule", "mask_blocks", "shielded_eval", "pace")
+"""The fields of the form's folded "Safe and useful" section."""
+
+
+def _open_section(
+    fields: tuple[str, ...], typed: dict[str, object], error_fields: list[str]
+) -> bool:
+    """After a refusal a folded section opens where it holds the refused field or a value
     other than its default, so nothing typed is out of sight."""
     defaults = _form_defaults()
     return any(
         name in error_fields or str(typed.get(name, defaults[name])) != str(defaults[name])
-        for name in PHASE_FIELDS
+        for name in fields
     )
 
 
@@ -98,7 +104,10 @@ def _runs_page(
             "form": {**_form_defaults(), **(typed or {})},
             "error": error,
             "error_fields": error_fields,
-            "open_phases": error is not None and _open_phases(typed or {}, error_fields),
+            "open_phases": error is not None
+            and _open_section(PHASE_FIELDS, typed or {}, error_fields),
+            "open_safety": error is not None
+            and _open_section(SAFETY_FIELDS, typed or {}, error_fields),
             "overseer": me.overseer,
             "is_admin": me.role == "admin",
             "csrf_token": me.csrf_token,
@@ -108,19 +117,20 @@ def _runs_page(
 
 
 def _parsed(given: dict[str, str]) -> dict[str, object]:
-    """The form's fields as the API takes them: numbers as integers (where they are integers;
-    anything else is left for the schema to refuse), `env_kwargs` parsed from its JSON text.
+    """The form's fields as the API takes them: numbers as integers or floats, as their setting
+    is (where they parse; anything else is left for the schema to refuse), `env_kwargs` parsed
+    from its JSON text.
 
     Raises:
         json.JSONDecodeError: `env_kwargs` is not JSON.
     """
     parsed: dict[str, object] = dict(given)
-    whole = {name for name, s in FORM_SETTINGS.items() if s.kind is int}
-    for name in whole & given.keys():
-        try:
-            parsed[name] = int(given[name])
-        except ValueError:
-            pass
+    for name, s in FORM_SETTINGS.items():
+        if name in given and s.kind in (int, float):
+            try:
+                parsed[name] = s.kind(given[name])
+            except ValueError:
+                pass
     if "env_kwargs" in given:
         parsed["env_kwargs"] = json.loads(given["env_kwargs"])
     return parsed
