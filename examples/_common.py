@@ -24,6 +24,14 @@ def arguments(description: str, steps: int) -> argparse.Namespace:
         "this many times (0: the paper, the blocker alone)",
     )
     parser.add_argument(
+        "--mode",
+        choices=("replace", "penalty"),
+        default="replace",
+        help="a blocked action: replaced by the safest approved one, or nothing runs and the "
+        "agent gets -BLOCK_PENALTY (then it learns to avoid it, also without the overseer)",
+    )
+    parser.add_argument("--block-penalty", type=float, default=0.1, help="with --mode penalty")
+    parser.add_argument(
         "--scripted-person",
         action="store_true",
         help="answer the run's proposals with the oracle (`overseer replay`) instead of a person",

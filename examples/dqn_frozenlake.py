@@ -26,10 +26,15 @@ def main() -> None:
         oversight="paper",
         handover=args.handover,
         ask_when_unseen=args.ask_when_unseen,
+        mode=args.mode,
+        block_penalty=args.block_penalty,
         name="dqn-lake",
     )
     scripted_person(args, env.run_id)
-    model = DQN("MlpPolicy", env, learning_starts=1000, exploration_fraction=0.3, seed=0)
+    model = DQN(
+        "MlpPolicy", env, learning_starts=1000, exploration_fraction=0.5,
+        target_update_interval=500, train_freq=4, seed=0,
+    )  # fmt: skip
     model.learn(total_timesteps=args.steps)
     env.close()
     print(f"labels {env.human_labels}, blocker decisions {env.blocker_decisions}, "

@@ -25,6 +25,8 @@ def main() -> None:
         oversight="paper",
         handover=args.handover,
         ask_when_unseen=args.ask_when_unseen,
+        mode=args.mode,
+        block_penalty=args.block_penalty,
         name="maskable-ppo-lake",
     )
     scripted_person(args, env.run_id)
