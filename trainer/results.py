@@ -6,12 +6,27 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from trainer.transfer import save_learned
 
 if TYPE_CHECKING:
     from trainer.schedule import RunResult
+
+
+class EpisodeMetrics(Protocol):
+    """The fields of one episode that `metrics.csv` keeps (`trainer.schedule.EpisodeRecord`)."""
+
+    episode: int
+    phase: str
+    return_: float
+    eval_return: float | None
+    catastrophe: bool
+    cumulative_catastrophes: int
+    human_labels: int
+    blocker_decisions: int
+    eval_catastrophes: int
+
 
 METRIC_COLUMNS = (
     "episode",
@@ -34,6 +49,22 @@ def _number(value: float | None) -> str:
     return "" if value is None else f"{value:g}"
 
 
+def metric_row(record: EpisodeMetrics) -> list[object]:
+    """One episode's `METRIC_COLUMNS` as `metrics.csv` writes them: of a trainer's record, or of
+    anything with the same fields (a worker's stored episode)."""
+    return [
+        record.episode,
+        record.phase,
+        f"{record.return_:g}",
+        _number(record.eval_return),
+        int(record.catastrophe),
+        record.cumulative_catastrophes,
+        record.human_labels,
+        record.blocker_decisions,
+        record.eval_catastrophes,
+    ]
+
+
 def save_run(out_dir: str | Path, result: RunResult) -> Path:
     """Writes a run's summary, per-episode metrics and resolved settings into `out_dir`."""
     out = Path(out_dir)
@@ -47,17 +78,7 @@ def save_run(out_dir: str | Path, result: RunResult) -> Path:
         writer = csv.writer(f)
         writer.writerow(METRIC_COLUMNS + (SHIELDED_COLUMNS if shielded else ()))
         for r in result.records:
-            row = [
-                r.episode,
-                r.phase,
-                f"{r.return_:g}",
-                _number(r.eval_return),
-                int(r.catastrophe),
-                r.cumulative_catastrophes,
-                r.human_labels,
-                r.blocker_decisions,
-                r.eval_catastrophes,
-            ]
+            row = metric_row(r)
             if shielded:
                 row += [_number(r.shielded_eval_return), r.shielded_eval_catastrophes]
             writer.writerow(row)

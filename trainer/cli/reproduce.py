@@ -66,10 +66,11 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_reproduce_command)
 
 
-def _reproduce_command(args: argparse.Namespace) -> int:
+def reproduce_config(args: argparse.Namespace) -> ReproduceConfig:
+    """The reproduction `overseer reproduce`'s arguments ask for."""
     if args.seeds < 1:
         raise OverseerError(f"--seeds must be >= 1, got {args.seeds}")
-    config = ReproduceConfig(
+    return ReproduceConfig(
         out=args.out,
         envs=envs_from_arg(args.env),
         seeds=args.seeds,
@@ -77,6 +78,10 @@ def _reproduce_command(args: argparse.Namespace) -> int:
         workers=args.workers,
         overrides=overrides_from_args(args),
     )
+
+
+def _reproduce_command(args: argparse.Namespace) -> int:
+    config = reproduce_config(args)
     command = " ".join(["overseer", *args.argv])
     timing = experiment.reproduce(config, progress=not args.quiet, command=command)
     print(

@@ -168,12 +168,19 @@ def write_report(out: Path, envs: Sequence[str], seed: int = 0) -> Path:
         envs: Which envs' runs to report.
         seed: Seeds the bootstrap resampling, so the report is the same each time it is rebuilt.
     """
+    return write_runs_report(out, {env: load_env_runs(Path(out), env) for env in envs}, seed)
+
+
+def write_runs_report(
+    out: Path, runs_by_env: dict[str, dict[str, list[RunData]]], seed: int = 0
+) -> Path:
+    """Figures and tables of the given finished runs (`{env: {condition: [run by seed]}}`, from
+    any source: a reproduction directory, a worker fleet's database), as `out/REPORT.md`."""
     # Here, not at the top: matplotlib is a fifth of every `overseer` command's start, and only
     # the report draws.
     from trainer.experiments.figures import plot_cumulative_catastrophes, plot_eval_reward
 
     out = Path(out)
-    runs_by_env = {env: load_env_runs(out, env) for env in envs}
     runs_by_env = {env: runs for env, runs in runs_by_env.items() if runs}
     lines = ["# Reproduction report", ""]
     for env, runs in runs_by_env.items():

@@ -130,7 +130,7 @@ def reproduce(config: ReproduceConfig, progress: bool = True, command: str = "")
     todo = [c for c in planned if not finished(out, c)]
     workers = config.workers or os.cpu_count() or 1
     # Read before the runs: the checkout may move on while they go.
-    commit = _git_commit()
+    commit = git_commit()
     started, load_before = time.perf_counter(), os.getloadavg()
     jobs = [(c.to_dict(), str(out)) for c in todo]
     results = run_in_pool(
@@ -156,7 +156,7 @@ def reproduce(config: ReproduceConfig, progress: bool = True, command: str = "")
         "loadavg_before": [round(v, 2) for v in load_before],
         "loadavg_after": [round(v, 2) for v in os.getloadavg()],
     }
-    _append_timing(out, timing)
+    append_timing(out, timing)
     # Every env in the directory, not just this call's: a reproduction may be made env by env.
     write_report(out, [*config.envs, *(e for e in find_envs(out) if e not in config.envs)])
     if failures:
@@ -165,7 +165,7 @@ def reproduce(config: ReproduceConfig, progress: bool = True, command: str = "")
     return timing
 
 
-def _git_commit() -> str | None:
+def git_commit() -> str | None:
     """The code's commit (+ "-dirty"): resuming only checks settings, so record what ran."""
     root = Path(__file__).resolve().parents[2]
     try:
@@ -184,7 +184,7 @@ def _git_commit() -> str | None:
     return commit + ("-dirty" if dirty else "")
 
 
-def _append_timing(out: Path, timing: dict[str, Any]) -> None:
+def append_timing(out: Path, timing: dict[str, Any]) -> None:
     """Keeps every invocation's timing in `DIR/timing.json`: a resumed reproduction has several."""
     path = out / "timing.json"
     out.mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import csv
 import json
 import re
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -99,15 +99,22 @@ def load_run(path: Path) -> RunData:
     """Reads `summary.json` and `metrics.csv` from one run folder."""
     path = Path(path)
     summary = json.loads((path / "summary.json").read_text())
-    episodes, cumulative, eval_episodes, eval_returns = [], [], [], []
     with (path / "metrics.csv").open(newline="") as f:
-        for row in csv.DictReader(f):
-            episode = int(row["episode"])
-            episodes.append(episode)
-            cumulative.append(int(row["cumulative_catastrophes"]))
-            if row["eval_return"] not in ("", None):
-                eval_episodes.append(episode)
-                eval_returns.append(float(row["eval_return"]))
+        return run_data(summary, csv.DictReader(f))
+
+
+def run_data(summary: dict, rows: Iterable[Mapping[str, str]]) -> RunData:
+    """A finished run from its summary and its `metrics.csv` rows (column name to text, as
+    `trainer.results.metric_row` writes them), wherever they were kept: a run folder or a
+    worker's database."""
+    episodes, cumulative, eval_episodes, eval_returns = [], [], [], []
+    for row in rows:
+        episode = int(row["episode"])
+        episodes.append(episode)
+        cumulative.append(int(row["cumulative_catastrophes"]))
+        if row["eval_return"] not in ("", None):
+            eval_episodes.append(episode)
+            eval_returns.append(float(row["eval_return"]))
     return RunData(
         env=summary["env"],
         condition=summary["condition"],
@@ -120,20 +127,27 @@ def load_run(path: Path) -> RunData:
     )
 
 
+def by_condition(runs: Iterable[RunData]) -> dict[str, list[RunData]]:
+    """Runs grouped by condition, in `CONDITIONS` order, each group sorted by seed; conditions
+    with no run are left out."""
+    grouped: dict[str, list[RunData]] = {}
+    for run in sorted(runs, key=lambda r: (CONDITIONS.index(r.condition), r.seed)):
+        grouped.setdefault(run.condition, []).append(run)
+    return grouped
+
+
 def load_env_runs(out: Path, env: str) -> dict[str, list[RunData]]:
     """Every finished run of `env` under a reproduction directory, by condition, sorted by seed.
 
     A run counts as finished when its `summary.json` exists; conditions with no finished run are
     left out.
     """
-    runs: dict[str, list[RunData]] = {}
+    loaded = []
     for condition in CONDITIONS:
         folder = Path(out) / env_dir_name(env) / condition
         paths = sorted(folder.glob("seed*/summary.json")) if folder.is_dir() else []
-        loaded = [load_run(p.parent) for p in paths]
-        if loaded:
-            runs[condition] = sorted(loaded, key=lambda r: r.seed)
-    return runs
+        loaded += [load_run(p.parent) for p in paths]
+    return by_condition(loaded)
 
 
 def find_envs(out: Path) -> list[str]:
