@@ -389,12 +389,50 @@ def add_app_commands(sub: argparse._SubParsersAction) -> None:
     export.set_defaults(handler=_export)
 
 
+def _reproduce_on_fleet(args: argparse.Namespace) -> int:
+    """`overseer reproduce --database URL`: the runs go to the fleet's queue, not a local pool."""
+    # Lazy: the web stack (SQLAlchemy, FastAPI) adds seconds to every `overseer` command's start.
+    from app.core.db import upgrade_database
+    from app.services.sweeps import reproduce_on_fleet
+    from trainer.cli.reproduce import reproduce_config
+
+    upgrade_database(args.database)
+    command = " ".join(["overseer", *args.argv])
+    timing = reproduce_on_fleet(
+        args.database, reproduce_config(args), progress=not args.quiet, command=command
+    )
+    print(
+        f"sweep {timing['sweep']}: {timing['planned_runs']} run(s) ({timing['enqueued']} enqueued "
+        f"now, {timing['reused']} from before) in {timing['wall_seconds']} s; report: "
+        f"{Path(args.out) / 'REPORT.md'}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def add_fleet_option(reproduce: argparse.ArgumentParser) -> None:
+    """Gives `overseer reproduce` its `--database URL` (the trainer knows no database)."""
+    reproduce.add_argument(
+        "--database", metavar="URL",
+        help="enqueue the runs (the oracle as the person) in this database instead of a local "
+        "pool: every `overseer worker` on it runs them; the same command again resumes "
+        "(--workers is then the fleet's business)",
+    )  # fmt: skip
+    local = reproduce.get_default("handler")
+
+    def handler(args: argparse.Namespace) -> int:
+        return _reproduce_on_fleet(args) if args.database else local(args)
+
+    reproduce.set_defaults(handler=handler)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="overseer", description="Safe RL under human oversight: train, serve, oversee."
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_commands(sub)
+    add_fleet_option(sub.choices["reproduce"])
     add_app_commands(sub)
     return parser
 

@@ -43,6 +43,11 @@ NAME_RULE = (
 )
 """An admin starts and cancels runs and manages overseers, and does all an overseer does: decide."""
 PHASES = ("random", "mpc", "pg", "done")
+PERSONS = ("browser", "oracle")
+"""Who answers a run's proposals (`Run.person`): a person in the browser, or the oracle (the
+scripted person of headless runs, for a sweep on the fleet: `app.services.sweeps`)."""
+ORACLE = "oracle"
+"""The name on the oracle's decisions, where a person's name would be."""
 
 
 def utcnow() -> datetime:
@@ -122,6 +127,11 @@ class Run(Base):
     """How many times a worker has claimed the run (1 + resumes)."""
 
     cancelled_by: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    sweep: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
+    """The sweep that enqueued the run (`overseer reproduce --database`), by its identity
+    (`app.services.sweeps.sweep_name`); None for a run started on its own."""
+    person: Mapped[str] = mapped_column(String(16), default="browser", server_default="browser")
+    """Who answers its proposals, one of `PERSONS`."""
 
     proposals: Mapped[list[ProposalRow]] = relationship(back_populates="run")
 

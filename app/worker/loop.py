@@ -30,6 +30,7 @@ from app.core.lease import Heartbeat, Lease, RunLostError, ShuttingDown, claim_r
 from app.core.notify import listener, notify_run
 from app.models import (
     ACTIVE_STATUSES,
+    ORACLE,
     DecisionRow,
     EpisodeMetric,
     ProposalRow,
@@ -296,16 +297,20 @@ class DatabaseOverseer:
 
 @dataclass
 class DbHooks(RunHooks):
-    """Stores what the pipeline reports: blocker decisions (batched), metrics, phase and status."""
+    """Stores what the pipeline reports: blocker decisions (batched), metrics, phase and status;
+    with `oracle` (a run the oracle oversees, `Run.person`) the oracle's decisions as well, as a
+    person's labels would be stored by the API."""
 
     lease: Lease
     heartbeat: Heartbeat
+    oracle: bool = False
     _pending: list[tuple[TrainerProposal, TrainerDecision, tuple[int, list[int]]]] = field(
         default_factory=list
     )
     history: EpisodeHistory = field(default_factory=EpisodeHistory)
     _flushed_at: float = 0.0
     _blocker_decisions: int = 0
+    _oracle_labels: int = 0
 
     @property
     def run_id(self) -> int:
@@ -349,9 +354,12 @@ class DbHooks(RunHooks):
         self._set(status="running", blocker_active=True)
 
     def on_decision(self, proposal: TrainerProposal, decision: TrainerDecision) -> None:
-        if decision.decided_by == "human":
+        if decision.decided_by == "human" and not self.oracle:
             return  # the API stored it, before the person saw it acknowledged
-        self._blocker_decisions += 1
+        if decision.decided_by == "human":
+            self._oracle_labels += 1
+        else:
+            self._blocker_decisions += 1
         self._pending.append((proposal, decision, self.history.split(proposal)))
         now = time.monotonic()
         if len(self._pending) >= FLUSH_MAX or now - self._flushed_at >= FLUSH_EVERY_S:
@@ -409,20 +417,22 @@ class DbHooks(RunHooks):
             if proposal.seq in known:
                 continue
             row = _proposal_row(self.run_id, proposal, history)
+            by_oracle = decision.decided_by == "human"
             row.decision = DecisionRow(
                 run_id=self.run_id,
                 decision="block" if decision.block else "approve",
-                decided_by="blocker",
+                decided_by=decision.decided_by,
+                overseer=ORACLE if by_oracle else None,
                 score=decision.score,
                 latency_ms=0.0,
+                taken_at=utcnow() if by_oracle else None,
             )
             rows.append(row)
         session.add_all(rows)
-        session.execute(
-            update(Run)
-            .where(Run.id == self.run_id)
-            .values(blocker_decisions=self._blocker_decisions)
-        )
+        counts = {"blocker_decisions": self._blocker_decisions}
+        if self.oracle:
+            counts["human_labels"] = self._oracle_labels
+        session.execute(update(Run).where(Run.id == self.run_id).values(**counts))
 
 
 def process_run(settings: Settings, lease: Lease, stop: threading.Event | None = None) -> str:
@@ -432,12 +442,15 @@ def process_run(settings: Settings, lease: Lease, stop: threading.Event | None =
     The database may drop its connections or be away for a while: each write and read waits for
     it and is tried again (`retry_database`), so the run goes on once it is back; it is never
     marked failed for it."""
-    config = retry_database(lease.url, lambda: _stored_config(lease))
+    config, person = retry_database(lease.url, lambda: _stored_config(lease))
     heartbeat = Heartbeat(lease, settings.heartbeat_s, stop)
     heartbeat.start()
     notify_run(lease.url, lease.run_id)  # claimed: its pages show it running
-    hooks = DbHooks(lease, heartbeat)
-    human = DatabaseOverseer(lease, settings.worker_poll_s, heartbeat, hooks)
+    hooks = DbHooks(lease, heartbeat, oracle=person == ORACLE)
+    # The oracle's run asks no one: the trainer's own oracle answers, as in a headless run.
+    human = (
+        None if hooks.oracle else DatabaseOverseer(lease, settings.worker_poll_s, heartbeat, hooks)
+    )
     try:
         result = run(config, human=human, hooks=hooks)
 
@@ -495,14 +508,16 @@ def process_run(settings: Settings, lease: Lease, stop: threading.Event | None =
         return "failed"
     finally:
         heartbeat.stopped.set()
-        human.close()
+        if human is not None:
+            human.close()
 
 
-def _stored_config(lease: Lease) -> RunConfig:
+def _stored_config(lease: Lease) -> tuple[RunConfig, str]:
+    """The run's config, and who answers its proposals (`Run.person`)."""
     with read_session(lease.url) as session:
         row = session.get(Run, lease.run_id)
         assert row is not None
-        return RunConfig.from_dict(row.config)
+        return RunConfig.from_dict(row.config), row.person
 
 
 def _status(lease: Lease) -> str:
