@@ -34,6 +34,11 @@ class Settings(BaseSettings):
     lease_s: float = Field(15.0, gt=0)
     """How long a worker's hold on a run lasts past its last renewal: a run whose worker has not
     renewed for this long (killed, or cut off from the database) is taken over by another."""
+    tensorboard_dir: str = ""
+    """A folder on the worker's host for TensorBoard event files of the runs it drives, one
+    subfolder per run (`run-<id>`), with the keys `overseer run --tensorboard` logs per episode;
+    empty: none. A resumed run logs its episodes again from the first, and TensorBoard shows the
+    newest."""
     session_ttl_s: float = Field(12 * 3600, gt=0)
     """A browser session ends on the server this long after sign-in."""
     signin_limit: int = Field(10, ge=1)

@@ -18,6 +18,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
@@ -42,6 +43,7 @@ from app.services.decisions import lead_ms
 from app.services.external import fit_next_blocker
 from app.settings import Settings
 from trainer.errors import ReplayMismatchError
+from trainer.export import Hooks, TensorBoardHooks
 from trainer.schedule import EpisodeRecord, RunHooks, run
 from trainer.settings import RunConfig
 from trainer.types import Correction, JsonState, Phase
@@ -451,8 +453,9 @@ def process_run(settings: Settings, lease: Lease, stop: threading.Event | None =
     human = (
         None if hooks.oracle else DatabaseOverseer(lease, settings.worker_poll_s, heartbeat, hooks)
     )
+    board = _tensorboard(settings, lease.run_id, config)
     try:
-        result = run(config, human=human, hooks=hooks)
+        result = run(config, human=human, hooks=hooks if board is None else Hooks(hooks, board))
 
         def finish() -> None:
             with lease.write() as session:
@@ -510,6 +513,15 @@ def process_run(settings: Settings, lease: Lease, stop: threading.Event | None =
         heartbeat.stopped.set()
         if human is not None:
             human.close()
+        if board is not None:
+            board.close()
+
+
+def _tensorboard(settings: Settings, run_id: int, config: RunConfig) -> TensorBoardHooks | None:
+    """The TensorBoard log of the run, where the worker's settings ask for one."""
+    if not settings.tensorboard_dir:
+        return None
+    return TensorBoardHooks(Path(settings.tensorboard_dir) / f"run-{run_id}", config)
 
 
 def _stored_config(lease: Lease) -> tuple[RunConfig, str]:

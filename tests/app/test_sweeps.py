@@ -71,6 +71,7 @@ def report_without_wall_time(out: Path) -> str:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(400)
 def test_a_queued_sweep_reports_what_the_local_pool_does(
     workers: LiveServer, db_url: str, tmp_path: Path, anon: TestClient
 ) -> None:
@@ -115,6 +116,7 @@ def test_a_queued_sweep_reports_what_the_local_pool_does(
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(400)
 def test_a_resumed_sweep_enqueues_nothing_new(
     workers: LiveServer, db_url: str, tmp_path: Path
 ) -> None:

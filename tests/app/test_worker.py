@@ -3,16 +3,22 @@
 from __future__ import annotations
 
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from app.core.db import read_session
 from app.core.lease import Heartbeat, Lease, claim_run
+from app.models import ORACLE
 from app.services import decisions, undo
-from app.worker.loop import DatabaseOverseer
+from app.services.runs import episode_metrics
+from app.settings import Settings
+from app.worker.loop import DatabaseOverseer, process_run
 from tests.support.factories import add_proposal, add_run, show, wait_for
+from tests.trainer.test_export import KEYS
 from trainer.errors import ReplayMismatchError
+from trainer.settings import RunConfig
 from trainer.types import Proposal as TrainerProposal
 
 
@@ -162,3 +168,55 @@ def test_a_decision_taken_back_before_the_worker_took_it_is_waited_for_again(
     decisions.decide(db_url, proposal_id, decision="approve", overseer="ada")
     thread.join(5)
     assert (result["d"].block, result["d"].decided_by) == (False, "human")
+
+
+TINY_RUN = RunConfig(
+    env="gridworld", condition="hybrid-blocker", random_episodes=2, mpc_episodes=2, pg_episodes=2,
+    handover=10, eval_every=2, model_epochs=5, model_steps=20, refit_epochs=2, bc_epochs=5,
+    blocker_epochs=5,
+)  # fmt: skip
+"""Every phase, the handover and the blocker in a second or two."""
+
+
+def oracle_run(url: str) -> int:
+    """A queued run of `TINY_RUN` that the oracle oversees, as a sweep enqueues it."""
+    return add_run(
+        url, config=TINY_RUN.to_dict(), total_episodes=TINY_RUN.total_episodes(),
+        handover=TINY_RUN.handover, person=ORACLE,
+    )  # fmt: skip
+
+
+def test_the_worker_logs_each_run_to_tensorboard(db_url: str, tmp_path: Path) -> None:
+    """With `tensorboard_dir`, a run's episodes are in `run-<id>` under the eight keys, with the
+    numbers the worker stored."""
+    accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
+    run_id = oracle_run(db_url)
+    lease = claim_run(db_url, "me:1", 60)
+    settings = Settings(database_url=db_url, tensorboard_dir=str(tmp_path / "tb"))
+    assert process_run(settings, lease) == "finished"
+
+    events = accumulator.EventAccumulator(str(tmp_path / "tb" / f"run-{run_id}"))
+    events.Reload()
+    assert set(events.Tags()["scalars"]) == KEYS
+    with read_session(db_url) as session:
+        stored = episode_metrics(session, run_id)
+    assert [(e.step, e.value) for e in events.Scalars("charts/episodic_return")] == [
+        (m.episode, pytest.approx(m.return_)) for m in stored
+    ]
+    labels = [e.value for e in events.Scalars("oversight/labels")]
+    assert labels == [m.human_labels for m in stored]
+    assert labels[-1] == TINY_RUN.handover
+    left = [e.value for e in events.Scalars("oversight/budget_left")]
+    assert left == [max(TINY_RUN.handover - m.human_labels, 0) for m in stored]
+    evaluated = [m.episode for m in stored if m.eval_return is not None]
+    assert [e.step for e in events.Scalars("eval/return")] == evaluated
+
+
+def test_without_the_setting_the_worker_logs_nothing(
+    db_url: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)  # where a SummaryWriter with no folder would write (`runs/`)
+    oracle_run(db_url)
+    lease = claim_run(db_url, "me:1", 60)
+    assert process_run(Settings(database_url=db_url), lease) == "finished"
+    assert list(tmp_path.rglob("events.out.tfevents*")) == []
