@@ -362,7 +362,8 @@ class BlockerFit(Base):
     run_id: Mapped[int] = run_key()
     labels: Mapped[int] = mapped_column(Integer)
     status: Mapped[str] = mapped_column(String(16), default="queued", index=True)
-    """`queued`, `fitting` (a worker holds it) or `ready`."""
+    """`queued`, `fitting` (a worker holds it), `ready`, or `failed` (the fit raised: its run
+    failed with the error)."""
     worker_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
     claimed_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     weights: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)

@@ -66,10 +66,13 @@ def tables(out: Path) -> str:
     return (out / "REPORT.md").read_text().split("## Oversight and cost")[0]
 
 
-def kill_a_holder(url: str, total_episodes: int) -> dict:
+def kill_a_holder(url: str, total_episodes: int, server: LiveServer) -> dict:
     """Waits until `KILL_AT` of the episodes are done, then kills -9 the worker of a run it is in
     the middle of; returns which."""
     while True:
+        if any(worker.poll() is not None for worker in server.workers):
+            log = (server.tmp / "worker.log").read_text()
+            raise SystemExit(f"a worker exited before the kill:\n{log[-3000:]}")
         with read_session(url) as session:
             done = session.scalar(select(func.sum(Run.episode))) or 0
             held = session.execute(
@@ -98,7 +101,7 @@ def fleet(tmp: Path, url: str, flags: list[str], total_episodes: int, workers: i
              f"--database={url}", "--quiet"],
             env=server.env(), cwd=REPO,
         )  # fmt: skip
-        killed = kill_a_holder(url, total_episodes)
+        killed = kill_a_holder(url, total_episodes, server)
         if command.wait() != 0:
             raise SystemExit(f"the sweep command exited {command.returncode}")
         seconds = time.perf_counter() - started

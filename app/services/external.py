@@ -14,6 +14,7 @@ worker only fits its blockers. A fitted blocker's observations are rebuilt here 
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Iterable, Mapping
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -24,7 +25,7 @@ from sqlalchemy import or_, select, update
 from sqlalchemy.orm import Session
 
 from app.client.weights import encode_blocker
-from app.core.db import read_session, write_session
+from app.core.db import is_unreachable_error, read_session, write_session
 from app.core.notify import notify_run
 from app.errors import AlreadyDecidedError, NotFoundError, RunFinishedError, UnknownActionError
 from app.models import (
@@ -40,6 +41,8 @@ from app.services.runs import LARGEST_ID, get_run, run_spec
 from trainer.export import StepDecision
 from trainer.models.blocker import fit_blocker
 from trainer.types import Labels
+
+log = logging.getLogger("overseer.worker")
 
 EXTERNAL = "external"
 """The `condition` of an external run (its config keeps a trainer condition for its settings)."""
@@ -264,8 +267,14 @@ def request_fit(url: str, run_id: int, labels: int) -> BlockerFit:
 
 
 def fitted_weights(session: Session, run_id: int, labels: int) -> bytes | None:
-    """The weights of the blocker fitted on `labels` labels; None until a worker has fitted it."""
-    external_run(session, run_id)
+    """The weights of the blocker fitted on `labels` labels; None until a worker has fitted it.
+
+    Raises:
+        RunFinishedError: the run failed (its fit raised: the message is the run's error).
+    """
+    run = external_run(session, run_id)
+    if run.status == "failed":
+        raise RunFinishedError(f"run {run_id} failed: {run.error}")
     return session.scalar(
         select(BlockerFit.weights).where(
             BlockerFit.run_id == run_id, BlockerFit.labels == labels, BlockerFit.status == "ready"
@@ -322,23 +331,28 @@ def _claim_fit(url: str, me: str) -> BlockerFit | None:
 
 
 def fit_next_blocker(url: str, me: str) -> bool:
-    """A worker's turn at the external runs: fits the oldest queued blocker; False when none."""
+    """A worker's turn at the external runs: fits the oldest queued blocker; False when none.
+
+    A fit that raises (the run's labels cannot be replayed, the fit itself fails) fails its run
+    with the error, and the worker goes on; only a database that is away is raised, for the
+    worker's loop to wait out."""
     fit = _claim_fit(url, me)
     if fit is None:
         return False
-    with read_session(url) as session:
-        run = session.get(Run, fit.run_id)
-        assert run is not None
-        spec = run_spec(run)
-        labels = run_labels(session, run, fit.labels)
-        epochs = int(run.config.get("blocker_epochs", 0))
-        generator = torch.Generator().manual_seed(int(run.seed) + fit.labels)
-    blocker = fit_blocker(spec, labels, generator, epochs)
+    try:
+        weights = _fit_weights(url, fit)
+    except Exception as exc:
+        if is_unreachable_error(exc):
+            raise
+        log.exception("run %s: the blocker fit on %d labels failed", fit.run_id, fit.labels)
+        _fail_fit(url, fit, me, f"the blocker fit on {fit.labels} labels failed: "
+                  f"{type(exc).__name__}: {exc}")  # fmt: skip
+        return True
     with write_session(url) as session:
         session.execute(
             update(BlockerFit)
             .where(BlockerFit.id == fit.id, BlockerFit.worker_id == me)
-            .values(status="ready", weights=encode_blocker(blocker))
+            .values(status="ready", weights=weights)
         )
         session.execute(
             update(Run)
@@ -347,6 +361,34 @@ def fit_next_blocker(url: str, me: str) -> bool:
         )
     notify_run(url, fit.run_id)
     return True
+
+
+def _fit_weights(url: str, fit: BlockerFit) -> bytes:
+    """The encoded blocker fitted on the fit's labels of its run."""
+    with read_session(url) as session:
+        run = session.get(Run, fit.run_id)
+        assert run is not None
+        spec = run_spec(run)
+        labels = run_labels(session, run, fit.labels)
+        epochs = int(run.config.get("blocker_epochs", 0))
+        generator = torch.Generator().manual_seed(int(run.seed) + fit.labels)
+    return encode_blocker(fit_blocker(spec, labels, generator, epochs))
+
+
+def _fail_fit(url: str, fit: BlockerFit, me: str, error: str) -> None:
+    """The fit is not tried again, and its run ends failed with `error` (its client is told)."""
+    with write_session(url) as session:
+        session.execute(
+            update(BlockerFit)
+            .where(BlockerFit.id == fit.id, BlockerFit.worker_id == me)
+            .values(status="failed")
+        )
+        session.execute(
+            update(Run)
+            .where(Run.id == fit.run_id, Run.status.in_(ACTIVE_STATUSES))
+            .values(status="failed", error=error[:2000], finished_at=utcnow())
+        )
+    notify_run(url, fit.run_id)
 
 
 # ---- export: a run's executed episodes, from the database ----

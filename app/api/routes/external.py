@@ -222,6 +222,7 @@ def request_fit(run_id: int, body: FitIn, settings: SettingsDep, overseer: Overs
         200: {"content": {"application/octet-stream": {}}},
         204: {"description": "not fitted yet"},
         **NOT_FOUND,
+        409: {"model": ErrorOut, "description": "the run failed: its fit raised (the error)"},
     },
 )
 def blocker_weights(
