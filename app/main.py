@@ -15,6 +15,7 @@ from app.api.guard import Guard, GuardedApp
 from app.api.handlers import install_error_handlers
 from app.api.openapi import documented_openapi
 from app.api.routes import auth, external, meta, pages, proposals, runs, stream
+from app.live.best_return import best_returns
 from app.live.renderer import Renderer
 from app.settings import Settings, get_settings
 
@@ -52,6 +53,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.renderer = Renderer(
         settings.render_processes, settings.render_timeout_s, settings.render_memory_mb
     )
+    best_returns.set_limits(settings.best_return_timeout_s, settings.probe_memory_mb)
     app.state.signin_limiter = SignInLimiter(settings.signin_limit, 60.0)
     app.add_middleware(Guard, settings=settings)
     install_error_handlers(app)

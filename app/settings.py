@@ -78,6 +78,11 @@ class Settings(BaseSettings):
     env_max_search: int = Field(1_000_000, ge=1)
     """The most states x steps a new run's table env's best return may sweep (about a second): a
     250 x 250 FrozenLake (62 500 states x 100 steps) took 27 s each first page view."""
+    best_return_timeout_s: float = Field(60.0, gt=0)
+    """Wall-clock seconds the search for a run's best return (the reward chart's top) may take,
+    in a child process under `probe_memory_mb`; past it the page says "too large to compute"
+    (gridworld at 100 000 steps would take hours; three page views of a 250 x 250 FrozenLake held
+    the web process 81 s)."""
     render_processes: int = Field(2, ge=1, le=16)
     """Processes that draw frames for the web server, one frame at a time each (pygame is not
     thread-safe: six FrozenLake frames at once failed in the web process's threads)."""

@@ -255,9 +255,12 @@ class RunConfig:
     def total_episodes(self) -> int:
         return self.random_episodes + self.mpc_episodes + self.pg_episodes
 
-    def spec(self) -> EnvSpec:
-        """The env's spec; raises `EnvRefusedError` for an env the pipeline cannot run."""
-        return resolve_env(self.env, self.env_kwargs, self.catastrophe, self.max_steps or None)
+    def spec(self, *, optimum: bool = True) -> EnvSpec:
+        """The env's spec (`resolve_env`, `optimum` as there); raises `EnvRefusedError` for an
+        env the pipeline cannot run."""
+        return resolve_env(
+            self.env, self.env_kwargs, self.catastrophe, self.max_steps or None, optimum=optimum
+        )
 
     def validate(self) -> None:
         """Raises `UnknownChoiceError` or `OverseerError` with what is accepted."""
@@ -268,7 +271,7 @@ class RunConfig:
         for s in run_settings():
             if s.choices and getattr(self, s.name) not in s.choices:
                 raise UnknownChoiceError(s.name, getattr(self, s.name), list(s.choices))
-        self.spec()
+        self.spec(optimum=False)  # a run needs no optimum to start (at 100 000 steps: hours)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

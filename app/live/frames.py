@@ -121,7 +121,7 @@ def _picture(spec: EnvSpec, frame: np.ndarray | None, marks: Marks) -> Image.Ima
 def legend(spec_settings: str) -> tuple[str, ...]:
     """What an env's frames show (the run page's legend): the family's own lines (its
     adapter's), then the marks every frame draws."""
-    spec = resolve_env(**json.loads(spec_settings))
+    spec = resolve_env(**json.loads(spec_settings), optimum=False)
     return (
         *spec.adapter.legend(),
         "arrow: the proposed action, amber while it waits, green once approved, red and crossed "
@@ -287,7 +287,7 @@ def render_frame(
         score: the blocker's P(block), when it decided.
         overseer: the person who decided, when a person did (named on the banner).
     """
-    spec = resolve_env(**json.loads(spec_settings))
+    spec = resolve_env(**json.loads(spec_settings), optimum=False)
     frame, marks = _board(spec, reset_seed, executed, action)
     board = _picture(spec, frame, marks)
     image = Image.new("RGB", (board.width, board.height + BANNER_PX), (255, 255, 255))

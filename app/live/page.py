@@ -13,6 +13,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.core.templating import templates
+from app.live.best_return import best_returns
 from app.live.charts import line_chart
 from app.live.frames import spec_key
 from app.models import ACTIVE_STATUSES, DecisionRow, EpisodeMetric, ProposalRow, Run
@@ -139,14 +140,15 @@ def reward_range(specs: Iterable[EnvSpec], values: Sequence[float]) -> tuple[flo
     data's own range) when there is no evaluation yet.
 
     Args:
-        specs: each run's env; an unknown optimum or worst return is 0 (a return in [0, 1], as
-            on FrozenLake and Minigrid, is then drawn on its own scale, not squashed under -100).
+        specs: each run's env; an unknown optimum (none, or not found yet) or worst return is 0
+            (a return in [0, 1], as on FrozenLake and Minigrid, is then drawn on its own scale,
+            not squashed under -100).
         values: the evaluation returns on the chart.
     """
     if not values:
         return None
     specs = list(specs)
-    top = max((spec.optimum or 0.0 for spec in specs), default=0.0)
+    top = max((best_returns.of(spec).value or 0.0 for spec in specs), default=0.0)
     bottom = min((spec.worst_return or 0.0 for spec in specs), default=0.0)
     return min([*values, bottom]), max([*values, top])
 
@@ -199,13 +201,15 @@ def chart_context(session: Session, run: Run, curves: Curves | None = None) -> d
         curves = Curves.empty(run.total_episodes)
         curves.read_new(session, run.id)
     evals = list(curves.rewards.values())
+    spec = runs.run_spec(run)
     return {
+        "best_return": best_returns.of(spec).label(),
         "reward_chart": line_chart(
             evals,
             "Evaluation reward",
             run.total_episodes,
             colour="#1f6fb2",
-            y_range=reward_range([runs.run_spec(run)], [v for _, v in evals]),
+            y_range=reward_range([spec], [v for _, v in evals]),
             chart_id="chart-reward",
         ),
         "catastrophe_chart": line_chart(

@@ -52,9 +52,14 @@ def create_run(url: str, body: RunCreate, *, created_by: str, settings: Settings
 
 
 def stored_spec(env: str, config: Mapping[str, Any]) -> EnvSpec:
-    """The env spec of a stored run, from its `env` and its `config` (`RunConfig.to_dict()`)."""
+    """The env spec of a stored run, from its `env` and its `config` (`RunConfig.to_dict()`),
+    without its optimum: the web process never runs that search (`app.live.best_return`)."""
     return resolve_env(
-        env, config.get("env_kwargs"), config.get("catastrophe"), config.get("max_steps") or None
+        env,
+        config.get("env_kwargs"),
+        config.get("catastrophe"),
+        config.get("max_steps") or None,
+        optimum=False,
     )
 
 

@@ -19,7 +19,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from trainer.envs.adapters import EnvAdapter, adapter_for
+from trainer.envs.adapters import EnvAdapter, TransitionTable, adapter_for
 from trainer.envs.catastrophe import RULES_HELP, CatastropheRule, parse_rule
 from trainer.envs.env_kwargs import check_env_kwargs
 from trainer.envs.search import best_return, finite_horizon_best, table_step
@@ -38,7 +38,7 @@ ACCEPTED_ENVS = (
 )
 
 
-__all__ = ["builtin_spec", "env_names", "register_env", "resolve_env"]
+__all__ = ["builtin_spec", "env_names", "register_env", "resolve_env", "spec_optimum"]
 
 _BUILTINS: dict[str, EnvSpec] = {}
 
@@ -75,8 +75,15 @@ def resolve_env(
     env_kwargs: dict[str, Any] | None = None,
     catastrophe: str | None = None,
     max_steps: int | None = None,
+    *,
+    optimum: bool = True,
 ) -> EnvSpec:
     """The spec for what the user typed; the same arguments give the same (cached) spec.
+
+    Args:
+        optimum: whether to find the exact optimum now (a dynamic programme over every state and
+            step: hours at 100 000 steps); without it a spec that has one to find says so
+            (`EnvSpec.optimum_deferred`) and `spec_optimum` finds it.
 
     Raises:
         EnvRefusedError: the env cannot be built, its actions are not `Discrete`, its observations
@@ -86,11 +93,21 @@ def resolve_env(
     kwargs_key = json.dumps(env_kwargs or {}, sort_keys=True)
     if max_steps is not None and max_steps < 1:
         raise EnvRefusedError(f"max_steps must be >= 1, got {max_steps}")
-    return _resolve(env, kwargs_key, catastrophe or "default", max_steps)
+    return _resolve(env, kwargs_key, catastrophe or "default", max_steps, optimum)
+
+
+def spec_optimum(
+    env: str, env_kwargs: dict[str, Any], catastrophe: str | None, max_steps: int | None
+) -> float | None:
+    """The exact optimum of the spec these settings (`EnvSpec.settings()`) resolve to, None where
+    there is none; run by servers in a child process under limits (`trainer.envs.sandbox`)."""
+    return resolve_env(env, env_kwargs, catastrophe, max_steps).optimum
 
 
 @lru_cache(maxsize=64)
-def _resolve(env: str, kwargs_key: str, catastrophe: str, max_steps: int | None) -> EnvSpec:
+def _resolve(
+    env: str, kwargs_key: str, catastrophe: str, max_steps: int | None, optimum: bool
+) -> EnvSpec:
     env_kwargs = json.loads(kwargs_key)
     rule = parse_rule(catastrophe)
     builtin = _BUILTINS.get(env)
@@ -100,6 +117,8 @@ def _resolve(env: str, kwargs_key: str, catastrophe: str, max_steps: int | None)
         spec = replace(builtin, catastrophe=rule, max_steps=max_steps or builtin.max_steps)
         if spec.max_steps == builtin.max_steps:
             return spec
+        if not optimum:
+            return replace(spec, optimum=None, optimum_deferred=True)
         return replace(spec, optimum=best_return(spec))
     gym_id = env
     try:
@@ -121,6 +140,7 @@ def _resolve(env: str, kwargs_key: str, catastrophe: str, max_steps: int | None)
         registered = probe.spec.max_episode_steps if probe.spec is not None else None
         n_actions = int(probe.action_space.n)
         cap = max_steps or registered or DEFAULT_MAX_STEPS
+        table = _exact_table(probe, adapter)
         return EnvSpec(
             name=env,
             gym_id=gym_id,
@@ -131,7 +151,8 @@ def _resolve(env: str, kwargs_key: str, catastrophe: str, max_steps: int | None)
             codec=codec,
             adapter=adapter,
             mpc_budget=_default_budget(codec, n_actions, max_steps or registered),
-            optimum=_table_optimum(probe, adapter, cap),
+            optimum=_table_optimum(probe, table, cap) if optimum and table else None,
+            optimum_deferred=table is not None and not optimum,
         )
     finally:
         probe.close()
@@ -148,12 +169,15 @@ def _default_budget(
     return ShootingBudget(max(1024, 256 * n_actions), 8)
 
 
-def _table_optimum(probe: gym.Env, adapter: EnvAdapter, horizon: int) -> float | None:
-    """The optimum of a deterministic env with an exact table (toy text), from its start after
-    `reset(seed=0)`; None for any other env."""
+def _exact_table(probe: gym.Env, adapter: EnvAdapter) -> TransitionTable | None:
+    """The transition table of a deterministic env that has one (toy text), else None."""
     table = adapter.transition_table(probe)
-    if table is None or not adapter.deterministic:
-        return None
+    return table if table is not None and adapter.deterministic else None
+
+
+def _table_optimum(probe: gym.Env, table: TransitionTable, horizon: int) -> float:
+    """The optimum of a deterministic env with an exact table, from its start after
+    `reset(seed=0)`."""
     probe.reset(seed=0)
     start = int(probe.unwrapped.s)
     return float(finite_horizon_best(table_step(table), start, len(table[start]), horizon))

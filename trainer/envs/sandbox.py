@@ -171,7 +171,7 @@ def _resolve_here(
 ) -> None:
     if max_cells is not None or max_search is not None:
         _check_size(env, env_kwargs, max_steps, max_cells, max_search)
-    resolve_env(env, env_kwargs, catastrophe, max_steps)
+    resolve_env(env, env_kwargs, catastrophe, max_steps, optimum=False)  # the server finds it later
 
 
 def _check_size(

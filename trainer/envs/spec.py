@@ -72,6 +72,9 @@ class EnvSpec:
     """The best undiscounted return within `max_steps` where it can be computed exactly (the
     built-in worlds, deterministic toy-text tables; `trainer.envs.search.best_return`); None
     elsewhere (random layouts). Filled by whoever builds the spec."""
+    optimum_deferred: bool = False
+    """True where there is an exact optimum but the spec was built without finding it
+    (`resolve_env(..., optimum=False)`; `trainer.envs.registry.spec_optimum` finds it)."""
     paper: PaperFigures | None = None
     """The paper's figures, for its two worlds."""
     worst_return: float | None = None
