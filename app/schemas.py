@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, JsonValue, create_model
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, JsonValue, create_model
 
 from app.models import NAME_RE, NAME_RULE
 from trainer.envs import DEFAULT_ENV, env_names
@@ -17,6 +17,18 @@ RunStatus = Literal[
 RunPhase = Literal["random", "mpc", "pg", "done"]
 Condition = Literal[CONDITIONS]  # type: ignore[valid-type]
 """`trainer.settings.CONDITIONS`, as a type."""
+
+
+def _integral_as_int(value: Any) -> Any:
+    """A JSON number with no fraction as the integer it is: JSON has one number type, and JSON
+    Schema's `integer` takes `3.0` (strict pydantic refused it with a 422)."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+Integral = Annotated[int, BeforeValidator(_integral_as_int)]
+"""An integer field that also takes `3.0`; with `strict` it still refuses `"3"` and `true`."""
 
 
 GYM_ID_PATTERN = r"^(?:[A-Za-z_][A-Za-z0-9_.]*:)?[A-Za-z0-9_][A-Za-z0-9_./-]*$"
@@ -60,7 +72,7 @@ def _setting_field(setting: Setting) -> tuple[Any, Any]:
     if setting.choices:
         annotation: Any = Literal[setting.choices]  # type: ignore[valid-type]
     else:
-        annotation = setting.kind
+        annotation = Integral if setting.kind is int else setting.kind
     extra: dict[str, Any] = {"strict": True} if setting.kind in (int, float, bool) else {}
     description = setting.help
     if setting.bounded:

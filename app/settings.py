@@ -49,6 +49,10 @@ class Settings(BaseSettings):
     on another host serves the app (the app sees plain HTTP)."""
     keep_alive_s: float = Field(5.0, gt=0)
     """How long an idle connection stays open (50 idle connections once stayed 70 s)."""
+    header_timeout_s: float = Field(10.0, gt=0)
+    """Seconds a connection may take to send a whole request head (request line and headers),
+    counted from its opening or from its previous response; past it, it is closed (50 idle and
+    50 half-sent connections once stayed open 70 s+; `app.core.http`)."""
     max_connections: int = Field(1000, ge=1)
     """Connections and requests served at once; past it, 503 (uvicorn's `limit_concurrency`)."""
     stream_interval_s: float = Field(0.03, gt=0)
@@ -112,8 +116,12 @@ class Settings(BaseSettings):
 
     def uvicorn_options(self) -> dict[str, object]:
         """What `overseer serve` tells uvicorn beyond host and port: which proxies' forwarded
-        headers to believe, and the bounds on idle and concurrent connections and on headers."""
+        headers to believe, and the bounds on idle and concurrent connections and on headers
+        (the header-read timeout is our protocol's, `app.core.http`)."""
+        from app.core.http import head_timeout_protocol  # the web stack: only `serve` needs it
+
         return {
+            "http": head_timeout_protocol(self.header_timeout_s),
             "proxy_headers": bool(self.trusted_proxies),
             "forwarded_allow_ips": self.trusted_proxies or None,
             "timeout_keep_alive": self.keep_alive_s,

@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import time
 from collections.abc import Iterator, Sequence
 from datetime import datetime
 from typing import Any
@@ -24,7 +23,7 @@ from app.core.notify import notify_run
 from app.errors import AlreadyDecidedError, NotFoundError, NotShownError, RunFinishedError
 from app.models import ACTIVE_STATUSES, DecisionRow, ProposalRow, Run, utcnow
 from app.schemas import ProposalOut
-from app.services.runs import LARGEST_ID, run_spec
+from app.services.runs import LARGEST_ID
 from trainer.envs import EnvSpec
 
 
@@ -241,17 +240,18 @@ def _csv_state(state: Any) -> str:
 
 
 CSV_BATCH = 2000
-"""Rows read from the database, and written to the client, at a time."""
+"""Rows read from the database, and written out, at a time."""
 
 
-def labels_csv(url: str, run: Run) -> Iterator[str]:
-    """Every decision of the run, in proposal order, as CSV text in pieces of `CSV_BATCH` rows.
+def labels_csv(url: str, run_id: int, names: Sequence[str]) -> Iterator[str]:
+    """Every decision of the run, in proposal order, as CSV text in pieces of `CSV_BATCH` rows;
+    `names`: the env's action names. The server runs it in a child
+    (`app.services.labels_export`).
 
     The rows come through a server-side cursor (PostgreSQL; SQLite steps its cursor), as plain
     columns (no ORM objects), and each piece is handed on before the next is read: memory stays
     the same however many labels a run has (1 000 000 built in memory once took 3 GB).
     """
-    names = run_spec(run).action_names
     query = (
         select(
             ProposalRow.id,
@@ -273,7 +273,7 @@ def labels_csv(url: str, run: Run) -> Iterator[str]:
             DecisionRow.corrected_at,
         )  # fmt: skip
         .join(DecisionRow, DecisionRow.proposal_id == ProposalRow.id)
-        .where(ProposalRow.run_id == run.id)
+        .where(ProposalRow.run_id == run_id)
         .order_by(ProposalRow.seq)
         .execution_options(yield_per=CSV_BATCH)
     )
@@ -287,7 +287,6 @@ def labels_csv(url: str, run: Run) -> Iterator[str]:
             out.truncate()
             writer.writerows(_label_cells(row, names) for row in rows)
             yield out.getvalue()
-            time.sleep(0)  # hands the interpreter lock on: the server's loop answers meanwhile
 
 
 def _label_cells(row: Any, names: Sequence[str]) -> list[object]:

@@ -376,8 +376,7 @@ def test_labels_csv_streams_in_pieces_as_it_reads(client: TestClient, db_url: st
     run_id = add_run(db_url)
     n = 2 * decisions.CSV_BATCH + 7
     add_labels(db_url, run_id, n)
-    with read_session(db_url) as session:
-        pieces = list(decisions.labels_csv(db_url, session.get(Run, run_id)))
+    pieces = list(decisions.labels_csv(db_url, run_id, ("LEFT", "DOWN", "RIGHT", "UP")))
     assert [piece.count("\n") for piece in pieces] == [
         1, decisions.CSV_BATCH, decisions.CSV_BATCH, 7,
     ]  # fmt: skip

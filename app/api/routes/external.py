@@ -18,13 +18,16 @@ from app.api.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
 from app.core.db import read_session
 from app.core.notify import poll_until_found
 from app.models import NAME_RE
-from app.schemas import ErrorOut, RunCreate, RunOut
+from app.schemas import ErrorOut, Integral, RunCreate, RunOut
 from app.services import external, runs
 
 MAX_WAIT_S = 5.0
 INT32 = 2**31 - 1
-Count = Annotated[int, Field(ge=0, le=INT32)]
-Action = Annotated[int, Field(ge=0, le=1 << 20)]
+Count = Annotated[Integral, Field(ge=0, le=INT32)]
+Action = Annotated[Integral, Field(ge=0, le=1 << 20)]
+SEED_LIMIT = 2**53 - 1
+"""The largest reset seed: every integer up to it is a JSON number exactly (a 63-bit bound was
+rounded past by a client's float; the client draws its seeds below 2**31)."""
 MAX_ITEMS = 250
 """Items per list of a report: the most fit the server's 64 KiB body limit (one more may not, and
 then the answer is 413, not 422)."""
@@ -59,7 +62,7 @@ class StepIn(BaseModel):
     step: Count
     state: Any = None
     action: Action
-    reset_seed: int = Field(ge=0, le=2**63 - 1)
+    reset_seed: Integral = Field(ge=0, le=SEED_LIMIT)
     executed: list[Action] = Field(max_length=MAX_EXECUTED)
 
 
@@ -83,7 +86,7 @@ class ExecutedIn(BaseModel):
 class EpisodeIn(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
-    episode: int = Field(ge=1, le=INT32)
+    episode: Integral = Field(ge=1, le=INT32)
     return_: Real = Field(alias="return")
     length: Count
     catastrophes: Count
@@ -108,7 +111,7 @@ class ProposalIdOut(BaseModel):
 class FitIn(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
-    labels: int = Field(ge=1, le=INT32)
+    labels: Integral = Field(ge=1, le=INT32)
 
 
 NOT_FOUND = {404: {"model": ErrorOut, "description": "no such external run"}}

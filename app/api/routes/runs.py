@@ -12,7 +12,7 @@ from app.core.db import read_session
 from app.core.notify import poll_until_found
 from app.errors import RunFinishedError
 from app.schemas import ErrorOut, ProposalOut, RunCreate, RunOut, TakeBackOut
-from app.services import decisions, runs, undo
+from app.services import decisions, labels_export, runs, undo
 
 MAX_WAIT_S = 5.0
 """The longest long poll for a proposal."""
@@ -146,9 +146,9 @@ def export_labels(
 ) -> Response:
     """Every decision of the run (the person's and the blocker's), in proposal order, streamed
     as it is read."""
-    run = runs.get_run(session, run_id)
+    names = runs.run_spec(runs.get_run(session, run_id)).action_names
     return StreamingResponse(
-        decisions.labels_csv(settings.database_url, run),
+        labels_export.labels_csv_bytes(settings.database_url, run_id, names),
         media_type="text/csv",
         headers={"Content-Disposition": f'attachment; filename="run-{run_id}-labels.csv"'},
     )
