@@ -2,9 +2,9 @@
 
 The labels are bulk-inserted (`tests.support.factories.add_labels`), a real server (no worker)
 serves them, four clients download the CSV at once (reading as it streams), and meanwhile a probe
-asks `/healthz` every 50 ms and the server's RSS is sampled every 0.2 s. Targets (issue 16): web
-RSS growth <= 100 MB, `/healthz` p99 <= 100 ms (before: 389 -> 3 350 MB for one, 12 440 MB peak and
-`/healthz` up to 26.6 s for four).
+asks `/healthz` every 50 ms and the server's RSS (and its children's, which write the CSV) is
+sampled every 0.2 s. Targets (issue 16): web RSS growth <= 100 MB, `/healthz` p99 <= 100 ms
+(before: 389 -> 3 350 MB for one, 12 440 MB peak and `/healthz` up to 26.6 s for four).
 
     PYTHONPATH=. .venv/bin/python benchmarks/exports.py [--labels 1000000] [--clients 4]
         [--engine sqlite|postgresql] [--keep DIR]
@@ -44,6 +44,22 @@ def rss_mb(pid: int) -> float:
     raise RuntimeError(f"no VmRSS for {pid}")
 
 
+def children_rss_mb(pid: int) -> float:
+    """The RSS of the server's child processes together (its export children write the CSV)."""
+    total = 0.0
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            status = (entry / "status").read_text()
+        except OSError:
+            continue  # it ended meanwhile
+        fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
+        if int(fields["PPid"]) == pid and "VmRSS" in fields:
+            total += int(fields["VmRSS"].split()[0]) / 1024.0
+    return total
+
+
 def download(server: LiveServer, run_id: int) -> subprocess.Popen:
     """One client downloading the CSV: curl, in a process of its own, so the clients share no
     interpreter lock with the probe of `/healthz`."""
@@ -72,7 +88,7 @@ def measure(tmp: Path, url: str | None, labels: int, clients: int) -> dict:
         httpx.get(f"{server.url}/healthz")
         before = rss_mb(pid)
         downloads = [download(server, run_id) for _ in range(clients)]
-        health_ms, peak = [], before
+        health_ms, peak, children_peak = [], before, 0.0
         probe = httpx.Client(base_url=server.url, timeout=60)
         next_rss = 0.0
         while any(process.poll() is None for process in downloads):
@@ -81,6 +97,7 @@ def measure(tmp: Path, url: str | None, labels: int, clients: int) -> dict:
             health_ms.append((time.perf_counter() - asked) * 1000.0)
             if asked >= next_rss:
                 peak, next_rss = max(peak, rss_mb(pid)), asked + 0.2
+                children_peak = max(children_peak, children_rss_mb(pid))
             time.sleep(0.05)
         probe.close()
         done = []
@@ -90,7 +107,9 @@ def measure(tmp: Path, url: str | None, labels: int, clients: int) -> dict:
         return {
             "labels": labels, "clients": clients, "insert_s": round(insert_s, 1),
             "downloads": done, "rss_before_mb": round(before, 1), "rss_peak_mb": round(peak, 1),
-            "rss_growth_mb": round(peak - before, 1), "healthz": percentiles(health_ms, 100.0),
+            "rss_growth_mb": round(peak - before, 1),
+            "children_rss_peak_mb": round(children_peak, 1),
+            "healthz": percentiles(health_ms, 100.0),
             "healthz_max_ms": round(max(health_ms), 1),
         }  # fmt: skip
     finally:
