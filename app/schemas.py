@@ -31,6 +31,12 @@ Integral = Annotated[int, BeforeValidator(_integral_as_int)]
 """An integer field that also takes `3.0`; with `strict` it still refuses `"3"` and `true`."""
 
 
+def bounded_integral(low: int, high: int) -> Any:
+    """`Integral` within [low, high], as a type for lists and aliases (the bounds come before the
+    validator, or the schema would say `ge`/`le` where JSON Schema reads `minimum`/`maximum`)."""
+    return Annotated[int, Field(ge=low, le=high), BeforeValidator(_integral_as_int)]
+
+
 GYM_ID_PATTERN = r"^(?:[A-Za-z_][A-Za-z0-9_.]*:)?[A-Za-z0-9_][A-Za-z0-9_./-]*$"
 """A Gymnasium id (`[namespace/]Name[-vN]`), with `module:` in front where a module must be
 imported first; the built-in names match it too."""

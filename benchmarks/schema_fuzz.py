@@ -96,7 +96,11 @@ def main() -> None:
         finally:
             server.stop()
     output = result.stdout + result.stderr
-    tail = output[output.rfind("=== SUMMARY") - 40 :] if "SUMMARY" in output else output[-4000:]
+    # The failures (each with its reproduction), then the summary.
+    start = next(
+        (output.rfind(f"=== {part}") for part in ("FAILURES", "SUMMARY") if part in output), -1
+    )
+    tail = output[start - 40 :] if start >= 0 else output[-4000:]
     print(tail)
     generated = re.search(r"(\d+) generated", output)
     failures = re.search(r"(\d+) failures?", output.splitlines()[-1] if output else "")

@@ -18,13 +18,13 @@ from app.api.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
 from app.core.db import read_session
 from app.core.notify import poll_until_found
 from app.models import NAME_RE
-from app.schemas import ErrorOut, Integral, RunCreate, RunOut
+from app.schemas import ErrorOut, Integral, RunCreate, RunOut, bounded_integral
 from app.services import external, runs
 
 MAX_WAIT_S = 5.0
 INT32 = 2**31 - 1
-Count = Annotated[Integral, Field(ge=0, le=INT32)]
-Action = Annotated[Integral, Field(ge=0, le=1 << 20)]
+Count = bounded_integral(0, INT32)
+Action = bounded_integral(0, 1 << 20)
 SEED_LIMIT = 2**53 - 1
 """The largest reset seed: every integer up to it is a JSON number exactly (a 63-bit bound was
 rounded past by a client's float; the client draws its seeds below 2**31)."""
