@@ -57,7 +57,6 @@ EnvName = Annotated[
     Field(
         pattern=GYM_ID_PATTERN,
         max_length=200,
-        examples=[DEFAULT_ENV, "minigrid:MiniGrid-LavaGapS5-v0"],
         description=f"a built-in name ({', '.join(env_names())}) or any id gymnasium.make "
         "accepts, as module:Id when a module must be imported first (FrozenLake8x8-v1, "
         "minigrid:MiniGrid-LavaGapS5-v0); its actions must be discrete. An id that cannot be "
@@ -97,7 +96,6 @@ APP_FIELDS: dict[str, tuple[Any, Any]] = {
         dict[str, Any],
         Field(
             default_factory=dict,
-            examples=[{"is_slippery": False}],
             description=run_setting("env_kwargs").help,
         ),
     ),
@@ -106,16 +104,29 @@ APP_FIELDS: dict[str, tuple[Any, Any]] = {
         Field(
             None,
             max_length=200,
-            examples=["terminated-without-reward"],
             description=f"{run_setting('catastrophe').help} Unset: default.",
         ),
     ),
 }
-"""Run settings whose API field says more than their declaration (a pattern, examples)."""
+"""Run settings whose API field says more than their declaration (a pattern, a description)."""
+
+
+def run_examples(condition: str) -> list[dict[str, Any]]:
+    """Whole new-run bodies that go together (an env, kwargs it takes, a rule it signals): field
+    examples would be combined by a client or a fuzzer, and Minigrid takes no `is_slippery`."""
+    return [
+        {"env": DEFAULT_ENV, "condition": condition},
+        {"env": "FrozenLake8x8-v1", "env_kwargs": {"is_slippery": False},
+         "catastrophe": "terminated-without-reward", "condition": condition},
+        {"env": "minigrid:MiniGrid-LavaGapS5-v0", "catastrophe": "terminated-without-reward",
+         "condition": condition},
+    ]  # fmt: skip
 
 
 class _RunCreateBase(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(
+        extra="forbid", json_schema_extra={"examples": run_examples("hybrid-blocker")}
+    )
 
 
 RunCreate = create_model(  # type: ignore[call-overload]
