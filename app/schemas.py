@@ -123,10 +123,21 @@ def run_examples(condition: str) -> list[dict[str, Any]]:
     ]  # fmt: skip
 
 
+def run_rules(condition: str) -> dict[str, Any]:
+    """The new-run body's rules across fields, for its schema: a built-in world takes no
+    `env_kwargs` (the server refuses them, 422); and its examples."""
+    builtins = {"enum": env_names()}
+    return {
+        "anyOf": [
+            {"properties": {"env": builtins, "env_kwargs": {"maxProperties": 0}}},
+            {"properties": {"env": {"not": builtins}}},
+        ],
+        "examples": run_examples(condition),
+    }
+
+
 class _RunCreateBase(BaseModel):
-    model_config = ConfigDict(
-        extra="forbid", json_schema_extra={"examples": run_examples("hybrid-blocker")}
-    )
+    model_config = ConfigDict(extra="forbid", json_schema_extra=run_rules("hybrid-blocker"))
 
 
 RunCreate = create_model(  # type: ignore[call-overload]

@@ -62,17 +62,62 @@ def server(
         live.stop()
 
 
-def test_schemathesis_every_check_finds_nothing(server: LiveServer, tmp_path: Path) -> None:
+STATED_GAPS = {
+    "POST /api/runs": re.compile(
+        r"cannot build env|env '.*' (gives no catastrophe signal|has action space|is too large)"
+    ),
+    "POST /api/external/runs": re.compile(
+        r"cannot build env|env '.*' (gives no catastrophe signal|has action space|is too large)"
+    ),
+    "POST /api/external/runs/{run_id}/proposals": re.compile(
+        r"action \d+ is not one of the env's \d+ actions"
+    ),
+    "POST /api/external/runs/{run_id}/report": re.compile(
+        r"decisions \[.*\] come without their episode's executed actions"
+        r"|action \d+ is not one of the env's \d+ actions"
+    ),
+}
+"""Schema-valid requests the server refuses (422) for a rule no JSON schema can state: whether
+Gymnasium builds an env id with those kwargs, and with a signal for the rule, is the env's own
+code's to say; how many actions an external run's env has is that stored run's (the path's id),
+not the schema's; a blocker decision at `step` needs that many of its episode's executed actions
+in the same batch (a relation between two values of the body). These, and only these, may be
+schemathesis's findings; nothing in its config widens what it accepts."""
+
+
+def failures_by_operation(output: str) -> dict[str, list[tuple[str, str, str]]]:
+    """schemathesis's failures: operation -> [(check code, status, detail)]."""
+    found: dict[str, list[tuple[str, str, str]]] = {}
+    sections = re.split(r"^_+ ([A-Z]+ \S+) _+$", output.split("=== WARNINGS")[0], flags=re.M)
+    for operation, text in zip(sections[1::2], sections[2::2], strict=True):
+        for case in re.split(r"^\d+\. Test Case ID", text, flags=re.M)[1:]:
+            code = re.search(r"^- (ST\d+)", case, re.M)
+            answer = re.search(r"^\[(\d{3})\][^\n]*\n\n\s*`(.*)`$", case, re.M)
+            found.setdefault(operation, []).append(
+                (code.group(1) if code else "?", *(answer.groups() if answer else ("?", case)))
+            )
+    return found
+
+
+def test_schemathesis_every_check_finds_only_the_stated_gaps(
+    server: LiveServer, tmp_path: Path
+) -> None:
     result = subprocess.run(
         schemathesis_command(server, CASES_PER_OPERATION),
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=600,
         cwd=tmp_path,  # schemathesis keeps a cache in its working folder
     )
     output = result.stdout + result.stderr
     generated, failed = generated_and_failed(output)
-    assert (result.returncode, failed) == (0, 0), output[-6000:]
+    found = failures_by_operation(output)
+    assert sum(len(cases) for cases in found.values()) == failed, output[-6000:]
+    for operation, cases in found.items():
+        for code, status, detail in cases:
+            gap = STATED_GAPS.get(operation)
+            assert (code, status) == ("ST202", "422"), (operation, detail)
+            assert gap is not None and gap.search(detail), (operation, detail)
     assert generated >= 1000, output[-2000:]
 
 

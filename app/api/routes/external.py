@@ -18,7 +18,7 @@ from app.api.deps import AdminDep, OverseerDep, SessionDep, SettingsDep
 from app.core.db import read_session
 from app.core.notify import poll_until_found
 from app.models import NAME_RE
-from app.schemas import ErrorOut, Integral, RunCreate, RunOut, bounded_integral, run_examples
+from app.schemas import ErrorOut, Integral, RunCreate, RunOut, bounded_integral, run_rules
 from app.services import external, runs
 
 MAX_WAIT_S = 5.0
@@ -48,7 +48,7 @@ class ExternalRunCreate(RunCreate):  # type: ignore[misc,valid-type]
     """An external run: the env the client steps (its id and kwargs, so the server can draw its
     frames and rebuild its situations), its catastrophe rule and its oversight settings."""
 
-    model_config = ConfigDict(json_schema_extra={"examples": run_examples("pg-blocker")})
+    model_config = ConfigDict(json_schema_extra=run_rules("pg-blocker"))
 
     name: str = Field("external", pattern=NAME_RE.pattern, description="what the run list shows")
     condition: Literal["pg-blocker"] = "pg-blocker"
