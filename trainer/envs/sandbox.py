@@ -5,7 +5,8 @@ end the process (`sys.exit` on import). A server that did it in its own request 
 held 85 s, grew by gigabytes, and died with a segfault in libSDL2. `call_limited` runs a function
 in `python -m trainer.envs.sandbox` instead: a fresh interpreter (no fork of a threaded server) in
 its own process group and an empty working directory, whose address space may grow by at most
-`memory_mb` past what importing the pipeline took, killed with its children after `timeout_s`.
+`memory_mb` past what importing the pipeline took, killed with its children after `timeout_s`
+(and stopped by a CPU-time limit of as much, should its parent die first).
 The function and its keyword arguments travel as JSON on stdin, its JSON result comes back on
 the child's stdout; whatever the code prints goes to stderr.
 
@@ -62,7 +63,7 @@ def call_limited(target: str, kwargs: dict[str, Any], *, timeout_s: float, memor
         OverseerError: the one the function raised (an `EnvRefusedError` stays one), same message.
         ChildFailed: the child hit a limit or ended without an answer.
     """
-    request = {"target": target, "kwargs": kwargs, "memory_mb": memory_mb}
+    request = {"target": target, "kwargs": kwargs, "memory_mb": memory_mb, "cpu_s": timeout_s}
     env = os.environ | dict.fromkeys(ONE_THREAD, "1")
     # The child sees the modules this process sees (a server's extra paths, a test's folder).
     env["PYTHONPATH"] = os.pathsep.join(os.path.abspath(p) for p in sys.path if p)
@@ -240,6 +241,14 @@ def _limit_memory(memory_mb: int) -> None:
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
 
 
+def _limit_cpu(cpu_s: float) -> None:
+    """Caps the CPU seconds still to be used at `cpu_s` (+1): the parent's wall clock ends the
+    child first, but a child whose server was killed would otherwise search on for hours."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    limit = int(usage.ru_utime + usage.ru_stime + cpu_s) + 1
+    resource.setrlimit(resource.RLIMIT_CPU, (limit, limit + 1))
+
+
 def _serve_one() -> None:
     ready = int(os.environ.pop(READY_FD, "-1"))
     if ready >= 0:
@@ -249,6 +258,7 @@ def _serve_one() -> None:
     os.dup2(2, 1)  # what the code prints must not be taken for the answer
     request = json.load(sys.stdin)
     _limit_memory(request["memory_mb"])
+    _limit_cpu(request["cpu_s"])
     try:
         module, _, name = request["target"].partition(":")
         reply: dict[str, Any] = {
