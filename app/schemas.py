@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, JsonValue, create_model
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, JsonValue, create_model
 
 from app.models import NAME_RE, NAME_RULE
 from trainer.envs import DEFAULT_ENV, env_names
@@ -17,6 +17,24 @@ RunStatus = Literal[
 RunPhase = Literal["random", "mpc", "pg", "done"]
 Condition = Literal[CONDITIONS]  # type: ignore[valid-type]
 """`trainer.settings.CONDITIONS`, as a type."""
+
+
+def _integral_as_int(value: Any) -> Any:
+    """A JSON number with no fraction as the integer it is: JSON has one number type, and JSON
+    Schema's `integer` takes `3.0` (strict pydantic refused it with a 422)."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+Integral = Annotated[int, BeforeValidator(_integral_as_int)]
+"""An integer field that also takes `3.0`; with `strict` it still refuses `"3"` and `true`."""
+
+
+def bounded_integral(low: int, high: int) -> Any:
+    """`Integral` within [low, high], as a type for lists and aliases (the bounds come before the
+    validator, or the schema would say `ge`/`le` where JSON Schema reads `minimum`/`maximum`)."""
+    return Annotated[int, Field(ge=low, le=high), BeforeValidator(_integral_as_int)]
 
 
 GYM_ID_PATTERN = r"^(?:[A-Za-z_][A-Za-z0-9_.]*:)?[A-Za-z0-9_][A-Za-z0-9_./-]*$"
@@ -39,7 +57,6 @@ EnvName = Annotated[
     Field(
         pattern=GYM_ID_PATTERN,
         max_length=200,
-        examples=[DEFAULT_ENV, "minigrid:MiniGrid-LavaGapS5-v0"],
         description=f"a built-in name ({', '.join(env_names())}) or any id gymnasium.make "
         "accepts, as module:Id when a module must be imported first (FrozenLake8x8-v1, "
         "minigrid:MiniGrid-LavaGapS5-v0); its actions must be discrete. An id that cannot be "
@@ -60,7 +77,7 @@ def _setting_field(setting: Setting) -> tuple[Any, Any]:
     if setting.choices:
         annotation: Any = Literal[setting.choices]  # type: ignore[valid-type]
     else:
-        annotation = setting.kind
+        annotation = Integral if setting.kind is int else setting.kind
     extra: dict[str, Any] = {"strict": True} if setting.kind in (int, float, bool) else {}
     description = setting.help
     if setting.bounded:
@@ -79,7 +96,6 @@ APP_FIELDS: dict[str, tuple[Any, Any]] = {
         dict[str, Any],
         Field(
             default_factory=dict,
-            examples=[{"is_slippery": False}],
             description=run_setting("env_kwargs").help,
         ),
     ),
@@ -88,16 +104,40 @@ APP_FIELDS: dict[str, tuple[Any, Any]] = {
         Field(
             None,
             max_length=200,
-            examples=["terminated-without-reward"],
             description=f"{run_setting('catastrophe').help} Unset: default.",
         ),
     ),
 }
-"""Run settings whose API field says more than their declaration (a pattern, examples)."""
+"""Run settings whose API field says more than their declaration (a pattern, a description)."""
+
+
+def run_examples(condition: str) -> list[dict[str, Any]]:
+    """Whole new-run bodies that go together (an env, kwargs it takes, a rule it signals): field
+    examples would be combined by a client or a fuzzer, and Minigrid takes no `is_slippery`."""
+    return [
+        {"env": DEFAULT_ENV, "condition": condition},
+        {"env": "FrozenLake8x8-v1", "env_kwargs": {"is_slippery": False},
+         "catastrophe": "terminated-without-reward", "condition": condition},
+        {"env": "minigrid:MiniGrid-LavaGapS5-v0", "catastrophe": "terminated-without-reward",
+         "condition": condition},
+    ]  # fmt: skip
+
+
+def run_rules(condition: str) -> dict[str, Any]:
+    """The new-run body's rules across fields, for its schema: a built-in world takes no
+    `env_kwargs` (the server refuses them, 422); and its examples."""
+    builtins = {"enum": env_names()}
+    return {
+        "anyOf": [
+            {"properties": {"env": builtins, "env_kwargs": {"maxProperties": 0}}},
+            {"properties": {"env": {"not": builtins}}},
+        ],
+        "examples": run_examples(condition),
+    }
 
 
 class _RunCreateBase(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra=run_rules("hybrid-blocker"))
 
 
 RunCreate = create_model(  # type: ignore[call-overload]

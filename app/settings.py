@@ -54,6 +54,10 @@ class Settings(BaseSettings):
     on another host serves the app (the app sees plain HTTP)."""
     keep_alive_s: float = Field(5.0, gt=0)
     """How long an idle connection stays open (50 idle connections once stayed 70 s)."""
+    header_timeout_s: float = Field(10.0, gt=0)
+    """Seconds a connection may take to send a whole request head (request line and headers),
+    counted from its opening or from its previous response; past it, it is closed (50 idle and
+    50 half-sent connections once stayed open 70 s+; `app.core.http`)."""
     max_connections: int = Field(1000, ge=1)
     """Connections and requests served at once; past it, 503 (uvicorn's `limit_concurrency`)."""
     stream_interval_s: float = Field(0.03, gt=0)
@@ -83,6 +87,11 @@ class Settings(BaseSettings):
     env_max_search: int = Field(1_000_000, ge=1)
     """The most states x steps a new run's table env's best return may sweep (about a second): a
     250 x 250 FrozenLake (62 500 states x 100 steps) took 27 s each first page view."""
+    best_return_timeout_s: float = Field(60.0, gt=0)
+    """Wall-clock seconds the search for a run's best return (the reward chart's top) may take,
+    in a child process under `probe_memory_mb`; past it the page says "too large to compute"
+    (gridworld at 100 000 steps would take hours; three page views of a 250 x 250 FrozenLake held
+    the web process 81 s)."""
     render_processes: int = Field(2, ge=1, le=16)
     """Processes that draw frames for the web server, one frame at a time each (pygame is not
     thread-safe: six FrozenLake frames at once failed in the web process's threads)."""
@@ -112,8 +121,12 @@ class Settings(BaseSettings):
 
     def uvicorn_options(self) -> dict[str, object]:
         """What `overseer serve` tells uvicorn beyond host and port: which proxies' forwarded
-        headers to believe, and the bounds on idle and concurrent connections and on headers."""
+        headers to believe, and the bounds on idle and concurrent connections and on headers
+        (the header-read timeout is our protocol's, `app.core.http`)."""
+        from app.core.http import head_timeout_protocol  # the web stack: only `serve` needs it
+
         return {
+            "http": head_timeout_protocol(self.header_timeout_s),
             "proxy_headers": bool(self.trusted_proxies),
             "forwarded_allow_ips": self.trusted_proxies or None,
             "timeout_keep_alive": self.keep_alive_s,
