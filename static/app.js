@@ -87,8 +87,7 @@
     if (frame.key === arming || frame.key === decided) return;
     const key = (arming = frame.key);
     try {
-      await loaded(frame.img);
-      await frame.img.decode();
+      await onScreen(frame.img);
     } catch {
       // A frame that did not load cannot be judged: its buttons stay disabled.
       if (arming === key) arming = null;
@@ -103,9 +102,74 @@
     arm();
   }
 
+  // ---- A new frame is swapped in once it has loaded; the blocker's recent verdicts ----
+  // The stream replaces the panel, image and all. The new image loads hidden while
+  // the frame it replaces stays in the box before it (`outgoing`), so the box never empties or
+  // changes size (a frame swapped in before it had loaded left the card 2 px high in 30 of 40
+  // samples); once the new one has decoded the old one goes, in one step. (The state is not a
+  // class of the new image: htmx's settling resets the classes of an element with an id.) The frame that leaves, if the blocker
+  // decided it, moves into the strip of recent verdicts: the element itself, already loaded, so
+  // the strip asks the server for nothing.
+  const strip = document.getElementById("verdict-strip");
+  const STRIP_LENGTH = 8;
+  const showing = new WeakMap(); // image -> promise, resolved once it is the frame on screen
+  const about = new WeakMap(); // image -> its panel's data (proposal, step, action, verdict)
+
+  const isLoaded = (img) => img.complete && img.naturalWidth > 0;
+  const onScreen = (img) => showing.get(img) ?? loaded(img).then(() => img.decode());
+
+  function retire(img, next) {
+    const was = about.get(img);
+    img.remove();
+    if (!strip || !was || was.decidedBy !== "blocker" || was.proposalId === next?.proposalId) return;
+    const item = document.createElement("li");
+    item.className = `verdict verdict-${was.verdict}`;
+    item.dataset.proposalId = was.proposalId;
+    img.removeAttribute("id");
+    img.removeAttribute("width");
+    img.className = "thumb";
+    const words = document.createElement("span");
+    const verdict = was.verdict === "block" ? "blocked" : "approved";
+    words.textContent = `step ${was.step} · ${was.action} · ${verdict}`;
+    item.append(img, words);
+    strip.prepend(item);
+    while (strip.children.length > STRIP_LENGTH) strip.lastElementChild.remove();
+  }
+
+  function shownBefore(records) {
+    for (const record of records) {
+      for (const node of record.removedNodes) {
+        const img = node.querySelector?.("img.outgoing") ?? node.querySelector?.("img#frame");
+        if (img && isLoaded(img)) return img;
+      }
+    }
+    return null;
+  }
+
+  function present(records) {
+    const { panel, img } = current();
+    const before = shownBefore(records);
+    const next = panel ? { ...panel.dataset } : null;
+    if (!img) return before && retire(before, next);
+    if (showing.has(img)) return;
+    about.set(img, next);
+    if (!before) {
+      const ready = onScreen(img);
+      ready.catch(() => {}); // a frame that fails keeps its buttons disabled (see arm)
+      return showing.set(img, ready);
+    }
+    before.removeAttribute("id");
+    before.classList.add("outgoing");
+    img.before(before);
+    const ready = onScreen(img);
+    showing.set(img, ready);
+    // A frame that fails to load shows as failed (its buttons stay disabled), not as the last one.
+    ready.finally(() => retire(before, next)).catch(() => {});
+  }
+
   if (live) {
-    // The stream replaces the panel, or changes the frame's src in place: either is a new frame.
-    new MutationObserver(() => {
+    new MutationObserver((records) => {
+      present(records);
       showWaitingInTitle();
       arm();
     }).observe(live, {
@@ -114,6 +178,7 @@
       attributes: true,
       attributeFilter: ["src", "data-proposal-id"],
     });
+    present([]);
     arm();
   }
 

@@ -16,6 +16,7 @@ import logging
 import secrets
 import time
 from collections.abc import AsyncIterator
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,6 +35,8 @@ VERDICT_PACE_S = 0.5
 """After the handover the blocker decides hundreds of proposals a second: a page shows its
 latest verdict this often (a person can watch that; a new frame every 30 ms left the image
 unloaded in 30 of 40 samples, and most frames drawn were never seen)."""
+DRAWING_POLL_S = 0.05
+"""How often a verdict waiting for the last frame's drawing looks again."""
 FALLBACK_REFRESH_S = 5.0
 """A view also rereads its run this often without a signal, in case one was lost."""
 CSRF_MARK = f"csrf-{secrets.token_hex(8)}"
@@ -79,6 +82,8 @@ class RunView:
     _frame_at: float = 0.0
     _frame_due: float | None = None
     """When a newer verdict waits for its turn (`VERDICT_PACE_S`): the time it may show."""
+    _drawing: Future | None = None
+    """The drawing of the frame sent last: a blocker's next verdict waits for it too."""
 
     def _read(self) -> Pieces:
         """In a worker thread: reads the run and renders what changed."""
@@ -121,14 +126,20 @@ class RunView:
         """Renders the new frame panel into `new`, or keeps the old one while a blocker's
         verdicts come faster than `VERDICT_PACE_S` (the latest is shown when its turn comes)."""
         by_blocker = snap.decision is not None and snap.decision.decided_by == "blocker"
-        if by_blocker and old.frame_html and now - self._frame_at < VERDICT_PACE_S and not new.over:
-            new.frame_key = old.frame_key
-            self._frame_due = self._frame_at + VERDICT_PACE_S
-            return
+        if by_blocker and old.frame_html and not new.over:
+            # A frame whose drawing outlasts the pace (a cold render process, a busy machine)
+            # is still shown before the next: else the page would drop it unseen, drawn for nothing.
+            drawn = self._drawing is None or self._drawing.done()
+            if now - self._frame_at < VERDICT_PACE_S or not drawn:
+                new.frame_key = old.frame_key
+                self._frame_due = max(self._frame_at + VERDICT_PACE_S, now + DRAWING_POLL_S)
+                return
         new.frame_html = page.render("_frame.html", page.frame_context(snap, CSRF_MARK))
         self._frame_at = now
+        self._drawing = None
         if snap.proposal is not None and self.renderer is not None:
-            self.renderer.draw_ahead(*page.frame_args(snap.run, snap.proposal, snap.decision))
+            args = page.frame_args(snap.run, snap.proposal, snap.decision)
+            self._drawing = self.renderer.draw_ahead(*args)
         if snap.waiting and snap.proposal is not None:
             # A page shows it now: the start of the person's time on it.
             decisions.mark_shown(self.url, snap.proposal)

@@ -112,6 +112,7 @@ def frame_context(snap: Snapshot, csrf_token: str) -> dict[str, Any]:
     return {
         "run": snap.run,
         "proposal": proposal,
+        "decision": snap.decision,
         "waiting": snap.waiting,
         "action_name": spec.action_names[proposal.action] if proposal else None,
         "frame_url": decisions.frame_url(proposal, snap.decision) if proposal else None,

@@ -135,9 +135,11 @@ class Renderer:
         self._ahead = ThreadPoolExecutor(processes, thread_name_prefix="render-ahead")
 
     def warm(self) -> None:
-        """Starts one render process now, so the first frame does not wait for its imports."""
-        slot = self._idle.get()
-        self._idle.put(slot or _Child(self.memory_mb))
+        """Starts every render process now, so no frame waits for a process's imports (a second
+        process started on first use held a frame back for over 0.5 s)."""
+        slots = [self._idle.get() for _ in range(self._idle.qsize())]
+        for slot in slots:
+            self._idle.put(slot or _Child(self.memory_mb))
 
     def frame(self, *args: Any) -> bytes:
         """`app.live.frames.render_frame(*args)`, drawn in a render process.
@@ -174,13 +176,15 @@ class Renderer:
                 self._cache.popitem(last=False)
         return png
 
-    def draw_ahead(self, *args: Any) -> None:
+    def draw_ahead(self, *args: Any) -> Future[bytes] | None:
         """Starts drawing a frame a page is about to ask for (the live stream is sending it), so
-        its drawing overlaps the stream's message; returns at once, errors are the request's."""
+        its drawing overlaps the stream's message; returns at once (the drawing, to wait on),
+        errors are the request's."""
         if self._closed:
-            return
+            return None
         future = self._ahead.submit(self.frame, *args)
         future.add_done_callback(lambda f: f.exception())  # its request reports any error
+        return future
 
     def _call(self, request: dict[str, Any]) -> dict[str, Any]:
         if self._closed:
