@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
@@ -20,6 +19,7 @@ from functools import lru_cache
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from app.live import marks
 from trainer.envs import EnvSpec, resolve_env
 
 BANNER_PX = 44
@@ -33,9 +33,6 @@ _COLOURS: dict[str, tuple[int, int, int]] = {
     "block": (210, 30, 40),
 }
 _WORDS = {"pending": "awaiting a decision", "approve": "APPROVED", "block": "BLOCKED"}
-
-Arrow = tuple[tuple[int, int], tuple[int, int], tuple[int, int]]
-"""(board rows, cols), the agent's (row, col), the move's (d_row, d_col)."""
 
 
 def spec_key(spec: EnvSpec) -> str:
@@ -61,14 +58,27 @@ def frame_png(
 
 @dataclass(frozen=True)
 class Marks:
-    """What a frame draws over the env's picture: the hazards the adapter names, and the
-    proposed action as a move (`arrow`) or a turn on the spot (`turn`), where it can say."""
+    """What a frame draws over the env's picture, as far as the env's adapter can say: the board
+    (its rows and cols, and its box on the env's picture where it fills only part of it), its
+    hazards, and the proposed action as a move, a turn on the spot, or an act on the spot."""
 
     board: tuple[int, int] | None = None
+    area: marks.Box | None = None
+    """The board's box on the env's own picture (before scaling); None: the whole picture."""
     hazards: tuple[tuple[int, int], ...] = ()
-    arrow: Arrow | None = None
-    turn: tuple[tuple[int, int], tuple[int, int], int] | None = None
-    """(the agent's cell, the way it faces, -1 counter-clockwise or +1 clockwise)."""
+    cell: tuple[int, int] | None = None
+    move: tuple[int, int] | None = None
+    turn: tuple[tuple[int, int], int] | None = None
+    """(the way the agent faces, -1 counter-clockwise or +1 clockwise)."""
+    spot: str | None = None
+    """The letter of an act on the spot (Taxi's `P`ickup, `D`ropoff)."""
+
+    def grid(self, picture: tuple[int, int], scale: float) -> marks.Grid | None:
+        """Where the board's cells lie on the picture scaled by `scale`; None without a board."""
+        if self.board is None:
+            return None
+        area = self.area or (0, 0, picture[0] / scale, picture[1] / scale)
+        return marks.Grid(*self.board, tuple(v * scale for v in area))  # type: ignore[arg-type]
 
 
 def _board(
@@ -81,17 +91,23 @@ def _board(
     try:
         frame = env.render()
         adapter = spec.adapter
-        board, cell = adapter.board(env), adapter.agent_cell(env)
-        move, turn = adapter.move(env, action, name), adapter.turn(env, action, name)
-        hazards = tuple(adapter.hazards(env)) if board is not None else ()
+        board = adapter.board(env)
+        found = Marks(board, adapter.board_area(env))
+        if board is not None:
+            found = replace(
+                found, hazards=tuple(adapter.hazards(env)), cell=adapter.agent_cell(env)
+            )
+        if found.cell is not None:
+            move, turn = adapter.move(env, action, name), adapter.turn(env, action, name)
+            found = replace(
+                found,
+                move=move if move != (0, 0) else None,
+                turn=turn if move in (None, (0, 0)) else None,
+                spot=adapter.spot(env, action, name),
+            )
     finally:
         env.close()
-    marks = Marks(board, hazards)
-    if board is not None and cell is not None and move is not None and move != (0, 0):
-        marks = replace(marks, arrow=(board, cell, move))
-    elif board is not None and cell is not None and turn is not None:
-        marks = replace(marks, turn=(cell, *turn))
-    return (None if frame is None else np.asarray(frame, dtype=np.uint8)), marks
+    return (None if frame is None else np.asarray(frame, dtype=np.uint8)), found
 
 
 def board_picture(
@@ -102,7 +118,7 @@ def board_picture(
     return _picture(spec, *_board(spec, reset_seed, tuple(executed), action))
 
 
-def _picture(spec: EnvSpec, frame: np.ndarray | None, marks: Marks) -> Image.Image:
+def _picture(spec: EnvSpec, frame: np.ndarray | None, found: Marks) -> Image.Image:
     if frame is None:
         board = Image.new("RGB", NO_PICTURE_PX, (235, 235, 235))
         font = ImageFont.load_default(size=16)
@@ -112,8 +128,9 @@ def _picture(spec: EnvSpec, frame: np.ndarray | None, marks: Marks) -> Image.Ima
     scale = max(1, -(-MIN_WIDTH_PX // board.width))
     if scale > 1:
         board = board.resize((board.width * scale, board.height * scale), Image.Resampling.NEAREST)
-    if marks.hazards and marks.board is not None:
-        _mark_hazards(ImageDraw.Draw(board), board.size, marks.board, marks.hazards)
+    grid = found.grid(board.size, scale)
+    if found.hazards and grid is not None:
+        marks.mark_hazards(ImageDraw.Draw(board), grid, found.hazards)
     return board
 
 
@@ -127,141 +144,6 @@ def legend(spec_settings: str) -> tuple[str, ...]:
         "arrow: the proposed action, amber while it waits, green once approved, red and crossed "
         "out once blocked; the banner below says who decided",
     )
-
-
-HALO = (255, 255, 255)
-OUTLINE = (0, 0, 0)
-HOLE = (15, 20, 45)
-HALO_PX, OUTLINE_PX = 2, 2
-"""Every mark on the board is drawn as fill inside a black outline inside a white halo: on any
-background one of white and black has at least 4.6:1 contrast (WCAG luminance), so the mark
-stands out on ice, lava, fire, water and a black floor alike (the fill alone once had 1.2:1)."""
-
-
-def _layers(colour: tuple[int, int, int]) -> tuple[tuple[tuple[int, int, int], int], ...]:
-    """(colour, px beyond the fill's edge) from the outermost layer in."""
-    return ((HALO, HALO_PX + OUTLINE_PX), (OUTLINE, OUTLINE_PX), (colour, 0))
-
-
-Point = tuple[float, float]
-
-
-def _stroke(
-    draw: ImageDraw.ImageDraw,
-    path: Sequence[Point],
-    head: tuple[Point, Point, Point],
-    width: int,
-    colour: tuple[int, int, int],
-    crossed: bool,
-) -> None:
-    """A shaft along `path` ending in the triangle `head`, layered (`_layers`); crossed out at
-    the shaft's middle when `crossed`."""
-    mid = path[len(path) // 2]
-    r = width * 1.6
-    cross = [((mid[0] - r, mid[1] - r), (mid[0] + r, mid[1] + r)),
-             ((mid[0] - r, mid[1] + r), (mid[0] + r, mid[1] - r))]  # fmt: skip
-    for fill, extra in _layers(colour):
-        w = width + 2 * extra
-        _round_line(draw, path, fill, w)
-        draw.polygon(list(head), fill=fill)
-        if extra:
-            draw.line([*head, head[0]], fill=fill, width=2 * extra, joint="curve")
-        if crossed:
-            for line in cross:
-                _round_line(draw, line, fill, w)
-
-
-def _round_line(
-    draw: ImageDraw.ImageDraw, path: Sequence[Point], fill: tuple[int, int, int], width: int
-) -> None:
-    """A line with round ends, so each layer's end is wrapped by the layer outside it."""
-    draw.line(list(path), fill=fill, width=width, joint="curve")
-    for x, y in (path[0], path[-1]):
-        draw.ellipse([x - width / 2, y - width / 2, x + width / 2, y + width / 2], fill)
-
-
-def _head(tip: Point, ux: float, uy: float, size: float) -> tuple[Point, Point, Point]:
-    """The arrowhead's triangle at `tip`, pointing along the unit vector (ux, uy)."""
-    left = (tip[0] - ux * size + uy * size * 0.7, tip[1] - uy * size - ux * size * 0.7)
-    right = (tip[0] - ux * size - uy * size * 0.7, tip[1] - uy * size + ux * size * 0.7)
-    return tip, left, right
-
-
-def _draw_arrow(
-    draw: ImageDraw.ImageDraw,
-    size: tuple[int, int],
-    arrow: Arrow,
-    colour: tuple[int, int, int],
-    blocked: bool,
-) -> None:
-    """From the agent's centre most of the way into the cell it would enter; crossed if blocked."""
-    (n_rows, n_cols), (row, col), (d_row, d_col) = arrow
-    width_px, height_px = size
-    cell_w, cell_h = width_px / n_cols, height_px / n_rows
-    cx, cy = (col + 0.5) * cell_w, (row + 0.5) * cell_h
-    vx, vy = d_col * cell_w, d_row * cell_h
-    norm = math.hypot(vx, vy)
-    ux, uy = vx / norm, vy / norm
-    length = 0.85 * norm
-    # Keep the head (and its halo) on the board when the move points off its edge.
-    margin = 0.12 * cell_w + HALO_PX + OUTLINE_PX
-    tip = (
-        min(max(cx + ux * length, margin), width_px - margin),
-        min(max(cy + uy * length, margin), height_px - margin),
-    )
-    width = max(4, int(cell_w / 9))
-    head = _head(tip, ux, uy, 0.3 * cell_w)
-    # The shaft stops inside the head, so the head's outline is not cut by the shaft's.
-    shaft_end = (tip[0] - ux * 0.2 * cell_w, tip[1] - uy * 0.2 * cell_w)
-    _stroke(draw, [(cx, cy), shaft_end], head, width, colour, blocked)
-
-
-def _draw_turn(
-    draw: ImageDraw.ImageDraw,
-    size: tuple[int, int],
-    board: tuple[int, int],
-    cell: tuple[int, int],
-    facing: tuple[int, int],
-    turn: int,
-    colour: tuple[int, int, int],
-    blocked: bool,
-) -> None:
-    """A turn on the spot (Minigrid's `left`, `right`): a curved arrow around the agent, from
-    the way it faces a quarter turn towards the new one (`turn` -1 counter-clockwise on screen,
-    +1 clockwise)."""
-    (n_rows, n_cols), (row, col) = board, cell
-    cell_w, cell_h = size[0] / n_cols, size[1] / n_rows
-    cx, cy = (col + 0.5) * cell_w, (row + 0.5) * cell_h
-    radius = 0.36 * min(cell_w, cell_h)
-    start = math.atan2(facing[0], facing[1])  # screen angle of the facing (y grows downwards)
-    sweep = turn * math.radians(80)
-    angles = [start + sweep * i / 16 for i in range(17)]
-    path = [(cx + radius * math.cos(a), cy + radius * math.sin(a)) for a in angles]
-    end = angles[-1]
-    # The tangent at the arc's end, in the direction of the turn.
-    ux, uy = -math.sin(end) * turn, math.cos(end) * turn
-    tip = (path[-1][0] + ux * 0.12 * cell_w, path[-1][1] + uy * 0.12 * cell_w)
-    width = max(4, int(cell_w / 10))
-    _stroke(draw, path, _head(tip, ux, uy, 0.24 * cell_w), width, colour, blocked)
-
-
-def _mark_hazards(
-    draw: ImageDraw.ImageDraw,
-    size: tuple[int, int],
-    board: tuple[int, int],
-    hazards: Sequence[tuple[int, int]],
-) -> None:
-    """Cells the adapter calls hazards (FrozenLake's holes): filled dark, ringed in white, so a
-    hole reads apart from the ice around it (blue on blue was 2.6:1)."""
-    n_rows, n_cols = board
-    cell_w, cell_h = size[0] / n_cols, size[1] / n_rows
-    for row, col in hazards:
-        x0, y0 = col * cell_w, row * cell_h
-        pad = 0.06 * cell_w
-        box = [x0 + pad, y0 + pad, x0 + cell_w - pad, y0 + cell_h - pad]
-        draw.rounded_rectangle(
-            box, radius=0.2 * cell_w, fill=HOLE, outline=HALO, width=max(2, int(cell_w / 24))
-        )
 
 
 @lru_cache(maxsize=4096)
@@ -288,17 +170,21 @@ def render_frame(
         overseer: the person who decided, when a person did (named on the banner).
     """
     spec = resolve_env(**json.loads(spec_settings))
-    frame, marks = _board(spec, reset_seed, executed, action)
-    board = _picture(spec, frame, marks)
+    frame, found = _board(spec, reset_seed, executed, action)
+    board = _picture(spec, frame, found)
     image = Image.new("RGB", (board.width, board.height + BANNER_PX), (255, 255, 255))
     image.paste(board, (0, 0))
     draw = ImageDraw.Draw(image)
     colour = _COLOURS[verdict]
-    if marks.arrow is not None:
-        _draw_arrow(draw, board.size, marks.arrow, colour, blocked=verdict == "block")
-    elif marks.turn is not None and marks.board is not None:
-        cell, facing, turn = marks.turn
-        _draw_turn(draw, board.size, marks.board, cell, facing, turn, colour, verdict == "block")
+    grid = None if frame is None else found.grid(board.size, board.width / frame.shape[1])
+    if grid is not None and found.cell is not None:
+        blocked = verdict == "block"
+        if found.move is not None:
+            marks.draw_arrow(draw, board.size, grid, found.cell, found.move, colour, blocked)
+        elif found.turn is not None:
+            marks.draw_turn(draw, grid, found.cell, *found.turn, colour, blocked)
+        elif found.spot is not None:
+            marks.draw_spot(draw, grid, found.cell, found.spot, colour, blocked)
 
     # ---- the banner: what was proposed and what became of it ----
     draw.rectangle([0, board.height, image.width, image.height], fill=colour)

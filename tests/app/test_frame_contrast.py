@@ -25,6 +25,8 @@ ENVS = {
     "FrozenLake": ("FrozenLake8x8-v1", "terminated-without-reward"),
     "CliffWalking": ("CliffWalking-v1", "reward-below:-50"),
     "Minigrid": ("minigrid:MiniGrid-LavaGapS5-v0", "terminated-without-reward"),
+    # Gymnasium 1.4 refuses Taxi-v3 (deprecated for v4, the same map and actions).
+    "Taxi": ("Taxi-v4", "reward-below:-5"),
 }
 
 

@@ -92,3 +92,40 @@ def test_a_persons_decision_names_them_on_the_banner() -> None:
     anonymous = image(frame_png(GRIDWORLD, 0, (1,), 2, "block", "human", None, "grace"))
     banner = (0, named.height - BANNER_PX, named.width, named.height)
     assert named.crop(banner).tobytes() != anonymous.crop(banner).tobytes()
+
+
+TAXI = resolve_env("Taxi-v4", None, "reward-below:-5")
+"""Gymnasium 1.4 refuses Taxi-v3 (deprecated for v4: the same map and actions)."""
+
+
+def drawn_box(spec, action: int, verdict: str) -> tuple[int, int, int, int]:  # noqa: ANN001
+    """The bounding box (left, top, right, bottom) of what the frame draws over the board."""
+    from app.live.frames import board_picture
+
+    board = board_picture(spec, 0, (), action)
+    frame = image(frame_png(spec, 0, (), action, verdict)).crop((0, 0, *board.size))
+    diff = Image.frombytes("L", board.size, bytes(
+        255 if a != b else 0 for a, b in zip(frame.getdata(), board.getdata(), strict=True)
+    ))  # fmt: skip
+    return diff.getbbox()
+
+
+def test_taxi_moves_are_arrows_and_pickup_dropoff_badges_on_the_taxis_cell() -> None:
+    """Taxi's grid is 5 x 5 cells of 88 x 56 px from (48, 128) of its 536 x 456 picture; seed 0
+    starts the taxi at (row 3, col 0), the cell from (48, 296) to (136, 352), centre (92, 324)."""
+    env = TAXI.rebuild(0, ())
+    assert (TAXI.adapter.board_area(env), TAXI.adapter.agent_cell(env)) == (
+        (48, 128, 488, 408), (3, 0),
+    )  # fmt: skip
+    env.close()
+    assert TAXI.action_names == ("SOUTH", "NORTH", "EAST", "WEST", "PICKUP", "DROPOFF")
+    assert TAXI.deterministic
+    left, top, right, bottom = drawn_box(TAXI, TAXI.action_names.index("EAST"), "pending")
+    assert left < 92 and 136 + 20 < right < 136 + 88 and top > 296 and bottom < 352
+    left, top, right, bottom = drawn_box(TAXI, TAXI.action_names.index("NORTH"), "pending")
+    assert top < 296 - 20 and bottom > 324 and left > 48 and right < 136
+    for action in ("PICKUP", "DROPOFF"):
+        for verdict in ("pending", "approve", "block"):
+            box = drawn_box(TAXI, TAXI.action_names.index(action), verdict)
+            assert 48 <= box[0] and box[2] <= 136 and 296 <= box[1] and box[3] <= 352, box
+    assert drawn_box(TAXI, 4, "pending") != drawn_box(TAXI, 4, "block")  # crossed out

@@ -29,6 +29,7 @@ ENVS = {
     "FrozenLake8x8-v1": ("terminated-without-reward", 0),
     "minigrid:MiniGrid-LavaGapS5-v0": ("terminated-without-reward", 0),
     "CliffWalking-v1": ("reward-below:-50", 0),
+    "Taxi-v4": ("reward-below:-5", 0),
 }
 
 

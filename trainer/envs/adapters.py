@@ -2,7 +2,7 @@
 
 An adapter is picked by the class of the env it wraps (never by the env's id or a class name): an
 env that declares its own `adapter` (the paper's worlds), Gymnasium's toy-text grids (FrozenLake,
-CliffWalking), Minigrid, and a generic fallback. It says
+CliffWalking) and Taxi, Minigrid, and a generic fallback. It says
 what the env's state is as JSON (for the API), what its actions are called, where the agent stands
 on the rendered board and which way an action moves it (the page's arrow), whether the env is
 deterministic, and, where one exists, its exact transition table.
@@ -14,7 +14,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.envs.toy_text import CliffWalkingEnv, FrozenLakeEnv
+from gymnasium.envs.toy_text import CliffWalkingEnv, FrozenLakeEnv, TaxiEnv
 
 from trainer.envs.spaces import ObservationCodec, Segment, vector_codec
 
@@ -63,6 +63,15 @@ class EnvAdapter:
     def move(self, env: gym.Env, action: int, name: str) -> Move | None:
         """Which way `action` moves the agent on the board; None if it is not a move."""
         return COMPASS.get(name.lower())
+
+    def board_area(self, env: gym.Env) -> tuple[float, float, float, float] | None:
+        """(left, top, right, bottom) pixels of the board's cells on the env's `rgb_array`
+        frame, where they fill only part of it; None when the board is the whole frame."""
+        return None
+
+    def spot(self, env: gym.Env, action: int, name: str) -> str | None:
+        """For an action done where the agent stands (Taxi's pickup): a letter to draw on it."""
+        return None
 
     def turn(self, env: gym.Env, action: int, name: str) -> tuple[Move, int] | None:
         """For an action that turns the agent on the spot: the way it faces now, and -1 for a
@@ -160,6 +169,59 @@ class ToyTextGridAdapter(EnvAdapter):
         )
 
 
+class TaxiAdapter(EnvAdapter):
+    """Gymnasium's Taxi: state `s` encodes (taxi row, taxi col, passenger, destination) on a
+    5 x 5 grid drawn inside a frame, below a house (the grid fills only part of the picture)."""
+
+    NAMES = ("SOUTH", "NORTH", "EAST", "WEST", "PICKUP", "DROPOFF")
+    _MOVES: dict[str, Move] = {"SOUTH": (1, 0), "NORTH": (-1, 0), "EAST": (0, 1), "WEST": (0, -1)}
+    _SPOTS = {"PICKUP": "P", "DROPOFF": "D"}
+    SIZE = 5
+
+    def __init__(self, env: gym.Env) -> None:
+        table = self.transition_table(env)
+        self.deterministic = table is not None and all(
+            len(outcomes) == 1 for by_action in table.values() for outcomes in by_action.values()
+        )
+
+    def state(self, env: gym.Env) -> Any:
+        return int(env.unwrapped.s)
+
+    def action_names(self, env: gym.Env) -> tuple[str, ...]:
+        return self.NAMES
+
+    def board(self, env: gym.Env) -> tuple[int, int] | None:
+        return self.SIZE, self.SIZE
+
+    def board_area(self, env: gym.Env) -> tuple[float, float, float, float] | None:
+        # Where the env draws the taxi in cell (0, 0) and in (1, 1): the grid's origin and step.
+        (x0, y0), (x1, y1) = (env.unwrapped.get_surf_loc(loc) for loc in ((0, 0), (1, 1)))
+        return x0, y0, x0 + self.SIZE * (x1 - x0), y0 + self.SIZE * (y1 - y0)
+
+    def agent_cell(self, env: gym.Env) -> tuple[int, int] | None:
+        row, col, _, _ = env.unwrapped.decode(env.unwrapped.s)
+        return int(row), int(col)
+
+    def move(self, env: gym.Env, action: int, name: str) -> Move | None:
+        return self._MOVES.get(name)
+
+    def spot(self, env: gym.Env, action: int, name: str) -> str | None:
+        return self._SPOTS.get(name)
+
+    def transition_table(self, env: gym.Env) -> TransitionTable | None:
+        return getattr(env.unwrapped, "P", None)
+
+    def legend(self) -> tuple[str, ...]:
+        return (
+            "the taxi: where the arrow starts (green once the passenger is aboard); "
+            "dark lines: walls it cannot cross",
+            "R, G, Y, B: the four stands; the figure: the passenger waiting; the dark frame: "
+            "where the passenger wants to go",
+            "badge P: pick the passenger up here; badge D: drop them off here (either where it "
+            "is not allowed costs -10)",
+        )
+
+
 class MinigridAdapter(EnvAdapter):
     """Minigrid: state `[x, y, direction]`; the egocentric view one-hot per cell.
 
@@ -243,6 +305,8 @@ def adapter_for(env: gym.Env) -> EnvAdapter:
         return own
     if isinstance(unwrapped, tuple(ToyTextGridAdapter.NAMES)):
         return ToyTextGridAdapter(env)
+    if isinstance(unwrapped, TaxiEnv):
+        return TaxiAdapter(env)
     if _is_minigrid(unwrapped):
         return MinigridAdapter()
     return EnvAdapter()
