@@ -14,17 +14,22 @@ image, and split where the time goes, from the browser's resource timings:
 
     .venv/bin/python benchmarks/key_to_frame.py --presses 60 [--repo /work/main]
 
-`--repo` measures another checkout with the same script (its `tests.support.servers`).
+`--repo` measures another checkout with the same script (its `tests.support.servers`, or
+`app.devserver` before that existed: `--repo /tmp/old` for commit 99bf8bb, with this checkout's
+.venv).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import tempfile
 from pathlib import Path
+
+import httpx
 
 PROBE = """() => {
   window.presses = [];
@@ -74,13 +79,13 @@ def summary(values: list[float]) -> dict[str, float]:
 def measure(browser, live, presses: int) -> dict:  # noqa: ANN001
     from playwright.sync_api import expect
 
-    with live.client() as client:
-        run_id = client.post(
-            "/api/runs",
-            json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 0,
-                  "oversight": "paper", "random_episodes": 200, "mpc_episodes": 0,
-                  "pg_episodes": 1},
-        ).json()["id"]  # fmt: skip
+    run = {"env": "gridworld", "condition": "hybrid-blocker", "seed": 0, "oversight": "paper",
+           "random_episodes": 200, "mpc_episodes": 0, "pg_episodes": 1}  # fmt: skip
+    with httpx.Client(base_url=live.url, headers={"Authorization": f"Bearer {live.token}"}) as c:
+        made = c.post("/api/runs", json=run)
+        if made.status_code == 422:  # a checkout from before `oversight` (the paper's was all)
+            made = c.post("/api/runs", json={k: v for k, v in run.items() if k != "oversight"})
+        run_id = made.json()["id"]
     page = browser.new_page()
     page.goto(f"{live.url}/signin?next=/runs/{run_id}")
     page.fill("input[name=token]", live.token)
@@ -93,8 +98,9 @@ def measure(browser, live, presses: int) -> dict:  # noqa: ANN001
     for n in range(presses):
         expect(page.locator("#approve")).to_be_enabled(timeout=60000)
         page.keyboard.press("a")
-        page.wait_for_function(f"window.presses.length > {n}", timeout=60000)
-        p = page.evaluate(f"window.presses[{n}]")
+        # Functions, not expressions: the page's CSP has no 'unsafe-eval'.
+        page.wait_for_function("(n) => window.presses.length > n", arg=n, timeout=60000)
+        p = page.evaluate("(n) => window.presses[n]", n)
         t = page.evaluate(TIMINGS, p)
         totals.append(p["loaded"] - p["t0"])
         if t["post"] and t["image"]:
@@ -116,7 +122,10 @@ def main() -> None:
     sys.path.insert(0, str(args.repo.resolve()))
     from playwright.sync_api import sync_playwright
 
-    from tests.support.servers import LiveServer
+    try:
+        from tests.support.servers import LiveServer
+    except ImportError:  # a checkout from before tests/support (99bf8bb, the regression's base)
+        from app.devserver import LiveServer
 
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
         live = LiveServer(Path(tmp))
@@ -131,7 +140,8 @@ def main() -> None:
         finally:
             browser.close()
             live.stop()
-    print(json.dumps({"repo": str(args.repo), **result}, indent=1))
+    load = [round(v, 2) for v in os.getloadavg()]
+    print(json.dumps({"repo": str(args.repo), **result, "load_average": load}, indent=1))
 
 
 if __name__ == "__main__":
