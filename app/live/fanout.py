@@ -35,6 +35,9 @@ VERDICT_PACE_S = 0.5
 """After the handover the blocker decides hundreds of proposals a second: a page shows its
 latest verdict this often (a person can watch that; a new frame every 30 ms left the image
 unloaded in 30 of 40 samples, and most frames drawn were never seen)."""
+PERSON_VERDICT_HOLD_S = 0.3
+"""After a person's decision the next proposal usually follows within a tenth of a second: the
+decided frame is shown only if it has not come by then (a refit, the run's end, no worker)."""
 DRAWING_POLL_S = 0.05
 """How often a verdict waiting for the last frame's drawing looks again."""
 FALLBACK_REFRESH_S = 5.0
@@ -84,6 +87,9 @@ class RunView:
     """When a newer verdict waits for its turn (`VERDICT_PACE_S`): the time it may show."""
     _drawing: Future | None = None
     """The drawing of the frame sent last: a blocker's next verdict waits for it too."""
+    _held: tuple[int, float] | None = None
+    """(decision id, since when) of a person's decision whose frame is held back for the next
+    proposal (`PERSON_VERDICT_HOLD_S`)."""
 
     def _read(self) -> Pieces:
         """In a worker thread: reads the run and renders what changed."""
@@ -125,6 +131,8 @@ class RunView:
     def _new_frame(self, snap: page.Snapshot, old: Pieces, new: Pieces, now: float) -> None:
         """Renders the new frame panel into `new`, or keeps the old one while a blocker's
         verdicts come faster than `VERDICT_PACE_S` (the latest is shown when its turn comes)."""
+        if self._holds_persons_verdict(snap, old, new, now):
+            return
         by_blocker = snap.decision is not None and snap.decision.decided_by == "blocker"
         if by_blocker and old.frame_html and not new.over:
             # A frame whose drawing outlasts the pace (a cold render process, a busy machine)
@@ -134,15 +142,35 @@ class RunView:
                 new.frame_key = old.frame_key
                 self._frame_due = max(self._frame_at + VERDICT_PACE_S, now + DRAWING_POLL_S)
                 return
-        new.frame_html = page.render("_frame.html", page.frame_context(snap, CSRF_MARK))
         self._frame_at = now
         self._drawing = None
         if snap.proposal is not None and self.renderer is not None:
+            # Drawing starts first: it overlaps the markup and the message's way to the page.
             args = page.frame_args(snap.run, snap.proposal, snap.decision)
             self._drawing = self.renderer.draw_ahead(*args)
+        new.frame_html = page.render("_frame.html", page.frame_context(snap, CSRF_MARK))
         if snap.waiting and snap.proposal is not None:
             # A page shows it now: the start of the person's time on it.
             decisions.mark_shown(self.url, snap.proposal)
+
+    def _holds_persons_verdict(
+        self, snap: page.Snapshot, old: Pieces, new: Pieces, now: float
+    ) -> bool:
+        """Keeps the old frame panel (the proposal the person just decided, its buttons off)
+        for up to `PERSON_VERDICT_HOLD_S` while the next proposal is on its way: then the
+        decided frame, which the page would show for a moment, is neither drawn nor fetched
+        (it competed with the next frame for the render processes)."""
+        decision = snap.decision
+        if decision is None or decision.decided_by != "human" or not old.frame_html or new.over:
+            return False
+        if self._held is None or self._held[0] != decision.id:
+            self._held = (decision.id, now)
+        until = self._held[1] + PERSON_VERDICT_HOLD_S
+        if now >= until:
+            return False
+        new.frame_key = old.frame_key
+        self._frame_due = until
+        return True
 
     async def refresh(self) -> None:
         pieces = await anyio.to_thread.run_sync(self._read)
