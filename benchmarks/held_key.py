@@ -63,6 +63,7 @@ def trial(browser, frames: int) -> dict:  # noqa: ANN001
                 ).json()["id"]  # fmt: skip
             page = browser.new_page()
             page.goto(f"{live.url}/signin?token={live.token}&next=/runs/{run_id}")
+            page.click("#signin button[type=submit]")  # a link fills the form; a press signs in
             expect(page.locator("#approve")).to_be_enabled(timeout=60000)
             labels = lambda: client_labels(live, run_id)  # noqa: E731
 

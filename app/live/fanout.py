@@ -25,6 +25,7 @@ import anyio
 from app.core.db import read_session
 from app.core.notify import subscribe
 from app.live import page
+from app.models import ProposalRow
 from app.services import decisions
 
 log = logging.getLogger("overseer.watch")
@@ -87,6 +88,8 @@ class RunView:
     """When a newer verdict waits for its turn (`VERDICT_PACE_S`): the time it may show."""
     _drawing: Future | None = None
     """The drawing of the frame sent last: a blocker's next verdict waits for it too."""
+    _shown: ProposalRow | None = None
+    """A waiting proposal just sent: to be marked shown (`decisions.mark_shown`)."""
     _held: tuple[int, float] | None = None
     """(decision id, since when) of a person's decision whose frame is held back for the next
     proposal (`PERSON_VERDICT_HOLD_S`)."""
@@ -150,8 +153,7 @@ class RunView:
             self._drawing = self.renderer.draw_ahead(*args)
         new.frame_html = page.render("_frame.html", page.frame_context(snap, CSRF_MARK))
         if snap.waiting and snap.proposal is not None:
-            # A page shows it now: the start of the person's time on it.
-            decisions.mark_shown(self.url, snap.proposal)
+            self._shown = snap.proposal  # marked once the pages have it (`refresh`)
 
     def _holds_persons_verdict(
         self, snap: page.Snapshot, old: Pieces, new: Pieces, now: float
@@ -177,6 +179,16 @@ class RunView:
         async with self._changed:
             self.pieces, self.version = pieces, self.version + 1
             self._changed.notify_all()
+        shown, self._shown = self._shown, None
+        if shown is not None:
+            # The pages have it now: the start of the person's time on it. Written after the
+            # streams were woken, not before (a write on the way to every page cost 5-20 ms of
+            # each decision's round trip); a decision comes a dwell later at the soonest.
+            try:
+                await anyio.to_thread.run_sync(decisions.mark_shown, self.url, shown)
+            except BaseException:
+                self._shown = self._shown or shown  # tried again after the next read
+                raise
 
     async def _follow(self) -> None:
         """While streams watch: reread the run on each change signal, at most every
