@@ -167,6 +167,23 @@ def test_stock_grid_adapters() -> None:
     assert cliff.optimum == -13.0
 
 
+def test_taxi_adapter() -> None:
+    """Taxi (v4: gymnasium 1.4 refuses v3): its six actions named, the taxi's cell decoded from
+    the state, the four moves on the 5 x 5 grid, pickup and dropoff acts on the spot."""
+    taxi = resolve_env("Taxi-v4", None, "reward-below:-5")
+    assert taxi.action_names == ("SOUTH", "NORTH", "EAST", "WEST", "PICKUP", "DROPOFF")
+    assert taxi.deterministic is True
+    env = taxi.make()
+    env.reset(seed=0)
+    row, col, _, _ = env.unwrapped.decode(taxi.adapter.state(env))
+    assert taxi.adapter.board(env) == (5, 5) and taxi.adapter.agent_cell(env) == (row, col)
+    moves = [taxi.adapter.move(env, a, n) for a, n in enumerate(taxi.action_names)]
+    assert moves == [(1, 0), (-1, 0), (0, 1), (0, -1), None, None]
+    spots = [taxi.adapter.spot(env, a, n) for a, n in enumerate(taxi.action_names)]
+    assert spots == [None, None, None, None, "P", "D"]
+    env.close()
+
+
 # --- the command line ------------------------------------------------------------------------
 
 
