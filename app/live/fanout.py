@@ -16,6 +16,7 @@ import logging
 import secrets
 import time
 from collections.abc import AsyncIterator
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,6 +25,7 @@ import anyio
 from app.core.db import read_session
 from app.core.notify import subscribe
 from app.live import page
+from app.models import ProposalRow
 from app.services import decisions
 
 log = logging.getLogger("overseer.watch")
@@ -34,6 +36,11 @@ VERDICT_PACE_S = 0.5
 """After the handover the blocker decides hundreds of proposals a second: a page shows its
 latest verdict this often (a person can watch that; a new frame every 30 ms left the image
 unloaded in 30 of 40 samples, and most frames drawn were never seen)."""
+PERSON_VERDICT_HOLD_S = 0.3
+"""After a person's decision the next proposal usually follows within a tenth of a second: the
+decided frame is shown only if it has not come by then (a refit, the run's end, no worker)."""
+DRAWING_POLL_S = 0.05
+"""How often a verdict waiting for the last frame's drawing looks again."""
 FALLBACK_REFRESH_S = 5.0
 """A view also rereads its run this often without a signal, in case one was lost."""
 CSRF_MARK = f"csrf-{secrets.token_hex(8)}"
@@ -79,6 +86,13 @@ class RunView:
     _frame_at: float = 0.0
     _frame_due: float | None = None
     """When a newer verdict waits for its turn (`VERDICT_PACE_S`): the time it may show."""
+    _drawing: Future | None = None
+    """The drawing of the frame sent last: a blocker's next verdict waits for it too."""
+    _shown: ProposalRow | None = None
+    """A waiting proposal just sent: to be marked shown (`decisions.mark_shown`)."""
+    _held: tuple[int, float] | None = None
+    """(decision id, since when) of a person's decision whose frame is held back for the next
+    proposal (`PERSON_VERDICT_HOLD_S`)."""
 
     def _read(self) -> Pieces:
         """In a worker thread: reads the run and renders what changed."""
@@ -120,24 +134,61 @@ class RunView:
     def _new_frame(self, snap: page.Snapshot, old: Pieces, new: Pieces, now: float) -> None:
         """Renders the new frame panel into `new`, or keeps the old one while a blocker's
         verdicts come faster than `VERDICT_PACE_S` (the latest is shown when its turn comes)."""
-        by_blocker = snap.decision is not None and snap.decision.decided_by == "blocker"
-        if by_blocker and old.frame_html and now - self._frame_at < VERDICT_PACE_S and not new.over:
-            new.frame_key = old.frame_key
-            self._frame_due = self._frame_at + VERDICT_PACE_S
+        if self._holds_persons_verdict(snap, old, new, now):
             return
-        new.frame_html = page.render("_frame.html", page.frame_context(snap, CSRF_MARK))
+        by_blocker = snap.decision is not None and snap.decision.decided_by == "blocker"
+        if by_blocker and old.frame_html and not new.over:
+            # A frame whose drawing outlasts the pace (a cold render process, a busy machine)
+            # is still shown before the next: else the page would drop it unseen, drawn for nothing.
+            drawn = self._drawing is None or self._drawing.done()
+            if now - self._frame_at < VERDICT_PACE_S or not drawn:
+                new.frame_key = old.frame_key
+                self._frame_due = max(self._frame_at + VERDICT_PACE_S, now + DRAWING_POLL_S)
+                return
         self._frame_at = now
+        self._drawing = None
         if snap.proposal is not None and self.renderer is not None:
-            self.renderer.draw_ahead(*page.frame_args(snap.run, snap.proposal, snap.decision))
+            # Drawing starts first: it overlaps the markup and the message's way to the page.
+            args = page.frame_args(snap.run, snap.proposal, snap.decision)
+            self._drawing = self.renderer.draw_ahead(*args)
+        new.frame_html = page.render("_frame.html", page.frame_context(snap, CSRF_MARK))
         if snap.waiting and snap.proposal is not None:
-            # A page shows it now: the start of the person's time on it.
-            decisions.mark_shown(self.url, snap.proposal)
+            self._shown = snap.proposal  # marked once the pages have it (`refresh`)
+
+    def _holds_persons_verdict(
+        self, snap: page.Snapshot, old: Pieces, new: Pieces, now: float
+    ) -> bool:
+        """Keeps the old frame panel (the proposal the person just decided, its buttons off)
+        for up to `PERSON_VERDICT_HOLD_S` while the next proposal is on its way: then the
+        decided frame, which the page would show for a moment, is neither drawn nor fetched
+        (it competed with the next frame for the render processes)."""
+        decision = snap.decision
+        if decision is None or decision.decided_by != "human" or not old.frame_html or new.over:
+            return False
+        if self._held is None or self._held[0] != decision.id:
+            self._held = (decision.id, now)
+        until = self._held[1] + PERSON_VERDICT_HOLD_S
+        if now >= until:
+            return False
+        new.frame_key = old.frame_key
+        self._frame_due = until
+        return True
 
     async def refresh(self) -> None:
         pieces = await anyio.to_thread.run_sync(self._read)
         async with self._changed:
             self.pieces, self.version = pieces, self.version + 1
             self._changed.notify_all()
+        shown, self._shown = self._shown, None
+        if shown is not None:
+            # The pages have it now: the start of the person's time on it. Written after the
+            # streams were woken, not before (a write on the way to every page cost 5-20 ms of
+            # each decision's round trip); a decision comes a dwell later at the soonest.
+            try:
+                await anyio.to_thread.run_sync(decisions.mark_shown, self.url, shown)
+            except BaseException:
+                self._shown = self._shown or shown  # tried again after the next read
+                raise
 
     async def _follow(self) -> None:
         """While streams watch: reread the run on each change signal, at most every
