@@ -16,7 +16,6 @@ import logging
 import secrets
 import time
 from collections.abc import AsyncIterator
-from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,7 +39,10 @@ PERSON_VERDICT_HOLD_S = 0.3
 """After a person's decision the next proposal usually follows within a tenth of a second: the
 decided frame is shown only if it has not come by then (a refit, the run's end, no worker)."""
 DRAWING_POLL_S = 0.05
-"""How often a verdict waiting for the last frame's drawing looks again."""
+"""How often a verdict waiting for the last frame's fetch looks again."""
+FETCH_WAIT_S = 3.0
+"""The longest a blocker's verdict waits for a page to fetch the frame sent before it (a page
+that went away, or one whose frame failed, does not hold the stream up for longer)."""
 FALLBACK_REFRESH_S = 5.0
 """A view also rereads its run this often without a signal, in case one was lost."""
 CSRF_MARK = f"csrf-{secrets.token_hex(8)}"
@@ -86,8 +88,9 @@ class RunView:
     _frame_at: float = 0.0
     _frame_due: float | None = None
     """When a newer verdict waits for its turn (`VERDICT_PACE_S`): the time it may show."""
-    _drawing: Future | None = None
-    """The drawing of the frame sent last: a blocker's next verdict waits for it too."""
+    _sent: tuple | None = None
+    """The frame sent last (its `frame_args`): a blocker's next verdict waits for a page to
+    fetch it (`FETCH_WAIT_S` at most), then for the pace."""
     _shown: ProposalRow | None = None
     """A waiting proposal just sent: to be marked shown (`decisions.mark_shown`)."""
     _held: tuple[int, float] | None = None
@@ -138,19 +141,27 @@ class RunView:
             return
         by_blocker = snap.decision is not None and snap.decision.decided_by == "blocker"
         if by_blocker and old.frame_html and not new.over:
-            # A frame whose drawing outlasts the pace (a cold render process, a busy machine)
-            # is still shown before the next: else the page would drop it unseen, drawn for nothing.
-            drawn = self._drawing is None or self._drawing.done()
-            if now - self._frame_at < VERDICT_PACE_S or not drawn:
+            # A frame whose drawing or fetch outlasts the pace (a cold render process, a busy
+            # machine or browser) is still shown for the pace before the next: the pace counts
+            # from when a page got it; else the page would drop it unseen, drawn for nothing.
+            since = self._frame_at
+            if self._sent is not None and self.renderer is not None:
+                fetched = self.renderer.fetched_at(*self._sent)
+                if fetched is None and now - self._frame_at < FETCH_WAIT_S:
+                    since = now
+                elif fetched is not None:
+                    since = max(since, fetched)
+            if now - since < VERDICT_PACE_S:
                 new.frame_key = old.frame_key
-                self._frame_due = max(self._frame_at + VERDICT_PACE_S, now + DRAWING_POLL_S)
+                self._frame_due = max(since + VERDICT_PACE_S, now + DRAWING_POLL_S)
                 return
         self._frame_at = now
-        self._drawing = None
+        self._sent = None
         if snap.proposal is not None and self.renderer is not None:
             # Drawing starts first: it overlaps the markup and the message's way to the page.
             args = page.frame_args(snap.run, snap.proposal, snap.decision)
-            self._drawing = self.renderer.draw_ahead(*args)
+            self.renderer.draw_ahead(*args)
+            self._sent = args
         new.frame_html = page.render("_frame.html", page.frame_context(snap, CSRF_MARK))
         if snap.waiting and snap.proposal is not None:
             self._shown = snap.proposal  # marked once the pages have it (`refresh`)

@@ -130,6 +130,8 @@ class Renderer:
         self._cache: OrderedDict[tuple, bytes] = OrderedDict()
         self._drawing: dict[tuple, Future[bytes]] = {}
         """Frames being drawn: a request for one waits for that drawing, not a second one."""
+        self._fetched: OrderedDict[tuple, float] = OrderedDict()
+        """When a request first got each frame (monotonic seconds), the newest `CACHE_FRAMES`."""
         self._lock = threading.Lock()
         self._closed = False
         self._ahead = ThreadPoolExecutor(processes, thread_name_prefix="render-ahead")
@@ -141,14 +143,29 @@ class Renderer:
         for slot in slots:
             self._idle.put(slot or _Child(self.memory_mb))
 
-    def frame(self, *args: Any) -> bytes:
-        """`app.live.frames.render_frame(*args)`, drawn in a render process.
+    def frame(self, *args: Any, fetched: bool = True) -> bytes:
+        """`app.live.frames.render_frame(*args)`, drawn in a render process; `fetched`: for a
+        page's request (recorded, see `fetched_at`), not a drawing ahead of one.
 
         Raises:
             RenderError: it took longer than the timeout, needed more memory than the limit, or
                 the env's drawing failed (the message says which).
         """
-        key = tuple(tuple(a) if isinstance(a, list) else a for a in args)
+        key = _key(args)
+        png = self._draw(key, args)
+        if fetched:
+            with self._lock:
+                self._fetched.setdefault(key, time.monotonic())
+                while len(self._fetched) > CACHE_FRAMES:
+                    self._fetched.popitem(last=False)
+        return png
+
+    def fetched_at(self, *args: Any) -> float | None:
+        """When a page's request first got this frame (monotonic), or None: not yet."""
+        with self._lock:
+            return self._fetched.get(_key(args))
+
+    def _draw(self, key: tuple, args: tuple) -> bytes:
         with self._lock:
             if key in self._cache:
                 self._cache.move_to_end(key)
@@ -182,7 +199,7 @@ class Renderer:
         errors are the request's."""
         if self._closed:
             return None
-        future = self._ahead.submit(self.frame, *args)
+        future = self._ahead.submit(self.frame, *args, fetched=False)
         future.add_done_callback(lambda f: f.exception())  # its request reports any error
         return future
 
@@ -212,6 +229,10 @@ class Renderer:
                 return
             if child is not None:
                 child.kill()
+
+
+def _key(args: tuple) -> tuple:
+    return tuple(tuple(a) if isinstance(a, list) else a for a in args)
 
 
 # ---- the child ------------------------------------------------------------------------------

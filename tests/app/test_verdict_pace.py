@@ -59,7 +59,7 @@ def shown_ids(reader: StreamReader) -> list[int]:
 def test_the_blockers_verdicts_show_at_a_watchable_pace_newest_last(server: LiveServer) -> None:
     run_id = add_run(server.db_url, status="running", blocker_active=True, phase="pg")
     add_verdict(server.db_url, run_id, 0)
-    reader = StreamReader(server.url, TOKEN, run_id)
+    reader = StreamReader(server.url, TOKEN, run_id, fetch_frames=True)  # a page gets each frame
     reader.start()
     assert reader.opened.wait(30) and reader.status == 200, reader.error
     reader.wait_for(lambda e: "data-proposal-id" in e[1], 30)
@@ -75,3 +75,4 @@ def test_the_blockers_verdicts_show_at_a_watchable_pace_newest_last(server: Live
     assert shown[-1] == last  # the newest verdict is on screen once the blocker pauses
     assert len(shown) <= took / VERDICT_PACE_S + 2, shown
     assert len(shown) >= 2  # and the page did not freeze meanwhile
+    assert reader.frames and set(reader.frames) == {200}

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import html
+import re
 import threading
 import time
 
 import httpx
+
+FRAME_SRC = re.compile(r'<img class="frame" id="frame" src="([^"]+)"')
 
 
 def signed_in_client(url: str, token: str, name: str = "watcher") -> httpx.Client:
@@ -16,12 +20,16 @@ def signed_in_client(url: str, token: str, name: str = "watcher") -> httpx.Clien
 
 
 class StreamReader(threading.Thread):
-    """Reads `/runs/{id}/stream` into `events` ((event name, data) pairs) until closed."""
+    """Reads `/runs/{id}/stream` into `events` ((event name, data) pairs) until closed; with
+    `fetch_frames`, also gets each frame image a message shows, as a page does (`frames`: their
+    statuses)."""
 
-    def __init__(self, url: str, token: str, run_id: int) -> None:
+    def __init__(self, url: str, token: str, run_id: int, fetch_frames: bool = False) -> None:
         super().__init__(daemon=True)
         self.client = signed_in_client(url, token)
         self.run_id = run_id
+        self.fetch_frames = fetch_frames
+        self.frames: list[int] = []
         self.events: list[tuple[str, str]] = []
         self.status: int | None = None
         self.opened = threading.Event()
@@ -39,6 +47,7 @@ class StreamReader(threading.Thread):
                     if line == "":
                         if data:
                             self.events.append((name, "\n".join(data)))
+                            self._fetch(self.events[-1][1])
                         name, data = "message", []
                     elif line.startswith("event:"):
                         name = line[6:].strip()
@@ -47,6 +56,11 @@ class StreamReader(threading.Thread):
         except BaseException as exc:  # noqa: BLE001 - reported by the test
             self.error = exc
             self.opened.set()
+
+    def _fetch(self, data: str) -> None:
+        found = FRAME_SRC.search(data) if self.fetch_frames else None
+        if found:
+            self.frames.append(self.client.get(html.unescape(found.group(1))).status_code)
 
     def close(self) -> None:
         self.client.close()
