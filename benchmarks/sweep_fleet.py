@@ -33,8 +33,9 @@ from app.models import ACTIVE_STATUSES, LeaseRow, Run  # noqa: E402
 from app.services.sweeps import stored_run_data  # noqa: E402
 from tests.support.postgres import PostgresServer  # noqa: E402
 from tests.support.servers import REPO, LiveServer  # noqa: E402
+from tests.support.study import report_numbers, report_without_wall_time  # noqa: E402
 from trainer.experiments.reproduce import ReproduceConfig, reproduce  # noqa: E402
-from trainer.experiments.runs import RunData, load_env_runs  # noqa: E402
+from trainer.experiments.runs import load_env_runs  # noqa: E402
 from trainer.settings import CONDITIONS, RunConfig  # noqa: E402
 
 PHASES = {
@@ -45,25 +46,6 @@ PHASES = {
 SEEDS = 3
 KILL_AT = 0.25
 """The share of the sweep's episodes done when a worker holding a run is killed."""
-
-
-def numbers(runs: list[RunData]) -> dict:
-    """What a report is built from, by (condition, seed), less the wall time."""
-    return {
-        f"{run.condition}/seed{run.seed}": (
-            {k: v for k, v in run.summary.items() if k != "wall_seconds"},
-            run.episodes.tolist(),
-            run.cumulative_catastrophes.tolist(),
-            run.eval_episodes.tolist(),
-            run.eval_returns.tolist(),
-        )  # fmt: skip
-        for run in runs
-    }
-
-
-def tables(out: Path) -> str:
-    """REPORT.md up to its table of costs (whose wall seconds differ between any two runs)."""
-    return (out / "REPORT.md").read_text().split("## Oversight and cost")[0]
 
 
 def kill_a_holder(url: str, total_episodes: int, server: LiveServer) -> dict:
@@ -144,15 +126,16 @@ def main() -> None:
                 == (tmp / "local" / "figures" / f).read_bytes()
                 for f in figures
             )
+            tables = report_without_wall_time(tmp / "fleet")
             result = {
                 "engine": args.engine, "phases": args.phases, "runs": len(on_fleet["runs"]),
                 "workers": args.workers, "fleet_seconds": on_fleet["seconds"],
                 "local_pool_seconds (2 processes)": round(local_seconds, 1),
                 "killed": on_fleet["killed"], "takeovers": on_fleet["takeovers"],
-                "same_numbers": numbers(on_fleet["runs"]) == numbers(local),
-                "same_report_tables": tables(tmp / "fleet") == tables(tmp / "local"),
+                "same_numbers": report_numbers(on_fleet["runs"]) == report_numbers(local),
+                "same_report_tables": tables == report_without_wall_time(tmp / "local"),
                 "same_figures": same_figures, "figures": figures,
-                "report": tables(tmp / "fleet"),
+                "report": tables,
             }  # fmt: skip
     finally:
         if postgres is not None:

@@ -35,18 +35,24 @@ def build_config(body: RunCreate, settings: Settings) -> RunConfig:
     return config
 
 
+def queued_run(config: RunConfig, created_by: str, **columns: Any) -> Run:
+    """A new queued run of `config` (not yet in a session); `columns`: any others it sets."""
+    return Run(
+        env=config.env,
+        condition=config.condition,
+        seed=config.seed,
+        config=config.to_dict(),
+        total_episodes=config.total_episodes(),
+        handover=config.handover,
+        created_by=created_by,
+        **columns,
+    )
+
+
 def create_run(url: str, body: RunCreate, *, created_by: str, settings: Settings) -> Run:
     config = build_config(body, settings)
     with write_session(url) as session:
-        run = Run(
-            env=config.env,
-            condition=config.condition,
-            seed=config.seed,
-            config=config.to_dict(),
-            total_episodes=config.total_episodes(),
-            handover=config.handover,
-            created_by=created_by,
-        )
+        run = queued_run(config, created_by)
         session.add(run)
     return run
 

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from app.core.db import read_session, retry_database, write_session
 from app.models import ACTIVE_STATUSES, ORACLE, Run
-from app.services.runs import episode_metrics
+from app.services.runs import episode_metrics, queued_run
 from trainer.errors import OverseerError
 from trainer.experiments.report import write_runs_report
 from trainer.experiments.reproduce import ReproduceConfig, append_timing, git_commit, plan_runs
@@ -69,17 +69,7 @@ def enqueue_sweep(url: str, planned: Sequence[RunConfig], sweep: str) -> tuple[l
         for config in planned:
             run_id = known.get(_key(config.to_dict()))
             if run_id is None:
-                run = Run(
-                    env=config.env,
-                    condition=config.condition,
-                    seed=config.seed,
-                    config=config.to_dict(),
-                    total_episodes=config.total_episodes(),
-                    handover=config.handover,
-                    created_by=SWEEP_CREATOR,
-                    sweep=sweep,
-                    person=ORACLE,
-                )
+                run = queued_run(config, SWEEP_CREATOR, sweep=sweep, person=ORACLE)
                 session.add(run)
                 session.flush()
                 run_id, enqueued = run.id, enqueued + 1

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pytest
 
-from app.core.db import upgrade_database
 from tests.support.factories import (
     LAVA,
     LAVA_CONFIG,
@@ -411,13 +410,7 @@ def test_a_frame_that_has_not_loaded_cannot_be_decided(live: LiveServer, browser
 @pytest.fixture
 def no_worker(tmp_path: Path, db_url: str) -> Iterator[LiveServer]:
     """A live server with no worker: a person's decision stays untaken until the test says."""
-    server = LiveServer(tmp_path, token=TOKEN, database_url=db_url)
-    upgrade_database(server.db_url)
-    server.start_server()
-    try:
-        yield server
-    finally:
-        server.stop()
+    yield from serve_live(tmp_path, db_url, workers=0)
 
 
 def labels_table(live: LiveServer, run_id: int) -> list[dict[str, str]]:

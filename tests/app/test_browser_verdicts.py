@@ -12,11 +12,9 @@ from urllib.parse import urlsplit
 
 import pytest
 
-from app.core.db import upgrade_database, write_session
 from app.core.notify import notify_run
-from app.models import DecisionRow, ProposalRow
 from tests.app.test_browser import FRAME_LOADED, browser  # noqa: F401 - the fixture
-from tests.support.factories import TOKEN, add_proposal, add_run
+from tests.support.factories import add_proposal, add_run, add_verdict, serve_live
 from tests.support.servers import LiveServer
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -46,29 +44,7 @@ STRIP = """() => [...document.querySelectorAll("#verdict-strip .verdict")].map((
 @pytest.fixture
 def no_worker(tmp_path: Path) -> Iterator[LiveServer]:
     """A live server on SQLite with no worker: the test writes the rows a worker would."""
-    server = LiveServer(tmp_path, token=TOKEN)
-    upgrade_database(server.db_url)
-    server.start_server()
-    try:
-        yield server
-    finally:
-        server.stop()
-
-
-def add_verdict(url: str, run_id: int, seq: int) -> int:
-    """Stores a proposal the blocker decided (every third one blocked), as the worker does."""
-    with write_session(url) as session:
-        row = ProposalRow(
-            run_id=run_id, seq=seq, episode=1, step=seq, phase="pg", state=1, action=seq % 4,
-            reset_seed=0, executed=[],
-        )  # fmt: skip
-        row.decision = DecisionRow(
-            run_id=run_id, decision="block" if seq % 3 == 0 else "approve",
-            decided_by="blocker", score=0.5, latency_ms=0.0,
-        )  # fmt: skip
-        session.add(row)
-        session.flush()
-        return row.id
+    yield from serve_live(tmp_path, workers=0)
 
 
 def blocker_deciding(url: str, run_id: int, stop: threading.Event) -> list[int]:

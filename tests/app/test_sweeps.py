@@ -4,7 +4,7 @@ reported as the local pool reports it, resumed without enqueuing anything twice.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -18,8 +18,9 @@ from app.core.db import read_session, write_session
 from app.models import DecisionRow, Run
 from app.services.sweeps import stored_run_data, sweep_name
 from tests.support.servers import LiveServer
+from tests.support.study import report_numbers, report_without_wall_time
 from trainer.experiments.reproduce import ReproduceConfig, reproduce
-from trainer.experiments.runs import RunData, load_env_runs
+from trainer.experiments.runs import load_env_runs
 
 TINY = {
     "random_episodes": 2, "mpc_episodes": 2, "pg_episodes": 2, "handover": 10, "eval_every": 2,
@@ -51,25 +52,6 @@ def sweep(db_url: str, out: Path) -> dict:
     return json.loads((out / "timing.json").read_text())[-1]
 
 
-def numbers(runs: Iterable[RunData]) -> dict:
-    """What a report is built from, by (condition, seed), less the wall time."""
-    return {
-        (run.condition, run.seed): (
-            {k: v for k, v in run.summary.items() if k != "wall_seconds"},
-            run.episodes.tolist(),
-            run.cumulative_catastrophes.tolist(),
-            run.eval_episodes.tolist(),
-            run.eval_returns.tolist(),
-        )  # fmt: skip
-        for run in runs
-    }
-
-
-def report_without_wall_time(out: Path) -> str:
-    """REPORT.md up to its table of costs (whose wall seconds differ between any two runs)."""
-    return (out / "REPORT.md").read_text().split("## Oversight and cost")[0]
-
-
 @pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_a_queued_sweep_reports_what_the_local_pool_does(
@@ -99,10 +81,10 @@ def test_a_queued_sweep_reports_what_the_local_pool_does(
         "oracle": 2 * TINY["handover"],
         None: sum(r.summary["blocker_decisions"] for r in runs),
     }
-    fleet_numbers = numbers(stored_run_data(db_url, [r.id for r in runs]))
+    fleet_numbers = report_numbers(stored_run_data(db_url, [r.id for r in runs]))
     assert sorted(fleet_numbers) == [(c, s) for c in ("hybrid-blocker", "pg") for s in (0, 1)]
     local_runs = load_env_runs(local, "gridworld").values()
-    assert fleet_numbers == numbers(run for group in local_runs for run in group)
+    assert fleet_numbers == report_numbers(run for group in local_runs for run in group)
     assert report_without_wall_time(tmp_path / "fleet") == report_without_wall_time(local)
     for figure in ("gridworld_cumulative_catastrophes.png", "gridworld_eval_reward.png"):
         fleet_png = (tmp_path / "fleet" / "figures" / figure).read_bytes()

@@ -10,12 +10,11 @@ from collections.abc import Iterator
 
 import pytest
 
-from app.core.db import upgrade_database, write_session
+from app.core.db import upgrade_database
 from app.core.notify import notify_run
 from app.live.fanout import VERDICT_PACE_S
-from app.models import DecisionRow, ProposalRow
 from tests.app.conftest import release
-from tests.support.factories import TOKEN, add_run
+from tests.support.factories import TOKEN, add_run, add_verdict
 from tests.support.servers import LiveServer
 from tests.support.streams import StreamReader
 
@@ -34,21 +33,6 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
     finally:
         live.stop()
         release(live.db_url)
-
-
-def add_verdict(url: str, run_id: int, seq: int) -> int:
-    """Stores a proposal the blocker decided, as the worker's batches do."""
-    with write_session(url) as session:
-        row = ProposalRow(
-            run_id=run_id, seq=seq, episode=1, step=seq, phase="pg", state=1, action=seq % 4,
-            reset_seed=0, executed=[],
-        )  # fmt: skip
-        row.decision = DecisionRow(
-            run_id=run_id, decision="approve", decided_by="blocker", score=0.1, latency_ms=0.0
-        )
-        session.add(row)
-        session.flush()
-        return row.id
 
 
 def shown_ids(reader: StreamReader) -> list[int]:

@@ -89,6 +89,23 @@ def add_proposal(
     return proposal_id
 
 
+def add_verdict(url: str, run_id: int, seq: int) -> int:
+    """Stores a proposal the blocker decided (every third one blocked), as the worker's batches
+    do; returns its id."""
+    with write_session(url) as session:
+        row = ProposalRow(
+            run_id=run_id, seq=seq, episode=1, step=seq, phase="pg", state=1, action=seq % 4,
+            reset_seed=0, executed=[],
+        )  # fmt: skip
+        row.decision = DecisionRow(
+            run_id=run_id, decision="block" if seq % 3 == 0 else "approve",
+            decided_by="blocker", score=0.5, latency_ms=0.0,
+        )  # fmt: skip
+        session.add(row)
+        session.flush()
+        return row.id
+
+
 def show(url: str, proposal_id: int) -> None:
     """Marks a proposal served to a person, as the run page or `GET /api/runs/{id}/proposal` do."""
     with write_session(url) as session:
@@ -156,12 +173,16 @@ def add_episodes(
             )
 
 
-def serve_live(tmp: Path, db_url: str) -> Iterator[LiveServer]:
-    """A real server and one worker on the database at `db_url`, stopped afterwards."""
-    server = LiveServer(tmp, token=TOKEN, database_url=db_url)
+def serve_live(
+    tmp: Path, db_url: str | None = None, workers: int = 1, **options: object
+) -> Iterator[LiveServer]:
+    """A real server and `workers` workers on the database at `db_url` (a SQLite file under
+    `tmp` when None), stopped afterwards; `options`: more `LiveServer` fields."""
+    server = LiveServer(tmp, token=TOKEN, database_url=db_url, **options)  # type: ignore[arg-type]
     upgrade_database(server.db_url)
     server.start_server()
-    server.start_worker()
+    if workers:
+        server.start_workers(workers)
     try:
         yield server
     finally:

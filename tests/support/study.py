@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterable
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing import get_context
+from pathlib import Path
 
 from sqlalchemy import func, select
 
@@ -15,6 +17,7 @@ from app.core.db import read_session
 from app.models import DecisionRow, LeaseRow, ProposalRow, Run
 from app.worker.replay import replay
 from tests.support.servers import LiveServer
+from trainer.experiments.runs import RunData
 
 
 def oversee(
@@ -172,3 +175,22 @@ class Study:
             "overlapping_leases": overlaps,
             "errors": self.errors,
         }
+
+
+def report_numbers(runs: Iterable[RunData]) -> dict:
+    """What a reproduction's report is built from, by (condition, seed), less the wall time."""
+    return {
+        (run.condition, run.seed): (
+            {k: v for k, v in run.summary.items() if k != "wall_seconds"},
+            run.episodes.tolist(),
+            run.cumulative_catastrophes.tolist(),
+            run.eval_episodes.tolist(),
+            run.eval_returns.tolist(),
+        )  # fmt: skip
+        for run in runs
+    }
+
+
+def report_without_wall_time(out: Path) -> str:
+    """REPORT.md up to its table of costs (whose wall seconds differ between any two runs)."""
+    return (out / "REPORT.md").read_text().split("## Oversight and cost")[0]
