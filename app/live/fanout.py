@@ -38,7 +38,7 @@ unloaded in 30 of 40 samples, and most frames drawn were never seen)."""
 PERSON_VERDICT_HOLD_S = 0.3
 """After a person's decision the next proposal usually follows within a tenth of a second: the
 decided frame is shown only if it has not come by then (a refit, the run's end, no worker)."""
-DRAWING_POLL_S = 0.05
+FETCH_POLL_S = 0.05
 """How often a verdict waiting for the last frame's fetch looks again."""
 FETCH_WAIT_S = 3.0
 """The longest a blocker's verdict waits for a page to fetch the frame sent before it (a page
@@ -153,7 +153,7 @@ class RunView:
                     since = max(since, fetched)
             if now - since < VERDICT_PACE_S:
                 new.frame_key = old.frame_key
-                self._frame_due = max(since + VERDICT_PACE_S, now + DRAWING_POLL_S)
+                self._frame_due = max(since + VERDICT_PACE_S, now + FETCH_POLL_S)
                 return
         self._frame_at = now
         self._sent = None

@@ -193,15 +193,14 @@ class Renderer:
                 self._cache.popitem(last=False)
         return png
 
-    def draw_ahead(self, *args: Any) -> Future[bytes] | None:
+    def draw_ahead(self, *args: Any) -> None:
         """Starts drawing a frame a page is about to ask for (the live stream is sending it), so
-        its drawing overlaps the stream's message; returns at once (the drawing, to wait on),
-        errors are the request's."""
+        its drawing overlaps the stream's message; returns at once (the page's request waits for
+        this drawing, and reports any error)."""
         if self._closed:
-            return None
+            return
         future = self._ahead.submit(self.frame, *args, fetched=False)
-        future.add_done_callback(lambda f: f.exception())  # its request reports any error
-        return future
+        future.add_done_callback(lambda f: f.exception())
 
     def _call(self, request: dict[str, Any]) -> dict[str, Any]:
         if self._closed:

@@ -47,8 +47,10 @@ def no_worker(tmp_path: Path) -> Iterator[LiveServer]:
     yield from serve_live(tmp_path, workers=0)
 
 
-def blocker_deciding(url: str, run_id: int, stop: threading.Event) -> list[int]:
-    """Stores a verdict every `EVERY_S` until `stop`; returns their seqs (in a thread)."""
+def blocker_deciding(
+    url: str, run_id: int, stop: threading.Event
+) -> tuple[list[int], threading.Thread]:
+    """Stores a verdict every `EVERY_S` until `stop`, in a thread: their seqs, and the thread."""
     seqs: list[int] = []
 
     def loop() -> None:
@@ -60,8 +62,9 @@ def blocker_deciding(url: str, run_id: int, stop: threading.Event) -> list[int]:
             seq += 1
             time.sleep(EVERY_S)
 
-    threading.Thread(target=loop, daemon=True).start()
-    return seqs
+    thread = threading.Thread(target=loop, daemon=True)
+    thread.start()
+    return seqs, thread
 
 
 def sign_in(server: LiveServer, page, name: str, run_id: int) -> None:  # noqa: ANN001
@@ -96,7 +99,7 @@ def test_verdicts_stream_without_a_layout_jump_or_a_frame_never_shown(
     expect(page.locator("body")).to_have_attribute("data-stream", "open", timeout=30000)
 
     stop = threading.Event()
-    seqs = blocker_deciding(url, run_id, stop)
+    seqs, deciding = blocker_deciding(url, run_id, stop)
     samples = []
     try:
         until = time.monotonic() + VERDICTS_S
@@ -105,7 +108,15 @@ def test_verdicts_stream_without_a_layout_jump_or_a_frame_never_shown(
             page.wait_for_timeout(SAMPLE_MS)
     finally:
         stop.set()
-    expect(page.locator(".frame-panel")).to_have_attribute("data-seq", str(seqs[-1]))
+        deciding.join()  # its last verdict stored: `seqs[-1]` is the newest
+    # Sampled on while the stream catches up with the newest verdict (the frames before it are
+    # shown for the pace too).
+    newest = page.locator(".frame-panel")
+    until = time.monotonic() + 15
+    while newest.get_attribute("data-seq") != str(seqs[-1]) and time.monotonic() < until:
+        samples.append(page.evaluate(SAMPLE))
+        page.wait_for_timeout(SAMPLE_MS)
+    expect(newest).to_have_attribute("data-seq", str(seqs[-1]))
     page.wait_for_function(FRAME_LOADED)
     samples.append(page.evaluate(SAMPLE))
 
