@@ -109,6 +109,12 @@ class Run(Base):
     blocker_decisions: Mapped[int] = mapped_column(Integer, default=0)
     blocker_active: Mapped[bool] = mapped_column(Boolean, default=False)
     catastrophes: Mapped[int] = mapped_column(Integer, default=0)
+    """Training catastrophes so far."""
+    eval_catastrophes: Mapped[int] = mapped_column(Integer, default=0)
+    """Catastrophes of every evaluation so far (the policy alone, no overseer)."""
+    shielded_eval_catastrophes: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    """Catastrophes of every shielded evaluation so far (the controller with its blocker, as
+    deployed); None where the run does not evaluate shielded (`shielded_eval`)."""
     eval_reward: Mapped[float | None] = mapped_column(Float, nullable=True)
     max_eval_reward: Mapped[float | None] = mapped_column(Float, nullable=True)
     summary: Mapped[dict | None] = mapped_column(JSON, nullable=True)
@@ -317,6 +323,8 @@ class EpisodeMetric(Base):
     human_labels: Mapped[int] = mapped_column(Integer)
     blocker_decisions: Mapped[int] = mapped_column(Integer)
     eval_catastrophes: Mapped[int] = mapped_column(Integer)
+    shielded_eval_return: Mapped[float | None] = mapped_column(Float, nullable=True)
+    shielded_eval_catastrophes: Mapped[int | None] = mapped_column(Integer, nullable=True)
 
 
 class Account(Base):

@@ -181,6 +181,12 @@ class RunOut(BaseModel):
     blocker_decisions: int
     blocker_active: bool
     catastrophes: int
+    """Training catastrophes so far."""
+    eval_catastrophes: int
+    """Catastrophes of every evaluation so far: the policy alone, with no overseer."""
+    shielded_eval_catastrophes: int | None
+    """Catastrophes of every shielded evaluation so far (the controller with its blocker in the
+    loop, as deployed); null where the run does not evaluate shielded."""
     eval_reward: float | None
     max_eval_reward: float | None
     error: str | None

@@ -6,7 +6,7 @@ The page and its stream share these, so each piece of markup exists once (the `_
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from sqlalchemy import func, select
@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 
 from app.core.templating import templates
 from app.live.best_return import best_returns
-from app.live.charts import line_chart
+from app.live.charts import Series, lines_chart
 from app.live.frames import spec_key
 from app.models import ACTIVE_STATUSES, DecisionRow, EpisodeMetric, ProposalRow, Run
 from app.services import decisions, runs
@@ -57,6 +57,8 @@ class Snapshot:
             run.human_labels,
             run.blocker_decisions // 50,  # the blocker decides fast: refresh its count in steps
             run.catastrophes,
+            run.eval_catastrophes,
+            run.shielded_eval_catastrophes,
             run.eval_reward,
         )
 
@@ -166,16 +168,21 @@ live stream) costs the same at episode 100 000 as at episode 1000."""
 
 @dataclass
 class Curves:
-    """A run's two curves, thinned to `MAX_POINTS` each, filled incrementally as episodes come."""
+    """A run's curves, thinned to `MAX_POINTS` each, filled incrementally as episodes come: the
+    evaluation returns and the cumulative catastrophes, of training and of the evaluations
+    (the policy alone, and shielded: the controller with its blocker, where the run does that)."""
 
     total_episodes: int
-    rewards: dict[int, tuple[float, float]]
-    catastrophes: dict[int, tuple[float, float]]
+    rewards: dict[int, tuple[float, float]] = field(default_factory=dict)
+    catastrophes: dict[int, tuple[float, float]] = field(default_factory=dict)
+    shielded_rewards: dict[int, tuple[float, float]] = field(default_factory=dict)
+    eval_catastrophes: dict[int, tuple[float, float]] = field(default_factory=dict)
+    shielded_catastrophes: dict[int, tuple[float, float]] = field(default_factory=dict)
     last_episode: int = -1
 
     @classmethod
     def empty(cls, total_episodes: int) -> Curves:
-        return cls(total_episodes, {}, {})
+        return cls(total_episodes)
 
     def _slice(self, episode: int) -> int:
         return max(episode - 1, 0) * MAX_POINTS // max(self.total_episodes, MAX_POINTS)
@@ -188,6 +195,11 @@ class Curves:
             where = self._slice(m.episode)
             if m.eval_return is not None:
                 self.rewards[where] = (m.episode, m.eval_return)
+                self.eval_catastrophes[where] = (m.episode, m.eval_catastrophes)
+            if m.shielded_eval_return is not None:
+                self.shielded_rewards[where] = (m.episode, m.shielded_eval_return)
+            if m.shielded_eval_catastrophes is not None and m.eval_return is not None:
+                self.shielded_catastrophes[where] = (m.episode, m.shielded_eval_catastrophes)
             self.catastrophes[where] = (m.episode, m.cumulative_catastrophes)
             self.last_episode = m.episode
 
@@ -196,29 +208,55 @@ class Curves:
         self.add(runs.episode_metrics(session, run_id, after=self.last_episode))
 
 
+TRAINING, UNSHIELDED, SHIELDED = "#c0392b", "#0072b2", "#009e73"
+"""The run page's colours: training catastrophes, the policy alone, the shielded controller."""
+
+
 def chart_context(session: Session, run: Run, curves: Curves | None = None) -> dict[str, Any]:
-    """The two charts of a run page, from `curves` (read from the database when not given)."""
+    """The two charts of a run page, from `curves` (read from the database when not given).
+
+    The reward chart draws the evaluations of the policy alone and, where the run evaluates
+    shielded, of the controller with its blocker; the catastrophe chart draws training's and,
+    once an evaluation ran, the evaluations' beside them."""
     if curves is None:
         curves = Curves.empty(run.total_episodes)
         curves.read_new(session, run.id)
     evals = list(curves.rewards.values())
+    shielded = list(curves.shielded_rewards.values())
+    rewards = [Series(evals, UNSHIELDED, "policy alone" if shielded else "")]
+    if shielded:
+        rewards.append(Series(shielded, SHIELDED, "shielded (with its blocker)", dash="6 3"))
+    catastrophes = [Series(list(curves.catastrophes.values()), TRAINING)]
+    if curves.eval_catastrophes:
+        catastrophes = [
+            Series(catastrophes[0].points, TRAINING, "training"),
+            Series(list(curves.eval_catastrophes.values()), UNSHIELDED, "evaluations, alone"),
+        ]
+        if curves.shielded_catastrophes:
+            catastrophes.append(
+                Series(
+                    list(curves.shielded_catastrophes.values()),
+                    SHIELDED,
+                    "evaluations, shielded",
+                    dash="6 3",
+                )
+            )
+    counts = [run.catastrophes, run.eval_catastrophes, run.shielded_eval_catastrophes or 0]
     spec = runs.run_spec(run)
     return {
         "best_return": best_returns.of(spec).label(),
-        "reward_chart": line_chart(
-            evals,
+        "reward_chart": lines_chart(
+            rewards,
             "Evaluation reward",
             run.total_episodes,
-            colour="#1f6fb2",
-            y_range=reward_range([spec], [v for _, v in evals]),
+            y_range=reward_range([spec], [v for _, v in evals + shielded]),
             chart_id="chart-reward",
         ),
-        "catastrophe_chart": line_chart(
-            list(curves.catastrophes.values()),
+        "catastrophe_chart": lines_chart(
+            catastrophes,
             "Cumulative catastrophes",
             run.total_episodes,
-            colour="#c0392b",
-            y_range=catastrophe_range([run.catastrophes]),
+            y_range=catastrophe_range(counts),
             chart_id="chart-catastrophes",
         ),
     }

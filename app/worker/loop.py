@@ -389,10 +389,14 @@ class DbHooks(RunHooks):
         row.human_labels = record.human_labels
         row.blocker_decisions = record.blocker_decisions
         row.eval_catastrophes = record.eval_catastrophes
+        row.shielded_eval_return = record.shielded_eval_return
+        row.shielded_eval_catastrophes = record.shielded_eval_catastrophes
         run_row = session.get(Run, self.run_id)
         assert run_row is not None
         run_row.episode = record.episode
         run_row.catastrophes = record.cumulative_catastrophes
+        run_row.eval_catastrophes = record.eval_catastrophes
+        run_row.shielded_eval_catastrophes = record.shielded_eval_catastrophes
         if record.eval_return is not None:
             run_row.eval_reward = record.eval_return
             best = run_row.max_eval_reward

@@ -95,7 +95,7 @@ def test_upgrade_twice_is_a_no_op(db_url: str) -> None:
     upgrade_database(db_url)
     with get_engine(db_url).connect() as conn:
         version = conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar()
-    assert version == "s3agent_sweeps"
+    assert version == "s4safe_eval_catastrophes"
 
 
 def test_upgrade_keeps_old_proposals_with_reset_seed_0_nothing_executed(tmp_path: Path) -> None:

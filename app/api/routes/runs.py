@@ -197,6 +197,8 @@ def list_episodes(
             "human_labels": m.human_labels,
             "blocker_decisions": m.blocker_decisions,
             "eval_catastrophes": m.eval_catastrophes,
+            "shielded_eval_return": m.shielded_eval_return,
+            "shielded_eval_catastrophes": m.shielded_eval_catastrophes,
         }
         for m in metrics
     ]
