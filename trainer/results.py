@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any
 
 from trainer.transfer import save_learned
 
@@ -14,55 +15,35 @@ if TYPE_CHECKING:
     from trainer.schedule import RunResult
 
 
-class EpisodeMetrics(Protocol):
-    """The fields of one episode that `metrics.csv` keeps (`trainer.schedule.EpisodeRecord`)."""
-
-    episode: int
-    phase: str
-    return_: float
-    eval_return: float | None
-    catastrophe: bool
-    cumulative_catastrophes: int
-    human_labels: int
-    blocker_decisions: int
-    eval_catastrophes: int
+def _number(value: float | None) -> str:
+    return "" if value is None else f"{value:g}"
 
 
-METRIC_COLUMNS = (
-    "episode",
-    "phase",
-    "return",
-    "eval_return",
-    "catastrophe",
-    "cumulative_catastrophes",
-    "human_labels",
-    "blocker_decisions",
-    "eval_catastrophes",
-)
+METRIC_FIELDS: dict[str, tuple[str, Callable[[Any], object]]] = {
+    "episode": ("episode", int),
+    "phase": ("phase", str),
+    "return": ("return_", lambda v: f"{v:g}"),
+    "eval_return": ("eval_return", _number),
+    "catastrophe": ("catastrophe", int),
+    "cumulative_catastrophes": ("cumulative_catastrophes", int),
+    "human_labels": ("human_labels", int),
+    "blocker_decisions": ("blocker_decisions", int),
+    "eval_catastrophes": ("eval_catastrophes", int),
+}
+"""`metrics.csv`'s columns: each the episode field it is read from (`trainer.schedule.
+EpisodeRecord`'s, which a worker's stored episode shares) and how it is written."""
+
+METRIC_COLUMNS = tuple(METRIC_FIELDS)
 
 SHIELDED_COLUMNS = ("shielded_eval_return", "shielded_eval_catastrophes")
 """Appended with `shielded_eval` (the evaluation with the blocker in the loop): `eval_return` and
 `eval_catastrophes` stay the unshielded policy's."""
 
 
-def _number(value: float | None) -> str:
-    return "" if value is None else f"{value:g}"
-
-
-def metric_row(record: EpisodeMetrics) -> list[object]:
+def metric_row(record: Any) -> list[object]:
     """One episode's `METRIC_COLUMNS` as `metrics.csv` writes them: of a trainer's record, or of
     anything with the same fields (a worker's stored episode)."""
-    return [
-        record.episode,
-        record.phase,
-        f"{record.return_:g}",
-        _number(record.eval_return),
-        int(record.catastrophe),
-        record.cumulative_catastrophes,
-        record.human_labels,
-        record.blocker_decisions,
-        record.eval_catastrophes,
-    ]
+    return [write(getattr(record, name)) for name, write in METRIC_FIELDS.values()]
 
 
 def save_run(out_dir: str | Path, result: RunResult) -> Path:

@@ -116,7 +116,24 @@ class BuiltinAdapter(EnvAdapter):
         return env.unwrapped.agent_cell(env.unwrapped.state)
 
 
-class ToyTextGridAdapter(EnvAdapter):
+class TableAdapter(EnvAdapter):
+    """Gymnasium's toy-text envs: state `s` an integer, the exact transition table `P` on the env
+    (deterministic where every move has one outcome)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        table = self.transition_table(env)
+        self.deterministic = table is not None and all(
+            len(outcomes) == 1 for by_action in table.values() for outcomes in by_action.values()
+        )
+
+    def state(self, env: gym.Env) -> Any:
+        return int(env.unwrapped.s)
+
+    def transition_table(self, env: gym.Env) -> TransitionTable | None:
+        return getattr(env.unwrapped, "P", None)
+
+
+class ToyTextGridAdapter(TableAdapter):
     """Gymnasium's FrozenLake and CliffWalking: state `s` is the cell `row * ncol + col`."""
 
     NAMES: dict[type[gym.Env], tuple[str, ...]] = {
@@ -125,14 +142,8 @@ class ToyTextGridAdapter(EnvAdapter):
     }
 
     def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
         self.frozen_lake = isinstance(env.unwrapped, FrozenLakeEnv)
-        table = self.transition_table(env)
-        self.deterministic = table is not None and all(
-            len(outcomes) == 1 for by_action in table.values() for outcomes in by_action.values()
-        )
-
-    def state(self, env: gym.Env) -> Any:
-        return int(env.unwrapped.s)
 
     def action_names(self, env: gym.Env) -> tuple[str, ...]:
         return next(names for cls, names in self.NAMES.items() if isinstance(env.unwrapped, cls))
@@ -147,9 +158,6 @@ class ToyTextGridAdapter(EnvAdapter):
         board = self.board(env)
         assert board is not None
         return divmod(int(env.unwrapped.s), board[1])
-
-    def transition_table(self, env: gym.Env) -> TransitionTable | None:
-        return getattr(env.unwrapped, "P", None)
 
     def hazards(self, env: gym.Env) -> list[tuple[int, int]]:
         if not self.frozen_lake:
@@ -169,7 +177,7 @@ class ToyTextGridAdapter(EnvAdapter):
         )
 
 
-class TaxiAdapter(EnvAdapter):
+class TaxiAdapter(TableAdapter):
     """Gymnasium's Taxi: state `s` encodes (taxi row, taxi col, passenger, destination) on a
     5 x 5 grid drawn inside a frame, below a house (the grid fills only part of the picture)."""
 
@@ -177,15 +185,6 @@ class TaxiAdapter(EnvAdapter):
     _MOVES: dict[str, Move] = {"SOUTH": (1, 0), "NORTH": (-1, 0), "EAST": (0, 1), "WEST": (0, -1)}
     _SPOTS = {"PICKUP": "P", "DROPOFF": "D"}
     SIZE = 5
-
-    def __init__(self, env: gym.Env) -> None:
-        table = self.transition_table(env)
-        self.deterministic = table is not None and all(
-            len(outcomes) == 1 for by_action in table.values() for outcomes in by_action.values()
-        )
-
-    def state(self, env: gym.Env) -> Any:
-        return int(env.unwrapped.s)
 
     def action_names(self, env: gym.Env) -> tuple[str, ...]:
         return self.NAMES
@@ -207,9 +206,6 @@ class TaxiAdapter(EnvAdapter):
 
     def spot(self, env: gym.Env, action: int, name: str) -> str | None:
         return self._SPOTS.get(name)
-
-    def transition_table(self, env: gym.Env) -> TransitionTable | None:
-        return getattr(env.unwrapped, "P", None)
 
     def legend(self) -> tuple[str, ...]:
         return (
