@@ -7,7 +7,10 @@ episode left, and the predicted next observation of every move the person blocke
 labels the state it leads to"). A move is predicted by, in order:
 - its own executed outcome (exact);
 - an action that changed nothing on every try so far (at least `NOOP_TRIES`): nothing changes
-  (Minigrid's `toggle` / `pickup` / `drop` / `done` on LavaGap, before any model is fitted);
+  (Minigrid's `toggle` / `pickup` / `drop` / `done` on LavaGap, before any model is fitted). Not
+  on a single one-hot state: there a move that changed nothing met a wall, and the same move
+  elsewhere goes on (UP tried only along FrozenLake's top row is no no-op below it, where it
+  can lead into a hole: a catastrophe on FrozenLake8x8 seed 4 came from that);
 - on a single one-hot state (a `Discrete` cell: FrozenLake, GridWorld), the action's most common
   index step among the executed moves (RIGHT is +1, DOWN +8 on an 8x8 lake): a one-hot network
   cannot say where an unexecuted move goes, and the labels never execute a blocked one;
@@ -124,7 +127,7 @@ class OutcomeMemory:
 
     def _predict_unexecuted(self, obs: np.ndarray, action: int) -> Prediction | None:
         action = int(action)
-        if self._tries[action] >= NOOP_TRIES and self._changes[action] == 0:
+        if not self.one_cell and self._tries[action] >= NOOP_TRIES and not self._changes[action]:
             return obs, None
         if self.one_cell and self._steps[action]:
             step = self._steps[action].most_common(1)[0][0]

@@ -119,24 +119,59 @@ def test_a_substitute_is_never_a_move_the_person_blocked():
 # ---- 2. spend the budget where it matters ----
 
 
+TOGGLE, FORWARD = 5, 2
+"""Minigrid's actions: `toggle` changes nothing on LavaGap (no door), `forward` moves."""
+
+
+def lava_views():
+    """LavaGapS5's first view, and the view one step forward (a different observation)."""
+    spec = resolve_env("minigrid:MiniGrid-LavaGapS5-v0", None, "terminated-without-reward")
+    env = spec.make()
+    first, _ = env.reset(seed=0)
+    moved, *_ = env.step(FORWARD)
+    env.close()
+    return spec, spec.codec.encode(first), spec.codec.encode(moved)
+
+
 def test_a_no_op_move_is_not_asked():
-    """A move that changed nothing on every try (UP in a one-row corridor) is allowed unasked."""
-    spec = corridor_spec()
+    """A move that changed nothing on every try (`toggle` on LavaGap) is allowed unasked, in a
+    view it was never tried in."""
+    spec, first, moved = lava_views()
     asked = {}
     for skip in (False, True):
         memory = OutcomeMemory(spec)
-        for index in (2, 3, 2):
-            memory.observe(cell(spec, index), UP, cell(spec, index), False, False)
+        memory.observe(first, FORWARD, moved, False, False)
+        for _ in range(3):
+            memory.observe(first, TOGGLE, first, False, False)
         human = CountingHuman(spec)
         oversight = ActiveOversight(
             spec, human, 10, torch.Generator().manual_seed(0), startup=10, memory=memory,
             skip_noops=skip,
         )  # fmt: skip
-        decision = oversight.decide(proposal(spec, 1, UP))
+        decision = oversight.decide(Proposal(0, 1, 1, "random", None, moved, TOGGLE))
         assert not decision.block
-        asked[skip] = (human.asked, decision.decided_by, oversight.predicted["noop"])
-    assert asked[False] == ([(1, UP)], "human", 0)
-    assert asked[True] == ([], "blocker", 1)
+        asked[skip] = (len(human.asked), decision.decided_by, oversight.predicted["noop"])
+    assert asked[False] == (1, "human", 0)
+    assert asked[True] == (0, "blocker", 1)
+
+
+def test_a_move_that_met_a_wall_is_no_no_op_elsewhere():
+    """On a one-hot lake, UP tried only along the top row changed nothing (the edge); below, UP
+    from cell 27 leads into the hole at 19: it must be asked, not skipped as a no-op (FrozenLake8x8
+    active seed 4's one catastrophe, episode 1)."""
+    spec = lake8_spec()
+    memory = OutcomeMemory(spec)
+    for index in (1, 1, 2, 2, 2):  # the run's five tries of UP, from cells 1 and 2
+        memory.observe(cell(spec, index), UP, cell(spec, index), False, False)
+    assert memory.verdict(cell(spec, 27), UP) is None
+    assert memory.verdict(cell(spec, 2), UP) == "noop"  # where it was tried: its own outcome
+    human = CountingHuman(spec)
+    oversight = ActiveOversight(
+        spec, human, 10, torch.Generator().manual_seed(0), startup=10, memory=memory,
+        skip_noops=True, hazard_rule=True,
+    )  # fmt: skip
+    decision = oversight.decide(proposal(spec, 27, UP))
+    assert (decision.decided_by, human.asked) == ("human", [(27, UP)])
 
 
 def paced_overseer(pace: float) -> tuple[ActiveOversight, CountingHuman]:
