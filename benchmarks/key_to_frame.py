@@ -7,7 +7,8 @@ image, and split where the time goes, from the browser's resource timings:
 - `to_post`: keydown -> the decision's POST goes out (the page's own work);
 - `post`: the POST's round trip (the server stores the decision);
 - `to_swap`: its answer -> the stream swaps the next proposal in (the worker proposes, the
-  stream reads and sends it);
+  stream reads and sends it), split into `to_message` (its answer -> the stream's message
+  arrives) and `swap` (the message -> the new panel is in the page: htmx's work);
 - `to_image`: the swap -> the image's request goes out;
 - `image`: the frame's round trip (drawing it);
 - the total, `press_to_loaded`.
@@ -35,6 +36,9 @@ PROBE = """() => {
   window.presses = [];
   const live = document.getElementById('live');
   let pending = null;
+  let message = null;
+  document.addEventListener('htmx:sse:before:message',
+                            () => { message = performance.now(); }, true);
   document.addEventListener('keydown', (e) => {
     if (e.key !== 'a' || e.repeat) return;
     const panel = document.querySelector('.frame-panel');
@@ -47,6 +51,8 @@ PROBE = """() => {
     if (!panel || panel.dataset.proposalId === pending.id || !img || pending.swap) return;
     const p = pending;
     p.swap = performance.now();
+    p.message = message;
+    p.origin = performance.timeOrigin;
     p.src = img.src;
     const done = () => {
       p.loaded = performance.now();
@@ -92,9 +98,10 @@ def measure(browser, live, presses: int) -> dict:  # noqa: ANN001
     page.click("button[type=submit]")
     expect(page.locator("#approve")).to_be_enabled(timeout=60000)
     page.evaluate(PROBE)
-    names = ("to_post", "post", "to_swap", "to_image", "image")
+    names = ("to_post", "post", "to_swap", "to_message", "swap", "to_image", "image")
     parts: dict[str, list[float]] = {k: [] for k in names}
     totals = []
+    raw: list[dict] = []
     for n in range(presses):
         expect(page.locator("#approve")).to_be_enabled(timeout=60000)
         page.keyboard.press("a")
@@ -102,22 +109,29 @@ def measure(browser, live, presses: int) -> dict:  # noqa: ANN001
         page.wait_for_function("(n) => window.presses.length > n", arg=n, timeout=60000)
         p = page.evaluate("(n) => window.presses[n]", n)
         t = page.evaluate(TIMINGS, p)
+        raw.append({**p, **t})
         totals.append(p["loaded"] - p["t0"])
         if t["post"] and t["image"]:
             parts["to_post"].append(t["post"][0] - p["t0"])
             parts["post"].append(t["post"][1] - t["post"][0])
             parts["to_swap"].append(p["swap"] - t["post"][1])
+            if p.get("message") is not None and p["message"] >= t["post"][1]:
+                parts["to_message"].append(p["message"] - t["post"][1])
+                parts["swap"].append(p["swap"] - p["message"])
             parts["to_image"].append(t["image"][0] - p["swap"])
             parts["image"].append(t["image"][1] - t["image"][0])
     page.close()
     return {"press_to_loaded_ms": summary(totals), "presses": len(totals),
-            **{f"{k}_ms": summary(v) for k, v in parts.items() if v}}  # fmt: skip
+            **{f"{k}_ms": summary(v) for k, v in parts.items() if v}, "raw": raw}  # fmt: skip
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presses", type=int, default=60)
     parser.add_argument("--repo", type=Path, default=Path(__file__).resolve().parents[1])
+    parser.add_argument(
+        "--raw", type=Path, help="also write each press's page timings (epoch: `origin`) here"
+    )
     args = parser.parse_args()
     sys.path.insert(0, str(args.repo.resolve()))
     from playwright.sync_api import sync_playwright
@@ -140,6 +154,9 @@ def main() -> None:
         finally:
             browser.close()
             live.stop()
+    raw = result.pop("raw")
+    if args.raw:
+        args.raw.write_text(json.dumps(raw))
     load = [round(v, 2) for v in os.getloadavg()]
     print(json.dumps({"repo": str(args.repo), **result, "load_average": load}, indent=1))
 
