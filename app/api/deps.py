@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from datetime import timedelta
 from typing import Annotated
 
+import anyio
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import select
@@ -35,6 +36,9 @@ DATABASE_AWAY = "the database is busy or away; try again"
 RETRY_AFTER_S = 1
 BEARER_IDENTITY = "bearer_identity"
 """Where `app.api.guard` leaves the owner of a write's Bearer token in the request's state."""
+GUARD_SESSION = "guard_session"
+"""Where `app.api.guard` leaves the browser session it found valid for a write, so the route
+does not read it again (a decision's round trip read it twice)."""
 
 
 class SignInRequired(Exception):  # noqa: N818 - a redirect signal for pages
@@ -109,14 +113,26 @@ _bearer_scheme = HTTPBearer(
 )
 
 
+BearerDep = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer_scheme)]
+"""The request's Bearer credentials, if any (and the security scheme in the OpenAPI schema)."""
+
+
 def api_overseer(
-    request: Request,
-    settings: SettingsDep,
-    session: SessionDep,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer_scheme)],
+    request: Request, settings: SettingsDep, session: SessionDep, credentials: BearerDep
 ) -> Identity:
     """Who is calling the API: a Bearer token, or a browser session (with its CSRF token in
     `X-CSRF-Token` on writes)."""
+    return identify_caller(request, settings, session, credentials)
+
+
+def identify_caller(
+    request: Request,
+    settings: Settings,
+    session: Session,
+    credentials: HTTPAuthorizationCredentials | None,
+) -> Identity:
+    """`api_overseer`'s check, for a route that reads in one thread of its own (a frame: each
+    dependency run in the thread pool is one more hop on a busy machine)."""
     if credentials is not None:
         who = getattr(request.state, BEARER_IDENTITY, None) or identify(
             session, settings, credentials.credentials
@@ -129,7 +145,7 @@ def api_overseer(
                 headers={"WWW-Authenticate": "Bearer"},
             )
         return who
-    row = browser_session(request, settings, session)
+    row = getattr(request.state, GUARD_SESSION, None) or browser_session(request, settings, session)
     if row is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
@@ -165,12 +181,21 @@ AdminDep = Annotated[Identity, Depends(api_admin)]
 """The signed-in admin calling the API (403 for an overseer)."""
 
 
-def page_session(request: Request, settings: SettingsDep, session: SessionDep) -> OverseerSession:
-    """The browser session of a page request, or a redirect to the sign-in page."""
-    row = browser_session(request, settings, session)
+async def page_session(request: Request, settings: SettingsDep) -> OverseerSession:
+    """The browser session of a page request, or a redirect to the sign-in page. A write's was
+    checked by the guard a moment ago (`GUARD_SESSION`); anything else is read in the thread
+    pool."""
+    row = getattr(request.state, GUARD_SESSION, None)
+    if row is None:
+        row = await anyio.to_thread.run_sync(_read_browser_session, request, settings)
     if row is None:
         raise SignInRequired()
     return row
+
+
+def _read_browser_session(request: Request, settings: Settings) -> OverseerSession | None:
+    with read_session(settings.database_url) as session:
+        return browser_session(request, settings, session)
 
 
 PageSessionDep = Annotated[OverseerSession, Depends(page_session)]

@@ -26,6 +26,7 @@ from starlette.requests import Request
 from app.api.deps import (
     BEARER_IDENTITY,
     DATABASE_AWAY,
+    GUARD_SESSION,
     INVALID_TOKEN,
     RETRY_AFTER_S,
     SAFE_METHODS,
@@ -163,8 +164,9 @@ class Guard:
 
     async def _authenticated(self, request: Request) -> bool:
         """A valid Bearer token, else a valid browser session (the routes then check the
-        session's CSRF token, and everything else, as before). The token's owner is kept in the
-        request's state (`BEARER_IDENTITY`), so the route does not look the token up again."""
+        session's CSRF token, and everything else, as before). The token's owner, or the
+        session, is kept in the request's state (`BEARER_IDENTITY`, `GUARD_SESSION`), so the
+        route does not look it up again."""
         scheme, _, credentials = request.headers.get("authorization", "").partition(" ")
         bearer = scheme.lower() == "bearer" and bool(credentials)
 
@@ -176,7 +178,9 @@ class Guard:
                     if who is None:
                         refuse_token(request)  # 429 past the limit
                     return who is not None
-                return browser_session(request, self.settings, session) is not None
+                row = browser_session(request, self.settings, session)
+                setattr(request.state, GUARD_SESSION, row)
+                return row is not None
 
         if bearer and is_admin_token(self.settings, credentials):
             return lookup()  # no database read for the admin's token

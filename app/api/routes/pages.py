@@ -17,6 +17,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.api.deps import PageSessionDep, SessionDep, SettingsDep, check_csrf, require_admin
+from app.core.db import read_session
 from app.core.templating import templates
 from app.errors import (
     AlreadyDecidedError,
@@ -291,40 +292,48 @@ def compare_page(request: Request, session: SessionDep, me: PageSessionDep) -> R
 
 
 @router.post("/proposals/{proposal_id}/decide", response_class=HTMLResponse)
-def decide(
+async def decide(
     request: Request,
     proposal_id: int,
     settings: SettingsDep,
-    session: SessionDep,
     me: PageSessionDep,
     decision: Annotated[Literal["approve", "block"], Form()],
     csrf_token: Annotated[str, Form()] = "",
 ) -> Response:
-    """A person's decision from the run page; the stream then shows the next proposal."""
+    """A person's decision from the run page; the stream then shows the next proposal.
+
+    Async, with the database work in one thread: the decision is on the way from a person's key
+    to the next frame, and each part run in the thread pool was one more hop on a busy machine.
+    """
     check_csrf(me, csrf_token)
-    try:
-        decisions.decide(
+
+    def store() -> tuple[int, int]:
+        row = decisions.decide(
             settings.database_url,
             proposal_id,
             decision=decision,
             overseer=me.overseer,
             min_dwell_ms=settings.decision_dwell_ms,
         )
+        with read_session(settings.database_url) as session:
+            # The run's own number of the proposal, as its frame shows it (not the database id).
+            seq = session.scalar(select(ProposalRow.seq).where(ProposalRow.id == proposal_id))
+        return row.run_id, seq
+
+    run_id = None
+    try:
+        run_id, seq = await anyio.to_thread.run_sync(store)
     except (AlreadyDecidedError, NotShownError) as exc:
         context = {"kind": "error", "message": str(exc)}
         code = status.HTTP_409_CONFLICT
     else:
-        # The run's own number of the proposal, as its frame shows it (not the database id).
-        seq = session.scalar(select(ProposalRow.seq).where(ProposalRow.id == proposal_id))
         word = "Approved" if decision == "approve" else "Blocked"
         context = {"kind": decision, "message": f"{word} proposal {seq}."}
         code = status.HTTP_200_OK
     if _is_htmx(request):
         return templates.TemplateResponse(request, "_flash.html", context, status_code=code)
-    if code == status.HTTP_409_CONFLICT:  # said, not dropped by a redirect
+    if run_id is None:  # a 409: said, not dropped by a redirect
         context = {"code": code, "message": context["message"], "overseer": me.overseer,
                    "csrf_token": me.csrf_token}  # fmt: skip
         return templates.TemplateResponse(request, "error.html", context, status_code=code)
-    proposal = session.get(ProposalRow, proposal_id)
-    assert proposal is not None  # decisions.decide raised NotFoundError otherwise
-    return RedirectResponse(f"/runs/{proposal.run_id}", status.HTTP_303_SEE_OTHER)
+    return RedirectResponse(f"/runs/{run_id}", status.HTTP_303_SEE_OTHER)
