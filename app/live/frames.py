@@ -121,7 +121,7 @@ def board_picture(
 def _picture(spec: EnvSpec, frame: np.ndarray | None, found: Marks) -> Image.Image:
     if frame is None:
         board = Image.new("RGB", NO_PICTURE_PX, (235, 235, 235))
-        font = ImageFont.load_default(size=16)
+        font = _font(16)
         ImageDraw.Draw(board).text((12, 12), f"{spec.name} draws no picture", (80, 80, 80), font)
         return board
     board = Image.fromarray(frame)
@@ -194,10 +194,18 @@ def render_frame(
         text += f" by the {decided_by}" if decided_by == "blocker" else f" by {person}"
     if score is not None:
         text += f" (P(block) {score:.2f})"
-    font = ImageFont.load_default(size=20)
+    font = _font(20)
     text_colour = (0, 0, 0) if verdict == "pending" else (255, 255, 255)
     draw.text((12, board.height + BANNER_PX / 2), text, fill=text_colour, font=font, anchor="lm")
 
     out = io.BytesIO()
-    image.save(out, format="PNG", optimize=False, compress_level=3)
+    # Level 1: a gridworld frame took 6.9 ms to encode instead of 9.3 (level 3), 3 % larger;
+    # the frame is on the way from a person's key to the next decision.
+    image.save(out, format="PNG", optimize=False, compress_level=1)
     return out.getvalue()
+
+
+@lru_cache(maxsize=8)
+def _font(size: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
+    """Pillow's default font at `size` (loaded once: 0.75 ms a frame otherwise)."""
+    return ImageFont.load_default(size=size)

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
-from sqlalchemy import select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
@@ -137,6 +137,9 @@ class DatabaseOverseer:
         # next look; the looks remain, for a signal that was lost.
         self._signals = listener(lease.url)
         self.look_s = SIGNALLED_LOOK_S if self._signals.receives else poll_s
+        self._stored_upto: int | None = None
+        """The run's highest `seq` stored when this worker first looked: a proposal after it is
+        new (only the lease's holder stores a run's proposals), so it needs no look-up."""
         self._asked: dict[int, tuple[np.ndarray, int]] = {}
         """The (observation, action) of each proposal a person was asked, by seq: what a
         corrected label is about."""
@@ -161,6 +164,12 @@ class DatabaseOverseer:
         return retry_database(self.url, work, between=self.heartbeat.check)
 
     def _stored(self, seq: int) -> tuple[ProposalRow, DecisionRow | None] | None:
+        if self._stored_upto is None:
+            upto = select(func.max(ProposalRow.seq)).where(ProposalRow.run_id == self.run_id)
+            self._stored_upto = self._reader.scalar(upto)
+            self._stored_upto = -1 if self._stored_upto is None else self._stored_upto
+        if seq > self._stored_upto:
+            return None  # new: one read fewer between a person's decision and the next proposal
         stored = self._reader.scalars(
             select(ProposalRow).where(ProposalRow.run_id == self.run_id, ProposalRow.seq == seq)
         ).first()
