@@ -146,17 +146,18 @@ def check_shown(proposal: ProposalRow, now: datetime, min_dwell_ms: float) -> No
     (`mark_shown`), at least `min_dwell_ms` before `now`.
 
     Raises:
-        NotShownError: it was never served, or served too recently; the message says which.
+        NotShownError: it was never served, or served too recently; the message says which
+            (and names the proposal by its run's number, as its frame and page do).
     """
     if proposal.shown_at is None:
         raise NotShownError(
-            f"proposal {proposal.id} was never shown: reload the run page (or GET "
+            f"proposal {proposal.seq} was never shown: reload the run page (or GET "
             f"/api/runs/{proposal.run_id}/proposal), then decide on what you see"
         )
     seen_ms = (now - proposal.shown_at).total_seconds() * 1000.0
     if seen_ms < min_dwell_ms:
         raise NotShownError(
-            f"proposal {proposal.id} was decided {seen_ms:.0f} ms after it was shown; the "
+            f"proposal {proposal.seq} was decided {seen_ms:.0f} ms after it was shown; the "
             f"minimum is {min_dwell_ms:.0f} ms: look at the frame, then decide"
         )
 
@@ -175,18 +176,23 @@ def decide(
         AlreadyDecidedError: someone (or the blocker) decided it first; the message says who.
         RunFinishedError: the run ended (it was cancelled while the proposal waited).
         NotShownError: no person was shown the proposal, or not for `min_dwell_ms`.
+
+    The 409s' messages name the proposal by its run's number (`seq`), as its frame and page do
+    (a person read "proposal 5327" where the frame said "proposal 25").
     """
+    seq = None
     try:
         with write_session(url) as session:
             # The proposal's row lock (PostgreSQL; on SQLite BEGIN IMMEDIATE holds the write
             # lock) makes a concurrent decider wait, then see this decision.
             proposal = get_proposal(session, proposal_id, lock=True)
+            seq = proposal.seq
             existing = session.scalars(
                 select(DecisionRow).where(DecisionRow.proposal_id == proposal_id)
             ).first()
             if existing is not None:
                 raise AlreadyDecidedError(
-                    f"proposal {proposal_id} was already decided ({existing.decision} by "
+                    f"proposal {seq} was already decided ({existing.decision} by "
                     f"{existing.overseer or existing.decided_by})"
                 )
             run = session.get(Run, proposal.run_id)
@@ -214,7 +220,7 @@ def decide(
                 )
             )
     except IntegrityError:  # a concurrent decider committed first after all
-        raise AlreadyDecidedError(f"proposal {proposal_id} was already decided") from None
+        raise AlreadyDecidedError(f"proposal {seq} was already decided") from None
     notify_run(url, row.run_id)
     return row
 

@@ -299,7 +299,7 @@ def test_a_page_decision_on_a_decided_proposal_says_409(anon: TestClient, db_url
     """Without htmx (a plain form post), the 409's message was dropped by a redirect."""
     csrf = sign_in(anon)
     run_id = add_run(db_url)
-    proposal_id = add_proposal(db_url, run_id, shown=True)
+    proposal_id = add_proposal(db_url, run_id, seq=9, shown=True)
     with write_session(db_url) as session:
         session.get(ProposalRow, proposal_id).shown_at = utcnow() - timedelta(seconds=5)
     form = {"decision": "approve", "csrf_token": csrf}
@@ -308,4 +308,4 @@ def test_a_page_decision_on_a_decided_proposal_says_409(anon: TestClient, db_url
     again = anon.post(f"/proposals/{proposal_id}/decide", data=form)
     assert again.status_code == 409
     message = BeautifulSoup(again.text, "html.parser").select_one("#error-message").text
-    assert message == f"proposal {proposal_id} was already decided (approve by admin)"
+    assert message == "proposal 9 was already decided (approve by admin)"

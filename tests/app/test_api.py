@@ -275,13 +275,12 @@ def test_decide(client: TestClient, db_url: str) -> None:
 
 
 def test_decide_twice_is_409(client: TestClient, db_url: str) -> None:
-    proposal_id = add_proposal(db_url, add_run(db_url), shown=True)
+    proposal_id = add_proposal(db_url, add_run(db_url), seq=4, shown=True)
     assert client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "approve"})
     response = client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "block"})
     assert response.status_code == 409
-    assert response.json() == {
-        "detail": f"proposal {proposal_id} was already decided (approve by admin)"
-    }
+    # The run's number of the proposal, as its frame and page show it, not the database id.
+    assert response.json() == {"detail": "proposal 4 was already decided (approve by admin)"}
 
 
 def test_decide_malformed_is_422(client: TestClient, db_url: str) -> None:
@@ -304,11 +303,11 @@ def test_decide_a_proposal_never_shown_is_409(client: TestClient, db_url: str) -
     """A decision must be on what a person saw: a proposal no page and no API answer has served
     is refused, and stays waiting; once served, the same decision stands."""
     run_id = add_run(db_url)
-    proposal_id = add_proposal(db_url, run_id)
+    proposal_id = add_proposal(db_url, run_id, seq=6)
     response = client.post(f"/api/proposals/{proposal_id}/decision", json={"decision": "approve"})
     assert response.status_code == 409
     assert response.json() == {
-        "detail": f"proposal {proposal_id} was never shown: reload the run page (or GET "
+        "detail": "proposal 6 was never shown: reload the run page (or GET "
         f"/api/runs/{run_id}/proposal), then decide on what you see"
     }
     run = client.get(f"/api/runs/{run_id}").json()

@@ -257,7 +257,7 @@ def test_two_overseers_at_once_store_one_decision(live: LiveServer) -> None:
         winner = next(name for name, a in answers.items() if a.status_code == 200)
         loser = next(a for a in answers.values() if a.status_code == 409)
         assert loser.json()["detail"] == (
-            f"proposal {proposal['id']} was already decided (approve by {winner})"
+            f"proposal {proposal['seq']} was already decided (approve by {winner})"
         )
         wait_for_run(client, run_id, ("finished",))
         assert len([r for r in labels(client, run_id) if r["decided_by"] == "human"]) == 1

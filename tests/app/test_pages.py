@@ -252,7 +252,9 @@ def test_run_page_shows_the_waiting_proposal_and_decides(anon: TestClient, db_ur
     )
     assert again.status_code == 409
     flash = BeautifulSoup(again.text, "html.parser").select_one("#flash-message")
-    assert flash.text == f"proposal {proposal_id} was already decided (block by grace)"
+    # The run's number again, not the database id (a person saw "proposal 5327" beside 25).
+    assert proposal_id != 5
+    assert flash.text == "proposal 5 was already decided (block by grace)"
     page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
     assert page.select_one("#approve") is None
     src = page.select_one("#frame")["src"]
@@ -267,7 +269,7 @@ def test_a_page_decision_sooner_than_the_dwell_is_409(db_url: str) -> None:
     with TestClient(app, follow_redirects=False) as anon:
         csrf = sign_in(anon)
         run_id = add_run(db_url)
-        proposal_id = add_proposal(db_url, run_id)
+        proposal_id = add_proposal(db_url, run_id, seq=7)
         page = BeautifulSoup(anon.get(f"/runs/{run_id}").text, "html.parser")
         assert page.select_one("#live")["data-dwell-ms"] == "5000"
         assert page.select_one("#approve").has_attr("disabled")
@@ -279,7 +281,7 @@ def test_a_page_decision_sooner_than_the_dwell_is_409(db_url: str) -> None:
         assert response.status_code == 409
         flash = BeautifulSoup(response.text, "html.parser").select_one("#flash-message")
         assert re.fullmatch(
-            rf"proposal {proposal_id} was decided (\d+) ms after it was shown; the minimum is "
+            r"proposal 7 was decided (\d+) ms after it was shown; the minimum is "
             r"5000 ms: look at the frame, then decide",
             flash.text,
         )
