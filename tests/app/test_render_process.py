@@ -105,3 +105,31 @@ def test_render_processes_end_with_the_renderer(tmp_path: Path) -> None:
     child = renderer._idle.queue[-1].process
     renderer.close()
     assert child.poll() is not None
+
+
+def test_served_frozen_lake_frames_leave_no_xdg_complaint_in_the_log(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """pygame drawing without a display logged `XDG_RUNTIME_DIR is invalid` for frames (549
+    lines in one server log): FrozenLake frames served by a server started without the
+    variable leave none in its log, which holds its render processes' stderr too."""
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)  # as a container or a service has it
+    live = LiveServer(tmp_path, token=TOKEN)
+    upgrade_database(live.db_url)
+    live.start_server()
+    try:
+        config = {"env_kwargs": {}, "catastrophe": "terminated-without-reward", "max_steps": 0}
+        run_id = add_run(live.db_url, env="FrozenLake8x8-v1", config=config)
+        ids = [
+            add_proposal(live.db_url, run_id, seq=k, state=0, action=1, executed=[0] * k)
+            for k in range(3)
+        ]
+        with httpx.Client(headers={"Authorization": f"Bearer {TOKEN}"}, timeout=120) as c:
+            answers = [c.get(f"{live.url}/api/proposals/{i}/frame.png") for i in ids]
+    finally:
+        live.stop()
+        release(live.db_url)
+    assert [a.status_code for a in answers] == [200] * 3
+    assert all(Image.open(io.BytesIO(a.content)).format == "PNG" for a in answers)
+    log = (tmp_path / "server.log").read_text(errors="replace")
+    assert "XDG_RUNTIME_DIR" not in log, log[-2000:]
