@@ -12,8 +12,10 @@ agent proposed the same thing again) and the run arrives exactly where it stoppe
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -61,6 +63,11 @@ SIGNALLED_LOOK_S = 0.1
 look is only for a lost signal)."""
 HOLDER_CHECK_S = 0.25
 """How often a worker waiting for a person checks that the run is still its own (not cancelled)."""
+AFTER_HANDOVER_NICE = 19
+"""The CPU priority of a run past its handover under the paper's oversight (no person is asked
+again): its training, thousands of steps flat out, comes after every person's next proposal on
+other runs (4 workers on 2 cores, three of them past their handover, starved the fourth's
+person)."""
 
 
 def _as_stored(state: JsonState) -> JsonState:
@@ -315,6 +322,9 @@ class DbHooks(RunHooks):
     lease: Lease
     heartbeat: Heartbeat
     oracle: bool = False
+    lower_at_handover: bool = False
+    """Whether no person is asked after the handover: the run's thread then trains at
+    `AFTER_HANDOVER_NICE`."""
     _pending: list[tuple[TrainerProposal, TrainerDecision, tuple[int, list[int]]]] = field(
         default_factory=list
     )
@@ -360,6 +370,8 @@ class DbHooks(RunHooks):
     def on_blocker_training(self, n_labels: int) -> None:
         log.info("run %s: handover after %d labels, training the blocker", self.run_id, n_labels)
         self._set(status="training_blocker")
+        if self.lower_at_handover:
+            lower_this_thread(AFTER_HANDOVER_NICE)
 
     def on_blocker_ready(self) -> None:
         self._set(status="running", blocker_active=True)
@@ -457,7 +469,9 @@ def process_run(settings: Settings, lease: Lease, stop: threading.Event | None =
     heartbeat = Heartbeat(lease, settings.heartbeat_s, stop)
     heartbeat.start()
     notify_run(lease.url, lease.run_id)  # claimed: its pages show it running
-    hooks = DbHooks(lease, heartbeat, oracle=person == ORACLE)
+    # After the paper's handover no person is asked again (unless `ask_when_unseen` asks them).
+    alone = config.oversight == "paper" and not config.ask_when_unseen
+    hooks = DbHooks(lease, heartbeat, oracle=person == ORACLE, lower_at_handover=alone)
     # The oracle's run asks no one: the trainer's own oracle answers, as in a headless run.
     human = (
         None if hooks.oracle else DatabaseOverseer(lease, settings.worker_poll_s, heartbeat, hooks)
@@ -546,6 +560,35 @@ def _status(lease: Lease) -> str:
         return session.scalars(select(Run.status).where(Run.id == lease.run_id)).one()
 
 
+def lower_this_thread(nice: int) -> None:
+    """Lowers the calling thread's CPU priority to `nice`, and only this thread's: on Linux a
+    thread's nice value is its own (`setpriority` on its thread id). Elsewhere, or where it is
+    refused, nothing changes."""
+    with contextlib.suppress(OSError):
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, max(nice, os.getpriority(os.PRIO_PROCESS, tid)))
+
+
+def in_own_thread(work: Callable[..., R], *args: object) -> R:
+    """`work(*args)` in a new thread, waited for: a priority it lowers (`lower_this_thread`) ends
+    with it, so the worker's next run starts at the worker's own (an unprivileged process cannot
+    raise a priority again). A daemon: a second stop signal exits at once, as before."""
+    outcome: dict[str, object] = {}
+
+    def target() -> None:
+        try:
+            outcome["value"] = work(*args)
+        except BaseException as exc:  # noqa: BLE001 - raised again in the caller
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=target, name="run", daemon=True)
+    thread.start()
+    thread.join()
+    if "error" in outcome:
+        raise outcome["error"]  # type: ignore[misc]
+    return outcome["value"]  # type: ignore[return-value]
+
+
 def run_worker(settings: Settings, stop: threading.Event | None = None) -> None:
     """Claims and drives runs, one at a time, until `stop` is set (or forever). A database that
     is away is waited for (the worker keeps polling), not a reason to exit."""
@@ -566,5 +609,5 @@ def run_worker(settings: Settings, stop: threading.Event | None = None) -> None:
             stop.wait(settings.idle_poll_s)
             continue
         log.info("worker %s claimed run %s", me, lease.run_id)
-        outcome = process_run(settings, lease, stop)
+        outcome = in_own_thread(process_run, settings, lease, stop)
         log.info("run %s: %s", lease.run_id, outcome)
