@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 from trainer.envs import EnvSpec
-from trainer.envs.sandbox import ChildFailed, call_limited
-from trainer.errors import OverseerError
+from trainer.envs.sandbox import search_optimum
 
 log = logging.getLogger("overseer.best_return")
 
@@ -55,14 +55,21 @@ class BestReturns:
     def __init__(self, timeout_s: float = 60.0, memory_mb: int = 2048) -> None:
         self.timeout_s, self.memory_mb = timeout_s, memory_mb
         self._known: dict[str, BestReturn] = {}
+        self._waiting: dict[str, list[Callable[[], None]]] = {}
+        """What to call when a search under way ends, by its key."""
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(SEARCHES, thread_name_prefix="best-return")
 
     def set_limits(self, timeout_s: float, memory_mb: int) -> None:
         self.timeout_s, self.memory_mb = timeout_s, memory_mb
 
-    def of(self, spec: EnvSpec) -> BestReturn:
-        """What is known now; starts the search where it has not started. Never waits."""
+    def of(self, spec: EnvSpec, on_found: Callable[[], None] | None = None) -> BestReturn:
+        """What is known now; starts the search where it has not started. Never waits.
+
+        Args:
+            on_found: called once (from the search's thread) when a search still under way ends,
+                so a live page shows the answer at once instead of at its next refresh.
+        """
         if spec.optimum is not None:
             return BestReturn(spec.optimum, "known")
         if not spec.optimum_deferred:
@@ -70,34 +77,32 @@ class BestReturns:
         key = repr(sorted(spec.settings().items()))
         with self._lock:
             known = self._known.get(key)
-            if known is not None:
-                return known
-            self._known[key] = COMPUTING
-        self._pool.submit(self._search, key, spec.settings())
-        return COMPUTING
+            if known is None:
+                self._known[key] = COMPUTING
+                self._pool.submit(self._search, key, spec.settings())
+            if known is None or known is COMPUTING:
+                waiting = self._waiting.setdefault(key, [])
+                if on_found is not None and on_found not in waiting:  # a page asks each refresh
+                    waiting.append(on_found)
+                return COMPUTING
+            return known
 
     def _search(self, key: str, settings: dict) -> None:
-        try:
-            value = call_limited(
-                "trainer.envs.registry:spec_optimum",
-                settings,
-                timeout_s=self.timeout_s,
-                memory_mb=self.memory_mb,
-            )
-            found = NONE if value is None else BestReturn(float(value), "known")
-        except ChildFailed as failed:
-            log.warning("best return of %s not found: %s", settings, failed)
-            found = TOO_LARGE if failed.kind in ("time", "memory") else NONE
-        except OverseerError as error:
-            log.warning("best return of %s not found: %s", settings, error)
-            found = NONE
+        value, status = search_optimum(settings, timeout_s=self.timeout_s, memory_mb=self.memory_mb)
         with self._lock:
-            self._known[key] = found
+            self._known[key] = BestReturn(value, status)
+            waiting = self._waiting.pop(key, [])
+        for wake in waiting:
+            try:
+                wake()
+            except Exception:  # noqa: BLE001 - one page's failure is not the search's
+                log.exception("telling a page the best return of %s failed", settings)
 
     def forget(self) -> None:
         """Drops what is known (tests)."""
         with self._lock:
             self._known.clear()
+            self._waiting.clear()
 
 
 best_returns = BestReturns()

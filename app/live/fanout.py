@@ -93,6 +93,11 @@ class RunView:
     fetch it (`FETCH_WAIT_S` at most), then for the pace."""
     _shown: ProposalRow | None = None
     """A waiting proposal just sent: to be marked shown (`decisions.mark_shown`)."""
+    _best_found: bool = False
+    """The run's best return was found since the charts were drawn (`_on_best_found`)."""
+    _signal: Any = None
+    """The run's change signal while the view follows it (`_follow`), and its loop."""
+    _loop: Any = None
     _held: tuple[int, float] | None = None
     """(decision id, since when) of a person's decision whose frame is held back for the next
     proposal (`PERSON_VERDICT_HOLD_S`)."""
@@ -124,15 +129,24 @@ class RunView:
             self._charts_due = None
             if run.episode != self._chart_episode and not due:
                 self._charts_due = self._charts_at + CHART_REFRESH_S
-            elif run.episode != self._chart_episode or not old.charts_html:
+            elif run.episode != self._chart_episode or not old.charts_html or self._best_found:
                 if self._curves is None:
                     self._curves = page.Curves.empty(run.total_episodes)
                 self._curves.read_new(db, self.run_id)  # only the episodes since the last read
-                charts = page.chart_context(db, run, self._curves)
+                self._best_found = False
+                charts = page.chart_context(db, run, self._curves, self._on_best_found)
                 new.charts_html = page.render("_charts.html", charts)
                 new.charts_version += 1
                 self._chart_episode, self._charts_at = run.episode, now
         return new
+
+    def _on_best_found(self) -> None:
+        """From the best-return search's thread: the charts' label changes, show it now (not at
+        the run's next episode, which may be minutes away while a person decides)."""
+        self._best_found = True
+        if self._signal is not None:
+            with contextlib.suppress(RuntimeError):  # the server's loop has closed
+                self._loop.call_soon_threadsafe(self._signal.signal)
 
     def _new_frame(self, snap: page.Snapshot, old: Pieces, new: Pieces, now: float) -> None:
         """Renders the new frame panel into `new`, or keeps the old one while a blocker's
@@ -205,6 +219,7 @@ class RunView:
         """While streams watch: reread the run on each change signal, at most every
         `min_interval_s` (signals in between are merged into one read)."""
         with subscribe(self.url, self.run_id) as signal:
+            self._signal, self._loop = signal, asyncio.get_running_loop()
             while True:
                 started = time.monotonic()
                 try:

@@ -5,7 +5,7 @@ The page and its stream share these, so each piece of markup exists once (the `_
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -196,15 +196,21 @@ class Curves:
         self.add(runs.episode_metrics(session, run_id, after=self.last_episode))
 
 
-def chart_context(session: Session, run: Run, curves: Curves | None = None) -> dict[str, Any]:
-    """The two charts of a run page, from `curves` (read from the database when not given)."""
+def chart_context(
+    session: Session,
+    run: Run,
+    curves: Curves | None = None,
+    on_best_found: Callable[[], None] | None = None,
+) -> dict[str, Any]:
+    """The two charts of a run page, from `curves` (read from the database when not given);
+    `on_best_found` is called when a best return still being searched for is found."""
     if curves is None:
         curves = Curves.empty(run.total_episodes)
         curves.read_new(session, run.id)
     evals = list(curves.rewards.values())
     spec = runs.run_spec(run)
     return {
-        "best_return": best_returns.of(spec).label(),
+        "best_return": best_returns.of(spec, on_best_found).label(),
         "reward_chart": line_chart(
             evals,
             "Evaluation reward",

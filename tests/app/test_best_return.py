@@ -16,6 +16,7 @@ from app.core.db import upgrade_database
 from tests.app.conftest import release
 from tests.support.factories import TOKEN, add_run
 from tests.support.servers import LiveServer
+from tests.support.streams import StreamReader
 from trainer.envs import resolve_env
 from trainer.envs.registry import spec_optimum
 
@@ -82,6 +83,25 @@ def test_a_search_past_its_time_limit_is_too_large_to_compute(
     run_id = add_run(live.db_url, config={"max_steps": 100_000})
     assert label_once_found(browser, run_id) == "best return: too large to compute"
     assert "best return of" in live.logs() and "not found: time" in live.logs()
+
+
+def test_an_open_page_shows_the_best_return_once_found(live: LiveServer) -> None:
+    """Without waiting for the run's next episode (a person may be deciding for minutes)."""
+    run_id = add_run(live.db_url, status="running", config={"max_steps": 2000})
+    reader = StreamReader(live.url, TOKEN, run_id)
+    reader.start()
+    try:
+        assert reader.opened.wait(15) and reader.status == 200, reader.error
+        _, first = reader.wait_for(lambda e: e[0] == "message", timeout=15)
+        assert "best return: computing..." in first
+        with httpx.Client(base_url=live.url, timeout=60) as browser:
+            browser.post("/signin", data={"token": TOKEN, "next": "/runs"})
+            assert label_once_found(browser, run_id) == "best return: 45"
+        _, data = reader.wait_for(lambda e: "best return: 45" in e[1], timeout=3.0)
+        label = BeautifulSoup(data, "html.parser").select_one("#best-return")
+        assert label is not None and label.get_text(strip=True) == "best return: 45"
+    finally:
+        reader.close()
 
 
 def test_a_table_envs_best_return_is_found_in_the_child(

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import logging
 import os
 import resource
 import select
@@ -29,6 +30,8 @@ from typing import Any
 
 from trainer.envs import env_names, resolve_env
 from trainer.errors import EnvRefusedError, OverseerError
+
+log = logging.getLogger("overseer.sandbox")
 
 REPLY_LIMIT = 1 << 20
 """Bytes of the child's answer read back; a longer one is no answer of ours."""
@@ -160,6 +163,30 @@ def probe_env(
             "memory": f"needed more than {memory_mb} MB to build and probe; {limits}",
         }.get(failed.kind, f"ended the process that built and probed it ({failed.detail})")
         raise EnvRefusedError(f"env {env!r} {reason}") from None
+
+
+def search_optimum(
+    settings: dict[str, Any], *, timeout_s: float, memory_mb: int
+) -> tuple[float | None, str]:
+    """The exact optimum of the spec `settings` (`EnvSpec.settings()`) resolve to, searched for
+    in a child under the limits (the search sweeps every state and step: hours for gridworld at
+    100 000 steps).
+
+    Returns:
+        (the optimum or None, and what is known of it): `known`; `none` (the env has no exact
+        optimum, or its search failed otherwise); `too-large` (a limit stopped the search).
+    """
+    try:
+        value = call_limited(
+            "trainer.envs.registry:spec_optimum", settings, timeout_s=timeout_s, memory_mb=memory_mb
+        )
+    except ChildFailed as failed:
+        log.warning("best return of %s not found: %s", settings, failed)
+        return None, "too-large" if failed.kind in ("time", "memory") else "none"
+    except OverseerError as error:
+        log.warning("best return of %s not found: %s", settings, error)
+        return None, "none"
+    return (None, "none") if value is None else (float(value), "known")
 
 
 def _resolve_here(
