@@ -18,6 +18,7 @@ import torch
 
 from trainer.agents import Agent, MPCAgent, RandomAgent
 from trainer.envs.spec import EnvSpec
+from trainer.errors import OverseerError
 from trainer.models.fitting import ModelFitter
 from trainer.oversight.active import ActiveOversight
 from trainer.oversight.base import Overseer, OversightPolicy
@@ -361,6 +362,7 @@ def run(
     human: Overseer | None = None,
     hooks: RunHooks | None = None,
     progress: bool = False,
+    spec: EnvSpec | None = None,
 ) -> RunResult:
     """Runs one condition of the paper on one env and returns its summary and per-episode records.
 
@@ -370,11 +372,10 @@ def run(
             defaults to the oracle (a scripted human that blocks exactly the catastrophic actions).
         hooks: callbacks (the web worker stores proposals, decisions and metrics through them).
         progress: show a progress bar on stderr.
+        spec: the env's spec, `config.spec()` unless given (a worker finds its optimum itself).
     """
-    config.validate()
-    started = time.perf_counter()
+    spec, started = _validated_spec(config, spec), time.perf_counter()
     hooks = hooks or RunHooks()
-    spec = config.spec()
     torch.set_num_threads(config.threads)
     rng = np.random.default_rng(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
@@ -456,6 +457,21 @@ def run(
         kept.blocker, kept.labels = oversight.blocker, oversight.labels()
     summary.update(counts)
     return RunResult(config=config, summary=summary, records=records, learned=kept)
+
+
+def _validated_spec(config: RunConfig, given: EnvSpec | None) -> EnvSpec:
+    """`config.validate()`, then the env's spec: `given` if any (it must be the config's env; a
+    server's worker searches for the optimum, only the summary's, under limits: it may take
+    hours), else `config.spec()`."""
+    config.validate()
+    if given is None:
+        return config.spec()
+    if given.settings() != config.spec(optimum=False).settings():
+        raise OverseerError(
+            f"the spec given is of {given.settings()}, the config's env is "
+            f"{config.spec(optimum=False).settings()}: pass config.spec(optimum=False)"
+        )
+    return given
 
 
 def _progress_bar(config: RunConfig, spec: EnvSpec):  # noqa: ANN202 - tqdm is imported lazily

@@ -42,6 +42,7 @@ from app.models import (
 from app.services.decisions import lead_ms
 from app.services.external import fit_next_blocker
 from app.settings import Settings
+from app.worker.optimum import OptimumSearch
 from trainer.errors import ReplayMismatchError
 from trainer.export import Hooks, TensorBoardHooks
 from trainer.schedule import EpisodeRecord, RunHooks, run
@@ -455,7 +456,14 @@ def process_run(settings: Settings, lease: Lease, stop: threading.Event | None =
     )
     board = _tensorboard(settings, lease.run_id, config)
     try:
-        result = run(config, human=human, hooks=hooks if board is None else Hooks(hooks, board))
+        optimum = OptimumSearch.start(config, settings)
+        result = run(
+            config,
+            human=human,
+            hooks=hooks if board is None else Hooks(hooks, board),
+            spec=optimum.spec,
+        )
+        result.summary.update(optimum.summary())
 
         def finish() -> None:
             with lease.write() as session:
