@@ -101,6 +101,10 @@ class Settings(BaseSettings):
     render_memory_mb: int = Field(1024, ge=64)
     """Megabytes of address space a render process may add past its imports (the same Minigrid
     grew the web process by 1.7 GB)."""
+    export_memory_mb: int = Field(512, ge=64)
+    """Megabytes of address space a `labels.csv` export's process may add past its imports (it
+    writes in pieces and needs some 90 MB: a limit stops one that would grow with the run, as
+    the export built in memory did, 389 -> 3 350 MB for a million labels)."""
 
     @field_validator("token")
     @classmethod

@@ -237,16 +237,6 @@ def _key(args: tuple) -> tuple:
 # ---- the child ------------------------------------------------------------------------------
 
 
-def _limit_memory(memory_mb: int) -> None:
-    """Caps the address space at what importing took plus `memory_mb`."""
-    import resource
-
-    with open("/proc/self/statm") as statm:
-        now = int(statm.read().split()[0]) * resource.getpagesize()
-    limit = now + memory_mb * 2**20
-    resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-
-
 def _draw(args: list[Any]) -> dict[str, Any]:
     from app.live.frames import render_frame
 
@@ -259,8 +249,9 @@ def _serve_renders() -> None:
     answers = os.fdopen(int(os.environ.pop("OVERSEER_RENDER_FD")), "w")
     os.dup2(2, 1)  # what the env's code prints must not be taken for an answer
     import app.live.frames  # noqa: F401 - imported before the limit and the clock
+    from trainer.envs.sandbox import limit_memory
 
-    _limit_memory(int(os.environ.pop("OVERSEER_RENDER_MEMORY_MB")))
+    limit_memory(int(os.environ.pop("OVERSEER_RENDER_MEMORY_MB")))
     answers.write('{"ready": true}\n')
     answers.flush()
     for line in sys.stdin:

@@ -28,8 +28,11 @@ EXPORT_NICE = 10
 server's own answers (a person's next frame, `/healthz`) come first on a busy machine."""
 
 
-async def labels_csv_bytes(url: str, run_id: int, names: Sequence[str]) -> AsyncIterator[bytes]:
-    """The run's `labels.csv` (`decisions.labels_csv`), made by a child process, as it comes.
+async def labels_csv_bytes(
+    url: str, run_id: int, names: Sequence[str], memory_mb: int
+) -> AsyncIterator[bytes]:
+    """The run's `labels.csv` (`decisions.labels_csv`), made by a child process, as it comes;
+    the child may add `memory_mb` of address space past its imports.
 
     The child ends with the response: when the client goes away it is killed.
     """
@@ -41,7 +44,11 @@ async def labels_csv_bytes(url: str, run_id: int, names: Sequence[str]) -> Async
     )  # fmt: skip
     assert child.stdin is not None and child.stdout is not None
     try:
-        child.stdin.write(json.dumps({"url": url, "run_id": run_id, "names": list(names)}).encode())
+        child.stdin.write(
+            json.dumps(
+                {"url": url, "run_id": run_id, "names": list(names), "memory_mb": memory_mb}
+            ).encode()
+        )
         await child.stdin.drain()
         child.stdin.close()
         while piece := await child.stdout.read(PIECE_BYTES):
@@ -62,6 +69,9 @@ def _write_labels() -> None:
     request = json.load(sys.stdin)
     os.nice(EXPORT_NICE)
     from app.services.decisions import labels_csv
+    from trainer.envs.sandbox import limit_memory
+
+    limit_memory(request["memory_mb"])
 
     with contextlib.suppress(BrokenPipeError):  # the client went away
         for piece in labels_csv(request["url"], request["run_id"], request["names"]):

@@ -13,6 +13,16 @@ from app.services.labels_export import labels_csv_bytes
 from tests.support.factories import add_labels, add_run
 
 NAMES = ("LEFT", "DOWN", "RIGHT", "UP")
+MEMORY_MB = 256
+
+
+def address_space_limit(pid: int) -> int | None:
+    """The process's soft RLIMIT_AS in bytes, None when unlimited."""
+    for line in Path(f"/proc/{pid}/limits").read_text().splitlines():
+        if line.startswith("Max address space"):
+            soft = line.split()[3]
+            return None if soft == "unlimited" else int(soft)
+    raise AssertionError(f"no address-space line for {pid}")
 
 
 def export_children() -> list[int]:
@@ -37,7 +47,9 @@ def test_the_child_writes_what_the_server_would_have(db_url: str) -> None:
     add_labels(db_url, run_id, decisions.CSV_BATCH + 3)
 
     async def whole() -> bytes:
-        return b"".join([piece async for piece in labels_csv_bytes(db_url, run_id, NAMES)])
+        return b"".join(
+            [piece async for piece in labels_csv_bytes(db_url, run_id, NAMES, MEMORY_MB)]
+        )
 
     assert asyncio.run(whole()).decode() == "".join(decisions.labels_csv(db_url, run_id, NAMES))
     assert export_children() == []
@@ -47,14 +59,17 @@ def test_a_client_that_goes_away_ends_its_child(db_url: str) -> None:
     run_id = add_run(db_url)
     add_labels(db_url, run_id, 3 * decisions.CSV_BATCH)  # ~400 KB: more than a pipe holds
 
-    async def first_piece_then_leave() -> tuple[bytes, list[int]]:
-        export = labels_csv_bytes(db_url, run_id, NAMES)
+    async def first_piece_then_leave() -> tuple[bytes, list[int], list[int | None]]:
+        export = labels_csv_bytes(db_url, run_id, NAMES, MEMORY_MB)
         piece = await anext(export)
         running = export_children()
+        limits = [address_space_limit(pid) for pid in running]
         await export.aclose()  # what the server does when its client disconnects
-        return piece, running
+        return piece, running, limits
 
-    piece, running = asyncio.run(first_piece_then_leave())
+    piece, running, limits = asyncio.run(first_piece_then_leave())
     assert piece.startswith(b"proposal,seq,episode,step,")
     assert len(running) == 1  # the child was there, blocked on its full pipe
+    # It writes under a memory limit: what it had mapped once imported, plus MEMORY_MB.
+    assert limits[0] is not None and limits[0] > MEMORY_MB * 2**20
     assert export_children() == []  # and is gone (killed and reaped)

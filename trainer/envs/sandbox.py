@@ -257,8 +257,9 @@ def _ran_out_of_memory(exc: BaseException) -> bool:
     return False
 
 
-def _limit_memory(memory_mb: int) -> None:
-    """Caps the address space at what it is now plus `memory_mb`."""
+def limit_memory(memory_mb: int) -> None:
+    """Caps this process's address space at what it is now plus `memory_mb` (a child that
+    imported what it needs first: the servers' render and export processes use it too)."""
     try:
         with open("/proc/self/statm") as statm:
             now = int(statm.read().split()[0]) * resource.getpagesize()
@@ -284,7 +285,7 @@ def _serve_one() -> None:
     answer = os.fdopen(os.dup(1), "w")
     os.dup2(2, 1)  # what the code prints must not be taken for the answer
     request = json.load(sys.stdin)
-    _limit_memory(request["memory_mb"])
+    limit_memory(request["memory_mb"])
     _limit_cpu(request["cpu_s"])
     try:
         module, _, name = request["target"].partition(":")

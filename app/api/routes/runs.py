@@ -148,7 +148,9 @@ def export_labels(
     as it is read."""
     names = runs.run_spec(runs.get_run(session, run_id)).action_names
     return StreamingResponse(
-        labels_export.labels_csv_bytes(settings.database_url, run_id, names),
+        labels_export.labels_csv_bytes(
+            settings.database_url, run_id, names, settings.export_memory_mb
+        ),
         media_type="text/csv",
         headers={"Content-Disposition": f'attachment; filename="run-{run_id}-labels.csv"'},
     )
