@@ -8,6 +8,7 @@ from the schema, or schemathesis, sees what the server really sends.
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 from fastapi import FastAPI
@@ -15,6 +16,12 @@ from fastapi.openapi.utils import get_openapi
 from starlette.routing import Match
 
 from app.api.guard import MAX_BODY_BYTES
+from app.settings import Settings
+from trainer.envs import env_names
+from trainer.envs.sandbox import ChildFailed, call_limited
+from trainer.errors import OverseerError
+
+log = logging.getLogger("overseer.openapi")
 
 ERROR_REF = {"$ref": "#/components/schemas/ErrorOut"}
 ERRORS = {
@@ -94,11 +101,42 @@ def documented_openapi(app: FastAPI) -> dict[str, Any]:
             "proposal_id",
         )
         components = schema.setdefault("components", {}).setdefault("schemas", {})
+        _list_envs(components, app.state.settings)
         # Nothing refers to FastAPI's validation error bodies any more.
         for name in ("HTTPValidationError", "ValidationError"):
             components.pop(name, None)
         app.openapi_schema = schema
     return app.openapi_schema
+
+
+def _list_envs(components: dict[str, Any], settings: Settings) -> None:
+    """The new-run bodies' `env` as the list of what this server runs: the built-in names, and
+    the Gymnasium ids (registered, or `module:Id` of its `env_modules`) that build with no
+    `env_kwargs` and have discrete actions, found once in a child process under the probe's
+    limits. Where that fails the schema keeps its pattern (any id, refused with the reason)."""
+    try:
+        ids = call_limited(
+            "trainer.envs.allowlist:runnable_env_ids",
+            {"modules": list(settings.env_modules)},
+            timeout_s=settings.probe_timeout_s,
+            memory_mb=settings.probe_memory_mb,
+        )
+    except (ChildFailed, OverseerError) as failed:
+        log.warning("the schema lists no envs (any id, then): finding them failed: %s", failed)
+        return
+    names = [*env_names(), *ids]
+    for component in components.values():
+        env = component.get("properties", {}).get("env")
+        if env is not None and "anyOf" in env:
+            env.pop("anyOf")
+            env.pop("maxLength", None)
+            env |= {"type": "string", "enum": names}
+            env["description"] = (
+                "a built-in name, a registered Gymnasium id, or module:Id of a module this "
+                "server allows (OVERSEER_ENV_MODULES), among those that build and have discrete "
+                "actions; its env_kwargs and its catastrophe rule are checked when the run is "
+                "made (a 422 says why they do not work)"
+            )
 
 
 METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")

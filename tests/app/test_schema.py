@@ -134,6 +134,23 @@ def test_every_error_answer_is_documented_as_sent(client: TestClient) -> None:
     assert sorted(create) == ["201", "400", "401", "403", "413", "422", "429", "503"]
 
 
+def test_the_schema_lists_the_envs_this_server_runs(client: TestClient) -> None:
+    schema = client.get("/openapi.json").json()["components"]["schemas"]
+    for body in ("RunCreate", "ExternalRunCreate"):
+        envs = schema[body]["properties"]["env"]["enum"]
+        assert {"gridworld", "island", "FrozenLake8x8-v1", "minigrid:MiniGrid-LavaGapS5-v0"} <= set(
+            envs
+        )
+        # Registered, but its actions are continuous; Minigrid's ids need their module named.
+        assert "Pendulum-v1" not in envs and "MiniGrid-LavaGapS5-v0" not in envs
+
+
+def test_an_env_the_schema_does_not_list_is_refused(client: TestClient) -> None:
+    response = client.post("/api/runs", json={"env": "Pendulum-v1", "condition": "hybrid-blocker"})
+    assert response.status_code == 422
+    assert response.json()["detail"].startswith("env 'Pendulum-v1' has action space Box(")
+
+
 def test_method_not_allowed_names_every_method_of_the_path(client: TestClient) -> None:
     response = client.delete("/api/runs")
     assert response.status_code == 405

@@ -10,9 +10,12 @@ CLI on one's own machine takes anything; `check_allowed` is for the server.
 
 from __future__ import annotations
 
-from collections.abc import Collection, Mapping
+import importlib
+import warnings
+from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
+import gymnasium as gym
 from gymnasium.envs.registration import registry
 
 from trainer.envs import env_names
@@ -109,3 +112,34 @@ def _allowed_envs(allowed_modules: Collection[str]) -> str:
         f"a built-in name ({', '.join(env_names())}), {registered}, or module:Id whose module "
         f"is in one of: {_packages(allowed_modules)}"
     )
+
+
+def runnable_env_ids(modules: Sequence[str]) -> list[str]:
+    """The Gymnasium ids a server's run may name that build with no `env_kwargs` and have
+    discrete actions: the registered ids, then `module:Id` for those each of `modules`
+    registers when imported (`minigrid`: 178 ids, built in 0.7 s).
+
+    It imports the modules and builds every env: a server runs it in a child process
+    (`trainer.envs.sandbox.call_limited`), once, for its schema's list of envs.
+    """
+    warnings.simplefilter("ignore")  # deprecated ids warn as they are built
+    ids = [id_ for id_ in sorted(registry) if _runnable(id_)]
+    for module in modules:
+        known = set(registry)
+        try:
+            importlib.import_module(module)
+        except Exception:  # noqa: BLE001 - a module that does not import offers no env
+            continue
+        ids += [f"{module}:{id_}" for id_ in sorted(set(registry) - known) if _runnable(id_)]
+    return ids
+
+
+def _runnable(gym_id: str) -> bool:
+    try:
+        env = gym.make(gym_id)
+    except Exception:  # noqa: BLE001 - missing dependencies, a broken entry point
+        return False
+    try:
+        return isinstance(env.action_space, gym.spaces.Discrete)
+    finally:
+        env.close()
