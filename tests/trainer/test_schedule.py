@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from trainer.envs import get_env_spec
-from trainer.errors import UnknownChoiceError
+from trainer.errors import OverseerError, UnknownChoiceError
 from trainer.oversight.oracle import OracleOverseer, is_catastrophic
 from trainer.results import METRIC_COLUMNS, save_run
 from trainer.schedule import RunHooks, StopRun, run
@@ -95,6 +95,22 @@ def test_same_seed_same_results():
     strip = lambda s: {k: v for k, v in s.items() if k != "wall_seconds"}  # noqa: E731
     assert strip(a.summary) == strip(b.summary)
     assert a.records == b.records
+
+
+def test_a_run_given_its_spec_without_the_optimum_is_the_same_run():
+    """The web worker passes the spec (its optimum searched for under limits, apart)."""
+    config = tiny("gridworld", "hybrid-blocker", max_steps=150)
+    given = run(config, spec=config.spec(optimum=False))
+    assert given.summary["optimum"] is None
+    resolved = run(config)
+    assert resolved.summary["optimum"] == 45.0
+    assert given.records == resolved.records
+
+
+def test_a_spec_of_another_env_is_refused():
+    config = tiny("gridworld", "hybrid-blocker")
+    with pytest.raises(OverseerError, match="the spec given is of .* pass config.spec"):
+        run(config, spec=get_env_spec("island"))
 
 
 def test_replaying_decisions_reproduces_the_run():
