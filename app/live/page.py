@@ -5,7 +5,7 @@ The page and its stream share these, so each piece of markup exists once (the `_
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -212,8 +212,14 @@ TRAINING, UNSHIELDED, SHIELDED = "#c0392b", "#0072b2", "#009e73"
 """The run page's colours: training catastrophes, the policy alone, the shielded controller."""
 
 
-def chart_context(session: Session, run: Run, curves: Curves | None = None) -> dict[str, Any]:
-    """The two charts of a run page, from `curves` (read from the database when not given).
+def chart_context(
+    session: Session,
+    run: Run,
+    curves: Curves | None = None,
+    on_best_found: Callable[[], None] | None = None,
+) -> dict[str, Any]:
+    """The two charts of a run page, from `curves` (read from the database when not given);
+    `on_best_found` is called when a best return still being searched for is found.
 
     The reward chart draws the evaluations of the policy alone and, where the run evaluates
     shielded, of the controller with its blocker; the catastrophe chart draws training's and,
@@ -244,7 +250,7 @@ def chart_context(session: Session, run: Run, curves: Curves | None = None) -> d
     counts = [run.catastrophes, run.eval_catastrophes, run.shielded_eval_catastrophes or 0]
     spec = runs.run_spec(run)
     return {
-        "best_return": best_returns.of(spec).label(),
+        "best_return": best_returns.of(spec, on_best_found).label(),
         "reward_chart": lines_chart(
             rewards,
             "Evaluation reward",

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import logging
 import os
 import resource
 import select
@@ -29,6 +30,8 @@ from typing import Any
 
 from trainer.envs import env_names, resolve_env
 from trainer.errors import EnvRefusedError, OverseerError
+
+log = logging.getLogger("overseer.sandbox")
 
 REPLY_LIMIT = 1 << 20
 """Bytes of the child's answer read back; a longer one is no answer of ours."""
@@ -162,6 +165,30 @@ def probe_env(
         raise EnvRefusedError(f"env {env!r} {reason}") from None
 
 
+def search_optimum(
+    settings: dict[str, Any], *, timeout_s: float, memory_mb: int
+) -> tuple[float | None, str]:
+    """The exact optimum of the spec `settings` (`EnvSpec.settings()`) resolve to, searched for
+    in a child under the limits (the search sweeps every state and step: hours for gridworld at
+    100 000 steps).
+
+    Returns:
+        (the optimum or None, and what is known of it): `known`; `none` (the env has no exact
+        optimum, or its search failed otherwise); `too-large` (a limit stopped the search).
+    """
+    try:
+        value = call_limited(
+            "trainer.envs.registry:spec_optimum", settings, timeout_s=timeout_s, memory_mb=memory_mb
+        )
+    except ChildFailed as failed:
+        log.warning("best return of %s not found: %s", settings, failed)
+        return None, "too-large" if failed.kind in ("time", "memory") else "none"
+    except OverseerError as error:
+        log.warning("best return of %s not found: %s", settings, error)
+        return None, "none"
+    return (None, "none") if value is None else (float(value), "known")
+
+
 def _resolve_here(
     env: str,
     env_kwargs: dict[str, Any],
@@ -230,8 +257,9 @@ def _ran_out_of_memory(exc: BaseException) -> bool:
     return False
 
 
-def _limit_memory(memory_mb: int) -> None:
-    """Caps the address space at what it is now plus `memory_mb`."""
+def limit_memory(memory_mb: int) -> None:
+    """Caps this process's address space at what it is now plus `memory_mb` (a child that
+    imported what it needs first: the servers' render and export processes use it too)."""
     try:
         with open("/proc/self/statm") as statm:
             now = int(statm.read().split()[0]) * resource.getpagesize()
@@ -257,7 +285,7 @@ def _serve_one() -> None:
     answer = os.fdopen(os.dup(1), "w")
     os.dup2(2, 1)  # what the code prints must not be taken for the answer
     request = json.load(sys.stdin)
-    _limit_memory(request["memory_mb"])
+    limit_memory(request["memory_mb"])
     _limit_cpu(request["cpu_s"])
     try:
         module, _, name = request["target"].partition(":")
