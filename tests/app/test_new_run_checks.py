@@ -159,6 +159,17 @@ def test_frozenlake_too_large_to_solve_is_422_with_the_reason(client: TestClient
     }
 
 
+def test_a_slippery_frozenlake_has_no_search_to_be_too_large_for(client: TestClient) -> None:
+    # The same map and steps, slippery: no exact optimum is searched for, so none is too large.
+    desc = ["S" + "F" * 39] + ["F" * 40] * 98 + ["F" * 39 + "G"]
+    body = {"env": "FrozenLake-v1", "env_kwargs": {"desc": desc, "is_slippery": True},
+            "catastrophe": "terminated-without-reward", "max_steps": 300,
+            "condition": "pg"}  # fmt: skip
+    response = client.post("/api/runs", json=body)
+    assert response.status_code == 201, response.text
+    assert [run["env"] for run in client.get("/api/runs").json()] == ["FrozenLake-v1"]
+
+
 def test_the_issues_250_by_250_frozenlake_is_422_with_the_reason(client: TestClient) -> None:
     desc = ["S" + "F" * 249] + ["F" * 250] * 248 + ["F" * 249 + "G"]
     body = {"env": "FrozenLake-v1", "env_kwargs": {"desc": desc},

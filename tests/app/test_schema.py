@@ -62,13 +62,10 @@ def server(
         live.stop()
 
 
+ENV_GAP = re.compile(r"cannot build env|env '.*' (gives no catastrophe signal|is too large)")
 STATED_GAPS = {
-    "POST /api/runs": re.compile(
-        r"cannot build env|env '.*' (gives no catastrophe signal|has action space|is too large)"
-    ),
-    "POST /api/external/runs": re.compile(
-        r"cannot build env|env '.*' (gives no catastrophe signal|has action space|is too large)"
-    ),
+    "POST /api/runs": ENV_GAP,
+    "POST /api/external/runs": ENV_GAP,
     "POST /api/external/runs/{run_id}/proposals": re.compile(
         r"action \d+ is not one of the env's \d+ actions"
     ),
@@ -77,12 +74,14 @@ STATED_GAPS = {
         r"|action \d+ is not one of the env's \d+ actions"
     ),
 }
-"""Schema-valid requests the server refuses (422) for a rule no JSON schema can state: whether
-Gymnasium builds an env id with those kwargs, and with a signal for the rule, is the env's own
-code's to say; how many actions an external run's env has is that stored run's (the path's id),
-not the schema's; a blocker decision at `step` needs that many of its episode's executed actions
-in the same batch (a relation between two values of the body). These, and only these, may be
-schemathesis's findings; nothing in its config widens what it accepts."""
+"""Schema-valid requests the server refuses (422) for a rule no JSON schema can state. The schema
+lists the envs that build and have discrete actions (`env` is an enum), but whether one builds
+with the `env_kwargs` given, how large its table then is against `max_steps`, and whether it
+signals the catastrophe rule, is the env's own code's to say; how many actions an external run's
+env has is that stored run's (the path's id), not the schema's; a blocker decision at `step`
+needs that many of its episode's executed actions in the same batch (a relation between two
+values of the body). These, and only these, may be schemathesis's findings; nothing in its
+config widens what it accepts."""
 
 
 def failures_by_operation(output: str) -> dict[str, list[tuple[str, str, str]]]:

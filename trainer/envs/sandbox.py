@@ -232,7 +232,8 @@ def _check_size(
                 f"env {env!r} is too large: its board has {board[0]} x {board[1]} cells, more "
                 f"than this server's limit of {max_cells} (its frames would take too long to draw)"
             )
-        table = adapter.transition_table(probe)
+        # Only a deterministic table's optimum is searched for (`registry._exact_table`).
+        table = adapter.transition_table(probe) if adapter.deterministic else None
         registered = probe.spec.max_episode_steps if probe.spec is not None else None
         steps = max_steps or registered or DEFAULT_MAX_STEPS
         if max_search is not None and table is not None and len(table) * steps > max_search:
