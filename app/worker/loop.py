@@ -467,9 +467,17 @@ def process_run(settings: Settings, lease: Lease, stop: threading.Event | None =
     """Drives one claimed run to its end, or until `stop` is set (then the run goes back to the
     queue at the next safe point); returns how its hold ended.
 
+    The run is driven in a thread of its own (`in_own_thread`), so the priority it lowers after
+    the paper's handover ends with it: neither the worker's next run nor whoever called this
+    (a test's process) is left at the lowered priority.
+
     The database may drop its connections or be away for a while: each write and read waits for
     it and is tried again (`retry_database`), so the run goes on once it is back; it is never
     marked failed for it."""
+    return in_own_thread(_drive_run, settings, lease, stop)
+
+
+def _drive_run(settings: Settings, lease: Lease, stop: threading.Event | None) -> str:
     config, person = retry_database(lease.url, lambda: _stored_config(lease))
     heartbeat = Heartbeat(lease, settings.heartbeat_s, stop)
     heartbeat.start()
@@ -621,5 +629,5 @@ def run_worker(settings: Settings, stop: threading.Event | None = None) -> None:
             stop.wait(settings.idle_poll_s)
             continue
         log.info("worker %s claimed run %s", me, lease.run_id)
-        outcome = in_own_thread(process_run, settings, lease, stop)
+        outcome = process_run(settings, lease, stop)
         log.info("run %s: %s", lease.run_id, outcome)

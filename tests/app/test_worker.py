@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -230,15 +232,28 @@ def _own_nice() -> int:
 
 
 def _run_and_read_nice(url: str, config: RunConfig) -> tuple[str, int]:
-    """Drives a queued oracle run of `config` in a run thread, as `run_worker` does: (how it
-    ended, the run thread's nice value at its end)."""
+    """Drives a queued oracle run of `config` as `run_worker` does: (how it ended, the highest
+    nice value its run thread was seen at, read from outside every millisecond)."""
     run_id = add_run(
         url, config=config.to_dict(), total_episodes=config.total_episodes(),
         handover=config.handover, person=ORACLE,
     )  # fmt: skip
     lease = claim_run(url, "me:1", 60)
     assert lease is not None and lease.run_id == run_id
-    return in_own_thread(lambda: (process_run(Settings(database_url=url), lease), _own_nice()))
+    ended: dict[str, str] = {}
+    caller = threading.Thread(
+        target=lambda: ended.setdefault("how", process_run(Settings(database_url=url), lease))
+    )
+    seen = [_own_nice()]
+    caller.start()
+    while caller.is_alive():
+        for thread in threading.enumerate():
+            if thread.name == "run" and thread.native_id is not None:
+                with contextlib.suppress(OSError):  # it may have ended meanwhile
+                    seen.append(os.getpriority(os.PRIO_PROCESS, thread.native_id))
+        time.sleep(0.001)
+    caller.join()
+    return ended["how"], max(seen)
 
 
 def test_a_run_past_the_papers_handover_trains_at_the_lowest_priority(db_url: str) -> None:
@@ -250,7 +265,11 @@ def test_a_run_past_the_papers_handover_trains_at_the_lowest_priority(db_url: st
         pytest.skip(f"this process runs at nice {base} already: nothing can be lower")
     assert _run_and_read_nice(db_url, TINY_RUN) == ("finished", AFTER_HANDOVER_NICE)
     assert in_own_thread(_own_nice) == base  # the next run's thread
-    assert _own_nice() == base  # the worker's own
+    # Called straight from this thread (as tests do), the run still lowers only its own thread.
+    oracle_run(db_url)
+    lease = claim_run(db_url, "me:1", 60)
+    assert process_run(Settings(database_url=db_url), lease) == "finished"
+    assert _own_nice() == base
 
 
 def test_a_run_that_asks_after_its_handover_keeps_its_priority(db_url: str) -> None:
