@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from datetime import timedelta
 from typing import Annotated
 
+import anyio
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import select
@@ -22,7 +23,7 @@ from sqlalchemy.orm import Session
 
 from app.core.db import read_session, write_session
 from app.models import Account, OverseerSession, utcnow
-from app.services.accounts import ADMIN, Identity, identify, token_hash
+from app.services.accounts import ADMIN, Identity, identify, is_admin_token, token_hash
 from app.settings import Settings
 
 SESSION_COOKIE = "overseer_session"
@@ -109,18 +110,25 @@ _bearer_scheme = HTTPBearer(
 )
 
 
-def api_overseer(
+async def api_overseer(
     request: Request,
     settings: SettingsDep,
-    session: SessionDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer_scheme)],
 ) -> Identity:
     """Who is calling the API: a Bearer token, or a browser session (with its CSRF token in
-    `X-CSRF-Token` on writes)."""
+    `X-CSRF-Token` on writes).
+
+    The admin's token, and a write's token the guard already looked up, are known without the
+    database; only an account's token on a read, or a session, is read in the thread pool. (A
+    session dependency here cost every API request three thread hand-offs, on the path of a
+    person's round trip.)"""
     if credentials is not None:
-        who = getattr(request.state, BEARER_IDENTITY, None) or identify(
-            session, settings, credentials.credentials
-        )
+        token = credentials.credentials
+        who = getattr(request.state, BEARER_IDENTITY, None)
+        if who is None and is_admin_token(settings, token):
+            who = Identity(ADMIN, "admin")
+        if who is None:
+            who = await anyio.to_thread.run_sync(_token_owner, settings, token)
         if who is None:
             refuse_token(request)
             raise HTTPException(
@@ -129,7 +137,7 @@ def api_overseer(
                 headers={"WWW-Authenticate": "Bearer"},
             )
         return who
-    row = browser_session(request, settings, session)
+    row = await anyio.to_thread.run_sync(_signed_in, request, settings)
     if row is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
@@ -141,6 +149,16 @@ def api_overseer(
     ):
         raise HTTPException(status.HTTP_403_FORBIDDEN, "missing or wrong CSRF token")
     return Identity(row.overseer, row.role)
+
+
+def _token_owner(settings: Settings, token: str) -> Identity | None:
+    with read_session(settings.database_url) as session:
+        return identify(session, settings, token)
+
+
+def _signed_in(request: Request, settings: Settings) -> OverseerSession | None:
+    with read_session(settings.database_url) as session:
+        return browser_session(request, settings, session)
 
 
 OverseerDep = Annotated[Identity, Depends(api_overseer)]

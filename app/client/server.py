@@ -153,17 +153,15 @@ class ServerClient:
     # ---- the person ----
 
     def ask(self, proposal: Proposal) -> Decision:
-        """Stores the proposal for a person and waits (without end) for their decision."""
+        """Stores the proposal for a person and waits (without end) for their decision: each
+        POST waits up to `WAIT_S` for it, and the next posts the same proposal again (stored
+        once) and waits on."""
         path = f"/api/external/runs/{self.run_id}/proposals"
-        stored = self.call("POST", path, json=_situation(proposal)).json()
-        answer = stored if stored["decision"] else None
+        body, params = _situation(proposal), {"wait_s": WAIT_S}
         start = time.monotonic()
-        while answer is None:
-            response = self.call(
-                "GET", f"/api/external/proposals/{stored['id']}/decision", params={"wait_s": WAIT_S}
-            )
-            if response.status_code == 200:
-                answer = response.json()
+        answer = self.call("POST", path, json=body, params=params).json()
+        while answer["decision"] is None:
+            answer = self.call("POST", path, json=body, params=params).json()
         return Decision(
             block=answer["decision"] == "block",
             decided_by="human",

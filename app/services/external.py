@@ -157,12 +157,23 @@ def store_proposal(
     return new.id, None
 
 
-def decision_of(session: Session, proposal_id: int) -> tuple[int, DecisionRow | None]:
-    """(its run, the decision) of a proposal of an external run; None while it waits."""
-    proposal = session.get(ProposalRow, proposal_id) if 1 <= proposal_id <= LARGEST_ID else None
-    if proposal is None or proposal.run.condition != EXTERNAL:
+def decision_of(session: Session, proposal_id: int) -> tuple[int, tuple[str, str | None] | None]:
+    """(its run, (the decision, who made it)) of a proposal of an external run; (its run, None)
+    while it waits. One query: a waiting wrapper asks on every signal of its run."""
+    found = (
+        session.execute(
+            select(ProposalRow.run_id, DecisionRow.decision, DecisionRow.overseer)
+            .join(Run, Run.id == ProposalRow.run_id)
+            .outerjoin(DecisionRow, DecisionRow.proposal_id == ProposalRow.id)
+            .where(ProposalRow.id == proposal_id, Run.condition == EXTERNAL)
+        ).first()
+        if 1 <= proposal_id <= LARGEST_ID
+        else None
+    )
+    if found is None:
         raise NotFoundError(f"proposal {proposal_id} of an external run not found")
-    return proposal.run_id, proposal.decision
+    run_id, decision, overseer = found
+    return run_id, None if decision is None else (decision, overseer)
 
 
 def store_report(

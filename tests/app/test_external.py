@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import threading
+import time
 
 from fastapi.testclient import TestClient
 from sqlalchemy import select, update
 from test_worker import oracle_run
 
 from app.core.db import read_session, write_session
-from app.models import BlockerFit, Run
+from app.models import BlockerFit, ProposalRow, Run
+from app.services import decisions
 from app.services.external import create_external_run, fit_next_blocker, request_fit
 from app.settings import Settings
 from app.worker.loop import run_worker
-from tests.support.factories import wait_for
+from tests.support.factories import show, wait_for
 from trainer.settings import RunConfig
 
 ERROR = "the blocker fit on 5 labels failed: ValueError: need at least one array to stack"
@@ -64,3 +66,69 @@ def test_a_worker_goes_on_after_a_fit_that_raises(db_url: str) -> None:
         stop.set()
         worker.join(30)
     assert not worker.is_alive()
+
+
+def lake_run(client: TestClient) -> int:
+    response = client.post(
+        "/api/external/runs",
+        json={
+            "env": "FrozenLake-v1",
+            "env_kwargs": {"is_slippery": False},
+            "catastrophe": "terminated-without-reward",
+            "handover": 5,
+        },
+    )
+    assert response.status_code == 201, response.text
+    return response.json()["id"]
+
+
+STEP = {"seq": 0, "episode": 1, "step": 0, "state": 0, "action": 1, "reset_seed": 0, "executed": []}
+
+
+def test_a_posted_proposal_waits_for_its_decision(client: TestClient, db_url: str) -> None:
+    """With `wait_s`, the proposal's POST answers with the person's decision: one request
+    where a store and a long poll took two."""
+    run_id = lake_run(client)
+
+    def person() -> None:
+        def waiting() -> int | None:
+            with read_session(db_url) as session:
+                return session.scalar(select(ProposalRow.id).where(ProposalRow.run_id == run_id))
+
+        proposal_id = wait_for(waiting, what="the stored proposal")
+        show(db_url, proposal_id)
+        decisions.decide(db_url, proposal_id, decision="block", overseer="ada")
+
+    deciding = threading.Thread(target=person)
+    deciding.start()
+    response = client.post(
+        f"/api/external/runs/{run_id}/proposals", json=STEP, params={"wait_s": 5}
+    )
+    deciding.join(timeout=30)
+    assert response.status_code == 201
+    assert {k: response.json()[k] for k in ("decision", "overseer")} == {
+        "decision": "block",
+        "overseer": "ada",
+    }
+
+
+def test_a_posted_proposal_nobody_decides_answers_undecided_after_wait_s(
+    client: TestClient,
+) -> None:
+    """Nobody decides: the POST answers after `wait_s` with no decision, and posting it again
+    (the client's next wait) is the same proposal, stored once."""
+    run_id = lake_run(client)
+    path = f"/api/external/runs/{run_id}/proposals"
+    start = time.monotonic()
+    first = client.post(path, json=STEP, params={"wait_s": 0.3})
+    waited = time.monotonic() - start
+    again = client.post(path, json=STEP, params={"wait_s": 0})
+    assert (first.status_code, first.json()["decision"], again.json()) == (
+        201,
+        None,
+        first.json(),
+    )
+    assert waited >= 0.3
+    with read_session(client.app.state.settings.database_url) as session:
+        stored = session.scalars(select(ProposalRow).where(ProposalRow.run_id == run_id)).all()
+    assert len(stored) == 1

@@ -137,16 +137,34 @@ def create_run(body: ExternalRunCreate, settings: SettingsDep, admin: AdminDep) 
     return RunOut.model_validate(run)
 
 
+WaitS = Annotated[
+    float,
+    Query(
+        ge=0,
+        le=MAX_WAIT_S,
+        description="wait up to this many seconds for a person's decision (a long poll); 0: "
+        "answer at once",
+    ),
+]
+
+
 @router.post(
     "/runs/{run_id}/proposals", status_code=status.HTTP_201_CREATED, responses=NOT_FOUND | ENDED
 )
-def store_proposal(
-    run_id: int, body: StepIn, settings: SettingsDep, overseer: OverseerDep
+async def store_proposal(
+    run_id: int, body: StepIn, settings: SettingsDep, overseer: OverseerDep, wait_s: WaitS = 0.0
 ) -> ProposalIdOut:
-    """Stores a proposal for a person to decide; the same one posted again is the same proposal."""
-    proposal_id, decision = external.store_proposal(
-        settings.database_url, run_id, body.model_dump()
+    """Stores a proposal for a person to decide; the same one posted again is the same proposal.
+    With `wait_s`, answers once a person decided it or `wait_s` passed (its `decision` null then):
+    one request where a store and a long poll of its decision took two."""
+    url = settings.database_url
+    proposal_id, decision = await anyio.to_thread.run_sync(
+        external.store_proposal, url, run_id, body.model_dump()
     )
+    if decision is None and wait_s > 0:
+        return await _decision_within(url, run_id, proposal_id, wait_s) or ProposalIdOut(
+            id=proposal_id
+        )
     return ProposalIdOut(
         id=proposal_id,
         decision=decision.decision if decision else None,
@@ -154,31 +172,37 @@ def store_proposal(
     )
 
 
+async def _decision_within(
+    url: str, run_id: int, proposal_id: int, wait_s: float
+) -> ProposalIdOut | None:
+    """The proposal's decision as soon as it is stored, or None after `wait_s`."""
+
+    def read() -> ProposalIdOut | None:
+        with read_session(url) as session:
+            decision = external.decision_of(session, proposal_id)[1]
+        if decision is None:
+            return None
+        return ProposalIdOut(id=proposal_id, decision=decision[0], overseer=decision[1])
+
+    return await poll_until_found(url, run_id, read, wait_s)
+
+
 @router.get(
     "/proposals/{proposal_id}/decision",
     responses={204: {"description": "not decided within `wait_s`"}, **NOT_FOUND},
 )
 async def wait_decision(
-    proposal_id: int,
-    settings: SettingsDep,
-    overseer: OverseerDep,
-    wait_s: Annotated[float, Query(ge=0, le=MAX_WAIT_S)] = 0.0,
+    proposal_id: int, settings: SettingsDep, overseer: OverseerDep, wait_s: WaitS = 0.0
 ) -> ProposalIdOut | None:
     """The person's decision on a proposal, waiting up to `wait_s` for it (a long poll)."""
     url = settings.database_url
 
-    def read() -> tuple[int, ProposalIdOut | None]:
+    def run_of() -> int:
         with read_session(url) as session:
-            run_id, decision = external.decision_of(session, proposal_id)
-            if decision is None:
-                return run_id, None
-            return run_id, ProposalIdOut(
-                id=proposal_id, decision=decision.decision, overseer=decision.overseer
-            )
+            return external.decision_of(session, proposal_id)[0]
 
-    run_id, found = await anyio.to_thread.run_sync(read)  # which run's signal to wait on
-    if found is None:
-        found = await poll_until_found(url, run_id, lambda: read()[1], wait_s)
+    run_id = await anyio.to_thread.run_sync(run_of)  # 404 first; which run's signal to wait on
+    found = await _decision_within(url, run_id, proposal_id, wait_s)
     if found is None:
         return Response(status_code=status.HTTP_204_NO_CONTENT)  # type: ignore[return-value]
     return found
