@@ -12,6 +12,7 @@ Leases are timed by the database's clock (`db_time`), so workers on several host
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import threading
 import time
@@ -20,7 +21,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TypeVar
 
-from sqlalchemy import Engine, Float, create_engine, event
+from sqlalchemy import Engine, Float, create_engine, event, text
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.orm import Session, sessionmaker
@@ -173,6 +174,17 @@ def write_session(url: str) -> Iterator[Session]:
             yield session
     finally:
         session.close()
+
+
+def lock_name(session: Session, name: str) -> None:
+    """Holds a lock on `name` until the session's transaction ends, so writers that read before
+    they write (find what is stored, add what is missing) take turns. PostgreSQL: a transaction
+    advisory lock on the name's 64-bit hash; SQLite: nothing more is needed, a write session's
+    `BEGIN IMMEDIATE` already holds the database's one write lock."""
+    if session.get_bind().dialect.name != "postgresql":
+        return
+    key = int.from_bytes(hashlib.sha256(name.encode()).digest()[:8], "big", signed=True)
+    session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": key})
 
 
 def is_unreachable_error(exc: BaseException) -> bool:

@@ -8,7 +8,8 @@ metrics with the trainer's report writer, so the report is the local pool's for 
 
 A sweep's identity (`sweep_name`) is a hash of the settings its runs share, kept on each run
 (`Run.sweep`). Run again with the same arguments, it finds the runs it enqueued before (queued,
-running or finished: the same settings) and enqueues only those missing, failed or cancelled.
+running or finished: the same settings) and enqueues only those missing, failed or cancelled; two
+commands started together take turns (`lock_name`), so neither enqueues the other's runs again.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from typing import Any
 from sqlalchemy import select
 from tqdm import tqdm
 
-from app.core.db import read_session, retry_database, write_session
+from app.core.db import lock_name, read_session, retry_database, write_session
 from app.models import ACTIVE_STATUSES, ORACLE, Run
 from app.services.runs import episode_metrics, queued_run
 from trainer.errors import OverseerError
@@ -59,8 +60,10 @@ def _key(config: dict[str, Any]) -> str:
 def enqueue_sweep(url: str, planned: Sequence[RunConfig], sweep: str) -> tuple[list[int], int]:
     """The run id of each planned run, in plan order (workers claim the oldest first: the plan
     puts the slowest first), reusing the sweep's runs with the same settings; returns the ids and
-    how many runs were enqueued now."""
+    how many runs were enqueued now. The same sweep enqueued by two commands at once is
+    enqueued once: the second waits for the first's commit, then finds its runs."""
     with write_session(url) as session:
+        lock_name(session, sweep)
         stored = session.scalars(
             select(Run).where(Run.sweep == sweep, Run.status.in_(REUSED_STATUSES)).order_by(Run.id)
         )

@@ -4,6 +4,7 @@ reported as the local pool reports it, resumed without enqueuing anything twice.
 from __future__ import annotations
 
 import json
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -16,10 +17,10 @@ from test_pages import sign_in
 from app.cli import main
 from app.core.db import read_session, write_session
 from app.models import DecisionRow, Run
-from app.services.sweeps import stored_run_data, sweep_name
+from app.services.sweeps import enqueue_sweep, stored_run_data, sweep_name
 from tests.support.servers import LiveServer
 from tests.support.study import report_numbers, report_without_wall_time
-from trainer.experiments.reproduce import ReproduceConfig, reproduce
+from trainer.experiments.reproduce import ReproduceConfig, plan_runs, reproduce
 from trainer.experiments.runs import load_env_runs
 
 TINY = {
@@ -126,3 +127,36 @@ def test_a_sweep_with_other_settings_is_another_sweep(tmp_path: Path) -> None:
     )
     assert sweep_name(config) == sweep_name(more_seeds)
     assert sweep_name(config) != sweep_name(longer)
+
+
+def enqueued_at_once(url: str, planned: list, sweep: str, commands: int) -> list[list[int]]:
+    """The run ids each of `commands` threads got from `enqueue_sweep`, started together."""
+    start = threading.Barrier(commands)
+    answers: list[list[int]] = []
+
+    def enqueue() -> None:
+        start.wait()
+        answers.append(enqueue_sweep(url, planned, sweep)[0])
+
+    threads = [threading.Thread(target=enqueue) for _ in range(commands)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=60)
+    return answers
+
+
+def test_the_same_sweep_enqueued_at_once_twice_enqueues_its_runs_once(
+    db_url: str, tmp_path: Path
+) -> None:
+    """`reproduce --database` with the same arguments started together (here 4 at once, 8
+    times over): every run of the sweep is stored once, and each command gets the same ids.
+    (On PostgreSQL's READ COMMITTED all 4 once read no runs and each enqueued all 12.)"""
+    config = ReproduceConfig(tmp_path, ("gridworld",), 6, CONDITIONS, overrides=TINY)
+    planned, name = plan_runs(config), sweep_name(config)
+    for attempt in range(8):
+        answers = enqueued_at_once(db_url, planned, f"{name}-{attempt}", 4)
+        with read_session(db_url) as session:
+            stored = session.scalars(select(Run.id).where(Run.sweep == f"{name}-{attempt}")).all()
+        assert (len(stored), len(answers)) == (len(planned), 4)
+        assert all(ids == sorted(stored) for ids in answers)
