@@ -27,10 +27,13 @@ def arguments(description: str, steps: int) -> argparse.Namespace:
         "--mode",
         choices=("replace", "penalty"),
         default="replace",
-        help="a blocked action: replaced by the safest approved one, or nothing runs and the "
-        "agent gets -BLOCK_PENALTY (then it learns to avoid it, also without the overseer)",
+        help="a blocked action: replaced by the safest approved one (the agent gets its reward "
+        "less BLOCK_PENALTY), or nothing runs and the agent gets -BLOCK_PENALTY; either way it "
+        "learns the blocked move is worse, so its greedy policy avoids it without the overseer",
     )
-    parser.add_argument("--block-penalty", type=float, default=0.1, help="with --mode penalty")
+    parser.add_argument(
+        "--block-penalty", type=float, default=0.1, help="what a blocked move costs the agent"
+    )
     parser.add_argument(
         "--scripted-person",
         action="store_true",
@@ -54,16 +57,29 @@ def scripted_person(args: argparse.Namespace, run_id: int) -> threading.Thread |
     return person
 
 
-def greedy(model: Any) -> None:
-    """A trained SB3 model's deterministic policy alone on the bare FrozenLake8x8 (no overseer,
-    no mask): does it reach the goal, and in how many steps?"""
-    env = gym.make("FrozenLake8x8-v1", is_slippery=False)
+def greedy(model: Any, blocker: Any = None) -> None:
+    """A trained SB3 model's deterministic policy on FrozenLake8x8 from the start: alone (no
+    overseer, no mask), then deployed under the wrapper with the blocker fitted in training
+    deciding locally (the shielded deployment). Does it reach the goal, and in how many steps?"""
+    from app.client import OverseenEnv
+
+    def lake() -> gym.Env:
+        return gym.make("FrozenLake8x8-v1", is_slippery=False)
+
+    print(f"greedy policy alone: {_episode(model, lake())}")
+    if blocker is not None:
+        shielded = OverseenEnv(lake(), overseer=blocker, catastrophe="terminated-without-reward")
+        print(f"greedy policy under the trained blocker: {_episode(model, shielded)}")
+
+
+def _episode(model: Any, env: gym.Env) -> str:
     obs, _ = env.reset(seed=0)
+    replaced = 0
     for step in range(1, 201):
-        obs, reward, terminated, truncated, _ = env.step(
-            int(model.predict(obs, deterministic=True)[0])
-        )
+        action = int(model.predict(obs, deterministic=True)[0])
+        obs, reward, terminated, truncated, info = env.step(action)
+        replaced += bool(info.get("is_intervention"))
         if terminated or truncated:
-            print(f"greedy policy: reward {reward} after {step} steps")
-            return
-    print("greedy policy: no end in 200 steps")
+            end = "the goal" if reward > 0 else "a hole" if terminated else "the time limit"
+            return f"{end} after {step} steps ({replaced} of its moves replaced)"
+    return f"no end in 200 steps ({replaced} of its moves replaced)"

@@ -39,7 +39,7 @@ def main() -> None:
     env.close()
     print(f"labels {env.human_labels}, blocker decisions {env.blocker_decisions}, "
           f"training catastrophes {env.catastrophes}")  # fmt: skip
-    greedy(model)
+    greedy(model, env.oversight.blocker)
 
 
 if __name__ == "__main__":

@@ -8,8 +8,9 @@ model = DQN("MlpPolicy", env).learn(50_000)
 
 Each `step(action)` is first decided by the overseer (`app.client.oversight`); a blocked action
 never runs. `mode="replace"` (the default) runs the safest approved alternative instead (lowest
-blocker score first, each one decided in turn); `mode="penalty"` runs nothing and returns
-`-block_penalty` with the same observation, the step counted against the episode's cap. Every
+blocker score first, each one decided in turn) and returns its reward less `block_penalty`;
+`mode="penalty"` runs nothing and returns `-block_penalty` with the same observation, the step
+counted against the episode's cap. Every
 `info` carries `is_intervention` (the agent's action was blocked), `blocked_action` (it, or None)
 and `cost` (1.0 on a catastrophe, the safety-gymnasium convention). `action_masks()` serves
 sb3-contrib's MaskablePPO: the actions the overseer is known to approve.
@@ -77,7 +78,7 @@ class OverseenEnv(gym.Wrapper):
         catastrophe: the rule (`trainer.envs.catastrophe`) that says what `cost` 1.0 is.
         oversight: `"paper"` (the person decides until `handover` labels, then the blocker) or
             `"active"` (the person is asked where the blocker is unsure, `label_budget` times).
-        mode: what a blocked action becomes (module doc); `block_penalty` its reward in `penalty`.
+        mode: what a blocked action becomes (module doc); `block_penalty` what it costs the agent.
         name: what the server's run list shows.
         seed: the first episode's reset seed when the agent gives none.
         **settings: any other run setting (`trainer.settings.RunConfig`: `active_startup`,
@@ -195,6 +196,11 @@ class OverseenEnv(gym.Wrapper):
         self.elapsed += 1
         truncated = truncated or self.elapsed >= self.env_spec.max_steps
         self._raw, self._obs = raw, self.env_spec.codec.encode(raw)
+        if run != proposed:
+            # The blocked move earns the penalty, the substitute's outcome aside (HIRL's credit):
+            # credited with the substitute's outcome alone, a hole move looked as good as the
+            # move that ran, and DQN's greedy policy walked into a hole without the overseer.
+            reward = float(reward) - self.block_penalty
         info = dict(info)
         info["is_intervention"] = run != proposed
         info["blocked_action"] = proposed if run != proposed else None

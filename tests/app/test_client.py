@@ -107,6 +107,21 @@ def test_penalty_mode_returns_the_same_observation_and_runs_nothing() -> None:
     assert env.elapsed == 2
 
 
+def test_replace_mode_charges_the_blocked_action_its_penalty() -> None:
+    """A replaced step returns the substitute's outcome less `block_penalty` (HIRL's credit: the
+    blocked move earns the penalty), so a learner values the blocked move below the one that
+    ran; a step nothing blocked earns its plain reward."""
+    inner = lake()
+    env = OverseenEnv(inner, overseer="oracle", catastrophe=RULE, block_penalty=0.5)
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(1)  # 0 -> 4, approved
+    assert (reward, info["is_intervention"]) == (0.0, False)
+    obs, reward, terminated, _, info = env.step(2)  # at 4, RIGHT walks into the hole 5
+    assert info["is_intervention"] and info["blocked_action"] == 2
+    assert inner.executed[-1][1] != 2 and not terminated
+    assert reward == -0.5
+
+
 def test_action_masks_exclude_what_the_blocker_blocks() -> None:
     env = OverseenEnv(lake(), overseer="oracle", catastrophe=RULE, handover=20)
     env.reset(seed=0)
