@@ -10,8 +10,17 @@ from typing import Any
 import gymnasium as gym
 
 
-def arguments(description: str, steps: int) -> argparse.Namespace:
+def arguments(description: str, steps: int, gamma: bool = False) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=description)
+    if gamma:
+        parser.add_argument(
+            "--gamma",
+            type=float,
+            default=0.99,
+            help="the agent's discount (SB3's 0.99). With a reward only at the goal, a loop is "
+            'worth nearly as much as the way there at 0.99 (RESULTS.md, "Any agent": on the 4x4 '
+            "lake 0.9 made the greedy policy reach the goal on seeds where 0.99 looped)",
+        )
     parser.add_argument("--url", default="http://127.0.0.1:8000", help="the Overseer server")
     parser.add_argument("--token", default=os.environ.get("OVERSEER_TOKEN"), help="an admin token")
     parser.add_argument("--steps", type=int, default=steps, help="agent steps to train")

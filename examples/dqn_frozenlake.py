@@ -17,7 +17,7 @@ from app.client import OverseenEnv
 
 
 def main() -> None:
-    args = arguments(__doc__.splitlines()[0], steps=50_000)
+    args = arguments(__doc__.splitlines()[0], steps=50_000, gamma=True)
     env = OverseenEnv(
         gym.make("FrozenLake8x8-v1", is_slippery=False),
         url=args.url,
@@ -33,7 +33,7 @@ def main() -> None:
     scripted_person(args, env.run_id)
     model = DQN(
         "MlpPolicy", env, learning_starts=1000, exploration_fraction=0.5,
-        target_update_interval=500, train_freq=4, seed=0,
+        target_update_interval=500, train_freq=4, gamma=args.gamma, seed=0,
     )  # fmt: skip
     model.learn(total_timesteps=args.steps)
     env.close()
