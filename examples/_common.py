@@ -16,10 +16,10 @@ def arguments(description: str, steps: int, gamma: bool = False) -> argparse.Nam
         parser.add_argument(
             "--gamma",
             type=float,
-            default=0.99,
-            help="the agent's discount (SB3's 0.99). With a reward only at the goal, a loop is "
-            'worth nearly as much as the way there at 0.99 (RESULTS.md, "Any agent": on the 4x4 '
-            "lake 0.9 made the greedy policy reach the goal on seeds where 0.99 looped)",
+            default=0.9,
+            help="the agent's discount. With a reward only at the goal, a loop is worth nearly as "
+            "much as the way there at SB3's 0.99, and the greedy policy looped; at 0.9 it reached "
+            'the goal (RESULTS.md, "Any agent": 4x4 seeds 0-2, and 8x8 in process)',
         )
     parser.add_argument("--url", default="http://127.0.0.1:8000", help="the Overseer server")
     parser.add_argument("--token", default=os.environ.get("OVERSEER_TOKEN"), help="an admin token")
