@@ -23,7 +23,7 @@ from sqlalchemy.orm import Session
 
 from app.core.db import read_session, write_session
 from app.models import Account, OverseerSession, utcnow
-from app.services.accounts import ADMIN, Identity, identify, token_hash
+from app.services.accounts import ADMIN, Identity, identify, is_admin_token, token_hash
 from app.settings import Settings
 
 SESSION_COOKIE = "overseer_session"
@@ -117,12 +117,24 @@ BearerDep = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer_schem
 """The request's Bearer credentials, if any (and the security scheme in the OpenAPI schema)."""
 
 
-def api_overseer(
-    request: Request, settings: SettingsDep, session: SessionDep, credentials: BearerDep
-) -> Identity:
+async def api_overseer(request: Request, settings: SettingsDep, credentials: BearerDep) -> Identity:
     """Who is calling the API: a Bearer token, or a browser session (with its CSRF token in
-    `X-CSRF-Token` on writes)."""
-    return identify_caller(request, settings, session, credentials)
+    `X-CSRF-Token` on writes).
+
+    The admin's token, a write's token or session the guard already looked up, are known without
+    the database; only an account's token on a read, or a session, is read in the thread pool. (A
+    session dependency here cost every API request three thread hand-offs, on the path of a
+    person's round trip.)"""
+    if credentials is not None:
+        token = credentials.credentials
+        who = _known_token(request, settings, token)
+        if who is None:
+            who = await anyio.to_thread.run_sync(_token_owner, settings, token)
+        return _token_identity(request, who)
+    row = getattr(request.state, GUARD_SESSION, None)
+    if row is None:
+        row = await anyio.to_thread.run_sync(_signed_in, request, settings)
+    return _session_identity(request, row)
 
 
 def identify_caller(
@@ -131,21 +143,36 @@ def identify_caller(
     session: Session,
     credentials: HTTPAuthorizationCredentials | None,
 ) -> Identity:
-    """`api_overseer`'s check, for a route that reads in one thread of its own (a frame: each
-    dependency run in the thread pool is one more hop on a busy machine)."""
+    """`api_overseer`'s check, for a route that reads in one thread of its own with `session`
+    (a frame: each dependency run in the thread pool is one more hop on a busy machine)."""
     if credentials is not None:
-        who = getattr(request.state, BEARER_IDENTITY, None) or identify(
-            session, settings, credentials.credentials
-        )
-        if who is None:
-            refuse_token(request)
-            raise HTTPException(
-                status.HTTP_401_UNAUTHORIZED,
-                INVALID_TOKEN,
-                headers={"WWW-Authenticate": "Bearer"},
-            )
-        return who
+        token = credentials.credentials
+        who = _known_token(request, settings, token) or identify(session, settings, token)
+        return _token_identity(request, who)
     row = getattr(request.state, GUARD_SESSION, None) or browser_session(request, settings, session)
+    return _session_identity(request, row)
+
+
+def _known_token(request: Request, settings: Settings, token: str) -> Identity | None:
+    """The caller a token names without the database: the guard's lookup, or the admin's."""
+    who = getattr(request.state, BEARER_IDENTITY, None)
+    if who is None and is_admin_token(settings, token):
+        who = Identity(ADMIN, "admin")
+    return who
+
+
+def _token_identity(request: Request, who: Identity | None) -> Identity:
+    if who is None:
+        refuse_token(request)
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            INVALID_TOKEN,
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+    return who
+
+
+def _session_identity(request: Request, row: OverseerSession | None) -> Identity:
     if row is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
@@ -157,6 +184,16 @@ def identify_caller(
     ):
         raise HTTPException(status.HTTP_403_FORBIDDEN, "missing or wrong CSRF token")
     return Identity(row.overseer, row.role)
+
+
+def _token_owner(settings: Settings, token: str) -> Identity | None:
+    with read_session(settings.database_url) as session:
+        return identify(session, settings, token)
+
+
+def _signed_in(request: Request, settings: Settings) -> OverseerSession | None:
+    with read_session(settings.database_url) as session:
+        return browser_session(request, settings, session)
 
 
 OverseerDep = Annotated[Identity, Depends(api_overseer)]
