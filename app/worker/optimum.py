@@ -54,10 +54,11 @@ class OptimumSearch:
         return cls(spec, found)
 
     def summary(self) -> dict[str, Any]:
-        """The summary's `optimum` and `optimum_status` (`known`, `none` or `too-large`); waits
-        for the search, which its limit bounds."""
+        """The summary's `optimum`, as a headless run's summary has it, and `optimum_status`
+        "too-large" only where a limit stopped the search (so a worker's summary of a run is the
+        local pool's whenever the optimum was found); waits for the search, which its limit
+        bounds."""
         if self._found is None:
-            optimum = self.spec.optimum
-            return {"optimum": optimum, "optimum_status": "none" if optimum is None else "known"}
+            return {"optimum": self.spec.optimum}
         optimum, status = self._found.result()
-        return {"optimum": optimum, "optimum_status": status}
+        return {"optimum": optimum} | ({"optimum_status": status} if status == "too-large" else {})

@@ -72,7 +72,7 @@ def test_a_run_whose_optimum_is_found_has_it_in_its_summary(db_url: str) -> None
     )
     summary = stored(db_url, run_id).summary
     assert summary["optimum"] == spec_optimum("gridworld", {}, None, 3000) == 45.0
-    assert summary["optimum_status"] == "known"
+    assert "optimum_status" not in summary  # as a headless run's summary
 
 
 def test_a_built_in_world_at_its_own_length_needs_no_search(db_url: str) -> None:
@@ -82,4 +82,4 @@ def test_a_built_in_world_at_its_own_length_needs_no_search(db_url: str) -> None
     settings = Settings(database_url=db_url, best_return_timeout_s=1e-6)
     assert process_run(settings, lease) == "finished"
     summary = stored(db_url, run_id).summary
-    assert (summary["optimum"], summary["optimum_status"]) == (45.0, "known")
+    assert (summary["optimum"], summary.get("optimum_status")) == (45.0, None)
