@@ -12,10 +12,8 @@ agent proposed the same thing again) and the run arrives exactly where it stoppe
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -64,11 +62,6 @@ SIGNALLED_LOOK_S = 0.1
 look is only for a lost signal)."""
 HOLDER_CHECK_S = 0.25
 """How often a worker waiting for a person checks that the run is still its own (not cancelled)."""
-AFTER_HANDOVER_NICE = 19
-"""The CPU priority of a run past its handover under the paper's oversight (no person is asked
-again): its training, thousands of steps flat out, comes after every person's next proposal on
-other runs (4 workers on 2 cores, three of them past their handover, starved the fourth's
-person)."""
 
 
 def _as_stored(state: JsonState) -> JsonState:
@@ -323,9 +316,6 @@ class DbHooks(RunHooks):
     lease: Lease
     heartbeat: Heartbeat
     oracle: bool = False
-    lower_at_handover: bool = False
-    """Whether no person is asked after the handover: the run's thread then trains at
-    `AFTER_HANDOVER_NICE`."""
     _pending: list[tuple[TrainerProposal, TrainerDecision, tuple[int, list[int]]]] = field(
         default_factory=list
     )
@@ -371,8 +361,6 @@ class DbHooks(RunHooks):
     def on_blocker_training(self, n_labels: int) -> None:
         log.info("run %s: handover after %d labels, training the blocker", self.run_id, n_labels)
         self._set(status="training_blocker")
-        if self.lower_at_handover:
-            lower_this_thread(AFTER_HANDOVER_NICE)
 
     def on_blocker_ready(self) -> None:
         self._set(status="running", blocker_active=True)
@@ -467,24 +455,14 @@ def process_run(settings: Settings, lease: Lease, stop: threading.Event | None =
     """Drives one claimed run to its end, or until `stop` is set (then the run goes back to the
     queue at the next safe point); returns how its hold ended.
 
-    The run is driven in a thread of its own (`in_own_thread`), so the priority it lowers after
-    the paper's handover ends with it: neither the worker's next run nor whoever called this
-    (a test's process) is left at the lowered priority.
-
     The database may drop its connections or be away for a while: each write and read waits for
     it and is tried again (`retry_database`), so the run goes on once it is back; it is never
     marked failed for it."""
-    return in_own_thread(_drive_run, settings, lease, stop)
-
-
-def _drive_run(settings: Settings, lease: Lease, stop: threading.Event | None) -> str:
     config, person = retry_database(lease.url, lambda: _stored_config(lease))
     heartbeat = Heartbeat(lease, settings.heartbeat_s, stop)
     heartbeat.start()
     notify_run(lease.url, lease.run_id)  # claimed: its pages show it running
-    # After the paper's handover no person is asked again (unless `ask_when_unseen` asks them).
-    alone = config.oversight == "paper" and not config.ask_when_unseen
-    hooks = DbHooks(lease, heartbeat, oracle=person == ORACLE, lower_at_handover=alone)
+    hooks = DbHooks(lease, heartbeat, oracle=person == ORACLE)
     # The oracle's run asks no one: the trainer's own oracle answers, as in a headless run.
     human = (
         None if hooks.oracle else DatabaseOverseer(lease, settings.worker_poll_s, heartbeat, hooks)
@@ -578,35 +556,6 @@ def _stored_config(lease: Lease) -> tuple[RunConfig, str]:
 def _status(lease: Lease) -> str:
     with read_session(lease.url) as session:
         return session.scalars(select(Run.status).where(Run.id == lease.run_id)).one()
-
-
-def lower_this_thread(nice: int) -> None:
-    """Lowers the calling thread's CPU priority to `nice`, and only this thread's: on Linux a
-    thread's nice value is its own (`setpriority` on its thread id). Elsewhere, or where it is
-    refused, nothing changes."""
-    with contextlib.suppress(OSError):
-        tid = threading.get_native_id()
-        os.setpriority(os.PRIO_PROCESS, tid, max(nice, os.getpriority(os.PRIO_PROCESS, tid)))
-
-
-def in_own_thread(work: Callable[..., R], *args: object) -> R:
-    """`work(*args)` in a new thread, waited for: a priority it lowers (`lower_this_thread`) ends
-    with it, so the worker's next run starts at the worker's own (an unprivileged process cannot
-    raise a priority again). A daemon: a second stop signal exits at once, as before."""
-    outcome: dict[str, object] = {}
-
-    def target() -> None:
-        try:
-            outcome["value"] = work(*args)
-        except BaseException as exc:  # noqa: BLE001 - raised again in the caller
-            outcome["error"] = exc
-
-    thread = threading.Thread(target=target, name="run", daemon=True)
-    thread.start()
-    thread.join()
-    if "error" in outcome:
-        raise outcome["error"]  # type: ignore[misc]
-    return outcome["value"]  # type: ignore[return-value]
 
 
 def run_worker(settings: Settings, stop: threading.Event | None = None) -> None:

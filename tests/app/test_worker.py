@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
-import os
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +14,7 @@ from app.models import ORACLE
 from app.services import decisions, undo
 from app.services.runs import episode_metrics
 from app.settings import Settings
-from app.worker.loop import AFTER_HANDOVER_NICE, DatabaseOverseer, in_own_thread, process_run
+from app.worker.loop import DatabaseOverseer, process_run
 from tests.support.factories import add_proposal, add_run, show, wait_for
 from tests.trainer.test_export import KEYS
 from trainer.errors import ReplayMismatchError
@@ -224,57 +220,3 @@ def test_without_the_setting_the_worker_logs_nothing(
     lease = claim_run(db_url, "me:1", 60)
     assert process_run(Settings(database_url=db_url), lease) == "finished"
     assert list(tmp_path.rglob("events.out.tfevents*")) == []
-
-
-def _own_nice() -> int:
-    """The calling thread's nice value (Linux: each thread has its own)."""
-    return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-
-
-def _run_and_read_nice(url: str, config: RunConfig) -> tuple[str, int]:
-    """Drives a queued oracle run of `config` as `run_worker` does: (how it ended, the highest
-    nice value its run thread was seen at, read from outside every millisecond)."""
-    run_id = add_run(
-        url, config=config.to_dict(), total_episodes=config.total_episodes(),
-        handover=config.handover, person=ORACLE,
-    )  # fmt: skip
-    lease = claim_run(url, "me:1", 60)
-    assert lease is not None and lease.run_id == run_id
-    ended: dict[str, str] = {}
-    caller = threading.Thread(
-        target=lambda: ended.setdefault("how", process_run(Settings(database_url=url), lease))
-    )
-    seen = [_own_nice()]
-    caller.start()
-    while caller.is_alive():
-        for thread in threading.enumerate():
-            if thread.name == "run" and thread.native_id is not None:
-                with contextlib.suppress(OSError):  # it may have ended meanwhile
-                    seen.append(os.getpriority(os.PRIO_PROCESS, thread.native_id))
-        time.sleep(0.001)
-    caller.join()
-    return ended["how"], max(seen)
-
-
-def test_a_run_past_the_papers_handover_trains_at_the_lowest_priority(db_url: str) -> None:
-    """No person is asked after the paper's handover: the run's thread trains on at
-    `AFTER_HANDOVER_NICE`, below every person's next proposal on other runs, and only that
-    thread (the worker's next run starts at the worker's own priority)."""
-    base = _own_nice()
-    if base >= AFTER_HANDOVER_NICE:
-        pytest.skip(f"this process runs at nice {base} already: nothing can be lower")
-    assert _run_and_read_nice(db_url, TINY_RUN) == ("finished", AFTER_HANDOVER_NICE)
-    assert in_own_thread(_own_nice) == base  # the next run's thread
-    # Called straight from this thread (as tests do), the run still lowers only its own thread.
-    oracle_run(db_url)
-    lease = claim_run(db_url, "me:1", 60)
-    assert process_run(Settings(database_url=db_url), lease) == "finished"
-    assert _own_nice() == base
-
-
-def test_a_run_that_asks_after_its_handover_keeps_its_priority(db_url: str) -> None:
-    """With `ask_when_unseen` a person may still be asked after the handover: the run's
-    thread keeps the worker's priority, so the question is not slowed."""
-    base = _own_nice()
-    asks = dataclasses.replace(TINY_RUN, ask_when_unseen=3)
-    assert _run_and_read_nice(db_url, asks) == ("finished", base)
