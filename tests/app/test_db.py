@@ -154,7 +154,7 @@ BLIP_RUNS = [
     {"env": "gridworld", "condition": "hybrid-blocker", "seed": seed, "handover": 60, **SHORT}
     for seed in range(2)
 ]
-"""Two runs a person oversees to the end, long enough to be active through the blips."""
+"""Two runs a person oversees to the end, active as the blips begin."""
 
 
 @pytest.fixture
@@ -229,11 +229,12 @@ def test_dropped_connections_fail_no_run_and_lose_no_label(
         study = Study(server)
         study.start(BLIP_RUNS)
         wait_for(lambda: sum(map(len, study.acknowledged.values())) >= 5, what="5 labels")
+        wait_for(lambda: len(study.holders()) == 2, what="both runs held")
+        still_active = study.holders()  # as the blips begin
         ended = []
         for _ in range(3):
             ended.append(postgres.terminate_connections(url))
             time.sleep(3.0)
-        still_active = study.holders()
         study.wait(300)
         report = study.check()
     finally:

@@ -12,24 +12,20 @@ from fastapi.testclient import TestClient
 
 from app.core.db import read_session
 from app.core.lease import claim_run
-from app.models import ORACLE, Run
+from app.models import Run
 from app.services.runs import episode_metrics
 from app.settings import Settings
 from app.worker.loop import process_run
 from tests.app.test_page_states import page_of, text
 from tests.app.test_pages import sign_in
-from tests.app.test_worker import TINY_RUN
-from tests.support.factories import add_run
+from tests.app.test_worker import TINY_RUN, oracle_run
 
 SHIELDED_RUN = replace(TINY_RUN, oversight="active", label_budget=10, shielded_eval="on")
 """Every phase under active oversight, evaluated both ways."""
 
 
 def finished(url: str, config=SHIELDED_RUN) -> int:  # noqa: ANN001
-    run_id = add_run(
-        url, config=config.to_dict(), total_episodes=config.total_episodes(),
-        handover=config.handover, person=ORACLE,
-    )  # fmt: skip
+    run_id = oracle_run(url, config)
     lease = claim_run(url, "me:1", 60)
     assert lease is not None and lease.run_id == run_id
     assert process_run(Settings(database_url=url), lease) == "finished"

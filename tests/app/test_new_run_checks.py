@@ -145,13 +145,17 @@ def test_minigrid_too_large_to_draw_is_422_with_the_reason(client: TestClient) -
     assert client.get("/api/runs").json() == []
 
 
-def test_frozenlake_too_large_to_solve_is_422_with_the_reason(client: TestClient) -> None:
-    # 100 x 40 = 4000 cells: within the board's limit, but 4000 states x 300 steps is not.
+def long_lake(slippery: bool) -> dict:
+    """A run on a 100 x 40 FrozenLake at 300 steps: 4000 cells, within the board's limit, but
+    4000 states x 300 steps is past the search's."""
     desc = ["S" + "F" * 39] + ["F" * 40] * 98 + ["F" * 39 + "G"]
-    body = {"env": "FrozenLake-v1", "env_kwargs": {"desc": desc, "is_slippery": False},
+    return {"env": "FrozenLake-v1", "env_kwargs": {"desc": desc, "is_slippery": slippery},
             "catastrophe": "terminated-without-reward", "max_steps": 300,
             "condition": "pg"}  # fmt: skip
-    response = client.post("/api/runs", json=body)
+
+
+def test_frozenlake_too_large_to_solve_is_422_with_the_reason(client: TestClient) -> None:
+    response = client.post("/api/runs", json=long_lake(slippery=False))
     assert response.status_code == 422
     assert response.json() == {
         "detail": "env 'FrozenLake-v1' is too large: its best return is found by sweeping 4000 "
@@ -161,11 +165,7 @@ def test_frozenlake_too_large_to_solve_is_422_with_the_reason(client: TestClient
 
 def test_a_slippery_frozenlake_has_no_search_to_be_too_large_for(client: TestClient) -> None:
     # The same map and steps, slippery: no exact optimum is searched for, so none is too large.
-    desc = ["S" + "F" * 39] + ["F" * 40] * 98 + ["F" * 39 + "G"]
-    body = {"env": "FrozenLake-v1", "env_kwargs": {"desc": desc, "is_slippery": True},
-            "catastrophe": "terminated-without-reward", "max_steps": 300,
-            "condition": "pg"}  # fmt: skip
-    response = client.post("/api/runs", json=body)
+    response = client.post("/api/runs", json=long_lake(slippery=True))
     assert response.status_code == 201, response.text
     assert [run["env"] for run in client.get("/api/runs").json()] == ["FrozenLake-v1"]
 

@@ -178,11 +178,11 @@ TINY_RUN = RunConfig(
 """Every phase, the handover and the blocker in a second or two."""
 
 
-def oracle_run(url: str) -> int:
-    """A queued run of `TINY_RUN` that the oracle oversees, as a sweep enqueues it."""
+def oracle_run(url: str, config: RunConfig = TINY_RUN) -> int:
+    """A queued run of `config` that the oracle oversees, as a sweep enqueues it."""
     return add_run(
-        url, config=TINY_RUN.to_dict(), total_episodes=TINY_RUN.total_episodes(),
-        handover=TINY_RUN.handover, person=ORACLE,
+        url, config=config.to_dict(), total_episodes=config.total_episodes(),
+        handover=config.handover, person=ORACLE,
     )  # fmt: skip
 
 
