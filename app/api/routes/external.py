@@ -179,12 +179,18 @@ async def _decision_within(
 
     def read() -> ProposalIdOut | None:
         with read_session(url) as session:
-            decision = external.decision_of(session, proposal_id)[1]
-        if decision is None:
-            return None
-        return ProposalIdOut(id=proposal_id, decision=decision[0], overseer=decision[1])
+            return _decision_out(proposal_id, external.decision_of(session, proposal_id)[1])
 
     return await poll_until_found(url, run_id, read, wait_s)
+
+
+def _decision_out(
+    proposal_id: int, decision: tuple[str, str | None] | None
+) -> ProposalIdOut | None:
+    """A stored (decision, overseer) as the API answers it; None while undecided."""
+    if decision is None:
+        return None
+    return ProposalIdOut(id=proposal_id, decision=decision[0], overseer=decision[1])
 
 
 @router.get(
@@ -197,12 +203,15 @@ async def wait_decision(
     """The person's decision on a proposal, waiting up to `wait_s` for it (a long poll)."""
     url = settings.database_url
 
-    def run_of() -> int:
+    def first_look() -> tuple[int, ProposalIdOut | None]:
         with read_session(url) as session:
-            return external.decision_of(session, proposal_id)[0]
+            run_id, decision = external.decision_of(session, proposal_id)
+        return run_id, _decision_out(proposal_id, decision)
 
-    run_id = await anyio.to_thread.run_sync(run_of)  # 404 first; which run's signal to wait on
-    found = await _decision_within(url, run_id, proposal_id, wait_s)
+    # 404 first; the run is whose signal to wait on, and a decided proposal is answered at once.
+    run_id, found = await anyio.to_thread.run_sync(first_look)
+    if found is None:
+        found = await _decision_within(url, run_id, proposal_id, wait_s)
     if found is None:
         return Response(status_code=status.HTTP_204_NO_CONTENT)  # type: ignore[return-value]
     return found
