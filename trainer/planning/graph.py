@@ -23,6 +23,10 @@ class GraphSearchMPC:
     hundred distinct observations, so every sequence is enumerated at the cost of a graph search
     (`max_nodes` caps a hallucinating model). The discount prefers the shorter of two paths.
     Same interface as `RandomShootingMPC`.
+
+    A root's scores are kept until a row of the table is filled again: the search reads only
+    filled rows, so with none filled since, it would read the same ones and score the same (an
+    agent revisits a few dozen real observations thousands of times).
     """
 
     def __init__(
@@ -31,10 +35,20 @@ class GraphSearchMPC:
         assert memo.rewarded, "a model without a reward head needs a planning_reward"
         self.memo, self.horizon, self.gamma, self.max_nodes = memo, horizon, gamma, max_nodes
         self.n_actions = memo.n_actions
+        self._scored: dict[int, tuple[int, np.ndarray]] = {}
+        """root -> (the table's `fills` when it was scored, its scores)."""
 
     def first_action_scores(self, obs: np.ndarray) -> np.ndarray:
+        root = int(self.memo.encode(obs))
+        kept = self._scored.get(root)
+        if kept is not None and kept[0] == self.memo.fills:
+            return kept[1].copy()
+        scores = self._search(root)
+        self._scored[root] = (self.memo.fills, scores)  # after the fills of this search
+        return scores.copy()
+
+    def _search(self, root: int) -> np.ndarray:
         memo = self.memo
-        root = int(memo.encode(obs))
         # ---- breadth-first expansion of what the model predicts within the horizon ----
         seen, frontier = {root}, [root]
         for _ in range(self.horizon):

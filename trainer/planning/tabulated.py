@@ -162,6 +162,8 @@ class ModelTable:
         """Snapping tables: how many nodes are real observations (the first ones)."""
         self.n_expanded = 0
         """Eager tables: nodes below this have every row filled."""
+        self.fills = 0
+        """How many times rows were filled: what a search read stays true while this stands."""
         size = int(np.prod(model.obs_shape))
         self._frames = torch.zeros((capacity, size))  # (M, D)
         self._next_node = torch.full((capacity, self.n_actions), -1, dtype=torch.long)  # (M, A)
@@ -279,6 +281,7 @@ class ModelTable:
         targets = torch.empty(len(nodes), dtype=torch.long)  # (U,)
         for i, (node, outcome) in enumerate(zip(nodes.tolist(), outcomes.tolist(), strict=True)):
             targets[i] = self.same.follow(self, frames[i], node, outcome != Outcome.STEP)
+        self.fills += 1
         self._next_node[nodes, actions] = targets
         self._outcome[nodes, actions] = outcomes
         if self.outcome_reward is not None:

@@ -64,3 +64,27 @@ def test_graph_search_walks_the_shortest_safe_path_on_the_true_model() -> None:
         steps += 1
     assert (reward, terminated, steps) == (1.0, True, 14)
     assert mpc.memo.n_nodes <= 64
+
+
+def test_kept_scores_are_what_a_fresh_search_finds() -> None:
+    """A root scored before is not searched again while no row was filled since; once another
+    root's search fills rows, it is, and every answer equals a search on a fresh table."""
+    spec = resolve_env("FrozenLake8x8-v1", {"is_slippery": False}, "terminated-without-reward")
+    env = spec.make()
+    planning_reward = {Outcome.STEP: 0.0, Outcome.GOAL: 1.0, Outcome.CATASTROPHE: -33.0}
+    model = TrueLakeModel(env.unwrapped.P)
+    mpc = GraphSearchMPC(ModelTable.exact(model, planning_reward), 6)
+    searches = []
+    search = mpc._search
+    mpc._search = lambda root: searches.append(root) or search(root)  # type: ignore[method-assign]
+
+    def cell(i: int) -> np.ndarray:
+        return np.eye(64, dtype=np.float32)[i]
+
+    answers = [(i, mpc.first_action_scores(cell(i))) for i in (0, 0, 50, 0, 0)]
+    assert len(searches) == 3  # 0; 0 kept; 50, filling rows; 0 searched again; then kept
+    answers[1][1][:] = 99.0  # a caller's copy: what is kept does not change
+    for i, scores in answers[2:]:
+        fresh = GraphSearchMPC(ModelTable.exact(model, planning_reward), 6)
+        np.testing.assert_array_equal(scores, fresh.first_action_scores(cell(i)))
+    np.testing.assert_array_equal(mpc.first_action_scores(cell(0)), answers[0][1])
