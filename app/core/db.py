@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import sqlite3
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -34,6 +35,12 @@ log = logging.getLogger("overseer.db")
 T = TypeVar("T")
 
 BUSY_TIMEOUT_MS = 10_000
+WRITE_LOCK_LOOK_S = (0.0005, 0.002)
+"""How often a SQLite writer looks again for the write lock while another holds it: from the
+first to the second, doubling. SQLite's own busy handler backs off to 100 ms between looks, so
+among five writers the one that has waited longest looks least often and is overtaken by each
+newcomer: its waits reached seconds (the ten-people benchmark's p99). Looking every 2 ms at most
+hands the lock on within about that of its release."""
 CONNECT_TIMEOUT_S = 5
 """How long a PostgreSQL connection attempt may take: a host that does not answer at all must
 not hold a request (or a readiness check) for the TCP timeout of minutes."""
@@ -64,8 +71,33 @@ def _install_sqlite_hooks(engine: Engine) -> None:
 
     @event.listens_for(engine, "begin")
     def _on_begin(connection) -> None:  # noqa: ANN001
-        immediate = connection.get_execution_options().get("sqlite_immediate", False)
-        connection.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
+        if connection.get_execution_options().get("sqlite_immediate", False):
+            _begin_immediate(connection)
+        else:
+            connection.exec_driver_sql("BEGIN")
+
+
+def _begin_immediate(connection) -> None:  # noqa: ANN001 - SQLAlchemy's Connection
+    """`BEGIN IMMEDIATE`, looking for a held write lock every `WRITE_LOCK_LOOK_S` (with SQLite's
+    busy handler off meanwhile) for up to the busy timeout; a last try then waits in SQLite's own
+    handler, so a lock held too long fails as it always did (`database is locked`)."""
+    raw = connection.connection.driver_connection
+    deadline = time.monotonic() + BUSY_TIMEOUT_MS / 1000
+    pause, longest = WRITE_LOCK_LOOK_S
+    raw.execute("PRAGMA busy_timeout=0")
+    try:
+        while time.monotonic() < deadline:
+            try:
+                connection.exec_driver_sql("BEGIN IMMEDIATE")
+                return
+            except OperationalError as exc:
+                if getattr(exc.orig, "sqlite_errorcode", None) != sqlite3.SQLITE_BUSY:
+                    raise
+            time.sleep(pause)
+            pause = min(2 * pause, longest)
+    finally:
+        raw.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
+    connection.exec_driver_sql("BEGIN IMMEDIATE")
 
 
 class db_time(FunctionElement):  # noqa: N801 - reads as a SQL function

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import sqlite3
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,9 +18,12 @@ from alembic.autogenerate import compare_metadata
 from alembic.config import Config
 from alembic.migration import MigrationContext
 from sqlalchemy import event, inspect, select, text
+from sqlalchemy.exc import OperationalError
 
 from app.api.deps import DATABASE_AWAY
+from app.core import db
 from app.core.db import (
+    BUSY_TIMEOUT_MS,
     MIGRATIONS_DIR,
     dispose_engine,
     get_engine,
@@ -62,6 +67,49 @@ def test_writes_begin_immediate_and_reads_deferred(sqlite_url: str) -> None:
     finally:
         event.remove(engine, "before_cursor_execute", record)
     assert statements == ["BEGIN IMMEDIATE", "SELECT 1", "BEGIN", "SELECT 2"]
+
+
+def _hold_write_lock(sqlite_url: str, seconds: float) -> threading.Thread:
+    holder = sqlite3.connect(
+        sqlite_url.removeprefix("sqlite:///"), isolation_level=None, check_same_thread=False
+    )
+    holder.execute("BEGIN IMMEDIATE")
+
+    def release() -> None:
+        time.sleep(seconds)
+        holder.execute("COMMIT")
+        holder.close()
+
+    thread = threading.Thread(target=release)
+    thread.start()
+    return thread
+
+
+def test_a_writer_waits_for_a_held_write_lock_and_keeps_its_busy_timeout(sqlite_url: str) -> None:
+    get_engine(sqlite_url)  # migrated already; the engine exists before the lock is taken
+    holder = _hold_write_lock(sqlite_url, 0.3)
+    with write_session(sqlite_url) as session:
+        session.execute(text("CREATE TABLE IF NOT EXISTS lock_probe (x INTEGER)"))
+        session.execute(text("INSERT INTO lock_probe VALUES (1)"))
+        # SQLite's own busy handler is back on for everything after the BEGIN.
+        assert session.execute(text("PRAGMA busy_timeout")).scalar() == BUSY_TIMEOUT_MS
+    holder.join()
+    with read_session(sqlite_url) as session:
+        assert session.execute(text("SELECT count(*) FROM lock_probe")).scalar() == 1
+
+
+def test_a_write_lock_held_past_the_busy_timeout_fails_as_locked(
+    sqlite_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(db, "BUSY_TIMEOUT_MS", 200)
+    get_engine(sqlite_url)
+    holder = _hold_write_lock(sqlite_url, 1.0)
+    try:
+        with pytest.raises(OperationalError, match="database is locked"):
+            with write_session(sqlite_url) as session:
+                session.execute(text("SELECT 1"))
+    finally:
+        holder.join()
 
 
 def test_migrations_give_the_schema_the_models_describe(db_url: str) -> None:
