@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.core.db import upgrade_database  # noqa: E402
 from app.worker.replay import replay  # noqa: E402
-from tests.support.measure import percentiles  # noqa: E402
+from tests.support.measure import cpu_seconds, percentiles  # noqa: E402
 from tests.support.servers import LiveServer  # noqa: E402
 
 TARGET_P99_MS = 50.0
@@ -41,7 +41,7 @@ def main() -> None:
         server = LiveServer(Path(tmp))
         upgrade_database(server.db_url)
         server.start_server()
-        server.start_worker()
+        worker = server.start_worker()
         try:
             with server.client() as http:
                 run = http.post(
@@ -50,10 +50,13 @@ def main() -> None:
                           "handover": args.labels, "mpc_episodes": 0, "pg_episodes": 0},
                 ).json()  # fmt: skip
                 visible: list[float] = []
-                replay(
-                    server.url, server.token, run["id"],
-                    on_decided=lambda _id, seen, _stored: visible.append(seen),
-                )  # fmt: skip
+                cpu: list[tuple[float, float]] = []  # (server, worker) CPU s at each decision
+
+                def decided(_id: int, seen: float, _stored: float) -> None:
+                    visible.append(seen)
+                    cpu.append((cpu_seconds(server.server.pid), cpu_seconds(worker.pid)))
+
+                replay(server.url, server.token, run["id"], on_decided=decided)
                 # Proposal k visible -> its decision stored -> proposal k+1 visible.
                 round_trips = list(np.diff(visible) * 1000.0)
                 trivial = []
@@ -68,6 +71,11 @@ def main() -> None:
             {
                 "decision_round_trip": percentiles(round_trips, TARGET_P99_MS),
                 "trivial_get_healthz": percentiles(trivial, TARGET_P99_MS),
+                # Between the first decision and the last: what one decision costs each process.
+                "cpu_ms_per_decision": {
+                    name: round((cpu[-1][i] - cpu[0][i]) * 1000 / (len(cpu) - 1), 2)
+                    for i, name in enumerate(("server", "worker"))
+                },
             },
             indent=2,
         )

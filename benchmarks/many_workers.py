@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -25,7 +26,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.core.db import upgrade_database  # noqa: E402
-from tests.support.measure import percentiles  # noqa: E402
+from tests.support.measure import cpu_seconds, percentiles  # noqa: E402
 from tests.support.postgres import PostgresServer  # noqa: E402
 from tests.support.servers import LiveServer  # noqa: E402
 from tests.support.study import Study  # noqa: E402
@@ -73,16 +74,34 @@ def chaos(tmp: Path, engine: str, postgres, workers: int, runs: int, kills: int)
         server.stop()
 
 
+def _machine_busy_s() -> float:
+    """CPU seconds all cores have spent not idle since boot (/proc/stat)."""
+    with open("/proc/stat") as f:
+        fields = [int(x) for x in f.readline().split()[1:]]
+    idle = fields[3] + fields[4]  # idle, iowait
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
 def load(tmp: Path, engine: str, postgres, workers: int, runs: int, labels: int) -> dict:  # noqa: ANN001
     server = _server(tmp, engine, postgres)
     try:
-        server.start_workers(workers)
+        started = server.start_workers(workers)
+        pids = {"server": [server.server.pid], "workers": [w.pid for w in started]}
         study = Study(server)
+        cpu_before = {name: sum(map(cpu_seconds, group)) for name, group in pids.items()}
+        machine_before = _machine_busy_s()
         study.start(_runs(runs, labels, EXPLORATION_ONLY), processes=True)
         study.wait(900)
+        cpu = {name: sum(map(cpu_seconds, pids[name])) - cpu_before[name] for name in pids}
+        cpu["machine"] = _machine_busy_s() - machine_before
         report = study.check()
         trips = percentiles(study.round_trips_ms)
         return {
+            # Where the cores went, per decision: the server, the workers, and the whole machine
+            # (the people's processes and anything else running are the rest).
+            "cpu_ms_per_decision": {
+                name: round(seconds * 1000 / max(trips["n"], 1), 2) for name, seconds in cpu.items()
+            },
             "round_trips": trips["n"],
             "p50_ms": trips["p50_ms"],
             "p99_ms": trips["p99_ms"],
