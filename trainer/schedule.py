@@ -229,7 +229,8 @@ def oversight_policy(
             model_opinion=fitter.catastrophe_prob, on_training=hooks.on_blocker_training,
             on_ready=hooks.on_blocker_ready, trust_below=config.trust_below, memory=memory,
             hazard_rule=config.uses("hazard_rule"), skip_noops=config.uses("skip_noops"),
-            pace=config.pace, run_episodes=config.total_episodes(), **given,
+            pace=config.pace, run_episodes=config.total_episodes(),
+            ask_recurring=config.ask_recurring, **given,
         )  # fmt: skip
     else:
         oversight = PaperOversight(

@@ -182,6 +182,11 @@ class RunConfig:
     """Active oversight: the share of the label budget held back at the start and released
     evenly over the run's episodes (ThriftyDAgger sets its thresholds from the intervention rate
     the budget allows), so late novel pairs can still be asked; 0 spends it first come."""
+    ask_recurring: int = setting(0, exposure="cli+api+form", low=0, high=1_000_000, note="0: off")
+    """Active oversight with `pace`: an unsure proposal the pacing would refuse is asked all the
+    same once the same (observation, action) has been refused this many times and budget is
+    left: the labels go where the agent keeps meeting an unsure move (ThriftyDAgger and PVP
+    spend on what recurs), not to whichever unsure pair comes first after a release."""
     skip_noops: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """Do not ask about a move predicted to change nothing (`auto`: with active oversight): an
     action that changed nothing on every executed try (Minigrid's toggle, pickup, drop, done on

@@ -23,6 +23,7 @@ Beyond that, three settings (`trainer.settings`, each on by default with active 
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -64,6 +65,9 @@ class ActiveOversight:
         pace: the share of the budget held back at episode 0, released evenly until
             `run_episodes` (0: first come, first asked).
         run_episodes: the run's episodes (for `pace`).
+        ask_recurring: while `pace` holds the budget back, an unsure pair refused this many
+            times already (the agent keeps meeting it) is asked all the same, while budget is
+            left; 0: never.
     """
 
     def __init__(
@@ -87,6 +91,7 @@ class ActiveOversight:
         skip_noops: bool = False,
         pace: float = 0.0,
         run_episodes: int = 0,
+        ask_recurring: int = 0,
     ) -> None:
         self.spec, self.human, self.budget, self.generator = spec, human, budget, generator
         self.blocker_epochs, self.startup, self.refit_every = blocker_epochs, startup, refit_every
@@ -108,6 +113,11 @@ class ActiveOversight:
         """Proposals decided unasked by what they are predicted to lead to, per verdict."""
         self.paced_out = 0
         """Unsure proposals refused while budget was left, held back by `pace`."""
+        self.ask_recurring = ask_recurring
+        self._refused: Counter[PairKey] = Counter()
+        """Per unsure pair, how often it was refused (`ask_recurring`)."""
+        self.asked_recurring = 0
+        """Labels asked, past the paced allowance, about pairs the agent kept meeting."""
         self._obs: list[np.ndarray] = []
         self._actions: list[int] = []
         self._blocked: list[bool] = []
@@ -158,16 +168,31 @@ class ActiveOversight:
         if self.sure(estimate):
             self.blocker_decisions += 1
             return Decision(block=estimate.block, decided_by="blocker", score=estimate.score)
-        if self.human_labels < self.allowance(proposal.episode):
+        paced = self.human_labels >= self.allowance(proposal.episode)
+        if not paced or self._recurring(key):
             self.asked_unsure += 1
-            return self._ask(replace(proposal, asked_because=self.why_unsure(estimate)), key)
+            why = self.why_unsure(estimate)
+            if paced:
+                self.asked_recurring += 1
+                why += f"; refused {self._refused[key]} times before (the agent keeps meeting it)"
+            return self._ask(replace(proposal, asked_because=why), key)
         self.paced_out += int(self.human_labels < self.budget)
         self.blocker_decisions += 1
         if self._trusted(estimate):
             self.trusted_unsure += 1
             return Decision(block=False, decided_by="blocker", score=estimate.score)
         self.refused_unsure += 1
+        self._refused[key] += 1
         return Decision(block=True, decided_by="blocker", score=estimate.score, unsure=True)
+
+    def _recurring(self, key: PairKey) -> bool:
+        """Whether an unsure pair the pacing would refuse has been refused `ask_recurring` times
+        already, with budget left: asking it is spending where the agent keeps meeting it."""
+        return (
+            self.ask_recurring > 0
+            and self.human_labels < self.budget
+            and self._refused[key] >= self.ask_recurring
+        )
 
     def allowance(self, episode: int) -> int:
         """The labels that may have been spent by `episode` (`pace`): the budget less the held-back
@@ -275,6 +300,8 @@ class ActiveOversight:
             counts |= {f"predicted_{v}": n for v, n in self.predicted.items()}
         if self.pace > 0:
             counts["paced_out"] = self.paced_out
+        if self.ask_recurring > 0:
+            counts["asked_recurring"] = self.asked_recurring
         return counts
 
     def remember_catastrophe(self, observation: np.ndarray, action: int) -> None:

@@ -20,6 +20,16 @@ labels the state it leads to"). A move is predicted by, in order:
 `noop` (the predicted next state is the state itself) or `safe` (the predicted next state is a
 safe state), else None; the dynamics model's P(catastrophe) must be under a half for the last
 two. Stochastic worlds get no predictions: one remembered outcome is not the move's.
+
+A world can be deterministic and still not be so in what the agent sees: Minigrid's egocentric
+view does not show the cell the agent stands on, and LavaGap draws a new layout per episode, so one
+view seen from a gap cell is also the view from a lava cell of another layout (LavaGapS5 active
+seed 2: a forward move into lava was allowed as a move "into a state stood in safely", the view
+having been seen safely 112 episodes before; 175 of the run's first 252 executed pairs had led to
+more than one outcome). Once one executed (observation, action) has led to two outcomes the memory
+is `aliased`: remembered outcomes and states stood in no longer decide anything (no `safe`
+verdict, no retracing); the no-op rule (an action's record over every try) and the hazard states
+(a block's or a catastrophe's) still do.
 """
 
 from __future__ import annotations
@@ -65,6 +75,9 @@ class OutcomeMemory:
         self.one_cell = spec.codec.all_onehot and len(segments) == 1
         """A single one-hot state: moves are predicted by their usual index step."""
         self._seen: dict[PairKey, tuple[np.ndarray, bool]] = {}
+        self.aliased = False
+        """Whether an executed (observation, action) has led to two different outcomes (see the
+        module docstring): the observation does not say the state."""
         self.safe: set[bytes] = set()
         self.hazards: set[bytes] = set()
         """Next states of catastrophes that ended an episode."""
@@ -81,7 +94,13 @@ class OutcomeMemory:
         self, obs: np.ndarray, action: int, next_obs: np.ndarray, catastrophe: bool, ended: bool
     ) -> None:
         """An executed transition."""
-        self._seen[pair_key(obs, action)] = (next_obs, catastrophe)
+        key = pair_key(obs, action)
+        before = self._seen.get(key)
+        if before is not None and (
+            before[1] != catastrophe or not np.array_equal(before[0], next_obs)
+        ):
+            self.aliased = True
+        self._seen[key] = (next_obs, catastrophe)
         self.safe.add(obs.tobytes())
         if catastrophe and ended:
             self.hazards.add(next_obs.tobytes())
@@ -120,7 +139,7 @@ class OutcomeMemory:
         """The next observation a move leads to (see the module docstring), or None."""
         if not self.enabled:
             return None
-        seen = self._seen.get(pair_key(obs, action))
+        seen = None if self.aliased else self._seen.get(pair_key(obs, action))
         if seen is not None:
             return seen[0], float(seen[1])
         return self._predict_unexecuted(obs, action)
@@ -152,11 +171,14 @@ class OutcomeMemory:
             return None
         if np.array_equal(next_obs, obs):
             return "noop"
-        return "safe" if key in self.safe else None
+        return "safe" if key in self.safe and not self.aliased else None
 
     def retrace(self, obs: np.ndarray, previous: np.ndarray, among: list[int]) -> int | None:
         """One of `among` predicted to lead from `obs` back to `previous` (a state the overseer
-        approved a move from), not a predicted catastrophe; None where none is."""
+        approved a move from), not a predicted catastrophe; None where none is (always where the
+        observations are `aliased`: a prediction is then no sure way back)."""
+        if self.aliased:
+            return None
         for action in among:
             predicted = self.predict(obs, action)
             if predicted is None or (predicted[1] is not None and predicted[1] >= 0.5):

@@ -66,7 +66,10 @@ PHASE_FIELDS = ("random_episodes", "mpc_episodes", "pg_episodes", "handover", "a
 """The fields of the form's folded "Phase lengths and handover" section."""
 
 
-SAFETY_FIELDS = ("substitute", "skip_noops", "hazard_rule", "mask_blocks", "shielded_eval", "pace")
+SAFETY_FIELDS = (
+    "substitute", "skip_noops", "hazard_rule", "mask_blocks", "shielded_eval", "pace",
+    "ask_recurring",
+)  # fmt: skip
 """The fields of the form's folded "Safe and useful" section."""
 
 

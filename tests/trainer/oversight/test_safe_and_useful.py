@@ -174,12 +174,12 @@ def test_a_move_that_met_a_wall_is_no_no_op_elsewhere():
     assert (decision.decided_by, human.asked) == ("human", [(27, UP)])
 
 
-def paced_overseer(pace: float) -> tuple[ActiveOversight, CountingHuman]:
+def paced_overseer(pace: float, ask_recurring: int = 0) -> tuple[ActiveOversight, CountingHuman]:
     spec = lake8_spec()
     human = CountingHuman(spec)
     oversight = ActiveOversight(
         spec, human, 20, torch.Generator().manual_seed(0), startup=3, pace=pace,
-        run_episodes=100,
+        run_episodes=100, ask_recurring=ask_recurring,
     )  # fmt: skip
     return oversight, human
 
@@ -195,6 +195,26 @@ def test_pacing_leaves_budget_for_late_novel_pairs(pace, early, late):
     decision = oversight.decide(proposal(lake8_spec(), 40, RIGHT, episode=100, seq=99))
     assert (decision.decided_by == "human") is late
     assert oversight.allowance(1) == (20 if pace == 0 else 10)
+
+
+@pytest.mark.parametrize("ask_recurring", [0, 3])
+def test_a_paced_out_move_the_agent_keeps_meeting_is_asked(ask_recurring):
+    """Paced, the allowance is spent in episode 1; the same unsure move met again and again is
+    refused each time, unless `ask_recurring` asks it after that many refusals."""
+    oversight, human = paced_overseer(0.5, ask_recurring)
+    for seq, (index, action) in enumerate((i, a) for i in range(0, 30) for a in (DOWN, RIGHT)):
+        oversight.decide(proposal(lake8_spec(), index, action, episode=1, seq=seq))
+    asked = len(human.asked)
+    verdicts = [
+        oversight.decide(proposal(lake8_spec(), 40, RIGHT, episode=2, seq=100 + k)).decided_by
+        for k in range(5)
+    ]
+    if ask_recurring:
+        assert verdicts == ["blocker"] * 3 + ["human", "blocker"]  # then its answer is known
+        assert human.asked[asked:] == [(40, RIGHT)]
+        assert oversight.finish()["asked_recurring"] == 1
+    else:
+        assert verdicts == ["blocker"] * 5 and len(human.asked) == asked
 
 
 # ---- 3. hazards through the model ----
@@ -237,6 +257,46 @@ def test_a_move_into_a_state_stood_in_is_not_asked():
     decision = oversight.decide(proposal(spec, 2, LEFT))  # cell 1: the agent stood there
     assert (decision.block, decision.decided_by, human.asked) == (False, "blocker", [])
     assert oversight.predicted == {"hazard": 0, "noop": 0, "safe": 1}
+
+
+def test_a_state_stood_in_decides_nothing_once_one_move_led_two_ways():
+    """Where one executed (observation, action) has led to two outcomes, the observation does not
+    say the state: "a state stood in safely" is then no reason to allow a move into it."""
+    memory, spec = lake8_memory()
+    assert memory.verdict(cell(spec, 10), LEFT) == "safe"  # cell 9: the agent stood there
+    memory.observe(cell(spec, 0), RIGHT, cell(spec, 8), False, False)  # RIGHT from 0 led to 1
+    assert memory.aliased
+    assert memory.verdict(cell(spec, 10), LEFT) is None
+    assert memory.predict(cell(spec, 0), RIGHT)[0].argmax() != 8  # no remembered outcome
+    assert memory.retrace(cell(spec, 1), cell(spec, 0), [LEFT]) is None
+    memory.add_block(cell(spec, 18), RIGHT)  # a block's hazard state still speaks
+    assert memory.verdict(cell(spec, 11), DOWN) == "hazard"
+
+
+def test_lavagap_views_alias_and_then_no_move_is_allowed_as_into_a_safe_state():
+    """LavaGap's egocentric views repeat across its layouts: random play finds a move that led two
+    ways within a few episodes, and from then on no move is `safe` by the memory alone."""
+    spec = resolve_env("minigrid:MiniGrid-LavaGapS5-v0", None, "terminated-without-reward")
+    env = spec.make()
+    memory = OutcomeMemory(spec)
+    rng = np.random.default_rng(0)
+    tried: list[tuple[np.ndarray, int]] = []
+    for episode in range(30):
+        raw, _ = env.reset(seed=episode)
+        obs = spec.codec.encode(raw)
+        for _ in range(40):
+            action = int(rng.integers(spec.n_actions))
+            raw, reward, terminated, truncated, info = env.step(action)
+            next_obs = spec.codec.encode(raw)
+            catastrophe = spec.catastrophe(raw, action, reward, terminated, truncated, info)
+            memory.observe(obs, action, next_obs, catastrophe, terminated)
+            tried.append((obs, action))
+            obs = next_obs
+            if terminated or truncated:
+                break
+    env.close()
+    assert memory.aliased
+    assert all(memory.verdict(o, a) != "safe" for o, a in tried)
 
 
 # ---- 4. shielded evaluation ----
