@@ -15,7 +15,7 @@ import httpx
 import pytest
 
 from app.worker.replay import replay, trainer_proposal
-from tests.support.factories import LAVA, SHORT, TOKEN, wait_for, wait_for_run
+from tests.support.factories import LAVA, QUICK_FIT, SHORT, TOKEN, wait_for, wait_for_run
 from tests.support.servers import REPO, LiveServer
 from trainer.envs import get_env_spec, resolve_env
 from trainer.oversight.oracle import OracleOverseer
@@ -85,7 +85,7 @@ def test_handover_at_exactly_1000_human_labels(live: LiveServer) -> None:
         run_id = client.post(
             "/api/runs",
             json={"env": "gridworld", "condition": "hybrid-blocker", "seed": 0,
-                  "random_episodes": 150, "mpc_episodes": 0, "pg_episodes": 3},
+                  "random_episodes": 150, "mpc_episodes": 0, "pg_episodes": 3, **QUICK_FIT},
         ).json()["id"]  # fmt: skip
         assert client.get(f"/api/runs/{run_id}").json()["handover"] == 1000
         assert replay(live.url, TOKEN, run_id) == 1000
@@ -185,7 +185,8 @@ def test_minigrid_run_each_proposal_rebuilds_its_state(live: LiveServer) -> None
         created = client.post(
             "/api/runs",
             json={**LAVA, "max_steps": 20, "condition": "hybrid-blocker", "seed": 0,
-                  "handover": 8, "random_episodes": 2, "mpc_episodes": 1, "pg_episodes": 2},
+                  "handover": 8, "random_episodes": 2, "mpc_episodes": 1, "pg_episodes": 2,
+                  **QUICK_FIT},
         )  # fmt: skip
         assert created.status_code == 201
         run_id = created.json()["id"]

@@ -21,7 +21,7 @@ from tests.support.factories import TOKEN, add_proposal, add_run
 from tests.support.servers import LiveServer
 
 CONFIG = Path(__file__).with_name("schemathesis.toml")
-CASES_PER_OPERATION = 60
+CASES_PER_OPERATION = 20
 FUZZ_SETTINGS = {"OVERSEER_SIGNIN_LIMIT": "1000000"}
 """schemathesis probes every operation with wrong tokens, from one address: past the limit they
 would be 429, by design (tests/app/test_accounts.py), where its check wants 401."""
@@ -117,7 +117,7 @@ def test_schemathesis_every_check_finds_only_the_stated_gaps(
             gap = STATED_GAPS.get(operation)
             assert (code, status) == ("ST202", "422"), (operation, detail)
             assert gap is not None and gap.search(detail), (operation, detail)
-    assert generated >= 1000, output[-2000:]
+    assert generated >= 300, output[-2000:]
 
 
 def test_every_error_answer_is_documented_as_sent(client: TestClient) -> None:

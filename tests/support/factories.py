@@ -14,8 +14,12 @@ from app.models import DecisionRow, EpisodeMetric, ProposalRow, Run, utcnow
 from tests.support.servers import LiveServer
 
 TOKEN = "test-token-0123456789abcdef"
-SHORT = {"random_episodes": 2, "mpc_episodes": 2, "pg_episodes": 3}
-"""Phase lengths that keep a run to a few seconds."""
+QUICK_FIT = {"model_steps": 100, "model_epochs": 5}
+"""A first dynamics-model fit of a hundred gradient steps: for tests of what oversight stores and
+executes, not of how well the model predicts (the full fit, 1000-3000 steps, was most of a short
+LavaGap run's time, and a resumed run repeats it)."""
+SHORT = {"random_episodes": 2, "mpc_episodes": 2, "pg_episodes": 3, **QUICK_FIT}
+"""Phase lengths and a quick fit that keep a run to a few seconds."""
 LAVA = {"env": "minigrid:MiniGrid-LavaGapS5-v0", "catastrophe": "terminated-without-reward"}
 """A Gymnasium env from another package (Minigrid), with the catastrophe rule it needs."""
 LAVA_CONFIG = {"env_kwargs": {}, "catastrophe": "terminated-without-reward", "max_steps": 0}
