@@ -77,12 +77,17 @@ class Lease:
             pass
 
     def _renew(self, session: Session) -> None:
-        held = session.execute(
-            update(Run)
+        # Core statements on the tables, on the session's connection: this runs first in every
+        # write transaction, and the ORM's bulk-update path cost about 1.5 ms more CPU per renewal
+        # than these (benchmarks/lease_renewal.py); nothing is loaded yet that it could update.
+        runs, leases = Run.__table__, LeaseRow.__table__
+        connection = session.connection()
+        held = connection.execute(
+            update(runs)
             .where(
-                Run.id == self.run_id,
-                Run.worker_id == self.worker_id,
-                Run.status.in_(ACTIVE_STATUSES),
+                runs.c.id == self.run_id,
+                runs.c.worker_id == self.worker_id,
+                runs.c.status.in_(ACTIVE_STATUSES),
             )
             .values(lease_expires_at=db_time(self.length_s), heartbeat_at=db_time())
         )
@@ -91,9 +96,9 @@ class Lease:
             raise RunLostError(
                 f"run {self.run_id} is no longer held by {self.worker_id} (status {status})"
             )
-        session.execute(
-            update(LeaseRow)
-            .where(LeaseRow.id == self.lease_id)
+        connection.execute(
+            update(leases)
+            .where(leases.c.id == self.lease_id)
             .values(expires_at=db_time(self.length_s))
         )
 
