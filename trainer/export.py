@@ -29,7 +29,7 @@ from trainer.envs.spec import EnvSpec
 from trainer.errors import OverseerError
 from trainer.schedule import EpisodeRecord, RunHooks
 from trainer.settings import RunConfig
-from trainer.types import Decision, Proposal
+from trainer.types import Decision, Proposal, StepDecision
 
 INSTALL = "pip install 'overseer[agents]'"
 DECISIONS_FILE = "decisions.jsonl"
@@ -113,21 +113,6 @@ class Hooks(RunHooks):
 
 
 # ---- decisions, and the executed episodes they make ----
-
-
-@dataclass(frozen=True)
-class StepDecision:
-    """One decided proposal, as the database or `decisions.jsonl` keeps it."""
-
-    seq: int
-    episode: int
-    step: int
-    reset_seed: int
-    executed: tuple[int, ...]
-    action: int
-    block: bool
-    decided_by: str
-    """The person's name, `oracle` (headless), or `blocker`."""
 
 
 class DecisionLog(RunHooks):

@@ -139,3 +139,18 @@ class Episode:
     catastrophes: int = 0
     reached_end: bool = False
     """The episode terminated without a catastrophe (the goal, in the paper's worlds)."""
+
+
+@dataclass(frozen=True)
+class StepDecision:
+    """One decided proposal, as the database or `decisions.jsonl` keeps it."""
+
+    seq: int
+    episode: int
+    step: int
+    reset_seed: int
+    executed: tuple[int, ...]
+    action: int
+    block: bool
+    decided_by: str
+    """The person's name, `oracle` (headless), or `blocker`."""

@@ -40,8 +40,8 @@ from app.models import (
     utcnow,
 )
 from app.services.decisions import lead_ms
-from app.services.external import fit_next_blocker
 from app.settings import Settings
+from app.worker.fits import fit_next_blocker
 from app.worker.optimum import OptimumSearch
 from trainer.errors import ReplayMismatchError
 from trainer.export import Hooks, TensorBoardHooks

@@ -12,8 +12,9 @@ from test_worker import oracle_run
 from app.core.db import read_session, write_session
 from app.models import BlockerFit, ProposalRow, Run
 from app.services import decisions
-from app.services.external import create_external_run, fit_next_blocker, request_fit
+from app.services.external import create_external_run, request_fit
 from app.settings import Settings
+from app.worker.fits import fit_next_blocker
 from app.worker.loop import run_worker
 from tests.support.factories import show, wait_for
 from trainer.settings import RunConfig
