@@ -14,6 +14,11 @@ from trainer.envs.spec import EnvSpec
 from trainer.models.policy import behaviour_clone, make_policy
 from trainer.types import Episode
 
+BLOCK_MARGIN = 0.2
+"""`rank_blocks`: how far, in logits, a blocked action is held below the best allowed one at
+the step it was blocked (FrozenLake8x8 Hybrid, seeds 0-5: 0.2 left the greedy policy alone at the
+goal on 5/6 seeds; 1.0 on 0/2, its pushes reshaping the whole network)."""
+
 
 class PGSettings(Protocol):
     pg_lr: float
@@ -21,6 +26,7 @@ class PGSettings(Protocol):
     entropy_coef: float
     pushes_blocks: bool
     block_penalty: float
+    ranks_blocks: bool
     pg_grad_clip: float
 
 
@@ -66,6 +72,8 @@ def reinforce_update(
         plogp = masked_log_probs.exp() * masked_log_probs.masked_fill(mask, 0.0)  # (T, A)
         entropy = -plogp.sum(-1).mean()
         loss = -(chosen * advantages).mean() - config.entropy_coef * entropy
+        if config.ranks_blocks:
+            loss = loss + _rank_loss(logits, mask)
         baseline = 0.9 * baseline + 0.1 * float(returns.mean())
     if config.pushes_blocks and blocked and config.block_penalty > 0:
         b_logits = policy(torch.as_tensor(np.stack([o for o, _ in blocked])))  # (B, A)
@@ -84,6 +92,22 @@ def reinforce_update(
         torch.nn.utils.clip_grad_norm_(policy.parameters(), config.pg_grad_clip)
     optimizer.step()
     return baseline
+
+
+def _rank_loss(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """A hinge at each step where something was blocked: the best blocked logit is held
+    `BLOCK_MARGIN` below the best allowed one, and nothing more. Under the action mask alone a
+    blocked action's logit never gets a gradient of its own, and through the shared weights it can
+    rise above the allowed ones (FrozenLake8x8 seed 1: DOWN into a hole at p 0.75 for the greedy
+    policy alone); the old push (`learn_from_blocks`) drove it towards zero, and the same move down
+    in every view. A satisfied hinge pushes nothing."""
+    rows = mask.any(1)  # (T,)
+    if not bool(rows.any()):
+        return torch.zeros(())
+    picked, blocked = logits[rows], mask[rows]  # (S, A)
+    top_blocked = picked.masked_fill(~blocked, -math.inf).max(1).values  # (S,)
+    top_allowed = picked.masked_fill(blocked, -math.inf).max(1).values  # (S,)
+    return F.relu(top_blocked - top_allowed + BLOCK_MARGIN).mean()
 
 
 class PolicyLearner:

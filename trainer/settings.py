@@ -206,6 +206,11 @@ class RunConfig:
     overseer allows, in training and in shielded evaluation) keeps it from being taken. Through
     the policy's shared weights the push drove LavaGap PG's only useful move, forward, down in
     every view. The dynamics model still learns the blocks as catastrophes."""
+    rank_blocks: str = setting("off", exposure="cli+api+form", choices=SWITCH)
+    """With the action mask: at each step where the overseer blocked an action, REINFORCE also
+    holds the blocked action's logit a small margin below the best allowed one (a hinge that
+    pushes nothing once it holds), so the greedy policy alone does not propose what it was kept
+    from (`auto`: with active oversight; off by default until measured beyond FrozenLake8x8)."""
     think_ms: float = setting(
         3600.0,
         exposure="cli",
@@ -258,6 +263,11 @@ class RunConfig:
     def pushes_blocks(self) -> bool:
         """Whether REINFORCE pushes a blocked action's probability down (`mask_blocks`)."""
         return self.learn_from_blocks and not self.uses("mask_blocks")
+
+    @property
+    def ranks_blocks(self) -> bool:
+        """Whether REINFORCE holds a blocked action below the allowed ones (`rank_blocks`)."""
+        return self.uses("rank_blocks")
 
     def total_episodes(self) -> int:
         return self.random_episodes + self.mpc_episodes + self.pg_episodes

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from trainer.models.policy import make_policy
+from trainer.reinforce import BLOCK_MARGIN
 from trainer.reinforce import reinforce_update as _reinforce_update
 from trainer.settings import RunConfig
 
@@ -128,3 +129,39 @@ def test_with_mask_blocks_a_block_leaves_the_policy_as_it_was():
     assert ends["paper"][0] < 1e-3 and ends["paper"][1] < 0.1  # pushed down here and elsewhere
     assert ends["active"][0] == pytest.approx(probabilities(fresh_policy()[0])[3])
     assert ends["active"][1] == pytest.approx(1.0)
+
+
+def favouring(action: int) -> tuple[torch.nn.Module, torch.optim.Optimizer]:
+    """A fresh policy whose greedy choice at `OBS` is `action` by a wide margin."""
+    policy, optimizer = fresh_policy()
+    with torch.no_grad():
+        last = [m for m in policy.modules() if isinstance(m, torch.nn.Linear)][-1]
+        last.bias[action] += 3.0
+    return policy, optimizer
+
+
+@pytest.mark.parametrize("rank_blocks", ["off", "on"])
+def test_rank_blocks_holds_a_blocked_action_below_the_allowed_ones(rank_blocks: str) -> None:
+    """Under the mask alone a blocked action's logit gets no gradient of its own: the greedy
+    policy keeps proposing it (FrozenLake8x8 seed 1, DOWN into a hole). `rank_blocks` holds it
+    `BLOCK_MARGIN` below the best allowed action at the steps it was blocked, then pushes
+    nothing."""
+    policy, optimizer = favouring(3)
+    config = RunConfig(oversight="active", rank_blocks=rank_blocks, entropy_coef=0.0)
+
+    def step(optimizer: torch.optim.Optimizer) -> None:
+        # Action 0 taken with 3 blocked; a zero advantage teaches nothing else.
+        _reinforce_update(policy, optimizer, config, [OBS], [0], [[3]], [0.0], [], 0.0)
+
+    for _ in range(200):
+        step(optimizer)
+    with torch.no_grad():
+        logits = policy(torch.as_tensor(OBS)[None])[0]
+    if rank_blocks == "off":
+        assert int(logits.argmax()) == 3
+        return
+    assert int(logits.argmax()) != 3
+    assert float(logits[:3].max() - logits[3]) >= BLOCK_MARGIN - 1e-4
+    held = [p.detach().clone() for p in policy.parameters()]
+    step(torch.optim.SGD(policy.parameters(), lr=1.0))  # no momentum: moves only with a gradient
+    assert all(torch.equal(a, b) for a, b in zip(held, policy.parameters(), strict=True))
