@@ -210,7 +210,8 @@ class RunConfig:
     """With the action mask: at each step where the overseer blocked an action, REINFORCE also
     holds the blocked action's logit a small margin below the best allowed one (a hinge that
     pushes nothing once it holds), so the greedy policy alone does not propose what it was kept
-    from (`auto`: with active oversight; off by default until measured beyond FrozenLake8x8)."""
+    from (`auto`: with active oversight). Off by default: it helped the policy alone on
+    FrozenLake8x8 and lowered the shielded controller's success on LavaGapS5 (RESULTS.md)."""
     think_ms: float = setting(
         3600.0,
         exposure="cli",
