@@ -31,17 +31,9 @@ import httpx  # noqa: E402
 
 from app.core.db import upgrade_database  # noqa: E402
 from tests.support.factories import TOKEN, add_labels, add_run  # noqa: E402
-from tests.support.measure import percentiles  # noqa: E402
+from tests.support.measure import percentiles, rss_mb  # noqa: E402
 from tests.support.postgres import PostgresServer  # noqa: E402
 from tests.support.servers import LiveServer  # noqa: E402
-
-
-def rss_mb(pid: int) -> float:
-    with open(f"/proc/{pid}/status") as status:
-        for line in status:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    raise RuntimeError(f"no VmRSS for {pid}")
 
 
 def children_rss_mb(pid: int) -> float:

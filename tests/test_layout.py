@@ -200,9 +200,10 @@ def test_nothing_imports_the_command_line() -> None:
     assert importers == ["app.cli"]
 
 
-def imports_package(module: str, package: str) -> bool:
-    """Whether `module` imports `package` (a third-party one), wherever the import stands."""
-    tree = ast.parse(module_files()[module].read_text())
+def imports_package(path: Path, package: str) -> bool:
+    """Whether the module at `path` imports `package` (a third-party one), wherever the import
+    stands."""
+    tree = ast.parse(path.read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             if any(alias.name.split(".")[0] == package for alias in node.names):
@@ -216,8 +217,8 @@ def imports_package(module: str, package: str) -> bool:
 def test_the_web_app_never_imports_torch() -> None:
     """torch is the trainer's and the worker's: the web process would pay over a second of
     start-up and about a hundred MB for it (fitting a client's blocker is `app.worker.fits`)."""
-    reached = reaches(import_graph(), "app.main") | {"app.main"}
-    assert sorted(m for m in reached if imports_package(m, "torch")) == []
+    reached, files = reaches(import_graph(), "app.main") | {"app.main"}, module_files()
+    assert sorted(m for m in reached if imports_package(files[m], "torch")) == []
 
 
 def long_functions() -> dict[str, int]:

@@ -15,6 +15,7 @@ from fastapi.testclient import TestClient
 from app.main import create_app
 from app.settings import Settings
 from tests.support.factories import TOKEN
+from tests.support.measure import rss_mb
 
 ALLOWED_ENVS = (
     "a built-in name (gridworld, island), a registered Gymnasium id (e.g. FrozenLake8x8-v1, "
@@ -24,12 +25,6 @@ ALLOWED_RULES = (
     "default, terminated-without-reward, reward-below:X, info:KEY, or module:function whose "
     "module is in one of: minigrid"
 )
-
-
-def vm_rss_mb() -> float:
-    with open("/proc/self/status") as status:
-        line = next(line for line in status if line.startswith("VmRSS:"))
-    return int(line.split()[1]) / 1024
 
 
 @pytest.fixture
@@ -100,14 +95,14 @@ def test_render_mode_in_env_kwargs_is_422_at_once(client: TestClient) -> None:
 
 
 def test_env_that_needs_more_memory_than_the_probe_allows_is_422(probing: TestClient) -> None:
-    rss_before = vm_rss_mb()
+    rss_before = rss_mb(os.getpid())
     response = probing.post("/api/runs", json={"env": "probe_envs:probe/Hog-v0", "condition": "pg"})
     assert response.status_code == 422
     assert response.json() == {
         "detail": "env 'probe_envs:probe/Hog-v0' needed more than 2048 MB to build and probe; "
         "the limits are 3 s and 2048 MB"
     }
-    assert vm_rss_mb() - rss_before < 50
+    assert rss_mb(os.getpid()) - rss_before < 50
     assert "probe_envs" not in sys.modules
 
 

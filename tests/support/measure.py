@@ -1,4 +1,4 @@
-"""Numbers the tests and benchmarks report: latency percentiles and a process's CPU time."""
+"""Numbers the tests and benchmarks report: latency percentiles, a process's CPU time and memory."""
 
 from __future__ import annotations
 
@@ -25,3 +25,12 @@ def cpu_seconds(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def rss_mb(pid: int) -> float:
+    """Resident memory of a process in MiB, from /proc."""
+    with open(f"/proc/{pid}/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    raise RuntimeError(f"no VmRSS for {pid}")

@@ -82,6 +82,9 @@ class LiveServer:
     port: int = field(default_factory=free_port)
     settings: dict[str, str] = field(default_factory=dict)
     """More `OVERSEER_*` settings for its processes."""
+    repo: Path = REPO
+    """The checkout its processes run (another one's `app` with this virtualenv: benchmarks
+    compare two commits this way)."""
     server: subprocess.Popen | None = None
     workers: list[subprocess.Popen] = field(default_factory=list)
     _tokens: dict[str, str] = field(default_factory=dict)
@@ -97,7 +100,7 @@ class LiveServer:
     def env(self) -> dict[str, str]:
         return {
             **os.environ,
-            "PYTHONPATH": str(REPO),
+            "PYTHONPATH": str(self.repo),
             "OVERSEER_DATABASE_URL": self.db_url,
             "OVERSEER_TOKEN": self.token,
             "OVERSEER_STREAM_INTERVAL_S": str(self.stream_interval_s),
@@ -112,7 +115,7 @@ class LiveServer:
     def _spawn(self, command: list[str], log: str) -> subprocess.Popen:
         with self._log(log) as out:
             return subprocess.Popen(
-                command, env=self.env(), cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
+                command, env=self.env(), cwd=self.repo, stdout=out, stderr=subprocess.STDOUT,
                 start_new_session=True,  # its own process group, killed as one
             )  # fmt: skip
 
