@@ -48,6 +48,9 @@ class RunHooks:
     def on_blocker_ready(self) -> None: ...
     def on_decision(self, proposal: Proposal, decision: Decision) -> None: ...
     def on_episode(self, record: EpisodeRecord) -> None: ...
+    def on_human_done(self) -> None:
+        """No human will be asked again in this run (none was to be, the paper's handover has
+        passed, the active budget is spent): nobody waits on what follows. Called once."""
 
 
 def episode_seed(run_seed: int, episode: int, evaluation: bool = False) -> int:
@@ -398,6 +401,7 @@ def run(
     evaluator = Evaluator(config, spec, eval_env, oversight)
     records: list[EpisodeRecord] = []
     number = catastrophes = 0
+    human_done = False
     bar = _progress_bar(config, spec) if progress else None
     try:
         for phase, n_episodes in phases(config):
@@ -406,6 +410,9 @@ def run(
             hooks.on_phase(phase)
             controller.start(phase)
             for i in range(n_episodes):
+                if not human_done and (oversight is None or not oversight.asks_human):
+                    human_done = True
+                    hooks.on_human_done()
                 # ---- one episode under oversight, and learning from it ----
                 number += 1
                 episode = run_episode(

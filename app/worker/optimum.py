@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from app.settings import Settings
+from app.worker.priority import lower_this_thread
 from trainer.envs.sandbox import search_optimum
 from trainer.envs.spec import EnvSpec
 from trainer.settings import RunConfig
@@ -38,6 +39,7 @@ class OptimumSearch:
         found: Future[tuple[float | None, str]] = Future()
 
         def search() -> None:
+            lower_this_thread()  # its child inherits it: nobody waits on the optimum
             try:
                 found.set_result(
                     search_optimum(
