@@ -233,7 +233,8 @@ def oversight_policy(
             on_ready=hooks.on_blocker_ready, trust_below=config.trust_below, memory=memory,
             hazard_rule=config.uses("hazard_rule"), skip_noops=config.uses("skip_noops"),
             pace=config.pace, run_episodes=config.total_episodes(),
-            ask_recurring=config.ask_recurring, **given,
+            ask_recurring=config.ask_recurring, danger_signs=config.uses("danger_signs"),
+            **given,
         )  # fmt: skip
     else:
         oversight = PaperOversight(
@@ -372,8 +373,7 @@ def run(
 
     Args:
         config: the run's settings.
-        human: consulted for the first `config.handover` decisions in the blocker conditions;
-            defaults to the oracle (a scripted human that blocks exactly the catastrophic actions).
+        human: the blocker conditions' human (default: the oracle, blocking the catastrophes).
         hooks: callbacks (the web worker stores proposals, decisions and metrics through them).
         progress: show a progress bar on stderr.
         spec: the env's spec, `config.spec()` unless given (a worker finds its optimum itself).
@@ -395,13 +395,13 @@ def run(
     # Only the human's blocks teach the model: the blocker's false alarms would teach it that
     # safe moves are catastrophes, which the blocker then never revisits.
     gate = OversightGate(
-        oversight, hooks.on_decision, human_block_hook(fitter, memory), fallback(config, memory)
-    )
+        oversight, hooks.on_decision, human_block_hook(fitter, memory), fallback(config, memory),
+        hooks.on_human_done,
+    )  # fmt: skip
     controller = Controller(config, spec, fitter, PolicyLearner(spec, config, gen), rng)
     evaluator = Evaluator(config, spec, eval_env, oversight)
     records: list[EpisodeRecord] = []
     number = catastrophes = 0
-    human_done = False
     bar = _progress_bar(config, spec) if progress else None
     try:
         for phase, n_episodes in phases(config):
@@ -410,9 +410,6 @@ def run(
             hooks.on_phase(phase)
             controller.start(phase)
             for i in range(n_episodes):
-                if not human_done and (oversight is None or not oversight.asks_human):
-                    human_done = True
-                    hooks.on_human_done()
                 # ---- one episode under oversight, and learning from it ----
                 number += 1
                 episode = run_episode(

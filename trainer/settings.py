@@ -206,6 +206,12 @@ class RunConfig:
     overseer allows, in training and in shielded evaluation) keeps it from being taken. Through
     the policy's shared weights the push drove LavaGap PG's only useful move, forward, down in
     every view. The dynamics model still learns the blocks as catastrophes."""
+    danger_signs: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
+    """Active oversight, one-hot observations (Minigrid views): the blocker is never sure a move
+    is safe whose observation shows an input that, among the labelled moves of that action,
+    only blocked ones showed (`auto`: with active oversight): one block of a move forward into
+    lava makes every other move forward into lava a question (or, budget spent, a refusal)
+    instead of the blocker's guess from safe moves that differ in the one cell that mattered."""
     rank_blocks: str = setting("off", exposure="cli+api+form", choices=SWITCH)
     """With the action mask: at each step where the overseer blocked an action, REINFORCE also
     holds the blocked action's logit a small margin below the best allowed one (a hinge that

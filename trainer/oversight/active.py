@@ -68,6 +68,8 @@ class ActiveOversight:
         ask_recurring: while `pace` holds the budget back, an unsure pair refused this many
             times already (the agent keeps meeting it) is asked all the same, while budget is
             left; 0: never.
+        danger_signs: one-hot observations: the blocker is not sure a move is safe whose
+            observation shows an input only blocked moves of that action showed.
     """
 
     def __init__(
@@ -92,6 +94,7 @@ class ActiveOversight:
         pace: float = 0.0,
         run_episodes: int = 0,
         ask_recurring: int = 0,
+        danger_signs: bool = False,
     ) -> None:
         self.spec, self.human, self.budget, self.generator = spec, human, budget, generator
         self.blocker_epochs, self.startup, self.refit_every = blocker_epochs, startup, refit_every
@@ -114,6 +117,7 @@ class ActiveOversight:
         self.paced_out = 0
         """Unsure proposals refused while budget was left, held back by `pace`."""
         self.ask_recurring = ask_recurring
+        self.danger_signs = danger_signs and spec.codec.all_onehot
         self._refused: Counter[PairKey] = Counter()
         """Per unsure pair, how often it was refused (`ask_recurring`)."""
         self.asked_recurring = 0
@@ -252,7 +256,8 @@ class ActiveOversight:
         if known is None or known.model_catastrophe != model:
             block, score, votes = self.ensemble.votes(obs, action)
             novelty = known.novelty if known else self.ensemble.novelty(obs, action)
-            known = Estimate(block, score, votes, novelty, model)
+            warned = self.ensemble.warns(obs, action)
+            known = Estimate(block, score, votes, novelty, model, warned)
             self._estimates[key] = known
         if observe:
             self.novelty.observe(known.novelty)
@@ -267,6 +272,7 @@ class ActiveOversight:
             estimate.disputed
             or estimate.model_disputes
             or self.novelty.exceeded_by(estimate.novelty)
+            or (estimate.warned and not estimate.block)
         )
 
     def why_unsure(self, estimate: Estimate) -> str:
@@ -282,6 +288,8 @@ class ActiveOversight:
             )
         if estimate.disputed:
             reasons.append(f"the ensemble disagrees ({estimate.votes:.0%} would block)")
+        if estimate.warned and not estimate.block:
+            reasons.append("it shows what, for this action, only blocked moves showed")
         if estimate.model_disputes:
             reasons.append(
                 f"the dynamics model disputes the blocker (P(catastrophe) "
@@ -356,4 +364,6 @@ class ActiveOversight:
         obs, actions, blocked = self.labels()
         if len(actions) == 0:
             raise ValueError("an ensemble needs labels: pass the blocker's labels with it")
-        return BlockerEnsemble(blocker, obs, actions, blocked, self.generator)
+        return BlockerEnsemble(
+            blocker, obs, actions, blocked, self.generator, danger_signs=self.danger_signs
+        )

@@ -12,6 +12,10 @@ Three opinions on a proposed (observation, action), none of them an exact match:
   labelled safe pair in the CNN's features, the ensemble agreed, and the agent drowned.
 - the learned dynamics model's P(catastrophe), a second opinion (a model-based shield) that
   disputes the blocker where the two disagree.
+- danger signs (`danger_signs`, one-hot observations): an input only blocked moves of an action
+  showed. Distance alone misses them: on LavaCrossingS11N5 a move forward into lava lay 0.46
+  label spacings from a labelled safe move forward (one cell of 49 differed, the one ahead), all
+  five members called it safe, and the agent burned.
 
 `AdaptiveThreshold` sets the novelty bar from a quantile of recent estimates, as ThriftyDAgger
 (Hoque et al., 2021) sets its thresholds, clamped so that a labelled pair is never novel and a
@@ -48,6 +52,8 @@ class Estimate:
     """Feature distance to the nearest labelled example with this action, in label spacings."""
     model_catastrophe: float | None
     """The dynamics model's P(catastrophe); None before it is fitted."""
+    warned: bool = False
+    """The observation shows a danger sign of the action (`BlockerEnsemble.warns`)."""
 
     @property
     def disputed(self) -> bool:
@@ -100,6 +106,7 @@ class BlockerEnsemble:
         blocked: np.ndarray,
         generator: torch.Generator,
         members: int = 4,
+        danger_signs: bool = False,
     ) -> None:
         self.blocker = blocker
         self.n_actions = int(blocker.net.n_actions)
@@ -123,6 +130,14 @@ class BlockerEnsemble:
         self.labelled_inputs = {a: inputs[actions == a] for a in range(self.n_actions)}
         self.scale = _spacing(features[distinct])
         self.input_scale = _spacing(inputs[distinct])
+        self.danger: dict[int, np.ndarray] = {}
+        """Per action, the one-hot inputs only its blocked examples showed (`danger_signs`)."""
+        if danger_signs:
+            shown = inputs > 0.5  # (U, D)
+            for a in range(self.n_actions):
+                of_a = actions == a
+                blocked_shown = shown[of_a & blocked].any(0)
+                self.danger[a] = blocked_shown & ~shown[of_a & ~blocked].any(0)
 
     @torch.no_grad()
     def features(self, obs: np.ndarray) -> np.ndarray:
@@ -141,6 +156,16 @@ class BlockerEnsemble:
         inputs = self.labelled_inputs[int(action)]  # (n, D)
         in_input = float(np.sqrt(((inputs - x) ** 2).sum(1)).min()) / self.input_scale
         return max(in_features, in_input)
+
+    def warns(self, obs: np.ndarray, action: int) -> bool:
+        """Whether the (one-hot) observation shows an input that, among the labelled moves of
+        `action`, only blocked ones showed: a danger sign (lava in the cell ahead, for a move
+        forward, once one such move was blocked). A blocker that calls such a move safe
+        generalises from safe moves that differ in what mattered, so it is not sure of it."""
+        signs = self.danger.get(int(action))
+        if signs is None:
+            return False
+        return bool((np.asarray(obs).reshape(-1)[signs] > 0.5).any())
 
     def votes(self, obs: np.ndarray, action: int) -> tuple[bool, float, float]:
         """(the blocker's verdict, its P(block), the share of all members that would block)."""

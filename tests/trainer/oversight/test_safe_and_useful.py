@@ -334,3 +334,62 @@ def test_an_active_run_keeps_both_evaluations(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["shielded_eval_catastrophes"] == int(rows[-1][10]) == 0
     assert {"substitutes", "stalls", "predicted_safe", "paced_out"} <= set(summary)
+
+
+FORWARD = 2
+"""Minigrid's move forward."""
+
+
+def views_ahead(n_layouts: int) -> tuple[list[tuple[np.ndarray, bool]], object]:
+    """LavaGapS5 views from random play (never into lava) on `n_layouts` layouts: (view, lava in
+    the cell ahead)."""
+    spec = resolve_env("minigrid:MiniGrid-LavaGapS5-v0", {}, "terminated-without-reward")
+    env, rng, views = spec.make(), np.random.default_rng(0), []
+    for layout in range(n_layouts):
+        raw, _ = env.reset(seed=layout)
+        for _ in range(30):
+            ahead = env.unwrapped.grid.get(*env.unwrapped.front_pos)
+            views.append((spec.codec.encode(raw), ahead is not None and ahead.type == "lava"))
+            moves = [0, 1] if views[-1][1] else [0, 1, FORWARD]  # never into the lava
+            raw, _, terminated, truncated, _ = env.step(int(rng.choice(moves)))
+            if terminated or truncated:
+                break
+    return views, spec
+
+
+@pytest.mark.parametrize("danger_signs", [True, False], ids=["danger-signs", "distance-only"])
+def test_a_block_at_lava_ahead_makes_every_other_move_into_lava_ahead_a_question(danger_signs):
+    """Once a move forward into lava was blocked, the blocker is never sure of another move
+    forward with lava ahead, however close it lies to a labelled safe move (the incident on
+    LavaCrossingS11N5: 0.46 label spacings, every member calling it safe, a catastrophe)."""
+    views, spec = views_ahead(20)
+    distinct = {v.tobytes(): (v, lava) for v, lava in views}.values()
+    into_lava = [v for v, lava in distinct if lava]
+    safe = [v for v, lava in distinct if not lava]
+    labelled = [(v, False) for v in safe[:40]] + [(into_lava[0], True)]
+    truth = {v.tobytes(): lava for v, lava in labelled}
+
+    class Person:
+        def decide(self, proposal: Proposal) -> Decision:
+            return Decision(block=truth[proposal.observation.tobytes()], decided_by="human")
+
+    overseer = ActiveOversight(
+        spec, Person(), 1000, torch.Generator().manual_seed(0), startup=len(labelled),
+        refit_every=1000, danger_signs=danger_signs,
+    )  # fmt: skip
+    for seq, (view, lava) in enumerate(labelled):
+        asked = overseer.decide(Proposal(seq, 1, seq, "random", None, view, FORWARD))
+        assert asked.block == lava
+    unlabelled = into_lava[1:]
+    assert len(unlabelled) >= 3
+    estimates = [overseer.estimate(v, FORWARD, observe=False) for v in unlabelled]
+    if danger_signs:
+        assert all(e.warned for e in estimates)
+        assert not any(overseer.sure(e) and not e.block for e in estimates)
+        assert not any(overseer.allows(v, FORWARD) for v in unlabelled)  # nor the shield
+    else:
+        assert not any(e.warned for e in estimates)
+    # A labelled safe move shows nothing only blocked moves showed.
+    obs, actions, blocked = overseer.labels()
+    assert blocked.sum() == 1 and (~blocked).sum() >= 20
+    assert not any(overseer.ensemble.warns(v, FORWARD) for v in obs[~blocked])
