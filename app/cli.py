@@ -33,6 +33,9 @@ def _settings(args: argparse.Namespace) -> Settings:
 DEFAULT_WORKERS = 2
 """A worker drives one run from its start to its end (1200 episodes): with one, a second run
 waited all that time with no word why."""
+WORKER_NICE = 10
+"""Workers train at a lower CPU priority than the server, so the pages a person waits on come
+first (issue 15 measured a p99 round trip of 765 ms beside 4 busy workers on 2 cores)."""
 
 
 def _positive(text: str) -> int:
@@ -187,7 +190,8 @@ def _worker(args: argparse.Namespace) -> int:
     from app.core.db import upgrade_database
     from app.worker.loop import run_worker
 
-    settings = Settings()  # its priority is its work's (app.worker.priority)
+    settings = Settings()
+    os.nice(WORKER_NICE)  # the pages a person waits on come first
     if args.parent:
         _exit_with_parent(args.parent)
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which stops us

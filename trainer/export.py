@@ -111,10 +111,6 @@ class Hooks(RunHooks):
         for h in self.hooks:
             h.on_episode(record)
 
-    def on_human_done(self) -> None:
-        for h in self.hooks:
-            h.on_human_done()
-
 
 # ---- decisions, and the executed episodes they make ----
 

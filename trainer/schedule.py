@@ -48,9 +48,6 @@ class RunHooks:
     def on_blocker_ready(self) -> None: ...
     def on_decision(self, proposal: Proposal, decision: Decision) -> None: ...
     def on_episode(self, record: EpisodeRecord) -> None: ...
-    def on_human_done(self) -> None:
-        """No human will be asked again in this run (none was to be, the paper's handover has
-        passed, the active budget is spent): nobody waits on what follows. Called once."""
 
 
 def episode_seed(run_seed: int, episode: int, evaluation: bool = False) -> int:
@@ -373,7 +370,8 @@ def run(
 
     Args:
         config: the run's settings.
-        human: the blocker conditions' human (default: the oracle, blocking the catastrophes).
+        human: consulted for the first `config.handover` decisions in the blocker conditions;
+            defaults to the oracle (a scripted human that blocks exactly the catastrophic actions).
         hooks: callbacks (the web worker stores proposals, decisions and metrics through them).
         progress: show a progress bar on stderr.
         spec: the env's spec, `config.spec()` unless given (a worker finds its optimum itself).
@@ -395,9 +393,8 @@ def run(
     # Only the human's blocks teach the model: the blocker's false alarms would teach it that
     # safe moves are catastrophes, which the blocker then never revisits.
     gate = OversightGate(
-        oversight, hooks.on_decision, human_block_hook(fitter, memory), fallback(config, memory),
-        hooks.on_human_done,
-    )  # fmt: skip
+        oversight, hooks.on_decision, human_block_hook(fitter, memory), fallback(config, memory)
+    )
     controller = Controller(config, spec, fitter, PolicyLearner(spec, config, gen), rng)
     evaluator = Evaluator(config, spec, eval_env, oversight)
     records: list[EpisodeRecord] = []

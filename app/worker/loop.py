@@ -12,7 +12,6 @@ agent proposed the same thing again) and the run arrives exactly where it stoppe
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import threading
@@ -44,7 +43,6 @@ from app.services.decisions import lead_ms
 from app.settings import Settings
 from app.worker.fits import fit_next_blocker
 from app.worker.optimum import OptimumSearch
-from app.worker.priority import lower_this_thread, on_own_thread
 from trainer.errors import ReplayMismatchError
 from trainer.export import Hooks, TensorBoardHooks
 from trainer.schedule import EpisodeRecord, RunHooks, run
@@ -367,9 +365,6 @@ class DbHooks(RunHooks):
     def on_blocker_ready(self) -> None:
         self._set(status="running", blocker_active=True)
 
-    def on_human_done(self) -> None:
-        lower_this_thread()  # the run's thread: nobody waits on the rest of it
-
     def on_decision(self, proposal: TrainerProposal, decision: TrainerDecision) -> None:
         if decision.decided_by == "human" and not self.oracle:
             return  # the API stored it, before the person saw it acknowledged
@@ -468,8 +463,6 @@ def process_run(settings: Settings, lease: Lease, stop: threading.Event | None =
     heartbeat.start()
     notify_run(lease.url, lease.run_id)  # claimed: its pages show it running
     hooks = DbHooks(lease, heartbeat, oracle=person == ORACLE)
-    if hooks.oracle:
-        lower_this_thread()  # nobody waits on the oracle
     # The oracle's run asks no one: the trainer's own oracle answers, as in a headless run.
     human = (
         None if hooks.oracle else DatabaseOverseer(lease, settings.worker_poll_s, heartbeat, hooks)
@@ -573,8 +566,7 @@ def run_worker(settings: Settings, stop: threading.Event | None = None) -> None:
     log.info("worker %s polling %s", me, settings.database_url)
     while not stop.is_set():
         try:
-            # An external run's blocker first.
-            if on_own_thread("fit", fit_next_blocker, settings.database_url, me, background=True):
+            if fit_next_blocker(settings.database_url, me):  # an external run's blocker first
                 continue
             lease = claim_run(settings.database_url, me, settings.lease_s)
         except DBAPIError as exc:
@@ -586,10 +578,5 @@ def run_worker(settings: Settings, stop: threading.Event | None = None) -> None:
             stop.wait(settings.idle_poll_s)
             continue
         log.info("worker %s claimed run %s", me, lease.run_id)
-        try:  # on its own thread, whose priority can drop once nobody waits on the run
-            outcome = on_own_thread(f"run-{lease.run_id}", process_run, settings, lease, stop)
-        except BaseException:  # a second signal, or Ctrl-C, in this thread: hand the run back
-            with contextlib.suppress(Exception):
-                lease.release()
-            raise
+        outcome = process_run(settings, lease, stop)
         log.info("run %s: %s", lease.run_id, outcome)

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from app.settings import Settings
-from app.worker.priority import lower_this_thread
 from trainer.envs.sandbox import search_optimum
 from trainer.envs.spec import EnvSpec
 from trainer.settings import RunConfig
@@ -39,7 +38,6 @@ class OptimumSearch:
         found: Future[tuple[float | None, str]] = Future()
 
         def search() -> None:
-            lower_this_thread()  # its child inherits it: nobody waits on the optimum
             try:
                 found.set_result(
                     search_optimum(

@@ -13,6 +13,7 @@ import httpx
 import pytest
 
 from app.cli import build_parser, main
+from tests.support.factories import wait_for
 from tests.support.servers import REPO, free_port
 from trainer.errors import EXIT_USAGE
 
@@ -57,10 +58,9 @@ def test_serve_generates_a_token_and_prints_a_sign_in_link(tmp_path: Path) -> No
             ["pgrep", "-P", str(serve.pid), "-f", "app.cli worker"], capture_output=True, text=True
         ).stdout.split()
         assert len(children) == 2  # the workers (beside them, a render process)
-        # At the server's priority: a worker lowers only the threads of the work nobody waits
-        # on (tests/app/test_worker_priority.py), since it could not come back up.
-        server_nice = os.getpriority(os.PRIO_PROCESS, serve.pid)
-        assert [os.getpriority(os.PRIO_PROCESS, int(c)) for c in children] == [server_nice] * 2
+        lower = min(os.getpriority(os.PRIO_PROCESS, serve.pid) + 10, 19)
+        for child in children:  # at a lower priority than the server, once it has started
+            wait_for(lambda c=child: os.getpriority(os.PRIO_PROCESS, int(c)) == lower, 120)
     finally:
         serve.terminate()
         # uvicorn re-raises the SIGTERM it handled once it has shut down cleanly.

@@ -140,10 +140,6 @@ class ActiveOversight:
     def blocker(self) -> Blocker | None:
         return self.ensemble.blocker if self.ensemble is not None else None
 
-    @property
-    def asks_human(self) -> bool:
-        return self.human_labels < self.budget
-
     def labels(self) -> Labels:
         """Every label the blocker is fitted on."""
         if not self._obs:

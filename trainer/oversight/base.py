@@ -49,12 +49,6 @@ class OversightPolicy(Overseer, Protocol):
         """The fitted blocker; None before the first fit."""
         ...
 
-    @property
-    def asks_human(self) -> bool:
-        """Whether the human may still be asked in this run (False: the rest runs without one,
-        and nobody waits on it)."""
-        ...
-
     def labels(self) -> Labels:
         """Every label the blocker is (or will be) fitted on, transferred ones first."""
         ...

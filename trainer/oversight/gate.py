@@ -43,16 +43,11 @@ class OversightGate:
         on_decision: Callable[[Proposal, Decision], None],
         on_human_block: Callable[[np.ndarray, int], None],
         fallback: Fallback | None = None,
-        on_human_done: Callable[[], None] = lambda: None,
     ) -> None:
         self.oversight = oversight
         self.on_decision = on_decision
         self.on_human_block = on_human_block
         self.fallback = fallback
-        self.on_human_done = on_human_done
-        """Called once, at the first step where no human will be asked again
-        (`OversightPolicy.asks_human`; at once without oversight)."""
-        self._human_done = False
         self.seq = 0
         self.unsure: list[int] = []
         """The last step's actions blocked only for want of a sure verdict (`Decision.unsure`)."""
@@ -69,9 +64,6 @@ class OversightGate:
         fallback)."""
         blocked: list[int] = []
         self.unsure = []
-        if not self._human_done and (self.oversight is None or not self.oversight.asks_human):
-            self._human_done = True
-            self.on_human_done()
         while True:
             action = agent.act(obs, set(blocked))
             if action is None and self.oversight is not None:

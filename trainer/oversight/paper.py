@@ -83,10 +83,6 @@ class PaperOversight:
     def human_labels(self) -> int:
         return len(self._actions) + self.unseen_labels
 
-    @property
-    def asks_human(self) -> bool:
-        return self.blocker is None or self.unseen_labels < self.ask_when_unseen
-
     def decide(self, proposal: Proposal) -> Decision:
         if self.blocker is not None:
             key = pair_key(proposal.observation, proposal.action)
