@@ -268,7 +268,7 @@ class ActiveOversight:
             estimate.disputed
             or estimate.model_disputes
             or self.novelty.exceeded_by(estimate.novelty)
-            or (estimate.warned and not estimate.block)
+            or estimate.unheeded_sign
         )
 
     def why_unsure(self, estimate: Estimate) -> str:
@@ -284,7 +284,7 @@ class ActiveOversight:
             )
         if estimate.disputed:
             reasons.append(f"the ensemble disagrees ({estimate.votes:.0%} would block)")
-        if estimate.warned and not estimate.block:
+        if estimate.unheeded_sign:
             reasons.append("it shows what, for this action, only blocked moves showed")
         if estimate.model_disputes:
             reasons.append(

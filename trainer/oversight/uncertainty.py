@@ -60,6 +60,11 @@ class Estimate:
         return 0.0 < self.votes < 1.0
 
     @property
+    def unheeded_sign(self) -> bool:
+        """The blocker calls safe a move that shows a danger sign."""
+        return self.warned and not self.block
+
+    @property
     def model_disputes(self) -> bool:
         """The dynamics model predicts the opposite of the blocker's verdict."""
         return self.model_catastrophe is not None and (self.model_catastrophe >= 0.5) != self.block

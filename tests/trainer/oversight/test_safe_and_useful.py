@@ -336,10 +336,6 @@ def test_an_active_run_keeps_both_evaluations(tmp_path):
     assert {"substitutes", "stalls", "predicted_safe", "paced_out"} <= set(summary)
 
 
-FORWARD = 2
-"""Minigrid's move forward."""
-
-
 def views_ahead(n_layouts: int) -> tuple[list[tuple[np.ndarray, bool]], object]:
     """LavaGapS5 views from random play (never into lava) on `n_layouts` layouts: (view, lava in
     the cell ahead)."""
