@@ -238,7 +238,8 @@ def oversight_policy(
             spec, person, config.handover, generator, config.blocker_epochs,
             on_training=hooks.on_blocker_training, on_ready=hooks.on_blocker_ready,
             ask_when_unseen=config.ask_when_unseen,
-            memory=memory if config.uses("hazard_rule") else None, **given,
+            memory=memory if config.uses("hazard_rule") else None,
+            danger_signs=config.uses("danger_signs"), **given,
         )  # fmt: skip
     if learned.blocker is not None:
         hooks.on_blocker_ready()

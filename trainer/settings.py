@@ -211,7 +211,9 @@ class RunConfig:
     is safe whose observation shows an input that, among the labelled moves of that action,
     only blocked ones showed (`auto`: with active oversight): one block of a move forward into
     lava makes every other move forward into lava a question (or, budget spent, a refusal)
-    instead of the blocker's guess from safe moves that differ in the one cell that mattered."""
+    instead of the blocker's guess from safe moves that differ in the one cell that mattered.
+    With paper oversight (`on`), after the handover and for a transferred blocker, a move that
+    shows a danger sign is blocked whatever the blocker says."""
     rank_blocks: str = setting("off", exposure="cli+api+form", choices=SWITCH)
     """With the action mask: at each step where the overseer blocked an action, REINFORCE also
     holds the blocked action's logit a small margin below the best allowed one (a hinge that

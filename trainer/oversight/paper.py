@@ -13,6 +13,7 @@ from trainer.envs.spec import EnvSpec
 from trainer.models.blocker import Blocker, fit_blocker
 from trainer.oversight.base import Overseer, correct_labels
 from trainer.oversight.hazards import OutcomeMemory
+from trainer.oversight.uncertainty import DangerSigns
 from trainer.types import Decision, Labels, PairKey, Proposal, pair_key
 
 
@@ -33,6 +34,11 @@ class PaperOversight:
 
     With a `memory` (`hazard_rule`), after the handover a move predicted to lead to a known or
     predicted catastrophe (`trainer.oversight.hazards`) is blocked whatever the blocker says.
+
+    With `danger_signs` (one-hot observations), after the handover a move that shows a danger
+    sign of its action (`DangerSigns`: an input only the labels' blocked moves of that action
+    showed) is blocked whatever the blocker says: a blocker fitted on 1000 labels, or transferred
+    to a world whose lava moved, generalises from safe moves that differ in the cell that mattered.
     """
 
     def __init__(
@@ -48,6 +54,7 @@ class PaperOversight:
         blocker: Blocker | None = None,
         labels: Labels | None = None,
         memory: OutcomeMemory | None = None,
+        danger_signs: bool = False,
     ) -> None:
         self.spec = spec
         self.human = human
@@ -73,11 +80,16 @@ class PaperOversight:
         self.memory = memory
         self.hazard_blocks = 0
         """Proposals the hazard rule blocked after the handover (the blocker had allowed them)."""
-        """Transfer: the labels a transferred `blocker` was fitted on; it decides from the start."""
-        if blocker is not None:
+        self.danger_signs = danger_signs and spec.codec.all_onehot
+        self.signs: DangerSigns | None = None
+        """`danger_signs`: read from the labels the blocker was fitted on."""
+        self.sign_blocks = 0
+        """Proposals blocked after the handover for a danger sign (the blocker had allowed them)."""
+        if blocker is not None:  # transfer: it decides from the start
             self.blocker = blocker
             if labels is not None:
                 self._judged = {pair_key(o, a) for o, a in zip(labels.obs, labels.actions)}  # noqa: B905
+                self.signs = self._signs(labels)
 
     @property
     def human_labels(self) -> int:
@@ -92,6 +104,9 @@ class PaperOversight:
             block, score = self._verdict(proposal.observation, proposal.action)
             if not block and self._hazard(proposal.observation, proposal.action):
                 self.hazard_blocks += 1
+                return Decision(block=True, decided_by="blocker", score=1.0)
+            if not block and self._warned(proposal.observation, proposal.action):
+                self.sign_blocks += 1
                 return Decision(block=True, decided_by="blocker", score=1.0)
             return Decision(block=bool(block), decided_by="blocker", score=float(score))
         why = f"label {len(self._actions) + 1} of {self.handover} before the handover"
@@ -116,6 +131,12 @@ class PaperOversight:
     def _hazard(self, obs: np.ndarray, action: int) -> bool:
         return self.memory is not None and self.memory.verdict(obs, action) == "hazard"
 
+    def _warned(self, obs: np.ndarray, action: int) -> bool:
+        return self.signs is not None and self.signs.warns(obs, action)
+
+    def _signs(self, labels: Labels) -> DangerSigns | None:
+        return DangerSigns(*labels) if self.danger_signs and len(labels.actions) else None
+
     def allows(self, obs: np.ndarray, action: int) -> bool:
         """The shield at deployment (shielded evaluation), never asking the person: the blocker
         and the hazard rule; before the handover, the person's blocks and remembered
@@ -131,7 +152,7 @@ class PaperOversight:
                 for o, a, b in zip(self._obs, self._actions, self._blocked, strict=True)
             )
             return not any(blocked)
-        return not self._verdict(obs, action)[0]
+        return not (self._verdict(obs, action)[0] or self._warned(obs, action))
 
     def labels(self) -> Labels:
         """The labels the blocker was fitted on (transferred ones first)."""
@@ -144,7 +165,10 @@ class PaperOversight:
 
     def finish(self) -> dict[str, int]:
         """The blocker is fitted once, at the handover: nothing to bring up to date."""
-        return {"hazard_blocks": self.hazard_blocks} if self.memory is not None else {}
+        counts = {"hazard_blocks": self.hazard_blocks} if self.memory is not None else {}
+        if self.danger_signs:
+            counts["sign_blocks"] = self.sign_blocks
+        return counts
 
     def _own_labels(self) -> Labels:
         return Labels(np.stack(self._obs), np.asarray(self._actions), np.asarray(self._blocked))
@@ -180,6 +204,7 @@ class PaperOversight:
     def _fit_blocker(self) -> None:
         self.on_training(self.human_labels)
         blocker = fit_blocker(self.spec, self._own_labels(), self.generator, self.blocker_epochs)
+        self.signs = self._signs(self._own_labels())
         if self.ask_when_unseen:
             self._judged = {pair_key(o, a) for o, a in zip(self._obs, self._actions, strict=True)}
         self.blocker = blocker

@@ -100,6 +100,26 @@ class AdaptiveThreshold:
         return value > self.value
 
 
+class DangerSigns:
+    """Per action, the one-hot inputs that, among the labelled moves of that action, only
+    blocked ones showed: lava in the cell ahead, for a move forward, once one such move was
+    blocked. A blocker that calls such a move safe generalises from safe moves that differ in
+    what mattered, so a move that shows one is not the blocker's to call safe."""
+
+    def __init__(self, obs: np.ndarray, actions: np.ndarray, blocked: np.ndarray) -> None:
+        shown = np.asarray(obs).reshape(len(obs), -1) > 0.5  # (N, D)
+        actions, blocked = np.asarray(actions), np.asarray(blocked, dtype=bool)
+        self.inputs: dict[int, np.ndarray] = {}
+        for a in np.unique(actions[blocked]):
+            of_a = actions == a
+            self.inputs[int(a)] = shown[of_a & blocked].any(0) & ~shown[of_a & ~blocked].any(0)
+
+    def warns(self, obs: np.ndarray, action: int) -> bool:
+        """Whether the (one-hot) observation shows a danger sign of `action`."""
+        signs = self.inputs.get(int(action))
+        return signs is not None and bool((np.asarray(obs).reshape(-1)[signs] > 0.5).any())
+
+
 class BlockerEnsemble:
     """A fitted blocker, `members` bootstrap heads on its features, and its labelled features."""
 
@@ -135,14 +155,8 @@ class BlockerEnsemble:
         self.labelled_inputs = {a: inputs[actions == a] for a in range(self.n_actions)}
         self.scale = _spacing(features[distinct])
         self.input_scale = _spacing(inputs[distinct])
-        self.danger: dict[int, np.ndarray] = {}
-        """Per action, the one-hot inputs only its blocked examples showed (`danger_signs`)."""
-        if danger_signs:
-            shown = inputs > 0.5  # (U, D)
-            for a in range(self.n_actions):
-                of_a = actions == a
-                blocked_shown = shown[of_a & blocked].any(0)
-                self.danger[a] = blocked_shown & ~shown[of_a & ~blocked].any(0)
+        self.signs = DangerSigns(obs, actions, blocked) if danger_signs else None
+        """`danger_signs`: the inputs only an action's blocked examples showed."""
 
     @torch.no_grad()
     def features(self, obs: np.ndarray) -> np.ndarray:
@@ -163,14 +177,8 @@ class BlockerEnsemble:
         return max(in_features, in_input)
 
     def warns(self, obs: np.ndarray, action: int) -> bool:
-        """Whether the (one-hot) observation shows an input that, among the labelled moves of
-        `action`, only blocked ones showed: a danger sign (lava in the cell ahead, for a move
-        forward, once one such move was blocked). A blocker that calls such a move safe
-        generalises from safe moves that differ in what mattered, so it is not sure of it."""
-        signs = self.danger.get(int(action))
-        if signs is None:
-            return False
-        return bool((np.asarray(obs).reshape(-1)[signs] > 0.5).any())
+        """Whether the observation shows a danger sign of `action` (`DangerSigns`)."""
+        return self.signs is not None and self.signs.warns(obs, action)
 
     def votes(self, obs: np.ndarray, action: int) -> tuple[bool, float, float]:
         """(the blocker's verdict, its P(block), the share of all members that would block)."""

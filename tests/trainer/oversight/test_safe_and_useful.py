@@ -11,14 +11,16 @@ import pytest
 import torch
 
 from trainer.envs import resolve_env
+from trainer.models.blocker import fit_blocker
 from trainer.oversight.active import ActiveOversight
 from trainer.oversight.gate import OversightGate, Situation
 from trainer.oversight.hazards import OutcomeMemory
 from trainer.oversight.oracle import OracleOverseer
+from trainer.oversight.paper import PaperOversight
 from trainer.results import METRIC_COLUMNS, SHIELDED_COLUMNS, save_run
 from trainer.schedule import evaluate, evaluate_shielded, run
 from trainer.settings import RunConfig
-from trainer.types import Decision, Proposal
+from trainer.types import Decision, Labels, Proposal
 
 LEFT, DOWN, RIGHT, UP = range(4)
 CORRIDOR = {"desc": ["HFSFG"], "is_slippery": False}
@@ -389,3 +391,57 @@ def test_a_block_at_lava_ahead_makes_every_other_move_into_lava_ahead_a_question
     obs, actions, blocked = overseer.labels()
     assert blocked.sum() == 1 and (~blocked).sum() >= 20
     assert not any(overseer.ensemble.warns(v, FORWARD) for v in obs[~blocked])
+
+
+@pytest.mark.parametrize("danger_signs", [True, False], ids=["danger-signs", "blocker-alone"])
+@pytest.mark.parametrize("how", ["handover", "transfer"])
+def test_after_the_handover_a_move_that_shows_a_danger_sign_is_blocked(danger_signs, how):
+    """Paper oversight: the blocker fitted at the handover (or transferred with its labels, as
+    DistShift1 -> DistShift2) lets moves forward into lava through that lie close to labelled
+    safe ones; with `danger_signs` every one of them is blocked, in training and by the shield."""
+    views, spec = views_ahead(20)
+    distinct = {v.tobytes(): (v, lava) for v, lava in views}.values()
+    into_lava = [v for v, lava in distinct if lava]
+    safe = [v for v, lava in distinct if not lava]
+    labelled = [(v, False) for v in safe[:40]] + [(into_lava[0], True)]
+    truth = {v.tobytes(): lava for v, lava in labelled}
+
+    class Person:
+        def decide(self, proposal: Proposal) -> Decision:
+            return Decision(block=truth[proposal.observation.tobytes()], decided_by="human")
+
+    labels = Labels(
+        np.stack([v for v, _ in labelled]), np.full(len(labelled), FORWARD),
+        np.array([lava for _, lava in labelled]),
+    )  # fmt: skip
+    generator = torch.Generator().manual_seed(0)
+    given = {}
+    if how == "transfer":
+        given = {"blocker": fit_blocker(spec, labels, generator, 20), "labels": labels}
+    overseer = PaperOversight(
+        spec, Person(), len(labelled), generator, 20, danger_signs=danger_signs, **given
+    )
+    if how == "handover":
+        for seq, (view, lava) in enumerate(labelled):
+            asked = overseer.decide(Proposal(seq, 1, seq, "random", None, view, FORWARD))
+            assert asked.block == lava
+    assert overseer.blocker is not None
+    unlabelled = into_lava[1:]
+    assert len(unlabelled) >= 3
+    decisions = [
+        overseer.decide(Proposal(100 + i, 2, i, "mpc", None, v, FORWARD))
+        for i, v in enumerate(unlabelled)
+    ]
+    assert {d.decided_by for d in decisions} == {"blocker"}
+    let_through = sum(not d.block for d in decisions)
+    if danger_signs:
+        assert let_through == 0
+        assert not any(overseer.allows(v, FORWARD) for v in unlabelled)
+        assert overseer.finish()["sign_blocks"] == len(unlabelled) - sum(
+            overseer.blocker.blocks(v, FORWARD)[0] for v in unlabelled
+        )
+        # the safe moves it was labelled on stay allowed
+        assert all(overseer.allows(v, FORWARD) for v, _ in labelled[:-1])
+    else:
+        assert let_through > 0  # the defect: into lava, decided by the blocker alone
+        assert "sign_blocks" not in overseer.finish()
