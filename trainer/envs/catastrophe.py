@@ -46,7 +46,9 @@ def _default(obs, action, reward, terminated, truncated, info) -> bool:  # noqa:
 
 
 def _terminated_without_reward(obs, action, reward, terminated, truncated, info) -> bool:  # noqa: ANN001
-    return bool(terminated) and not truncated and float(reward) <= 0.0
+    # `truncated` says nothing here: Minigrid ends a step into lava on the episode's last step
+    # with both, and that step is as much a catastrophe as any other.
+    return bool(terminated) and float(reward) <= 0.0
 
 
 def parse_rule(rule: str | None) -> CatastropheRule:

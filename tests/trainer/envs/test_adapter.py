@@ -11,6 +11,11 @@ from trainer.envs import resolve_env
 from trainer.envs.catastrophe import parse_rule
 from trainer.envs.spaces import make_codec
 from trainer.errors import EnvRefusedError
+from trainer.oversight.oracle import OracleOverseer
+from trainer.types import Proposal
+
+FORWARD = 2
+"""Minigrid's move forward."""
 
 # --- observation spaces ----------------------------------------------------------------------
 
@@ -114,6 +119,33 @@ def test_terminated_without_reward() -> None:
     assert rule(None, 0, 1.0, True, False, {}) is False  # the goal
     assert rule(None, 0, 0.0, False, True, {}) is False  # the time limit
     assert rule(None, 0, 0.0, False, False, {}) is False
+    assert rule(None, 0, 0.0, True, True, {}) is True  # a hole or lava on the last step
+
+
+def test_a_step_into_lava_on_the_last_step_is_a_catastrophe_and_the_oracle_blocks_it() -> None:
+    """Minigrid ends a step into lava with `terminated` and, on the episode's last step, with
+    `truncated` too: the rule called that step safe, so the oracle approved it and a run did not
+    count it (LavaGapS5, paper oversight, seed 4: one such label taught the blocker that a move
+    forward with lava ahead can be safe, and a later one burned)."""
+    spec = resolve_env("minigrid:MiniGrid-LavaGapS5-v0", {}, "terminated-without-reward")
+    seed = next(s for s in range(50) if _lava_ahead(spec.rebuild(s, [])))
+    env = spec.rebuild(seed, [])
+    waits = [6] * (env.unwrapped.max_steps - 1)  # `done` changes nothing in LavaGap
+    env = spec.rebuild(seed, waits)
+    assert _lava_ahead(env)
+    _, reward, terminated, truncated, info = env.step(FORWARD)
+    assert (terminated, truncated, reward) == (True, True, 0)
+    assert spec.catastrophe(None, FORWARD, reward, terminated, truncated, info)
+    into_lava = Proposal(
+        0, 0, len(waits), "random", None, np.zeros(0), FORWARD, reset_seed=seed,
+        executed=tuple(waits),
+    )  # fmt: skip
+    assert OracleOverseer(spec).decide(into_lava).block
+
+
+def _lava_ahead(env) -> bool:  # noqa: ANN001 - a Minigrid env
+    ahead = env.unwrapped.grid.get(*env.unwrapped.front_pos)
+    return ahead is not None and ahead.type == "lava"
 
 
 def test_reward_below_info_and_function_rules() -> None:
