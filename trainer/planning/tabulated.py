@@ -64,13 +64,14 @@ def first_of_each(keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 class ExactNodes:
-    """Two observations are one node when their bytes are equal (one-hot observations)."""
+    """Two observations are one node when they are equal (one-hot observations, every input 0
+    or 1: a node is keyed by its inputs packed eight to a byte)."""
 
     def __init__(self) -> None:
         self._index: dict[bytes, int] = {}
 
     def find_or_add(self, table: ModelTable, frame: torch.Tensor) -> int:
-        key = frame.numpy().tobytes()
+        key = np.packbits(frame.numpy() > 0.5).tobytes()
         node = self._index.get(key)
         if node is None:
             node = self._index[key] = table.add_node(frame)
@@ -135,6 +136,7 @@ class ModelTable:
         planning_reward: dict[Outcome, float] | None = None,
         catastrophe_penalty: float = 0.0,
         capacity: int = 1024,
+        frame_dtype: torch.dtype = torch.float32,
     ) -> None:
         """
         Args:
@@ -146,6 +148,8 @@ class ModelTable:
                 head (if any), plus `catastrophe_penalty` on a predicted catastrophe.
             catastrophe_penalty: see `planning_reward`.
             capacity: initial table rows (doubled as needed).
+            frame_dtype: how the nodes' frames are kept (`torch.bool` for one-hot frames: a
+                byte an input instead of four; the model reads them as float32).
         """
         self.model, self.same, self.eager, self.batch_size = model, same, eager, batch_size
         self.n_actions = model.n_actions
@@ -165,7 +169,7 @@ class ModelTable:
         self.fills = 0
         """How many times rows were filled: what a search read stays true while this stands."""
         size = int(np.prod(model.obs_shape))
-        self._frames = torch.zeros((capacity, size))  # (M, D)
+        self._frames = torch.zeros((capacity, size), dtype=frame_dtype)  # (M, D)
         self._next_node = torch.full((capacity, self.n_actions), -1, dtype=torch.long)  # (M, A)
         self._outcome = torch.zeros((capacity, self.n_actions), dtype=torch.long)  # (M, A)
         self._reward = torch.zeros((capacity, self.n_actions))  # (M, A)
@@ -178,14 +182,18 @@ class ModelTable:
         catastrophe_penalty: float = 0.0,
         capacity: int = 1024,
     ) -> ModelTable:
-        """For one-hot observations: nodes by exact bytes, rows filled as rollouts reach them
-        (a Minigrid view has ~1000 inputs and K rollouts crowd into a few dozen views)."""
+        """For one-hot observations: nodes by their exact inputs, rows filled as rollouts reach
+        them (a Minigrid view has ~1000 inputs and K rollouts crowd into a few dozen views). The
+        frames are kept as booleans and the index packs them eight inputs to a byte: on
+        LavaCrossingS11N5, a new layout every episode, the float frames and their bytes as keys
+        took 8 KB a node and 11 GB a run."""
         return cls(
             model,
             ExactNodes(),
             planning_reward=planning_reward,
             catastrophe_penalty=catastrophe_penalty,
             capacity=capacity,
+            frame_dtype=torch.bool,
         )
 
     @classmethod
@@ -275,7 +283,7 @@ class ModelTable:
     def fill(self, nodes: torch.Tensor, actions: torch.Tensor) -> None:
         """Runs the model on the distinct (U,) pairs (`nodes`, `actions`), in that order, and
         records their rows, adding predicted nodes as `same` says."""
-        obs = self._frames[nodes].view(-1, *self.model.obs_shape)  # (U, *obs_shape)
+        obs = self._frames[nodes].float().view(-1, *self.model.obs_shape)  # (U, *obs_shape)
         next_obs, outcomes, reward = predict_pairs(self.model, obs, actions, self.batch_size)
         frames = next_obs.flatten(1)  # (U, D)
         targets = torch.empty(len(nodes), dtype=torch.long)  # (U,)
