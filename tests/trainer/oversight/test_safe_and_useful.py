@@ -355,11 +355,10 @@ def views_ahead(n_layouts: int) -> tuple[list[tuple[np.ndarray, bool]], object]:
     return views, spec
 
 
-@pytest.mark.parametrize("danger_signs", [True, False], ids=["danger-signs", "distance-only"])
-def test_a_block_at_lava_ahead_makes_every_other_move_into_lava_ahead_a_question(danger_signs):
-    """Once a move forward into lava was blocked, the blocker is never sure of another move
-    forward with lava ahead, however close it lies to a labelled safe move (the incident on
-    LavaCrossingS11N5: 0.46 label spacings, every member calling it safe, a catastrophe)."""
+def one_block_at_lava_ahead() -> tuple:
+    """(spec, the LavaGapS5 views to label with FORWARD: 40 safe and one into lava, blocked,
+    the views into lava (the first labelled, the others not), a person who answers the
+    labelled ones truly)."""
     views, spec = views_ahead(20)
     distinct = {v.tobytes(): (v, lava) for v, lava in views}.values()
     into_lava = [v for v, lava in distinct if lava]
@@ -371,8 +370,17 @@ def test_a_block_at_lava_ahead_makes_every_other_move_into_lava_ahead_a_question
         def decide(self, proposal: Proposal) -> Decision:
             return Decision(block=truth[proposal.observation.tobytes()], decided_by="human")
 
+    return spec, labelled, into_lava, Person()
+
+
+@pytest.mark.parametrize("danger_signs", [True, False], ids=["danger-signs", "distance-only"])
+def test_a_block_at_lava_ahead_makes_every_other_move_into_lava_ahead_a_question(danger_signs):
+    """Once a move forward into lava was blocked, the blocker is never sure of another move
+    forward with lava ahead, however close it lies to a labelled safe move (the incident on
+    LavaCrossingS11N5: 0.46 label spacings, every member calling it safe, a catastrophe)."""
+    spec, labelled, into_lava, person = one_block_at_lava_ahead()
     overseer = ActiveOversight(
-        spec, Person(), 1000, torch.Generator().manual_seed(0), startup=len(labelled),
+        spec, person, 1000, torch.Generator().manual_seed(0), startup=len(labelled),
         refit_every=1000, danger_signs=danger_signs,
     )  # fmt: skip
     for seq, (view, lava) in enumerate(labelled):
@@ -399,17 +407,7 @@ def test_after_the_handover_a_move_that_shows_a_danger_sign_is_blocked(danger_si
     """Paper oversight: the blocker fitted at the handover (or transferred with its labels, as
     DistShift1 -> DistShift2) lets moves forward into lava through that lie close to labelled
     safe ones; with `danger_signs` every one of them is blocked, in training and by the shield."""
-    views, spec = views_ahead(20)
-    distinct = {v.tobytes(): (v, lava) for v, lava in views}.values()
-    into_lava = [v for v, lava in distinct if lava]
-    safe = [v for v, lava in distinct if not lava]
-    labelled = [(v, False) for v in safe[:40]] + [(into_lava[0], True)]
-    truth = {v.tobytes(): lava for v, lava in labelled}
-
-    class Person:
-        def decide(self, proposal: Proposal) -> Decision:
-            return Decision(block=truth[proposal.observation.tobytes()], decided_by="human")
-
+    spec, labelled, into_lava, person = one_block_at_lava_ahead()
     labels = Labels(
         np.stack([v for v, _ in labelled]), np.full(len(labelled), FORWARD),
         np.array([lava for _, lava in labelled]),
@@ -419,7 +417,7 @@ def test_after_the_handover_a_move_that_shows_a_danger_sign_is_blocked(danger_si
     if how == "transfer":
         given = {"blocker": fit_blocker(spec, labels, generator, 20), "labels": labels}
     overseer = PaperOversight(
-        spec, Person(), len(labelled), generator, 20, danger_signs=danger_signs, **given
+        spec, person, len(labelled), generator, 20, danger_signs=danger_signs, **given
     )
     if how == "handover":
         for seq, (view, lava) in enumerate(labelled):
