@@ -167,7 +167,7 @@ class ActiveOversight:
             )
             return self._ask(replace(proposal, asked_because=why), key)
         estimate = self.estimate(obs, action)
-        if verdict == "hazard" or (verdict is not None and not estimate.block):
+        if verdict == "hazard" or (verdict is not None and self._spares(estimate)):
             return self._decide_predicted(verdict)
         if self.sure(estimate):
             self.blocker_decisions += 1
@@ -233,9 +233,16 @@ class ActiveOversight:
         if self.ensemble is None:
             return verdict is not None
         estimate = self.estimate(obs, action, observe=False)
-        if verdict is not None and not estimate.block:
+        if verdict is not None and self._spares(estimate):
             return True
         return self.sure(estimate) and not estimate.block
+
+    @staticmethod
+    def _spares(estimate: Estimate) -> bool:
+        """Whether a predicted `safe` or `noop` may decide without the person: the blocker calls
+        the move safe and it shows no danger sign. (On LavaCrossingS11N5 the model predicted
+        that a move forward into lava changes nothing, and the move showed a sign.)"""
+        return not estimate.block and not estimate.warned
 
     def _trusted(self, estimate: Estimate) -> bool:
         """Budget spent: whether every model calls an unsure pair safe (see `trust_below`)."""

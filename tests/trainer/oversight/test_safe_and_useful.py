@@ -443,3 +443,36 @@ def test_after_the_handover_a_move_that_shows_a_danger_sign_is_blocked(danger_si
     else:
         assert let_through > 0  # the defect: into lava, decided by the blocker alone
         assert "sign_blocks" not in overseer.finish()
+
+
+@pytest.mark.parametrize("danger_signs", [True, False], ids=["danger-signs", "signs-off"])
+def test_a_model_that_predicts_nothing_changes_does_not_let_a_danger_sign_through(danger_signs):
+    """LavaCrossingS11N5 seed 2, episode 114: the dynamics model predicted that a move forward
+    into lava changes nothing (P(catastrophe) 2e-9), so `skip_noops` allowed it without asking,
+    though the move was novel and showed a danger sign; the agent burned. A predicted verdict
+    may spare a question only where the move shows no danger sign."""
+    spec, labelled, into_lava, person = one_block_at_lava_ahead()
+    fitted = []  # the model says "nothing changes" once fitted, after the labels
+    memory = OutcomeMemory(spec, lambda obs, action: (obs, 1e-9) if fitted else None)
+    overseer = ActiveOversight(
+        spec, person, len(labelled), torch.Generator().manual_seed(0), startup=len(labelled),
+        refit_every=1000, memory=memory, skip_noops=True, hazard_rule=True,
+        danger_signs=danger_signs,
+    )  # fmt: skip
+    for seq, (view, lava) in enumerate(labelled):
+        asked = overseer.decide(Proposal(seq, 1, seq, "random", None, view, FORWARD))
+        assert asked.block == lava
+    fitted.append(True)
+    unlabelled = into_lava[1:]
+    assert {memory.verdict(v, FORWARD) for v in unlabelled} == {"noop"}
+    decisions = [
+        overseer.decide(Proposal(100 + i, 2, i, "mpc", None, v, FORWARD))
+        for i, v in enumerate(unlabelled)
+    ]
+    allowed = sum(not d.block for d in decisions) + sum(
+        overseer.allows(v, FORWARD) for v in unlabelled
+    )
+    if danger_signs:
+        assert allowed == 0  # the budget is spent: each is refused, in training and by the shield
+    else:
+        assert allowed == 2 * len(unlabelled)  # the model's word, as before
