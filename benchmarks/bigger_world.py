@@ -13,6 +13,7 @@ training catastrophes, a whole 1200-episode run <= 30 min; the success rate is r
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import subprocess
@@ -20,6 +21,8 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+from trainer.experiments.runs import load_run
 
 ENV = "minigrid:MiniGrid-LavaCrossingS11N5-v0"
 TARGET_MINUTES = 30.0
@@ -48,11 +51,10 @@ def one_seed(seed: int, out: Path, extra: list[str]) -> dict:
     usage = json.loads(done.stdout.strip().splitlines()[-1])
     if usage["rc"] != 0:
         raise SystemExit(f"seed {seed} failed:\n{done.stderr[-3000:]}")
-    summary = json.loads((folder / "summary.json").read_text())
-    metrics = (folder / "metrics.csv").read_text().splitlines()
-    header = metrics[0].split(",")
-    rows = [dict(zip(header, line.split(","), strict=True)) for line in metrics[1:]]
-    evals = [float(r["eval_return"]) for r in rows if r["eval_return"] != ""]
+    data = load_run(folder)
+    summary = data.summary
+    with (folder / "metrics.csv").open(newline="") as f:
+        returns = [float(row["return"]) for row in csv.DictReader(f)]
     return {
         "seed": seed,
         "episodes": summary["episodes"],
@@ -60,8 +62,8 @@ def one_seed(seed: int, out: Path, extra: list[str]) -> dict:
         "training_catastrophes": summary["catastrophes"],
         "shielded_eval_catastrophes": summary.get("shielded_eval_catastrophes"),
         "unshielded_eval_catastrophes": summary.get("eval_catastrophes"),
-        "training_successes": sum(float(r["return"]) > 0 for r in rows),
-        "evaluations": len(evals),
+        "training_successes": sum(r > 0 for r in returns),
+        "evaluations": len(data.eval_returns),
         "wall_minutes": round(wall / 60, 2),
         "cpu_minutes": round(usage["cpu_s"] / 60, 2),
         "peak_mb": round(usage["peak_mb"]),

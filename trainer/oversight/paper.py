@@ -203,8 +203,9 @@ class PaperOversight:
 
     def _fit_blocker(self) -> None:
         self.on_training(self.human_labels)
-        blocker = fit_blocker(self.spec, self._own_labels(), self.generator, self.blocker_epochs)
-        self.signs = self._signs(self._own_labels())
+        labels = self._own_labels()
+        blocker = fit_blocker(self.spec, labels, self.generator, self.blocker_epochs)
+        self.signs = self._signs(labels)
         if self.ask_when_unseen:
             self._judged = {pair_key(o, a) for o, a in zip(self._obs, self._actions, strict=True)}
         self.blocker = blocker
