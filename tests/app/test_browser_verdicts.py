@@ -36,6 +36,12 @@ SAMPLE = """() => {
   };
 }"""
 """The card's box, and the frame(s) visible in the frame's box with whether each is complete."""
+FRAME_ON_SCREEN = """() => {
+  const f = document.getElementById("frame");
+  return !!f && f.complete && f.naturalWidth > 0 && !document.querySelector(".frame-box .outgoing");
+}"""
+"""The newest frame is the one on screen: loaded, decoded and the one it replaces gone (a frame
+loaded but not yet decoded stays hidden behind the one before it)."""
 STRIP = """() => [...document.querySelectorAll("#verdict-strip .verdict")].map((li) => [
   li.querySelector("img").getAttribute("src"), li.querySelector("img").complete,
   li.querySelector("span").textContent])"""
@@ -117,7 +123,7 @@ def test_verdicts_stream_without_a_layout_jump_or_a_frame_never_shown(
         samples.append(page.evaluate(SAMPLE))
         page.wait_for_timeout(SAMPLE_MS)
     expect(newest).to_have_attribute("data-seq", str(seqs[-1]))
-    page.wait_for_function(FRAME_LOADED)
+    page.wait_for_function(FRAME_ON_SCREEN)
     samples.append(page.evaluate(SAMPLE))
 
     boxes = {tuple(s["box"]) for s in samples}
