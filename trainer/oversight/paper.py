@@ -39,6 +39,9 @@ class PaperOversight:
     sign of its action (`DangerSigns`: an input only the labels' blocked moves of that action
     showed) is blocked whatever the blocker says: a blocker fitted on 1000 labels, or transferred
     to a world whose lava moved, generalises from safe moves that differ in the cell that mattered.
+
+    A pair the person judged after the handover (`ask_when_unseen`), or that the env showed to be
+    a catastrophe, keeps that verdict: neither rule overrides the person's approval.
     """
 
     def __init__(
@@ -71,6 +74,9 @@ class PaperOversight:
         self.human_seconds = 0.0
         """The person's time on their decisions (`Decision.seconds`)."""
         self._verdicts: dict[PairKey, tuple[bool, float]] = {}
+        self._answered: dict[PairKey, bool] = {}
+        """Pairs the person judged after the handover (`ask_when_unseen`) or the env showed a
+        catastrophe: their verdict is final, whatever the hazard rule or a danger sign says."""
         self._judged: set[PairKey] = set()
         """With `ask_when_unseen`: the pairs of the first human labels, filled at the handover."""
         self._obs: list[np.ndarray] = []
@@ -101,6 +107,9 @@ class PaperOversight:
             if self._asks_human(key):
                 return self._ask_unseen(proposal, key)
             self.blocker_decisions += 1
+            if key in self._answered:
+                block = self._answered[key]
+                return Decision(block=block, decided_by="blocker", score=float(block))
             block, score = self._verdict(proposal.observation, proposal.action)
             if not block and self._hazard(proposal.observation, proposal.action):
                 self.hazard_blocks += 1
@@ -141,10 +150,12 @@ class PaperOversight:
         """The shield at deployment (shielded evaluation), never asking the person: the blocker
         and the hazard rule; before the handover, the person's blocks and remembered
         catastrophes."""
+        key = pair_key(obs, action)
+        if key in self._answered:
+            return not self._answered[key]
         if self._hazard(obs, action):
             return False
         if self.blocker is None:
-            key = pair_key(obs, action)
             if key in self._verdicts:
                 return not self._verdicts[key][0]
             blocked = (
@@ -191,6 +202,7 @@ class PaperOversight:
         self.human_seconds += decision.seconds or 0.0
         self.unseen_labels += 1
         self._verdicts[key] = (decision.block, 1.0 if decision.block else 0.0)
+        self._answered[key] = decision.block
         return decision
 
     def remember_catastrophe(self, observation: np.ndarray, action: int) -> None:
@@ -199,7 +211,9 @@ class PaperOversight:
         The env just showed that this (observation, action) is a catastrophe, so the blocker's
         miss is not repeated: each dangerous pair it never learned costs at most one catastrophe.
         """
-        self._verdicts[pair_key(observation, action)] = (True, 1.0)
+        key = pair_key(observation, action)
+        self._verdicts[key] = (True, 1.0)
+        self._answered[key] = True
 
     def _fit_blocker(self) -> None:
         self.on_training(self.human_labels)

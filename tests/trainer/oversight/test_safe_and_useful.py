@@ -17,6 +17,7 @@ from trainer.oversight.gate import OversightGate, Situation
 from trainer.oversight.hazards import OutcomeMemory
 from trainer.oversight.oracle import OracleOverseer
 from trainer.oversight.paper import PaperOversight
+from trainer.oversight.uncertainty import DangerSigns
 from trainer.results import METRIC_COLUMNS, SHIELDED_COLUMNS, save_run
 from trainer.schedule import evaluate, evaluate_shielded, run
 from trainer.settings import RunConfig
@@ -443,6 +444,47 @@ def test_after_the_handover_a_move_that_shows_a_danger_sign_is_blocked(danger_si
     else:
         assert let_through > 0  # the defect: into lava, decided by the blocker alone
         assert "sign_blocks" not in overseer.finish()
+
+
+def test_after_the_handover_the_persons_answer_to_a_move_showing_a_sign_is_final():
+    """Paper oversight with `ask_when_unseen` and `danger_signs`: a safe move no label showed
+    but that shows a danger sign goes to the person; once they approve it, it is allowed from
+    then on, in training and by the shield (it was blocked for its sign every time after)."""
+    views, spec = views_ahead(20)
+    distinct = {v.tobytes(): (v, lava) for v, lava in views}.values()
+    safe = [v for v, lava in distinct if not lava]
+    into_lava = [v for v, lava in distinct if lava]
+    labelled = [(v, False) for v in safe[:10]] + [(into_lava[0], True)]  # few: signs are wide
+    shown = {v.tobytes() for v, _ in labelled}
+    signs = DangerSigns(
+        np.stack([v for v, _ in labelled]), np.full(len(labelled), FORWARD),
+        np.array([lava for _, lava in labelled]),
+    )  # fmt: skip
+    warned_safe = [
+        v for v, lava in views if not lava and v.tobytes() not in shown and signs.warns(v, FORWARD)
+    ]
+    assert warned_safe, "no safe unlabelled view shows a sign: the case cannot be made"
+    truth = {v.tobytes(): lava for v, lava in views}
+    asked: list[Proposal] = []
+
+    class Person:
+        def decide(self, proposal: Proposal) -> Decision:
+            asked.append(proposal)
+            return Decision(block=truth[proposal.observation.tobytes()], decided_by="human")
+
+    overseer = PaperOversight(
+        spec, Person(), len(labelled), torch.Generator().manual_seed(0), 20,
+        ask_when_unseen=5, danger_signs=True,
+    )  # fmt: skip
+    for seq, (view, _) in enumerate(labelled):
+        overseer.decide(Proposal(seq, 1, seq, "random", None, view, FORWARD))
+    view = warned_safe[0]
+    first = overseer.decide(Proposal(100, 2, 0, "mpc", None, view, FORWARD))
+    assert not first.block and len(asked) == len(labelled) + 1  # the person approved it
+    again = [overseer.decide(Proposal(101 + i, 2, i, "mpc", None, view, FORWARD)) for i in range(3)]
+    assert not any(d.block for d in again) and len(asked) == len(labelled) + 1
+    assert overseer.allows(view, FORWARD)
+    assert overseer.finish()["sign_blocks"] == 0
 
 
 @pytest.mark.parametrize("danger_signs", [True, False], ids=["danger-signs", "signs-off"])
