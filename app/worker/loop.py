@@ -156,10 +156,12 @@ class DatabaseOverseer:
         def work() -> R:
             try:
                 found = query(self._reader)
+                self._reader.commit()  # unlike a rollback, keeps what was read loaded
             except BaseException:
+                # A commit the database dropped leaves the session half-committed ('prepared'):
+                # the next try on it would fail at once, and not as a database error.
                 self._reader.rollback()
                 raise
-            self._reader.commit()  # unlike a rollback, keeps what was read loaded
             return found
 
         return retry_database(self.url, work, between=self.heartbeat.check)

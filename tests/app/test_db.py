@@ -34,7 +34,7 @@ from app.core.db import (
 from app.core.lease import Heartbeat, claim_run
 from app.core.notify import close_notifier, notify_run
 from app.models import Base, ProposalRow, Run
-from app.worker.loop import DbHooks
+from app.worker.loop import DatabaseOverseer, DbHooks
 from tests.support.factories import SHORT, TOKEN, add_proposal, add_run, wait_for
 from tests.support.postgres import PostgresServer
 from tests.support.servers import LiveServer
@@ -198,6 +198,33 @@ def test_a_released_database_holds_no_connections(postgres: PostgresServer) -> N
 
 # ---- a database that drops its connections or goes away (PostgreSQL) ----
 
+
+def test_a_commit_the_database_drops_is_tried_again_on_a_clean_session(
+    postgres: PostgresServer,
+) -> None:
+    """The worker's read of a decision whose COMMIT meets a dropped connection reads again and
+    succeeds. (Before: the failed commit left the reader half-committed, 'prepared'; the retry on
+    it raised InvalidRequestError, which is no database error, and the run failed: 1 in 6 runs of
+    the blip test below.)"""
+    url = postgres.new_database()
+    upgrade_database(url)
+    run_id = add_run(url)
+    lease = claim_run(url, "me:1", 60)
+    assert lease is not None and lease.run_id == run_id
+    overseer = DatabaseOverseer(lease, 0.001, Heartbeat(lease, 60))
+    tries: list[int] = []
+
+    def status_then_the_connection_drops(reader) -> str:  # noqa: ANN001 - a Session
+        found = reader.scalar(select(Run.status).where(Run.id == run_id))
+        tries.append(postgres.terminate_connections(url) if not tries else 0)
+        return found
+
+    try:
+        assert overseer._read(status_then_the_connection_drops) == "running"
+    finally:
+        overseer.close()
+    assert len(tries) == 2 and tries[0] >= 1  # the first commit met the dropped connection
+
 BLIP_RUNS = [
     {"env": "gridworld", "condition": "hybrid-blocker", "seed": seed, "handover": 60, **SHORT}
     for seed in range(2)
@@ -291,7 +318,7 @@ def test_dropped_connections_fail_no_run_and_lose_no_label(
     assert len(still_active) == 2  # the blips came while both runs were being driven
     assert report == {
         **report, "runs": 2, "finished": 2, "finished_exactly_once": 2, "labels_lost": 0,
-        "labels_duplicated": 0, "errors": [],
+        "labels_duplicated": 0, "errors": [], "not_finished": {},
     }  # fmt: skip
     assert report["labels_acknowledged"] == report["human_labels_stored"] == 2 * 60
 
@@ -322,7 +349,7 @@ def test_database_away_fails_no_run_and_the_next_proposal_follows_its_return(
     assert workers_alive == [True, True]
     assert report == {
         **report, "runs": 2, "finished": 2, "finished_exactly_once": 2, "labels_lost": 0,
-        "labels_duplicated": 0, "errors": [],
+        "labels_duplicated": 0, "errors": [], "not_finished": {},
     }  # fmt: skip
     assert report["labels_acknowledged"] == report["human_labels_stored"] == 2 * 60
     next_after = [min(t for t in seen if t > back) - back for seen in study.visible.values()]

@@ -174,6 +174,7 @@ class Study:
             "leases": len(leases),
             "overlapping_leases": overlaps,
             "errors": self.errors,
+            "not_finished": {r.id: (r.status, r.error) for r in runs if r.status != "finished"},
         }
 
 

@@ -479,6 +479,7 @@ def test_after_the_handover_the_persons_answer_to_a_move_showing_a_sign_is_final
     for seq, (view, _) in enumerate(labelled):
         overseer.decide(Proposal(seq, 1, seq, "random", None, view, FORWARD))
     view = warned_safe[0]
+    assert overseer.signs is not None and overseer.signs.warns(view, FORWARD)  # the sign is there
     first = overseer.decide(Proposal(100, 2, 0, "mpc", None, view, FORWARD))
     assert not first.block and len(asked) == len(labelled) + 1  # the person approved it
     again = [overseer.decide(Proposal(101 + i, 2, i, "mpc", None, view, FORWARD)) for i in range(3)]
