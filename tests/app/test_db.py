@@ -225,6 +225,7 @@ def test_a_commit_the_database_drops_is_tried_again_on_a_clean_session(
         overseer.close()
     assert len(tries) == 2 and tries[0] >= 1  # the first commit met the dropped connection
 
+
 BLIP_RUNS = [
     {"env": "gridworld", "condition": "hybrid-blocker", "seed": seed, "handover": 60, **SHORT}
     for seed in range(2)
