@@ -74,6 +74,7 @@ class PaperOversight:
         self.human_seconds = 0.0
         """The person's time on their decisions (`Decision.seconds`)."""
         self._verdicts: dict[PairKey, tuple[bool, float]] = {}
+        """The fitted blocker's verdicts, memoised."""
         self._answered: dict[PairKey, bool] = {}
         """Pairs the person judged after the handover (`ask_when_unseen`) or the env showed a
         catastrophe: their verdict is final, whatever the hazard rule or a danger sign says."""
@@ -156,8 +157,6 @@ class PaperOversight:
         if self._hazard(obs, action):
             return False
         if self.blocker is None:
-            if key in self._verdicts:
-                return not self._verdicts[key][0]
             blocked = (
                 a == action and b and np.array_equal(o, obs)
                 for o, a, b in zip(self._obs, self._actions, self._blocked, strict=True)
@@ -186,10 +185,12 @@ class PaperOversight:
 
     def _asks_human(self, key: PairKey) -> bool:
         """Whether this pair, after the handover, goes to the human: never judged, budget left.
-        (A pair judged since the handover has its verdict memoised.)"""
+        (A pair the person answered since keeps their answer; one the blocker decided, its
+        verdict.)"""
         return (
             self.unseen_labels < self.ask_when_unseen
             and key not in self._judged
+            and key not in self._answered
             and key not in self._verdicts
         )
 
@@ -201,7 +202,6 @@ class PaperOversight:
         decision = self.human.decide(replace(proposal, asked_because=why))
         self.human_seconds += decision.seconds or 0.0
         self.unseen_labels += 1
-        self._verdicts[key] = (decision.block, 1.0 if decision.block else 0.0)
         self._answered[key] = decision.block
         return decision
 
@@ -211,9 +211,7 @@ class PaperOversight:
         The env just showed that this (observation, action) is a catastrophe, so the blocker's
         miss is not repeated: each dangerous pair it never learned costs at most one catastrophe.
         """
-        key = pair_key(observation, action)
-        self._verdicts[key] = (True, 1.0)
-        self._answered[key] = True
+        self._answered[pair_key(observation, action)] = True
 
     def _fit_blocker(self) -> None:
         self.on_training(self.human_labels)
