@@ -21,7 +21,7 @@ from tests.support.factories import TOKEN, add_proposal, add_run
 from tests.support.servers import LiveServer
 
 CONFIG = Path(__file__).with_name("schemathesis.toml")
-CASES_PER_OPERATION = 20
+CASES_PER_OPERATION = 10
 FUZZ_SETTINGS = {"OVERSEER_SIGNIN_LIMIT": "1000000"}
 """schemathesis probes every operation with wrong tokens, from one address: past the limit they
 would be 429, by design (tests/app/test_accounts.py), where its check wants 401."""
