@@ -4,6 +4,7 @@ generalise hazards through the model, evaluate with the shield in the loop."""
 from __future__ import annotations
 
 import csv
+import functools
 import json
 
 import numpy as np
@@ -339,9 +340,10 @@ def test_an_active_run_keeps_both_evaluations(tmp_path):
     assert {"substitutes", "stalls", "predicted_safe", "paced_out"} <= set(summary)
 
 
+@functools.cache
 def views_ahead(n_layouts: int) -> tuple[list[tuple[np.ndarray, bool]], object]:
     """LavaGapS5 views from random play (never into lava) on `n_layouts` layouts: (view, lava in
-    the cell ahead)."""
+    the cell ahead). Played once per test process; the tests only read the views."""
     spec = resolve_env("minigrid:MiniGrid-LavaGapS5-v0", {}, "terminated-without-reward")
     env, rng, views = spec.make(), np.random.default_rng(0), []
     for layout in range(n_layouts):
@@ -356,15 +358,21 @@ def views_ahead(n_layouts: int) -> tuple[list[tuple[np.ndarray, bool]], object]:
     return views, spec
 
 
-def one_block_at_lava_ahead() -> tuple:
-    """(spec, the LavaGapS5 views to label with FORWARD: 40 safe and one into lava, blocked,
-    the views into lava (the first labelled, the others not), a person who answers the
-    labelled ones truly)."""
+def lava_ahead_labels(n_safe: int) -> tuple:
+    """(spec, every view played, the views to label with FORWARD: `n_safe` safe ones and one
+    into lava, and the views into lava, the first of them the labelled one)."""
     views, spec = views_ahead(20)
     distinct = {v.tobytes(): (v, lava) for v, lava in views}.values()
     into_lava = [v for v, lava in distinct if lava]
     safe = [v for v, lava in distinct if not lava]
-    labelled = [(v, False) for v in safe[:40]] + [(into_lava[0], True)]
+    return spec, views, [(v, False) for v in safe[:n_safe]] + [(into_lava[0], True)], into_lava
+
+
+def one_block_at_lava_ahead() -> tuple:
+    """(spec, the LavaGapS5 views to label with FORWARD: 40 safe and one into lava, blocked,
+    the views into lava (the first labelled, the others not), a person who answers the
+    labelled ones truly)."""
+    spec, _, labelled, into_lava = lava_ahead_labels(40)
     truth = {v.tobytes(): lava for v, lava in labelled}
 
     class Person:
@@ -450,11 +458,7 @@ def test_after_the_handover_the_persons_answer_to_a_move_showing_a_sign_is_final
     """Paper oversight with `ask_when_unseen` and `danger_signs`: a safe move no label showed
     but that shows a danger sign goes to the person; once they approve it, it is allowed from
     then on, in training and by the shield (it was blocked for its sign every time after)."""
-    views, spec = views_ahead(20)
-    distinct = {v.tobytes(): (v, lava) for v, lava in views}.values()
-    safe = [v for v, lava in distinct if not lava]
-    into_lava = [v for v, lava in distinct if lava]
-    labelled = [(v, False) for v in safe[:10]] + [(into_lava[0], True)]  # few: signs are wide
+    spec, views, labelled, _ = lava_ahead_labels(10)  # few labels: their signs are wide
     shown = {v.tobytes() for v, _ in labelled}
     signs = DangerSigns(
         np.stack([v for v, _ in labelled]), np.full(len(labelled), FORWARD),
