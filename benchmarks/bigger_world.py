@@ -19,13 +19,14 @@ import os
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 
 from trainer.experiments.runs import load_run
 
 ENV = "minigrid:MiniGrid-LavaCrossingS11N5-v0"
 TARGET_MINUTES = 30.0
+PROGRESS_EVERY_S = 60.0
 MEASURE = (
     "import resource, subprocess, sys, json;"
     "rc = subprocess.call(sys.argv[1:]);"
@@ -43,6 +44,7 @@ def one_seed(seed: int, out: Path, extra: list[str]) -> dict:
         "--oversight", "active", "--label-budget", "150", "--seed", str(seed), "--quiet",
         "--out", str(folder), *extra,
     ]  # fmt: skip
+    print(f"seed {seed}: started", flush=True)
     started = time.perf_counter()
     done = subprocess.run(
         command, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"}
@@ -70,6 +72,17 @@ def one_seed(seed: int, out: Path, extra: list[str]) -> dict:
     }
 
 
+def describe(row: dict) -> str:
+    return (
+        f"seed {row['seed']}: {row['episodes']} episodes, {row['labels']} labels, "
+        f"{row['training_catastrophes']} training catastrophes (target 0), shielded / "
+        f"unshielded evaluation catastrophes {row['shielded_eval_catastrophes']} / "
+        f"{row['unshielded_eval_catastrophes']}, {row['training_successes']} training "
+        f"episodes at the goal, wall {row['wall_minutes']} min (target <= {TARGET_MINUTES:.0f}"
+        f" for 1200 episodes), CPU {row['cpu_minutes']} min, peak {row['peak_mb']} MB"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
@@ -80,17 +93,18 @@ def main() -> None:
     )
     args = parser.parse_args()
     extra = args.extra
+    started, rows = time.perf_counter(), []
     with ThreadPoolExecutor(args.parallel) as pool:
-        rows = list(pool.map(lambda s: one_seed(s, args.out, extra), args.seeds))
-    for row in rows:
-        print(
-            f"seed {row['seed']}: {row['episodes']} episodes, {row['labels']} labels, "
-            f"{row['training_catastrophes']} training catastrophes (target 0), shielded / "
-            f"unshielded evaluation catastrophes {row['shielded_eval_catastrophes']} / "
-            f"{row['unshielded_eval_catastrophes']}, {row['training_successes']} training "
-            f"episodes at the goal, wall {row['wall_minutes']} min (target <= {TARGET_MINUTES:.0f}"
-            f" for 1200 episodes), CPU {row['cpu_minutes']} min, peak {row['peak_mb']} MB"
-        )
+        running = {pool.submit(one_seed, s, args.out, extra) for s in args.seeds}
+        while running:  # a line per seed as it ends, and a heartbeat meanwhile (runs take minutes)
+            done, running = wait(running, timeout=PROGRESS_EVERY_S, return_when=FIRST_COMPLETED)
+            for future in done:
+                rows.append(future.result())
+                print(describe(rows[-1]), flush=True)
+            if running:
+                print(f"{len(rows)} of {len(args.seeds)} seeds done, "
+                      f"{(time.perf_counter() - started) / 60:.1f} min", flush=True)  # fmt: skip
+    rows.sort(key=lambda row: row["seed"])
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bigger_world.json").write_text(json.dumps(rows, indent=2) + "\n")
 
