@@ -24,6 +24,7 @@ def arguments(description: str, steps: int, gamma: bool = False) -> argparse.Nam
     parser.add_argument("--url", default="http://127.0.0.1:8000", help="the Overseer server")
     parser.add_argument("--token", default=os.environ.get("OVERSEER_TOKEN"), help="an admin token")
     parser.add_argument("--steps", type=int, default=steps, help="agent steps to train")
+    parser.add_argument("--seed", type=int, default=0, help="the agent's and the run's seed")
     parser.add_argument("--handover", type=int, default=300, help="the person's labels")
     parser.add_argument(
         "--ask-when-unseen",

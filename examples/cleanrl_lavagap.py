@@ -29,11 +29,12 @@ def main() -> None:
         catastrophe="terminated-without-reward",
         oversight="active",
         label_budget=150,
+        seed=args.seed,
         name="cleanrl-lava",
     )
     env = ImgObsWrapper(overseen)
     scripted_person(args, overseen.run_id)
-    torch.manual_seed(0)
+    torch.manual_seed(args.seed)
     n_obs, n_actions = int(np.prod(env.observation_space.shape)), int(env.action_space.n)
     policy = nn.Sequential(nn.Linear(n_obs, 64), nn.Tanh(), nn.Linear(64, n_actions))
     optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)

@@ -28,12 +28,13 @@ def main() -> None:
         ask_when_unseen=args.ask_when_unseen,
         mode=args.mode,
         block_penalty=args.block_penalty,
+        seed=args.seed,
         name="dqn-lake",
     )
     scripted_person(args, env.run_id)
     model = DQN(
         "MlpPolicy", env, learning_starts=1000, exploration_fraction=0.5,
-        target_update_interval=500, train_freq=4, gamma=args.gamma, seed=0,
+        target_update_interval=500, train_freq=4, gamma=args.gamma, seed=args.seed,
     )  # fmt: skip
     model.learn(total_timesteps=args.steps)
     env.close()

@@ -27,10 +27,11 @@ def main() -> None:
         ask_when_unseen=args.ask_when_unseen,
         mode=args.mode,
         block_penalty=args.block_penalty,
+        seed=args.seed,
         name="maskable-ppo-lake",
     )
     scripted_person(args, env.run_id)
-    model = MaskablePPO("MlpPolicy", env, seed=0)
+    model = MaskablePPO("MlpPolicy", env, seed=args.seed)
     model.learn(total_timesteps=args.steps)
     env.close()
     print(f"labels {env.human_labels}, blocker decisions {env.blocker_decisions}, "
