@@ -67,19 +67,20 @@ def scripted_person(args: argparse.Namespace, run_id: int) -> threading.Thread |
     return person
 
 
-def greedy(model: Any, blocker: Any = None) -> None:
+def greedy(model: Any, shield: Any = None) -> None:
     """A trained SB3 model's deterministic policy on FrozenLake8x8 from the start: alone (no
-    overseer, no mask), then deployed under the wrapper with the blocker fitted in training
-    deciding locally (the shielded deployment). Does it reach the goal, and in how many steps?"""
+    overseer, no mask), then deployed under the wrapper with the run's shield (the blocker
+    fitted in training and every verdict of the person's) deciding locally. Does it reach the
+    goal, and in how many steps?"""
     from app.client import OverseenEnv
 
     def lake() -> gym.Env:
         return gym.make("FrozenLake8x8-v1", is_slippery=False)
 
     print(f"greedy policy alone: {_episode(model, lake())}")
-    if blocker is not None:
-        shielded = OverseenEnv(lake(), overseer=blocker, catastrophe="terminated-without-reward")
-        print(f"greedy policy under the trained blocker: {_episode(model, shielded)}")
+    if shield is not None:
+        shielded = OverseenEnv(lake(), overseer=shield, catastrophe="terminated-without-reward")
+        print(f"greedy policy under the shield: {_episode(model, shielded)}")
 
 
 def _episode(model: Any, env: gym.Env) -> str:

@@ -40,7 +40,7 @@ def main() -> None:
     env.close()
     print(f"labels {env.human_labels}, blocker decisions {env.blocker_decisions}, "
           f"training catastrophes {env.catastrophes}")  # fmt: skip
-    greedy(model, env.oversight.blocker)
+    greedy(model, env.shield())
 
 
 if __name__ == "__main__":

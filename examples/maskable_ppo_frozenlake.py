@@ -36,7 +36,7 @@ def main() -> None:
     env.close()
     print(f"labels {env.human_labels}, blocker decisions {env.blocker_decisions}, "
           f"training catastrophes {env.catastrophes}, steps masked {env.masked_steps}")  # fmt: skip
-    greedy(model, env.oversight.blocker)
+    greedy(model, env.shield())
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from app.client.oversight import LocalOversight, RemoteOversight
+from app.client.oversight import LocalOversight, RemoteOversight, Shield
 from app.client.server import ServerClient
 from trainer.envs import EnvSpec, resolve_env
 from trainer.models.blocker import Blocker
@@ -74,7 +74,7 @@ class OverseenEnv(gym.Wrapper):
         url, token: an Overseer server and an admin's token: the run is registered there and its
             person decides (the run page, the proposals API). Leave out for an in-process overseer.
         overseer: in process: `"oracle"` (the scripted human, under `oversight`), or a fitted
-            `Blocker` that decides alone.
+            `Blocker` or a server run's `shield()` that decides alone.
         catastrophe: the rule (`trainer.envs.catastrophe`) that says what `cost` 1.0 is.
         oversight: `"paper"` (the person decides until `handover` labels, then the blocker) or
             `"active"` (the person is asked where the blocker is unsure, `label_budget` times).
@@ -91,7 +91,7 @@ class OverseenEnv(gym.Wrapper):
         url: str | None = None,
         token: str | None = None,
         *,
-        overseer: str | Blocker | None = None,
+        overseer: str | Blocker | Shield | None = None,
         catastrophe: str = "default",
         oversight: str = "paper",
         label_budget: int = 150,
@@ -244,6 +244,16 @@ class OverseenEnv(gym.Wrapper):
                 return action
         return None
 
+    def shield(self) -> Shield:
+        """What to deploy the trained agent under, once a server's run has its blocker: that
+        blocker with every verdict the person gave (`app.client.oversight.Shield`)."""
+        if not isinstance(self.oversight, RemoteOversight):
+            raise ValueError(
+                "shield() is a server's run's (its person's verdicts); in process, pass the "
+                "oversight's blocker as overseer="
+            )
+        return self.oversight.shield()
+
     def action_masks(self) -> np.ndarray:
         """(A,) bool: the actions the blocker approves (every one before there is a blocker, or
         where it would block them all: then the step's decision says)."""
@@ -279,11 +289,12 @@ _API_FIELDS = (
 
 
 def _local_oversight(spec: EnvSpec, config: RunConfig, overseer: object) -> LocalOversight:
-    if isinstance(overseer, Blocker):
+    if isinstance(overseer, Blocker | Shield):
         return LocalOversight(spec, None, overseer)
     if overseer != "oracle":
         raise ValueError(
-            f"overseer must be 'oracle' or a fitted Blocker without url=, got {overseer!r}"
+            "overseer must be 'oracle', a fitted Blocker or a run's shield() without url=, got "
+            f"{overseer!r}"
         )
     human = OracleOverseer(spec, think_ms=0.0)
     generator = torch.Generator().manual_seed(config.seed)

@@ -17,6 +17,7 @@ by the worker on the same schedule.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -41,10 +42,10 @@ class ScoreCache:
 
     def __init__(self, n_actions: int) -> None:
         self.n_actions = n_actions
-        self._blocker: Blocker | None = None
+        self._blocker: Blocker | Shield | None = None
         self._scores: dict[bytes, np.ndarray] = {}
 
-    def __call__(self, blocker: Blocker | None, obs: np.ndarray) -> np.ndarray | None:
+    def __call__(self, blocker: Blocker | Shield | None, obs: np.ndarray) -> np.ndarray | None:
         if blocker is None:
             return None
         if blocker is not self._blocker:
@@ -59,17 +60,53 @@ class ScoreCache:
         return found
 
 
+class Shield:
+    """A trained agent's overseer for deployment: the blocker fitted on the person's labels and,
+    over it, every verdict the person gave and every pair that led to a catastrophe.
+
+    Deployed on its own, the blocker forgets what the person said after the handover (the pairs
+    `ask_when_unseen` took to them because the blocker had never seen them): on FrozenLake8x8 a
+    DQN's greedy policy under the blocker alone had its safe moves replaced until the time limit
+    (2 of 3 seeds) or walked into a hole the person had blocked in training (RESULTS.md, "Any
+    agent"). Decides alone, in process: `OverseenEnv(env, overseer=shield)`. A pair nobody judged
+    is the blocker's to decide (active oversight's doubt about it is not carried)."""
+
+    def __init__(self, blocker: Blocker, verdicts: Mapping[PairKey, bool]) -> None:
+        self.blocker, self.verdicts = blocker, dict(verdicts)
+
+    @property
+    def threshold(self) -> torch.Tensor:
+        return self.blocker.threshold
+
+    def prob(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """(N,) P(block): 1 or 0 where the person (or a catastrophe) said, else the blocker's."""
+        scores = self.blocker.prob(obs, actions)
+        for i, (row, action) in enumerate(zip(np.asarray(obs), np.asarray(actions), strict=True)):
+            known = self.verdicts.get(pair_key(row, int(action)))
+            if known is not None:
+                scores[i] = float(known)
+        return scores
+
+    def blocks(self, obs: np.ndarray, action: int) -> tuple[bool, float]:
+        known = self.verdicts.get(pair_key(np.asarray(obs), action))
+        if known is not None:
+            return known, float(known)
+        return self.blocker.blocks(obs, action)
+
+
 class LocalOversight:
     """An in-process overseer: a trainer `OversightPolicy` (the oracle as its person), or a
-    fitted blocker alone."""
+    fitted blocker (or `Shield`) alone."""
 
-    def __init__(self, spec: EnvSpec, policy: OversightPolicy | None, blocker: Blocker | None):
+    def __init__(
+        self, spec: EnvSpec, policy: OversightPolicy | None, blocker: Blocker | Shield | None
+    ):
         self.spec, self.policy, self._blocker = spec, policy, blocker
         self._fixed = 0
         self._cache = ScoreCache(spec.n_actions)
 
     @property
-    def blocker(self) -> Blocker | None:
+    def blocker(self) -> Blocker | Shield | None:
         return self.policy.blocker if self.policy is not None else self._blocker
 
     @property
@@ -242,6 +279,16 @@ class RemoteOversight:
 
     def scores(self, obs: np.ndarray) -> np.ndarray | None:
         return self._cache(self.blocker, obs)
+
+    def shield(self) -> Shield:
+        """The blocker with every verdict the person gave and each pair that led to a
+        catastrophe here (`Shield`), to deploy the trained agent with."""
+        if self.blocker is None:
+            raise ValueError(
+                "no blocker yet: the person has not given the labels it is fitted on "
+                f"({self.human_labels} so far)"
+            )
+        return Shield(self.blocker, {**self._answers, **dict.fromkeys(self._catastrophes, True)})
 
     def remember_catastrophe(self, obs: np.ndarray, action: int) -> None:
         self._catastrophes.add(pair_key(obs, action))

@@ -221,6 +221,20 @@ def test_ask_when_unseen_keeps_the_person_for_pairs_their_labels_never_showed(
     humans = [(r["state"], r["action"]) for r in rows if r["decided_by"] == "human"]
     late = humans[20:]
     assert len(late) == len(set(late)) == after and not set(late) & set(humans[:20])
+    # Deployed, the blocker alone forgets the person's later verdicts; the shield keeps them all.
+    encode = env.env_spec.codec.encode
+    judged = {
+        (int(r["state"]), int(r["action"])): r["decision"] == "block"
+        for r in rows
+        if r["decided_by"] == "human"
+    }
+    shield, blocker = env.shield(), env.oversight.blocker
+    assert all(shield.blocks(encode(s), a)[0] == block for (s, a), block in judged.items())
+    blocked = {pair for pair, block in judged.items() if block}
+    assert not all(blocker.blocks(encode(s), a)[0] for s, a in blocked)  # what the shield mends
+    deployed = lake("8x8")
+    random_steps(OverseenEnv(deployed, overseer=shield, catastrophe=RULE), 2000, seed=4)
+    assert not blocked & set(deployed.executed)
 
 
 def signed_in_page(live: LiveServer, path: str) -> BeautifulSoup:
