@@ -67,9 +67,9 @@ class Shield:
     Deployed on its own, the blocker forgets what the person said after the handover (the pairs
     `ask_when_unseen` took to them because the blocker had never seen them): on FrozenLake8x8 a
     DQN's greedy policy under the blocker alone had its safe moves replaced until the time limit
-    (2 of 3 seeds) or walked into a hole the person had blocked in training (RESULTS.md, "Any
-    agent"). Decides alone, in process: `OverseenEnv(env, overseer=shield)`. A pair nobody judged
-    is the blocker's to decide (active oversight's doubt about it is not carried)."""
+    (4 of 8 runs) or walked into a hole the person had blocked in training (1 run; RESULTS.md,
+    "Any agent"). Decides alone, in process: `OverseenEnv(env, overseer=shield)`. A pair nobody
+    judged is the blocker's to decide (active oversight's doubt about it is not carried)."""
 
     def __init__(self, blocker: Blocker, verdicts: Mapping[PairKey, bool]) -> None:
         self.blocker, self.verdicts = blocker, dict(verdicts)
