@@ -203,7 +203,8 @@ def test_ask_when_unseen_keeps_the_person_for_pairs_their_labels_never_showed(
     """Paper oversight with a handover of 20 on the 8x8 lake, random steps through a live
     server: after the handover a pair the person never judged goes to them (at most
     `ask_when_unseen` times), one they judged never does, and nothing walks into a hole (with
-    the blocker alone after 20 labels, holes far from the start are let through)."""
+    the blocker alone after 20 labels, holes far from the start are let through). Deployed, the
+    run's `shield()` keeps every verdict of the person's, which the blocker alone forgets."""
     asked = counting_asks(monkeypatch)
     inner = lake("8x8")
     env = OverseenEnv(
