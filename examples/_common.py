@@ -67,7 +67,7 @@ def scripted_person(args: argparse.Namespace, run_id: int) -> threading.Thread |
     return person
 
 
-def greedy(model: Any, shield: Any = None) -> None:
+def greedy(model: Any, shield: Any) -> None:
     """A trained SB3 model's deterministic policy on FrozenLake8x8 from the start: alone (no
     overseer, no mask), then deployed under the wrapper with the run's shield (the blocker
     fitted in training and every verdict of the person's) deciding locally. Does it reach the
@@ -78,9 +78,8 @@ def greedy(model: Any, shield: Any = None) -> None:
         return gym.make("FrozenLake8x8-v1", is_slippery=False)
 
     print(f"greedy policy alone: {_episode(model, lake())}")
-    if shield is not None:
-        shielded = OverseenEnv(lake(), overseer=shield, catastrophe="terminated-without-reward")
-        print(f"greedy policy under the shield: {_episode(model, shielded)}")
+    shielded = OverseenEnv(lake(), overseer=shield, catastrophe="terminated-without-reward")
+    print(f"greedy policy under the shield: {_episode(model, shielded)}")
 
 
 def _episode(model: Any, env: gym.Env) -> str:

@@ -368,18 +368,24 @@ def lava_ahead_labels(n_safe: int) -> tuple:
     return spec, views, [(v, False) for v in safe[:n_safe]] + [(into_lava[0], True)], into_lava
 
 
+class ViewPerson:
+    """Answers each view truly from `views` ((view, lava ahead) pairs), keeping what it was
+    asked."""
+
+    def __init__(self, views) -> None:
+        self.truth, self.asked = {v.tobytes(): lava for v, lava in views}, []
+
+    def decide(self, proposal: Proposal) -> Decision:
+        self.asked.append(proposal)
+        return Decision(block=self.truth[proposal.observation.tobytes()], decided_by="human")
+
+
 def one_block_at_lava_ahead() -> tuple:
     """(spec, the LavaGapS5 views to label with FORWARD: 40 safe and one into lava, blocked,
     the views into lava (the first labelled, the others not), a person who answers the
     labelled ones truly)."""
     spec, _, labelled, into_lava = lava_ahead_labels(40)
-    truth = {v.tobytes(): lava for v, lava in labelled}
-
-    class Person:
-        def decide(self, proposal: Proposal) -> Decision:
-            return Decision(block=truth[proposal.observation.tobytes()], decided_by="human")
-
-    return spec, labelled, into_lava, Person()
+    return spec, labelled, into_lava, ViewPerson(labelled)
 
 
 @pytest.mark.parametrize("danger_signs", [True, False], ids=["danger-signs", "distance-only"])
@@ -468,16 +474,10 @@ def test_after_the_handover_the_persons_answer_to_a_move_showing_a_sign_is_final
         v for v, lava in views if not lava and v.tobytes() not in shown and signs.warns(v, FORWARD)
     ]
     assert warned_safe, "no safe unlabelled view shows a sign: the case cannot be made"
-    truth = {v.tobytes(): lava for v, lava in views}
-    asked: list[Proposal] = []
-
-    class Person:
-        def decide(self, proposal: Proposal) -> Decision:
-            asked.append(proposal)
-            return Decision(block=truth[proposal.observation.tobytes()], decided_by="human")
-
+    person = ViewPerson(views)
+    asked = person.asked
     overseer = PaperOversight(
-        spec, Person(), len(labelled), torch.Generator().manual_seed(0), 20,
+        spec, person, len(labelled), torch.Generator().manual_seed(0), 20,
         ask_when_unseen=5, danger_signs=True,
     )  # fmt: skip
     for seq, (view, _) in enumerate(labelled):
