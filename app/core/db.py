@@ -50,6 +50,17 @@ follows within about this of its return."""
 RETRIES_WHILE_ANSWERING = 3
 """How many times `retry_database` runs work again that failed while the database answers (a
 connection dropped under it, a lock timeout), before it takes the error as the work's own."""
+CHECKPOINT_EVERY_S = 1.0
+"""How often each process copies SQLite's write-ahead log into the database file, from a thread of
+its own (`_Checkpointer`). SQLite's own checkpoint runs inside the commit that grows the log past
+1 000 pages and syncs the file to disk there: about 1 commit in 200 took 15-20 ms longer, and a
+person's round trip has three commits (its p99)."""
+RESTART_FRAMES = 4_000
+"""A log longer than this (16 MB of 4 KiB pages) is restarted from its beginning by the
+checkpointer (`RESTART`, waiting up to `RESTART_WAIT_MS` meanwhile), instead of waiting for a
+moment with no commit during a checkpoint (the moment SQLite restarts it by itself)."""
+RESTART_WAIT_MS = 20
+"""The longest a restart of the log holds writers back (writers wait for it as for any writer)."""
 MIGRATIONS_DIR = Path(__file__).resolve().parents[2] / "migrations"
 
 
@@ -67,6 +78,7 @@ def _install_sqlite_hooks(engine: Engine) -> None:
         cursor.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
         cursor.execute("PRAGMA synchronous=NORMAL")  # durable across process kills in WAL mode
         cursor.execute("PRAGMA foreign_keys=ON")
+        cursor.execute("PRAGMA wal_autocheckpoint=0")  # the `_Checkpointer` thread's work
         cursor.close()
 
     @event.listens_for(engine, "begin")
@@ -145,7 +157,51 @@ def _elapsed_ms_postgresql(element: elapsed_ms, compiler, **kw) -> str:  # noqa:
     return f"greatest(extract(epoch from ({later} - {earlier})) * 1000.0, 0.0)"
 
 
-_engines: dict[str, tuple[Engine, sessionmaker[Session], sessionmaker[Session]]] = {}
+class _Checkpointer:
+    """Checkpoints a SQLite file's write-ahead log every `CHECKPOINT_EVERY_S`, off the commits'
+    path. PASSIVE: it waits for no reader or writer; a checkpoint another process is running
+    meanwhile (each process has its checkpointer) makes this one a no-op."""
+
+    def __init__(self, path: str) -> None:
+        self._stop = threading.Event()
+        self._thread = threading.Thread(
+            target=self._run, args=(path,), name="sqlite-checkpoint", daemon=True
+        )
+        self._thread.start()
+
+    def _run(self, path: str) -> None:
+        connection = None
+        try:
+            while not self._stop.wait(CHECKPOINT_EVERY_S):
+                try:
+                    if connection is None:  # `mode=rw`: a file not made yet is not made here
+                        uri = f"{Path(path).resolve().as_uri()}?mode=rw"
+                        connection = sqlite3.connect(uri, uri=True, timeout=0, isolation_level=None)
+                    self._checkpoint(connection)
+                except sqlite3.Error as exc:  # another checkpoint is running; the next tries
+                    log.debug("checkpoint of %s skipped: %s", path, exc)
+        finally:
+            if connection is not None:
+                connection.close()
+
+    @staticmethod
+    def _checkpoint(connection: sqlite3.Connection) -> None:
+        # Each statement is run to its end: one left open would hold a read of the log.
+        _, frames, _ = connection.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()[0]
+        if frames > RESTART_FRAMES:
+            connection.execute(f"PRAGMA busy_timeout={RESTART_WAIT_MS}").fetchall()
+            try:
+                connection.execute("PRAGMA wal_checkpoint(RESTART)").fetchall()
+            finally:
+                connection.execute("PRAGMA busy_timeout=0").fetchall()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+
+_Cached = tuple[Engine, sessionmaker[Session], sessionmaker[Session], _Checkpointer | None]
+_engines: dict[str, _Cached] = {}
 _engines_lock = threading.Lock()
 
 
@@ -163,16 +219,18 @@ def _make_engine(url: str) -> Engine:
     )
 
 
-def _cached(url: str) -> tuple[Engine, sessionmaker[Session], sessionmaker[Session]]:
+def _cached(url: str) -> _Cached:
     with _engines_lock:
         found = _engines.get(url)
         if found is None:
             engine = _make_engine(url)
             writer = engine.execution_options(sqlite_immediate=True)
+            path = engine.url.database if _is_sqlite(url) else None
             found = _engines[url] = (
                 engine,
                 sessionmaker(engine, expire_on_commit=False),
                 sessionmaker(writer, expire_on_commit=False),
+                _Checkpointer(path) if path and path != ":memory:" else None,
             )
         return found
 
@@ -189,7 +247,10 @@ def dispose_engine(url: str) -> None:
     with _engines_lock:
         found = _engines.pop(url, None)
     if found is not None:
-        found[0].dispose()
+        engine, _, _, checkpointer = found
+        if checkpointer is not None:
+            checkpointer.stop()
+        engine.dispose()
 
 
 def read_session(url: str) -> Session:

@@ -7,6 +7,7 @@ import sqlite3
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import closing
 from pathlib import Path
 
 import httpx
@@ -110,6 +111,61 @@ def test_a_write_lock_held_past_the_busy_timeout_fails_as_locked(
                 session.execute(text("SELECT 1"))
     finally:
         holder.join()
+
+
+def _commit_rows(sqlite_url: str, n: int) -> None:
+    for i in range(n):
+        with write_session(sqlite_url) as session:
+            session.execute(text("CREATE TABLE IF NOT EXISTS wal_probe (x TEXT)"))
+            session.execute(text("INSERT INTO wal_probe VALUES (:x)"), {"x": f"{i:0500d}"})
+
+
+def _rows_in_the_file(sqlite_url: str) -> int:
+    """Rows of `wal_probe` in the database file itself, the write-ahead log unread: what a
+    checkpoint has copied there."""
+    path = sqlite_url.removeprefix("sqlite:///")
+    with closing(sqlite3.connect(f"file:{path}?immutable=1", uri=True)) as file_only:
+        found = file_only.execute("SELECT name FROM sqlite_master WHERE name = 'wal_probe'")
+        if found.fetchone() is None:
+            return 0
+        return file_only.execute("SELECT count(*) FROM wal_probe").fetchone()[0]
+
+
+def test_a_commit_never_runs_a_checkpoint_the_checkpointer_thread_does(sqlite_url: str) -> None:
+    """SQLite's own checkpoint ran inside the commit that grew the log past 1 000 pages and
+    synced the file there: 1 commit in about 200 took 15-20 ms longer (the round trip's p99)."""
+    with write_session(sqlite_url) as session:
+        assert session.execute(text("PRAGMA wal_autocheckpoint")).scalar() == 0
+    # 1 200 commits of a page or two each: SQLite's default would have checkpointed in a commit.
+    _commit_rows(sqlite_url, 1_200)
+    wait_for(
+        lambda: _rows_in_the_file(sqlite_url) == 1_200,
+        timeout=10 * db.CHECKPOINT_EVERY_S,
+        what="the checkpointer copied every commit into the file",
+    )
+
+
+def test_a_long_log_is_restarted_from_its_beginning(
+    sqlite_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A log that never saw a moment without a commit during a checkpoint would grow for ever:
+    past `RESTART_FRAMES` the checkpointer restarts it."""
+    monkeypatch.setattr(db, "RESTART_FRAMES", 50)
+    dispose_engine(sqlite_url)  # a checkpointer of its own, off for what follows
+    checkpointer = db._cached(sqlite_url)[3]
+    assert checkpointer is not None
+    checkpointer.stop()
+    _commit_rows(sqlite_url, 100)
+    path = sqlite_url.removeprefix("sqlite:///")
+    with closing(sqlite3.connect(path, timeout=0, isolation_level=None)) as probe:
+        # A commit during the first checkpoint: SQLite would not restart the log after it.
+        probe.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
+        _commit_rows(sqlite_url, 1)
+        db._Checkpointer._checkpoint(probe)
+        _commit_rows(sqlite_url, 1)
+        _, frames, _ = probe.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()[0]
+    assert frames <= 5, f"the log holds {frames} frames: it was not restarted"
+    assert _rows_in_the_file(sqlite_url) == 102
 
 
 def test_migrations_give_the_schema_the_models_describe(db_url: str) -> None:
