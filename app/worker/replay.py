@@ -19,6 +19,10 @@ from trainer.types import Proposal
 
 NEEDS_PERSON = ("queued", "running", "waiting_for_human", "training_blocker")
 STATUS_CHECK_S = 0.1
+POLL_WAIT_S = 1.0
+"""How long one long poll for the next proposal waits. At 0.1 s (`STATUS_CHECK_S`), each person
+waiting on a queued or slow run made 20 requests a second (a poll and a status check, each ended
+empty): with ten people on four workers that was half the server's CPU (37-53 ms per decision)."""
 RETRY_FOR_S = 120.0
 """How long a request is tried again while the server restarts or its database is away (503)."""
 
@@ -119,7 +123,7 @@ def replay(
         while max_labels is None or given < max_labels:
             # A long poll: the answer comes as soon as the worker stores the next proposal.
             response = client.request(
-                "GET", f"/api/runs/{run_id}/proposal", params={"wait_s": STATUS_CHECK_S}
+                "GET", f"/api/runs/{run_id}/proposal", params={"wait_s": POLL_WAIT_S}
             )
             if response.status_code == 409:  # the run ended
                 break
