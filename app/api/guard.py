@@ -35,7 +35,7 @@ from app.api.deps import (
     refuse_token,
 )
 from app.core.db import is_unreachable_error, read_session
-from app.services.accounts import ADMIN, Identity, identify, is_admin_token
+from app.services.accounts import identify, is_admin_token
 from app.settings import Settings
 
 Scope = MutableMapping[str, Any]
@@ -182,9 +182,8 @@ class Guard:
                 setattr(request.state, GUARD_SESSION, row)
                 return row is not None
 
-        if bearer and is_admin_token(self.settings, credentials):  # known without the database
-            setattr(request.state, BEARER_IDENTITY, Identity(ADMIN, "admin"))
-            return True
+        if bearer and is_admin_token(self.settings, credentials):
+            return True  # known without the database (the routes name it: `deps._known_token`)
         return await anyio.to_thread.run_sync(lookup)
 
     async def _refuse(self, request: Request, scope: Scope, send: Send) -> None:

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TypeVar
+from typing import NamedTuple, TypeVar
 
 from sqlalchemy import Engine, Float, create_engine, event, text
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
@@ -200,7 +200,15 @@ class _Checkpointer:
         self._thread.join(timeout=10)
 
 
-_Cached = tuple[Engine, sessionmaker[Session], sessionmaker[Session], _Checkpointer | None]
+class _Cached(NamedTuple):
+    """What a process keeps per database URL."""
+
+    engine: Engine
+    reader: sessionmaker[Session]
+    writer: sessionmaker[Session]
+    checkpointer: _Checkpointer | None  # SQLite files only
+
+
 _engines: dict[str, _Cached] = {}
 _engines_lock = threading.Lock()
 
@@ -226,7 +234,7 @@ def _cached(url: str) -> _Cached:
             engine = _make_engine(url)
             writer = engine.execution_options(sqlite_immediate=True)
             path = engine.url.database if _is_sqlite(url) else None
-            found = _engines[url] = (
+            found = _engines[url] = _Cached(
                 engine,
                 sessionmaker(engine, expire_on_commit=False),
                 sessionmaker(writer, expire_on_commit=False),
@@ -237,7 +245,7 @@ def _cached(url: str) -> _Cached:
 
 def get_engine(url: str) -> Engine:
     """One engine per database URL per process."""
-    return _cached(url)[0]
+    return _cached(url).engine
 
 
 def dispose_engine(url: str) -> None:
@@ -247,21 +255,20 @@ def dispose_engine(url: str) -> None:
     with _engines_lock:
         found = _engines.pop(url, None)
     if found is not None:
-        engine, _, _, checkpointer = found
-        if checkpointer is not None:
-            checkpointer.stop()
-        engine.dispose()
+        if found.checkpointer is not None:
+            found.checkpointer.stop()
+        found.engine.dispose()
 
 
 def read_session(url: str) -> Session:
     """A session whose transactions begin deferred: for reads."""
-    return _cached(url)[1]()
+    return _cached(url).reader()
 
 
 @contextmanager
 def write_session(url: str) -> Iterator[Session]:
     """A session in one `BEGIN IMMEDIATE` transaction: committed on success, else rolled back."""
-    session = _cached(url)[2]()
+    session = _cached(url).writer()
     try:
         with session.begin():
             yield session

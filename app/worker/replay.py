@@ -18,11 +18,11 @@ from trainer.oversight.oracle import OracleOverseer
 from trainer.types import Proposal
 
 NEEDS_PERSON = ("queued", "running", "waiting_for_human", "training_blocker")
-STATUS_CHECK_S = 0.1
 POLL_WAIT_S = 1.0
-"""How long one long poll for the next proposal waits. At 0.1 s (`STATUS_CHECK_S`), each person
-waiting on a queued or slow run made 20 requests a second (a poll and a status check, each ended
-empty): with ten people on four workers that was half the server's CPU (37-53 ms per decision)."""
+"""How long one long poll for the next proposal waits; the run's status is read after each that
+ends empty. At 0.1 s, each person waiting on a queued or slow run made 20 requests a second (a
+poll and a status check, each ended empty): with ten people on four workers that was half the
+server's CPU (37-53 ms per decision)."""
 RETRY_FOR_S = 120.0
 """How long a request is tried again while the server restarts or its database is away (503)."""
 
@@ -119,7 +119,6 @@ def replay(
         run = response.json()
         oracle = OracleOverseer(stored_spec(run["env"], run["config"]))
         given = 0
-        checked_at = 0.0
         while max_labels is None or given < max_labels:
             # A long poll: the answer comes as soon as the worker stores the next proposal.
             response = client.request(
@@ -144,12 +143,10 @@ def replay(
                 if on_decided is not None:
                     on_decided(proposal["id"], seen, time.perf_counter())
                 continue
-            if time.monotonic() - checked_at >= STATUS_CHECK_S:
-                checked_at = time.monotonic()
-                state = client.request("GET", f"/api/runs/{run_id}")
-                state.raise_for_status()
-                if not needs_person(state.json()):
-                    break
+            state = client.request("GET", f"/api/runs/{run_id}")
+            state.raise_for_status()
+            if not needs_person(state.json()):
+                break
         return given
     finally:
         client.close()

@@ -152,7 +152,7 @@ def test_a_long_log_is_restarted_from_its_beginning(
     past `RESTART_FRAMES` the checkpointer restarts it."""
     monkeypatch.setattr(db, "RESTART_FRAMES", 50)
     dispose_engine(sqlite_url)  # a checkpointer of its own, off for what follows
-    checkpointer = db._cached(sqlite_url)[3]
+    checkpointer = db._cached(sqlite_url).checkpointer
     assert checkpointer is not None
     checkpointer.stop()
     _commit_rows(sqlite_url, 100)
