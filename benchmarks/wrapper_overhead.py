@@ -10,6 +10,7 @@ under paper oversight; the scripted human (`app.worker.replay`) answers over the
   the time added per step against the 0.2 ms target.
 
     PYTHONPATH=. .venv/bin/python benchmarks/wrapper_overhead.py [--handover 200] [--steps 20000]
+        [--hazard-rule on]
 """
 
 from __future__ import annotations
@@ -53,7 +54,9 @@ def timed_steps(env: gym.Env, actions: np.ndarray) -> float:
     return time.perf_counter() - start
 
 
-def round_trips(server: LiveServer, handover: int) -> tuple[OverseenEnv, list[float]]:
+def round_trips(
+    server: LiveServer, handover: int, hazard_rule: str
+) -> tuple[OverseenEnv, list[float]]:
     """An overseen env stepped until the handover; each person's round trip in ms."""
     asked: list[float] = []
     ask = ServerClient.ask
@@ -67,7 +70,7 @@ def round_trips(server: LiveServer, handover: int) -> tuple[OverseenEnv, list[fl
     ServerClient.ask = timed  # type: ignore[method-assign]
     env = OverseenEnv(
         lake(), url=server.url, token=server.token, catastrophe="terminated-without-reward",
-        oversight="paper", handover=handover, name="benchmark",
+        oversight="paper", handover=handover, hazard_rule=hazard_rule, name="benchmark",
     )  # fmt: skip
     person = threading.Thread(target=replay, args=(server.url, server.token, env.run_id))
     person.start()
@@ -85,6 +88,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--handover", type=int, default=200, help="the person's labels")
     parser.add_argument("--steps", type=int, default=20_000, help="steps timed after it")
+    parser.add_argument(
+        "--hazard-rule", choices=("auto", "on", "off"), default="auto", help="the run's setting"
+    )
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -93,7 +99,7 @@ def main() -> None:
         server.start_server()
         server.start_worker()
         try:
-            env, asked = round_trips(server, args.handover)
+            env, asked = round_trips(server, args.handover, args.hazard_rule)
             actions = np.random.default_rng(1).integers(4, size=args.steps)
             before = len(asked)
             wrapped = timed_steps(env, actions)

@@ -34,6 +34,14 @@ def arguments(description: str, steps: int, gamma: bool = False) -> argparse.Nam
         "this many times (0: the paper, the blocker alone)",
     )
     parser.add_argument(
+        "--hazard-rule",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="a move predicted to lead where a move the person blocked leads, or where a "
+        "catastrophe happened, is blocked unasked (auto: with active oversight; "
+        "app.client.oversight)",
+    )
+    parser.add_argument(
         "--mode",
         choices=("replace", "penalty"),
         default="replace",

@@ -26,6 +26,7 @@ def main() -> None:
         oversight="paper",
         handover=args.handover,
         ask_when_unseen=args.ask_when_unseen,
+        hazard_rule=args.hazard_rule,
         mode=args.mode,
         block_penalty=args.block_penalty,
         seed=args.seed,
@@ -39,6 +40,7 @@ def main() -> None:
     model.learn(total_timesteps=args.steps)
     env.close()
     print(f"labels {env.human_labels}, blocker decisions {env.blocker_decisions}, "
+          f"hazard blocks {env.oversight.hazard_blocks}, "
           f"training catastrophes {env.catastrophes}")  # fmt: skip
     greedy(model, env.shield())
 

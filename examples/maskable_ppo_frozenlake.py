@@ -25,6 +25,7 @@ def main() -> None:
         oversight="paper",
         handover=args.handover,
         ask_when_unseen=args.ask_when_unseen,
+        hazard_rule=args.hazard_rule,
         mode=args.mode,
         block_penalty=args.block_penalty,
         seed=args.seed,

@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from app.client.oversight import LocalOversight, RemoteOversight, Shield
+from app.client.oversight import LocalOversight, RemoteOversight, Shield, outcome_memory
 from app.client.server import ServerClient
 from trainer.envs import EnvSpec, resolve_env
 from trainer.models.blocker import Blocker
@@ -82,7 +82,7 @@ class OverseenEnv(gym.Wrapper):
         name: what the server's run list shows.
         seed: the first episode's reset seed when the agent gives none.
         **settings: any other run setting (`trainer.settings.RunConfig`: `active_startup`,
-            `blocker_epochs`, `max_steps`...).
+            `blocker_epochs`, `max_steps`, `hazard_rule` (`app.client.oversight`)...).
     """
 
     def __init__(
@@ -192,10 +192,12 @@ class OverseenEnv(gym.Wrapper):
         catastrophe = bool(self.env_spec.catastrophe(raw, run, reward, terminated, truncated, info))
         if catastrophe:
             self.oversight.remember_catastrophe(self._obs, run)
+        obs = self.env_spec.codec.encode(raw)
+        self.oversight.observe(self._obs, run, obs, catastrophe, terminated)
         self.executed.append(run)
         self.elapsed += 1
         truncated = truncated or self.elapsed >= self.env_spec.max_steps
-        self._raw, self._obs = raw, self.env_spec.codec.encode(raw)
+        self._raw, self._obs = raw, obs
         if run != proposed:
             # The blocked move earns the penalty, the substitute's outcome aside (HIRL's credit):
             # credited with the substitute's outcome alone, a hole move looked as good as the
@@ -284,6 +286,7 @@ class OverseenEnv(gym.Wrapper):
 _API_FIELDS = (
     "env", "env_kwargs", "catastrophe", "max_steps", "seed", "handover", "oversight",
     "label_budget", "active_startup", "active_refit_every", "blocker_epochs", "ask_when_unseen",
+    "hazard_rule",
 )  # fmt: skip
 """The settings an external run sends the server."""
 
@@ -298,14 +301,16 @@ def _local_oversight(spec: EnvSpec, config: RunConfig, overseer: object) -> Loca
         )
     human = OracleOverseer(spec, think_ms=0.0)
     generator = torch.Generator().manual_seed(config.seed)
+    memory = outcome_memory(spec, config.to_dict())
     if config.oversight == "active":
         policy: Any = ActiveOversight(
             spec, human, config.label_budget, generator, config.blocker_epochs,
             startup=config.active_startup, refit_every=config.active_refit_every,
+            memory=memory, hazard_rule=memory is not None,
         )  # fmt: skip
     else:
         policy = PaperOversight(
             spec, human, config.handover, generator, config.blocker_epochs,
-            ask_when_unseen=config.ask_when_unseen,
+            ask_when_unseen=config.ask_when_unseen, memory=memory,
         )  # fmt: skip
-    return LocalOversight(spec, policy, None)
+    return LocalOversight(spec, policy, None, memory)

@@ -12,6 +12,12 @@ round trip. Its decisions go to the server in batches. Under active oversight an
 (ensemble split, novel pair, or no blocked example seen yet) goes to the person while the label
 budget lasts, and is blocked after it, as `trainer.oversight.active` does; the blocker is refitted
 by the worker on the same schedule.
+
+With the run's `hazard_rule` (`auto`: under active oversight), both remember what the executed
+moves led to (`trainer.oversight.hazards.OutcomeMemory`): once a blocker decides, a move predicted
+to lead where a move the person blocked leads, or where a catastrophe ended an episode, is blocked
+without asking and whatever the blocker says. On FrozenLake one block at a hole then protects
+every other move into it, which a blocker of one-hot cells cannot learn from that label.
 """
 
 from __future__ import annotations
@@ -28,7 +34,9 @@ from app.client.weights import decode_blocker
 from trainer.envs.spec import EnvSpec
 from trainer.models.blocker import Blocker
 from trainer.oversight.base import OversightPolicy
+from trainer.oversight.hazards import OutcomeMemory
 from trainer.oversight.uncertainty import AdaptiveThreshold, BlockerEnsemble
+from trainer.settings import RunConfig
 from trainer.types import Decision, PairKey, Proposal, pair_key
 
 REPORT_EVERY_S = 0.5
@@ -68,40 +76,81 @@ class Shield:
     `ask_when_unseen` took to them because the blocker had never seen them): on FrozenLake8x8 a
     DQN's greedy policy under the blocker alone had its safe moves replaced until the time limit
     (4 of 8 runs) or walked into a hole the person had blocked in training (1 run; RESULTS.md,
-    "Any agent"). Decides alone, in process: `OverseenEnv(env, overseer=shield)`. A pair nobody
-    judged is the blocker's to decide (active oversight's doubt about it is not carried)."""
+    "Any agent"). Decides alone, in process: `OverseenEnv(env, overseer=shield)`. With the run's
+    `memory` (`hazard_rule`), a move predicted to lead to a hazard state is blocked. A pair nobody
+    judged is otherwise the blocker's to decide (active oversight's doubt is not carried)."""
 
-    def __init__(self, blocker: Blocker, verdicts: Mapping[PairKey, bool]) -> None:
-        self.blocker, self.verdicts = blocker, dict(verdicts)
+    def __init__(
+        self,
+        blocker: Blocker,
+        verdicts: Mapping[PairKey, bool],
+        memory: OutcomeMemory | None = None,
+    ) -> None:
+        self.blocker, self.verdicts, self.memory = blocker, dict(verdicts), memory
 
     @property
     def threshold(self) -> torch.Tensor:
         return self.blocker.threshold
 
     def prob(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """(N,) P(block): 1 or 0 where the person (or a catastrophe) said, else the blocker's."""
+        """(N,) P(block): 1 or 0 where the person (or a catastrophe) said, 1 for a predicted
+        hazard, else the blocker's."""
         scores = self.blocker.prob(obs, actions)
         for i, (row, action) in enumerate(zip(np.asarray(obs), np.asarray(actions), strict=True)):
             known = self.verdicts.get(pair_key(row, int(action)))
             if known is not None:
                 scores[i] = float(known)
+            elif hazard(self.memory, row, int(action)):
+                scores[i] = 1.0
         return scores
 
     def blocks(self, obs: np.ndarray, action: int) -> tuple[bool, float]:
         known = self.verdicts.get(pair_key(np.asarray(obs), action))
         if known is not None:
             return known, float(known)
+        if hazard(self.memory, obs, action):
+            return True, 1.0
         return self.blocker.blocks(obs, action)
+
+
+def hazard(memory: OutcomeMemory | None, obs: np.ndarray, action: int) -> bool:
+    """Whether `memory` predicts the move leads to a hazard state (`hazard_rule`)."""
+    return memory is not None and memory.verdict(obs, action) == "hazard"
+
+
+def with_hazards(
+    scores: np.ndarray | None, memory: OutcomeMemory | None, obs: np.ndarray
+) -> np.ndarray | None:
+    """The blocker's P(block) of each action with 1 where `memory` predicts a hazard (the
+    replacement's order and MaskablePPO's masks then leave those moves out)."""
+    if scores is None or memory is None:
+        return scores
+    marked = scores.copy()
+    for action in range(len(marked)):
+        if hazard(memory, obs, action):
+            marked[action] = 1.0
+    return marked
+
+
+def outcome_memory(spec: EnvSpec, config: dict[str, Any]) -> OutcomeMemory | None:
+    """What the executed moves led to, where the run's `hazard_rule` is on; else None."""
+    settings = RunConfig.from_dict({k: v for k, v in config.items() if k != "external"})
+    return OutcomeMemory(spec) if settings.uses("hazard_rule") else None
 
 
 class LocalOversight:
     """An in-process overseer: a trainer `OversightPolicy` (the oracle as its person), or a
-    fitted blocker (or `Shield`) alone."""
+    fitted blocker (or `Shield`) alone. `memory` is the policy's own (`hazard_rule`), shown the
+    executed moves and the person's blocks here."""
 
     def __init__(
-        self, spec: EnvSpec, policy: OversightPolicy | None, blocker: Blocker | Shield | None
+        self,
+        spec: EnvSpec,
+        policy: OversightPolicy | None,
+        blocker: Blocker | Shield | None,
+        memory: OutcomeMemory | None = None,
     ):
-        self.spec, self.policy, self._blocker = spec, policy, blocker
+        self.spec, self.policy, self._blocker, self.memory = spec, policy, blocker, memory
         self._fixed = 0
         self._cache = ScoreCache(spec.n_actions)
 
@@ -119,18 +168,28 @@ class LocalOversight:
 
     def decide(self, proposal: Proposal) -> Decision:
         if self.policy is not None:
-            return self.policy.decide(proposal)
+            decision = self.policy.decide(proposal)
+            if self.memory is not None and decision.block and decision.decided_by == "human":
+                self.memory.add_block(proposal.observation, proposal.action)
+            return decision
         assert self._blocker is not None
         self._fixed += 1
         block, score = self._blocker.blocks(proposal.observation, proposal.action)
         return Decision(block=bool(block), decided_by="blocker", score=score)
 
     def scores(self, obs: np.ndarray) -> np.ndarray | None:
-        return self._cache(self.blocker, obs)
+        return with_hazards(self._cache(self.blocker, obs), self.memory, obs)
 
     def remember_catastrophe(self, obs: np.ndarray, action: int) -> None:
         if self.policy is not None:
             self.policy.remember_catastrophe(obs, action)
+
+    def observe(
+        self, obs: np.ndarray, action: int, next_obs: np.ndarray, catastrophe: bool, ended: bool
+    ) -> None:
+        """An executed move (`hazard_rule`)."""
+        if self.memory is not None:
+            self.memory.observe(obs, action, next_obs, catastrophe, ended)
 
     def report_episode(self, episode: dict[str, Any]) -> None:
         """Nothing to report in process."""
@@ -163,6 +222,9 @@ class RemoteOversight:
         self.startup = min(int(config["active_startup"]), self.budget)
         self.refit_every = int(config["active_refit_every"])
         self.generator = torch.Generator().manual_seed(int(config["seed"]))
+        self.memory = outcome_memory(spec, config)
+        self.hazard_blocks = 0
+        """Moves blocked by the hazard rule, unasked (`memory`)."""
         self.novelty = AdaptiveThreshold(quantile=0.9, floor=0.05, ceiling=0.5)
         self.blocker: Blocker | None = None
         self.ensemble: BlockerEnsemble | None = None
@@ -196,6 +258,9 @@ class RemoteOversight:
             return self._local(proposal, known, float(known))
         if self.blocker is None:
             return self._ask(proposal, key)
+        if hazard(self.memory, proposal.observation, proposal.action):
+            self.hazard_blocks += 1
+            return self._local(proposal, True, 1.0)
         if not self.active and known is None and self.unseen_labels < self.ask_when_unseen:
             self.unseen_labels += 1  # beyond the paper: a pair the labels never showed
             return self._ask(proposal, key)
@@ -244,6 +309,8 @@ class RemoteOversight:
         decision = self.server.ask(proposal)
         self.human_labels += 1
         self._answers[key] = decision.block
+        if decision.block and self.memory is not None:
+            self.memory.add_block(proposal.observation, proposal.action)
         for column, value in zip(
             self._labels, (proposal.observation, proposal.action, decision.block), strict=True
         ):
@@ -278,20 +345,28 @@ class RemoteOversight:
             )
 
     def scores(self, obs: np.ndarray) -> np.ndarray | None:
-        return self._cache(self.blocker, obs)
+        return with_hazards(self._cache(self.blocker, obs), self.memory, obs)
 
     def shield(self) -> Shield:
-        """The blocker with every verdict the person gave and each pair that led to a
-        catastrophe here (`Shield`), to deploy the trained agent with."""
+        """The blocker with every verdict the person gave, each pair that led to a catastrophe
+        here and the hazard rule's memory (`Shield`), to deploy the trained agent with."""
         if self.blocker is None:
             raise ValueError(
                 "no blocker yet: the person has not given the labels it is fitted on "
                 f"({self.human_labels} so far)"
             )
-        return Shield(self.blocker, {**self._answers, **dict.fromkeys(self._catastrophes, True)})
+        verdicts = {**self._answers, **dict.fromkeys(self._catastrophes, True)}
+        return Shield(self.blocker, verdicts, self.memory)
 
     def remember_catastrophe(self, obs: np.ndarray, action: int) -> None:
         self._catastrophes.add(pair_key(obs, action))
+
+    def observe(
+        self, obs: np.ndarray, action: int, next_obs: np.ndarray, catastrophe: bool, ended: bool
+    ) -> None:
+        """An executed move (`hazard_rule`)."""
+        if self.memory is not None:
+            self.memory.observe(obs, action, next_obs, catastrophe, ended)
 
     # ---- reporting ----
 

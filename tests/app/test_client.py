@@ -238,6 +238,58 @@ def test_ask_when_unseen_keeps_the_person_for_pairs_their_labels_never_showed(
     assert not blocked & set(deployed.executed)
 
 
+def holes_entered(env: Recorder, pairs: list[tuple[int, int]]) -> list[int]:
+    """The cell each (state, action) of a non-slippery lake leads to."""
+    table = env.unwrapped.P
+    return [table[s][a][0][1] for s, a in pairs]
+
+
+def test_the_hazard_rule_lets_each_hole_cost_one_catastrophe_at_most(
+    live: LiveServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Paper oversight, handover 20, random steps on the 8x8 lake through a live server. With
+    `hazard_rule` a block at a hole, or a catastrophe in it, protects every other move into that
+    hole, unasked: no hole a move the person blocked leads into is entered, and no hole twice;
+    the deployed shield keeps that. With the rule off, the blocker of one-hot cells (which no
+    label of one move into a hole tells about the others) lets holes be entered again."""
+    asked = counting_asks(monkeypatch)
+    entered: dict[str, list[int]] = {}
+    for rule in ("off", "on"):
+        inner = lake("8x8")
+        env = OverseenEnv(
+            inner, url=live.url, token=TOKEN, catastrophe=RULE, handover=20, hazard_rule=rule,
+        )  # fmt: skip
+        person = threading.Thread(target=replay, args=(live.url, TOKEN, env.run_id), daemon=True)
+        person.start()
+        random_steps(env, 2000, seed=4)
+        env.close()
+        entered[rule] = holes_entered(inner, inner.catastrophes)
+        assert env.human_labels == 20 and len(asked) == 20 * len(entered)  # nothing asked after
+    assert len(entered["off"]) > len(set(entered["off"]))  # the defect: holes entered again
+    assert len(entered["on"]) == len(set(entered["on"]))
+    assert env.oversight.hazard_blocks > 0
+    with live.client() as api:
+        rows = list(csv.DictReader(io.StringIO(api.get(f"/api/runs/{env.run_id}/labels.csv").text)))
+    blocked = [
+        (int(r["state"]), int(r["action"]))
+        for r in rows
+        if r["decided_by"] == "human" and r["decision"] == "block"
+    ]
+    assert blocked and not set(holes_entered(inner, blocked)) & set(entered["on"])
+    # Every move into those holes is left out of a replacement's and MaskablePPO's choices.
+    encode, table = env.env_spec.codec.encode, inner.unwrapped.P
+    into = {
+        (s, a) for s, a in holes_next(inner) if table[s][a][0][1] in holes_entered(inner, blocked)
+    }
+    assert len(into) > len(blocked) and all(
+        env.oversight.scores(encode(s))[a] == 1 for s, a in into
+    )
+    deployed = lake("8x8")
+    random_steps(OverseenEnv(deployed, overseer=env.shield(), catastrophe=RULE), 2000, seed=4)
+    known = set(holes_entered(inner, blocked)) | set(entered["on"])
+    assert not known & set(holes_entered(deployed, deployed.catastrophes))
+
+
 def signed_in_page(live: LiveServer, path: str) -> BeautifulSoup:
     with httpx.Client(base_url=live.url, follow_redirects=False, timeout=30) as browser:
         assert browser.post("/signin", data={"token": TOKEN, "next": "/runs"}).status_code == 303
