@@ -247,13 +247,9 @@ class OverseenEnv(gym.Wrapper):
         return None
 
     def shield(self) -> Shield:
-        """What to deploy the trained agent under, once a server's run has its blocker: that
-        blocker with every verdict the person gave (`app.client.oversight.Shield`)."""
-        if not isinstance(self.oversight, RemoteOversight):
-            raise ValueError(
-                "shield() is a server's run's (its person's verdicts); in process, pass the "
-                "oversight's blocker as overseer="
-            )
+        """What to deploy the trained agent under, once the run has its blocker: that blocker
+        with every verdict the person gave (`app.client.oversight.Shield`); a server's run's or,
+        in process, the oracle's."""
         return self.oversight.shield()
 
     def action_masks(self) -> np.ndarray:

@@ -118,6 +118,20 @@ def hazard(memory: OutcomeMemory | None, obs: np.ndarray, action: int) -> bool:
     return memory is not None and memory.verdict(obs, action) == "hazard"
 
 
+def shield_of(
+    blocker: Blocker | None,
+    verdicts: Mapping[PairKey, bool],
+    memory: OutcomeMemory | None,
+    labels: int,
+) -> Shield:
+    """A `Shield`, or a ValueError saying why there is none yet."""
+    if blocker is None:
+        raise ValueError(
+            f"no blocker yet: the person has not given the labels it is fitted on ({labels} so far)"
+        )
+    return Shield(blocker, verdicts, memory)
+
+
 def with_hazards(
     scores: np.ndarray | None, memory: OutcomeMemory | None, obs: np.ndarray
 ) -> np.ndarray | None:
@@ -190,6 +204,14 @@ class LocalOversight:
         """An executed move (`hazard_rule`)."""
         if self.memory is not None:
             self.memory.observe(obs, action, next_obs, catastrophe, ended)
+
+    def shield(self) -> Shield:
+        """The policy's blocker with its person's verdicts and the memory (`Shield`)."""
+        if self.policy is None:
+            raise ValueError("a fixed blocker or shield decides here: deploy it as it is")
+        return shield_of(
+            self.policy.blocker, self.policy.verdicts(), self.memory, self.human_labels
+        )
 
     def report_episode(self, episode: dict[str, Any]) -> None:
         """Nothing to report in process."""
@@ -350,13 +372,8 @@ class RemoteOversight:
     def shield(self) -> Shield:
         """The blocker with every verdict the person gave, each pair that led to a catastrophe
         here and the hazard rule's memory (`Shield`), to deploy the trained agent with."""
-        if self.blocker is None:
-            raise ValueError(
-                "no blocker yet: the person has not given the labels it is fitted on "
-                f"({self.human_labels} so far)"
-            )
         verdicts = {**self._answers, **dict.fromkeys(self._catastrophes, True)}
-        return Shield(self.blocker, verdicts, self.memory)
+        return shield_of(self.blocker, verdicts, self.memory, self.human_labels)
 
     def remember_catastrophe(self, obs: np.ndarray, action: int) -> None:
         self._catastrophes.add(pair_key(obs, action))

@@ -94,6 +94,35 @@ def test_in_process_oracle_never_runs_a_blocked_action() -> None:
     assert env.blocker_decisions == env.seq - 200 > 1000
 
 
+@pytest.mark.parametrize("oversight", ["paper", "active"])
+def test_in_process_shield_keeps_every_verdict_the_oracle_gave(oversight: str) -> None:
+    """In process, `shield()` is the oracle's blocker with every verdict it gave (before and
+    after the handover, or under active oversight) and the hazard rule's memory: it decides
+    each judged pair as the oracle did, and a random walk deployed under it never runs a pair
+    the oracle blocked nor enters a hole one of them led into."""
+    inner = lake("8x8")
+    env = OverseenEnv(
+        inner, overseer="oracle", catastrophe=RULE, oversight=oversight, handover=20,
+        ask_when_unseen=40, label_budget=60, hazard_rule="on",
+    )  # fmt: skip
+    random_steps(env, 3000, seed=2)
+    judged = env.oversight.policy.verdicts()
+    assert len(judged) >= 20 and any(judged.values())
+    shield = env.shield()
+    assert all(
+        shield.blocks(np.frombuffer(o, np.float32), a)[0] == b for (o, a), b in judged.items()
+    )
+    blocked = {(int(np.frombuffer(o, np.float32).argmax()), a) for (o, a), b in judged.items() if b}
+    deployed = lake("8x8")
+    random_steps(OverseenEnv(deployed, overseer=shield, catastrophe=RULE), 2000, seed=5)
+    assert not blocked & set(deployed.executed)
+    assert not set(holes_entered(deployed, blocked)) & set(
+        holes_entered(deployed, deployed.catastrophes)
+    )
+    with pytest.raises(ValueError, match="deploy it as it is"):
+        OverseenEnv(lake(), overseer=shield, catastrophe=RULE).shield()
+
+
 def test_penalty_mode_returns_the_same_observation_and_runs_nothing() -> None:
     inner = lake()
     env = OverseenEnv(inner, overseer="oracle", catastrophe=RULE, mode="penalty", block_penalty=1)

@@ -323,6 +323,9 @@ class ActiveOversight:
         """An approved action led to a catastrophe: from now on it is blocked."""
         self._answers[pair_key(observation, action)] = True
 
+    def verdicts(self) -> dict[PairKey, bool]:
+        return dict(self._answers)
+
     # ---- the person ----
 
     def _ask(self, proposal: Proposal, key: PairKey) -> Decision:

@@ -12,7 +12,7 @@ from typing import Protocol
 import numpy as np
 
 from trainer.models.blocker import Blocker
-from trainer.types import Correction, Decision, Labels, Proposal, pair_key
+from trainer.types import Correction, Decision, Labels, PairKey, Proposal, pair_key
 
 
 class Overseer(Protocol):
@@ -55,6 +55,12 @@ class OversightPolicy(Overseer, Protocol):
 
     def remember_catastrophe(self, observation: np.ndarray, action: int) -> None:
         """An approved action led to a catastrophe: from now on it is blocked."""
+        ...
+
+    def verdicts(self) -> dict[PairKey, bool]:
+        """Per (observation, action) the person judged or the env showed a catastrophe, whether
+        it is blocked (the person's latest word; a catastrophe's True): what a deployed shield
+        keeps over the blocker."""
         ...
 
     def finish(self) -> dict[str, int]:

@@ -213,6 +213,10 @@ class PaperOversight:
         """
         self._answered[pair_key(observation, action)] = True
 
+    def verdicts(self) -> dict[PairKey, bool]:
+        labelled = zip(self._obs, self._actions, self._blocked, strict=True)
+        return {pair_key(o, a): b for o, a, b in labelled} | self._answered
+
     def _fit_blocker(self) -> None:
         self.on_training(self.human_labels)
         labels = self._own_labels()
