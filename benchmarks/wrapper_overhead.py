@@ -34,6 +34,7 @@ from app.core.db import upgrade_database  # noqa: E402
 from app.worker.replay import replay  # noqa: E402
 from tests.support.measure import percentiles  # noqa: E402
 from tests.support.servers import LiveServer  # noqa: E402
+from trainer.settings import SWITCH  # noqa: E402
 
 TARGET_P99_MS = 30.0
 TARGET_ADDED_MS = 0.2
@@ -88,9 +89,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--handover", type=int, default=200, help="the person's labels")
     parser.add_argument("--steps", type=int, default=20_000, help="steps timed after it")
-    parser.add_argument(
-        "--hazard-rule", choices=("auto", "on", "off"), default="auto", help="the run's setting"
-    )
+    parser.add_argument("--hazard-rule", choices=SWITCH, default="auto", help="the run's setting")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:

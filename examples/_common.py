@@ -9,6 +9,8 @@ from typing import Any
 
 import gymnasium as gym
 
+from trainer.settings import SWITCH
+
 
 def arguments(description: str, steps: int, gamma: bool = False) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=description)
@@ -35,7 +37,7 @@ def arguments(description: str, steps: int, gamma: bool = False) -> argparse.Nam
     )
     parser.add_argument(
         "--hazard-rule",
-        choices=("auto", "on", "off"),
+        choices=SWITCH,
         default="auto",
         help="a move predicted to lead where a move the person blocked leads, or where a "
         "catastrophe happened, is blocked unasked (auto: with active oversight; "
