@@ -76,9 +76,10 @@ class Shield:
     `ask_when_unseen` took to them because the blocker had never seen them): on FrozenLake8x8 a
     DQN's greedy policy under the blocker alone had its safe moves replaced until the time limit
     (4 of 8 runs) or walked into a hole the person had blocked in training (1 run; RESULTS.md,
-    "Any agent"). Decides alone, in process: `OverseenEnv(env, overseer=shield)`. With the run's
-    `memory` (`hazard_rule`), a move predicted to lead to a hazard state is blocked. A pair nobody
-    judged is otherwise the blocker's to decide (active oversight's doubt is not carried)."""
+    "Any agent"). Decides alone, in process: `OverseenEnv(env, overseer=shield)`; it pickles, to
+    deploy in another process. With the run's `memory` (`hazard_rule`), a move predicted to lead
+    to a hazard state is blocked. A pair nobody judged is otherwise the blocker's to decide
+    (active oversight's doubt is not carried)."""
 
     def __init__(
         self,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import io
 import logging
+import pickle
 import subprocess
 import sys
 import threading
@@ -121,6 +122,10 @@ def test_in_process_shield_keeps_every_verdict_the_oracle_gave(oversight: str) -
     )
     with pytest.raises(ValueError, match="deploy it as it is"):
         OverseenEnv(lake(), overseer=shield, catastrophe=RULE).shield()
+    # It travels to another process as it is: pickled, it decides every move as before.
+    restored, cells = pickle.loads(pickle.dumps(shield)), np.eye(64, dtype=np.float32)
+    moves = [(cell, a) for cell in cells for a in range(4)]
+    assert [restored.blocks(o, a) for o, a in moves] == [shield.blocks(o, a) for o, a in moves]
 
 
 def test_penalty_mode_returns_the_same_observation_and_runs_nothing() -> None:

@@ -53,14 +53,23 @@ ModelPrediction = Callable[[np.ndarray, int], "Prediction | None"]
 Verdict = Literal["hazard", "noop", "safe"]
 
 
+def no_model(obs: np.ndarray, action: int) -> Prediction | None:
+    """No dynamics model: nothing beyond what the executed moves show (`OverseenEnv`)."""
+    return None
+
+
+def never_refitted() -> int:
+    return 0
+
+
 class OutcomeMemory:
     """What executed moves led to, the safe and hazard states, and predictions for the rest."""
 
     def __init__(
         self,
         spec: EnvSpec,
-        predict: ModelPrediction = lambda obs, action: None,
-        version: Callable[[], int] = lambda: 0,
+        predict: ModelPrediction = no_model,
+        version: Callable[[], int] = never_refitted,
     ) -> None:
         """
         Args:
