@@ -297,7 +297,7 @@ def _local_oversight(spec: EnvSpec, config: RunConfig, overseer: object) -> Loca
         )
     human = OracleOverseer(spec, think_ms=0.0)
     generator = torch.Generator().manual_seed(config.seed)
-    memory = outcome_memory(spec, config.to_dict())
+    memory = outcome_memory(spec, config)
     if config.oversight == "active":
         policy: Any = ActiveOversight(
             spec, human, config.label_budget, generator, config.blocker_epochs,

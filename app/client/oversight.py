@@ -147,13 +147,31 @@ def with_hazards(
     return marked
 
 
-def outcome_memory(spec: EnvSpec, config: dict[str, Any]) -> OutcomeMemory | None:
+def outcome_memory(spec: EnvSpec, settings: RunConfig) -> OutcomeMemory | None:
     """What the executed moves led to, where the run's `hazard_rule` is on; else None."""
-    settings = RunConfig.from_dict({k: v for k, v in config.items() if k != "external"})
     return OutcomeMemory(spec) if settings.uses("hazard_rule") else None
 
 
-class LocalOversight:
+class _Overseeing:
+    """What both overseers share: the blocker's scores of a step's actions and the memory of
+    the executed moves (`hazard_rule`). Subclasses set `blocker`, `memory` and `_cache`."""
+
+    blocker: Blocker | Shield | None
+    memory: OutcomeMemory | None
+    _cache: ScoreCache
+
+    def scores(self, obs: np.ndarray) -> np.ndarray | None:
+        return with_hazards(self._cache(self.blocker, obs), self.memory, obs)
+
+    def observe(
+        self, obs: np.ndarray, action: int, next_obs: np.ndarray, catastrophe: bool, ended: bool
+    ) -> None:
+        """An executed move (`hazard_rule`)."""
+        if self.memory is not None:
+            self.memory.observe(obs, action, next_obs, catastrophe, ended)
+
+
+class LocalOversight(_Overseeing):
     """An in-process overseer: a trainer `OversightPolicy` (the oracle as its person), or a
     fitted blocker (or `Shield`) alone. `memory` is the policy's own (`hazard_rule`), shown the
     executed moves and the person's blocks here."""
@@ -192,19 +210,9 @@ class LocalOversight:
         block, score = self._blocker.blocks(proposal.observation, proposal.action)
         return Decision(block=bool(block), decided_by="blocker", score=score)
 
-    def scores(self, obs: np.ndarray) -> np.ndarray | None:
-        return with_hazards(self._cache(self.blocker, obs), self.memory, obs)
-
     def remember_catastrophe(self, obs: np.ndarray, action: int) -> None:
         if self.policy is not None:
             self.policy.remember_catastrophe(obs, action)
-
-    def observe(
-        self, obs: np.ndarray, action: int, next_obs: np.ndarray, catastrophe: bool, ended: bool
-    ) -> None:
-        """An executed move (`hazard_rule`)."""
-        if self.memory is not None:
-            self.memory.observe(obs, action, next_obs, catastrophe, ended)
 
     def shield(self) -> Shield:
         """The policy's blocker with its person's verdicts and the memory (`Shield`)."""
@@ -221,7 +229,7 @@ class LocalOversight:
         """Nothing to release."""
 
 
-class RemoteOversight:
+class RemoteOversight(_Overseeing):
     """The person at a server and the blocker a worker fitted on their labels (module doc)."""
 
     def __init__(
@@ -245,7 +253,8 @@ class RemoteOversight:
         self.startup = min(int(config["active_startup"]), self.budget)
         self.refit_every = int(config["active_refit_every"])
         self.generator = torch.Generator().manual_seed(int(config["seed"]))
-        self.memory = outcome_memory(spec, config)
+        stored = {k: v for k, v in config.items() if k != "external"}  # the server's own key
+        self.memory = outcome_memory(spec, RunConfig.from_dict(stored))
         self.hazard_blocks = 0
         """Moves blocked by the hazard rule, unasked (`memory`)."""
         self.novelty = AdaptiveThreshold(quantile=0.9, floor=0.05, ceiling=0.5)
@@ -367,9 +376,6 @@ class RemoteOversight:
                 self.generator,
             )
 
-    def scores(self, obs: np.ndarray) -> np.ndarray | None:
-        return with_hazards(self._cache(self.blocker, obs), self.memory, obs)
-
     def shield(self) -> Shield:
         """The blocker with every verdict the person gave, each pair that led to a catastrophe
         here and the hazard rule's memory (`Shield`), to deploy the trained agent with."""
@@ -378,13 +384,6 @@ class RemoteOversight:
 
     def remember_catastrophe(self, obs: np.ndarray, action: int) -> None:
         self._catastrophes.add(pair_key(obs, action))
-
-    def observe(
-        self, obs: np.ndarray, action: int, next_obs: np.ndarray, catastrophe: bool, ended: bool
-    ) -> None:
-        """An executed move (`hazard_rule`)."""
-        if self.memory is not None:
-            self.memory.observe(obs, action, next_obs, catastrophe, ended)
 
     # ---- reporting ----
 
