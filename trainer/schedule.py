@@ -20,7 +20,7 @@ from trainer.agents import Agent, MPCAgent, RandomAgent
 from trainer.envs.spec import EnvSpec
 from trainer.errors import OverseerError
 from trainer.models.fitting import ModelFitter
-from trainer.oversight.active import ActiveOversight
+from trainer.oversight.active import RECURRING_REFUSALS, ActiveOversight
 from trainer.oversight.base import Overseer, OversightPolicy
 from trainer.oversight.gate import Fallback, OversightGate, Situation
 from trainer.oversight.hazards import OutcomeMemory
@@ -230,7 +230,9 @@ def oversight_policy(
             on_ready=hooks.on_blocker_ready, trust_below=config.trust_below, memory=memory,
             hazard_rule=config.uses("hazard_rule"), skip_noops=config.uses("skip_noops"),
             pace=config.pace, run_episodes=config.total_episodes(),
-            ask_recurring=config.ask_recurring, danger_signs=config.uses("danger_signs"),
+            ask_recurring=RECURRING_REFUSALS if config.uses("ask_recurring") else 0,
+            recurring_once_aliased=config.ask_recurring == "auto",
+            danger_signs=config.uses("danger_signs"),
             **given,
         )  # fmt: skip
     else:

@@ -182,11 +182,13 @@ class RunConfig:
     """Active oversight: the share of the label budget held back at the start and released
     evenly over the run's episodes (ThriftyDAgger sets its thresholds from the intervention rate
     the budget allows), so late novel pairs can still be asked; 0 spends it first come."""
-    ask_recurring: int = setting(0, exposure="cli+api+form", low=0, high=1_000_000, note="0: off")
+    ask_recurring: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """Active oversight with `pace`: an unsure proposal the pacing would refuse is asked all the
-    same once the same (observation, action) has been refused this many times and budget is
-    left: the labels go where the agent keeps meeting an unsure move (ThriftyDAgger and PVP
-    spend on what recurs), not to whichever unsure pair comes first after a release."""
+    same once the same (observation, action) has been refused `RECURRING_REFUSALS` times and
+    budget is left: the labels go where the agent keeps meeting an unsure move (ThriftyDAgger and
+    PVP spend on what recurs), not to whichever unsure pair comes first after a release. `auto`:
+    with active oversight once the observations are found aliased (an executed move led two ways,
+    as Minigrid's egocentric views do), where the hazard rule cannot decide for the person."""
     skip_noops: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """Do not ask about a move predicted to change nothing (`auto`: with active oversight): an
     action that changed nothing on every executed try (Minigrid's toggle, pickup, drop, done on
@@ -308,6 +310,8 @@ class RunConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise OverseerError(f"unknown run settings {unknown}; accepted: {sorted(known)}")
+        if isinstance(d.get("ask_recurring"), int):  # stored before 2026-12-24: a count, 0 off
+            d = d | {"ask_recurring": "on" if d["ask_recurring"] > 0 else "off"}
         return cls(**d)
 
 

@@ -130,3 +130,12 @@ def test_a_setting_out_of_range_is_refused_by_the_config() -> None:
     with pytest.raises(Exception, match=r"^handover must be in 1\.\.1000000, got 0$"):
         RunConfig(handover=0).validate()
     assert run_setting("max_steps").describe() == "0..100000 (0: the env's time limit, else 500)"
+
+
+@pytest.mark.parametrize(("stored", "read"), [(0, "off"), (3, "on"), ("auto", "auto")])
+def test_a_run_stored_when_ask_recurring_was_a_count_still_loads(stored, read) -> None:
+    """Runs and `--out` folders from before 2026-12-24 kept `ask_recurring` as a count (0: off);
+    they load as the switch that now holds the same choice."""
+    config = RunConfig.from_dict(RunConfig().to_dict() | {"ask_recurring": stored})
+    config.validate()
+    assert config.ask_recurring == read

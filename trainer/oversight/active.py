@@ -37,6 +37,11 @@ from trainer.oversight.hazards import OutcomeMemory, Verdict
 from trainer.oversight.uncertainty import AdaptiveThreshold, BlockerEnsemble, Estimate
 from trainer.types import Decision, Labels, PairKey, Proposal, pair_key
 
+RECURRING_REFUSALS = 3
+"""`ask_recurring`: the refusals of one unsure pair after which it is asked past the pacing
+(LavaGapS5 Hybrid + blocker, budget 150, 10 seeds: shielded success 16.9 of the last 20 on
+average against 11.7 without; measured at 3 only)."""
+
 ModelOpinion = Callable[[np.ndarray, int], "float | None"]
 """The dynamics model's P(catastrophe) of an (observation, action); None before it is fitted."""
 
@@ -68,6 +73,8 @@ class ActiveOversight:
         ask_recurring: while `pace` holds the budget back, an unsure pair refused this many
             times already (the agent keeps meeting it) is asked all the same, while budget is
             left; 0: never.
+        recurring_once_aliased: `ask_recurring` only once the memory has found the observations
+            aliased (`OutcomeMemory.aliased`: the hazard rule no longer decides for the person).
         danger_signs: one-hot observations: the blocker is not sure a move is safe whose
             observation shows an input only blocked moves of that action showed.
     """
@@ -94,6 +101,7 @@ class ActiveOversight:
         pace: float = 0.0,
         run_episodes: int = 0,
         ask_recurring: int = 0,
+        recurring_once_aliased: bool = False,
         danger_signs: bool = False,
     ) -> None:
         self.spec, self.human, self.budget, self.generator = spec, human, budget, generator
@@ -116,7 +124,7 @@ class ActiveOversight:
         """Proposals decided unasked by what they are predicted to lead to, per verdict."""
         self.paced_out = 0
         """Unsure proposals refused while budget was left, held back by `pace`."""
-        self.ask_recurring = ask_recurring
+        self.ask_recurring, self.recurring_once_aliased = ask_recurring, recurring_once_aliased
         self.danger_signs = danger_signs and spec.codec.all_onehot
         self._refused: Counter[PairKey] = Counter()
         """Per unsure pair, how often it was refused (`ask_recurring`)."""
@@ -196,6 +204,7 @@ class ActiveOversight:
             self.ask_recurring > 0
             and self.human_labels < self.budget
             and self._refused[key] >= self.ask_recurring
+            and (not self.recurring_once_aliased or self.memory is not None and self.memory.aliased)
         )
 
     def allowance(self, episode: int) -> int:

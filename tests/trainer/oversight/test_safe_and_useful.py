@@ -13,7 +13,7 @@ import torch
 
 from trainer.envs import resolve_env
 from trainer.models.blocker import fit_blocker
-from trainer.oversight.active import ActiveOversight
+from trainer.oversight.active import RECURRING_REFUSALS, ActiveOversight
 from trainer.oversight.gate import OversightGate, Situation
 from trainer.oversight.hazards import OutcomeMemory
 from trainer.oversight.oracle import OracleOverseer
@@ -178,12 +178,15 @@ def test_a_move_that_met_a_wall_is_no_no_op_elsewhere():
     assert (decision.decided_by, human.asked) == ("human", [(27, UP)])
 
 
-def paced_overseer(pace: float, ask_recurring: int = 0) -> tuple[ActiveOversight, CountingHuman]:
+def paced_overseer(
+    pace: float, ask_recurring: int = 0, memory: OutcomeMemory | None = None
+) -> tuple[ActiveOversight, CountingHuman]:
     spec = lake8_spec()
     human = CountingHuman(spec)
     oversight = ActiveOversight(
         spec, human, 20, torch.Generator().manual_seed(0), startup=3, pace=pace,
-        run_episodes=100, ask_recurring=ask_recurring,
+        run_episodes=100, ask_recurring=ask_recurring, memory=memory,
+        recurring_once_aliased=memory is not None,
     )  # fmt: skip
     return oversight, human
 
@@ -219,6 +222,29 @@ def test_a_paced_out_move_the_agent_keeps_meeting_is_asked(ask_recurring):
         assert oversight.finish()["asked_recurring"] == 1
     else:
         assert verdicts == ["blocker"] * 5 and len(human.asked) == asked
+
+
+def test_ask_recurring_auto_waits_for_views_that_alias():
+    """`ask_recurring` auto: where the observation is the state (FrozenLake's cell) the hazard rule
+    decides for the person and a refused pair stays refused; once a move has led two ways (views
+    that alias, as LavaGap's), a pair refused `RECURRING_REFUSALS` times is asked."""
+    memory, spec = lake8_memory()
+    oversight, human = paced_overseer(0.5, RECURRING_REFUSALS, memory)
+    for seq, (index, action) in enumerate((i, a) for i in range(0, 30) for a in (DOWN, RIGHT)):
+        oversight.decide(proposal(spec, index, action, episode=1, seq=seq))
+    asked = len(human.asked)
+
+    def decide_five(first_seq: int) -> list[str]:
+        return [
+            oversight.decide(proposal(spec, 40, RIGHT, episode=2, seq=first_seq + k)).decided_by
+            for k in range(5)
+        ]
+
+    assert decide_five(100) == ["blocker"] * 5 and len(human.asked) == asked
+    memory.observe(cell(spec, 0), RIGHT, cell(spec, 8), False, False)  # RIGHT from 0 led to 1
+    assert memory.aliased
+    assert decide_five(200) == ["human"] + ["blocker"] * 4
+    assert human.asked[asked:] == [(40, RIGHT)]
 
 
 # ---- 3. hazards through the model ----
