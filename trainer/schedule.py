@@ -131,7 +131,7 @@ def run_episode(
         episode.blocked.extend((obs, a) for a in blocked if a not in gate.unsure)
         if action is None:  # every action blocked: the episode ends, nothing executed
             break
-        episode.step_blocked.append(blocked + gate.left_out)
+        episode.step_blocked.append(blocked)
         raw, reward, terminated, truncated, info = env.step(action)
         catastrophe = spec.catastrophe(raw, action, reward, terminated, truncated, info)
         next_obs = spec.codec.encode(raw)

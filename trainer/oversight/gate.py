@@ -59,9 +59,6 @@ class OversightGate:
         self.seq = 0
         self.unsure: list[int] = []
         """The last step's actions blocked only for want of a sure verdict (`Decision.unsure`)."""
-        self.left_out: list[int] = []
-        """The last step's moves left out of the substitutes because they change nothing: with
-        the blocked ones, what the agent could not choose (the policy's update masks them)."""
         self.substitutes = 0
         """Steps where every action was blocked and the fallback retraced instead."""
         self.stalls = 0
@@ -77,13 +74,12 @@ class OversightGate:
         # After a block, the moves left out because they change nothing (empty: none are
         # known, or only they were left).
         still: set[int] | None = None
-        self.unsure, self.left_out = [], []
+        self.unsure = []
         while True:
             action = agent.act(obs, set(blocked) | (still or set()))
             if action is None and still:
                 still = set()  # only standing still is left: it may stand in
                 continue
-            self.left_out = sorted(still or ())
             if action is None and self.oversight is not None:
                 return self._substitute(obs, where, previous, blocked), blocked
             if action is None or self.oversight is None:

@@ -163,8 +163,6 @@ def test_a_blocked_move_is_not_replaced_by_standing_still(preferences, stand_sti
     agent.preferences = preferences
     action, blocked = gate.approved_action(agent, view, Situation(1, 0, phase, None, 0, ()))
     assert (action, blocked) == (taken, [FORWARD])
-    # what the agent could not choose, for the policy's update (sampled under that mask)
-    assert gate.left_out == ([DONE] if taken == TURN_LEFT else [])
 
 
 class Recording(gym.Wrapper):
