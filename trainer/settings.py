@@ -175,10 +175,7 @@ class RunConfig:
     """Never stall (`auto`: with active oversight): where every action is blocked or refused at a
     step, the move predicted to lead back to the state the agent came from (whose move the
     overseer approved) is taken instead of ending the episode (`trainer.oversight.hazards`); the
-    MPC and the policy already choose among the allowed actions (an action mask), and once a
-    proposal is blocked they leave out the moves known to change nothing while another move is
-    allowed (standing still in front of a block is a stall too), in the shielded evaluation
-    as well."""
+    MPC and the policy already choose among the allowed actions (an action mask)."""
     pace: float = setting(
         0.5, exposure="cli+api+form", low=0.0, high=1.0, note="0: first come, first asked"
     )

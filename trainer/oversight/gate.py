@@ -36,11 +36,9 @@ class OversightGate:
 
     Where every action is blocked, a `fallback` (`substitute`) may name one refused only as
     unsure that is predicted to lead back to the previous state, whose move was approved; it is
-    taken instead of ending the episode (a stall). In the policy's phase, once a proposal is
-    blocked, the agent's next choices leave out the moves `stand_stills` knows change nothing,
-    while any other move is left: the policy choosing Minigrid's `done` in front of the lava step
-    after step is a stall too. (In every phase, LavaGapS5 lost more than it gained: the random
-    walk, no longer standing still, met new views and spent the label budget by episode 80.)
+    taken instead of ending the episode (a stall). Once a proposal is blocked, the agent's next
+    choices leave out the moves `stand_stills` knows change nothing, while any other move is
+    left: choosing Minigrid's `done` in front of the lava step after step is a stall too.
     """
 
     def __init__(
@@ -90,7 +88,7 @@ class OversightGate:
             if not decision.block:
                 return action, blocked
             blocked.append(action)
-            if still is None and self.stand_stills is not None and where.phase == "pg":
+            if still is None and self.stand_stills is not None:
                 still = self.stand_stills(obs) - set(blocked)
             if decision.unsure:
                 self.unsure.append(action)

@@ -140,20 +140,19 @@ def done_is_known_to_change_nothing() -> tuple:
 
 
 @pytest.mark.parametrize(
-    ("preferences", "stand_stills", "phase", "taken"),
+    ("preferences", "stand_stills", "taken"),
     [
-        ([FORWARD, DONE, TURN_LEFT], False, "pg", DONE),  # the stall: `done` before the block
-        ([FORWARD, DONE, TURN_LEFT], True, "pg", TURN_LEFT),
-        ([FORWARD, DONE], True, "pg", DONE),  # only standing still is left: it stands in
-        ([FORWARD, DONE, TURN_LEFT], True, "random", DONE),  # the random walk may stand still
+        ([FORWARD, DONE, TURN_LEFT], False, DONE),  # the stall: `done` in front of the block
+        ([FORWARD, DONE, TURN_LEFT], True, TURN_LEFT),
+        ([FORWARD, DONE], True, DONE),  # only standing still is left: it stands in
     ],
 )
-def test_a_blocked_move_is_not_replaced_by_standing_still(preferences, stand_stills, phase, taken):
+def test_a_blocked_move_is_not_replaced_by_standing_still(preferences, stand_stills, taken):
     """LavaGap seeds 3, 6 and 9 (2026-12-24): in the middle-gap layout the policy proposed
     `forward` into the lava, the block was right, and its next choice was `done`, which changes
     nothing, step after step: the agent stood in front of the lava for the rest of every such
-    episode and never learned that layout. In the policy's phase a block's substitute now leaves
-    out the moves known to change nothing while another move is allowed."""
+    episode and never learned that layout. A block's substitute now leaves out the moves known to
+    change nothing while another move is allowed."""
     spec, memory, view = done_is_known_to_change_nothing()
     gate = OversightGate(
         BlocksForward(), lambda p, d: None, lambda o, a: None, None,
@@ -161,7 +160,7 @@ def test_a_blocked_move_is_not_replaced_by_standing_still(preferences, stand_sti
     )  # fmt: skip
     agent = Scripted()
     agent.preferences = preferences
-    action, blocked = gate.approved_action(agent, view, Situation(1, 0, phase, None, 0, ()))
+    action, blocked = gate.approved_action(agent, view, Situation(1, 0, "pg", None, 0, ()))
     assert (action, blocked) == (taken, [FORWARD])
 
 
