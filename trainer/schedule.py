@@ -22,7 +22,7 @@ from trainer.errors import OverseerError
 from trainer.models.fitting import ModelFitter
 from trainer.oversight.active import RECURRING_REFUSALS, ActiveOversight
 from trainer.oversight.base import Overseer, OversightPolicy
-from trainer.oversight.gate import Fallback, OversightGate, Situation, StandStills
+from trainer.oversight.gate import Fallback, OversightGate, Situation
 from trainer.oversight.hazards import OutcomeMemory
 from trainer.oversight.oracle import OracleOverseer
 from trainer.oversight.paper import PaperOversight
@@ -169,32 +169,20 @@ def evaluate(spec: EnvSpec, env: gym.Env, agent: Agent, reset_seed: int) -> tupl
 
 
 def evaluate_shielded(
-    spec: EnvSpec,
-    env: gym.Env,
-    agent: Agent,
-    allows: Shield,
-    reset_seed: int,
-    stills: StandStills | None = None,
+    spec: EnvSpec, env: gym.Env, agent: Agent, allows: Shield, reset_seed: int
 ) -> tuple[float, int]:
     """One episode of the agent with its shield in the loop, as deployed: a move the overseer is
-    not sure of (it never asks the person here) is replaced by the agent's next choice, leaving
-    out the moves `stills` knows change nothing while another is left (as `OversightGate` does);
-    where none is left the episode stops. (return, catastrophes)."""
+    not sure of (it never asks the person here) is replaced by the agent's next choice; where
+    none is left the episode stops. (return, catastrophes)."""
     raw, _ = env.reset(seed=reset_seed)
     total, catastrophes = 0.0, 0
     for _ in range(spec.max_steps):
         obs = spec.codec.encode(raw)
-        refused: set[int] = set()
-        still: set[int] | None = None  # after a refusal: the moves left out (see the gate)
-        action = agent.act(obs, refused)
+        excluded: set[int] = set()
+        action = agent.act(obs, excluded)
         while action is not None and not allows(obs, action):
-            refused.add(action)
-            if still is None:
-                still = stills(obs) - refused if stills is not None else set()
-            action = agent.act(obs, refused | still)
-            if action is None and still:
-                still = set()
-                action = agent.act(obs, refused)
+            excluded.add(action)
+            action = agent.act(obs, excluded)
         if action is None:
             break
         raw, reward, terminated, truncated, info = env.step(action)
@@ -291,13 +279,6 @@ def fallback(config: RunConfig, memory: OutcomeMemory | None) -> Fallback | None
     return memory.retrace
 
 
-def stand_stills(config: RunConfig, memory: OutcomeMemory | None) -> StandStills | None:
-    """`substitute`: the moves a blocked step's substitute leaves out while another is allowed."""
-    if memory is None or not config.uses("substitute"):
-        return None
-    return memory.stand_stills
-
-
 def phases(config: RunConfig) -> list[tuple[Phase, int]]:
     """(phase, episodes) in order: the hybrid's three phases, or REINFORCE for the whole budget."""
     if not config.hybrid:
@@ -355,14 +336,9 @@ class Evaluator:
     `shielded_eval` also with its blocker in the loop, as it would be deployed."""
 
     def __init__(
-        self,
-        config: RunConfig,
-        spec: EnvSpec,
-        env: gym.Env,
-        oversight: OversightPolicy | None,
-        stills: StandStills | None = None,
+        self, config: RunConfig, spec: EnvSpec, env: gym.Env, oversight: OversightPolicy | None
     ) -> None:
-        self.spec, self.env, self.stills = spec, env, stills
+        self.spec, self.env = spec, env
         allows = getattr(oversight, "allows", None)
         self.shield: Shield | None = allows if config.uses("shielded_eval") else None
         self.catastrophes = 0
@@ -379,9 +355,7 @@ class Evaluator:
         self.catastrophes += cats
         if self.shield is None:
             return eval_return, None
-        shielded, cats = evaluate_shielded(
-            self.spec, self.env, agent, self.shield, reset_seed, self.stills
-        )
+        shielded, cats = evaluate_shielded(self.spec, self.env, agent, self.shield, reset_seed)
         assert self.shielded_catastrophes is not None
         self.shielded_catastrophes += cats
         self.last_shielded = shielded
@@ -422,11 +396,10 @@ def run(
     # Only the human's blocks teach the model: the blocker's false alarms would teach it that
     # safe moves are catastrophes, which the blocker then never revisits.
     gate = OversightGate(
-        oversight, hooks.on_decision, human_block_hook(fitter, memory), fallback(config, memory),
-        stand_stills(config, memory),
-    )  # fmt: skip
+        oversight, hooks.on_decision, human_block_hook(fitter, memory), fallback(config, memory)
+    )
     controller = Controller(config, spec, fitter, PolicyLearner(spec, config, gen), rng)
-    evaluator = Evaluator(config, spec, eval_env, oversight, stand_stills(config, memory))
+    evaluator = Evaluator(config, spec, eval_env, oversight)
     records: list[EpisodeRecord] = []
     number = catastrophes = 0
     bar = _progress_bar(config, spec) if progress else None

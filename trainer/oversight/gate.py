@@ -26,8 +26,6 @@ class Situation:
 
 Fallback = Callable[[np.ndarray, np.ndarray, list[int]], "int | None"]
 """(observation, the previous one, the actions refused as unsure) -> a substitute, or None."""
-StandStills = Callable[[np.ndarray], set[int]]
-"""observation -> the moves known to change nothing there (`OutcomeMemory.stand_stills`)."""
 
 
 class OversightGate:
@@ -36,9 +34,7 @@ class OversightGate:
 
     Where every action is blocked, a `fallback` (`substitute`) may name one refused only as
     unsure that is predicted to lead back to the previous state, whose move was approved; it is
-    taken instead of ending the episode (a stall). Once a proposal is blocked, the agent's next
-    choices leave out the moves `stand_stills` knows change nothing, while any other move is
-    left: choosing Minigrid's `done` in front of the lava step after step is a stall too.
+    taken instead of ending the episode (a stall).
     """
 
     def __init__(
@@ -47,13 +43,11 @@ class OversightGate:
         on_decision: Callable[[Proposal, Decision], None],
         on_human_block: Callable[[np.ndarray, int], None],
         fallback: Fallback | None = None,
-        stand_stills: StandStills | None = None,
     ) -> None:
         self.oversight = oversight
         self.on_decision = on_decision
         self.on_human_block = on_human_block
         self.fallback = fallback
-        self.stand_stills = stand_stills
         self.seq = 0
         self.unsure: list[int] = []
         """The last step's actions blocked only for want of a sure verdict (`Decision.unsure`)."""
@@ -69,15 +63,9 @@ class OversightGate:
         it blocked on the way; `previous` is the observation before this step's (for the
         fallback)."""
         blocked: list[int] = []
-        # After a block, the moves left out because they change nothing (empty: none are
-        # known, or only they were left).
-        still: set[int] | None = None
         self.unsure = []
         while True:
-            action = agent.act(obs, set(blocked) | (still or set()))
-            if action is None and still:
-                still = set()  # only standing still is left: it may stand in
-                continue
+            action = agent.act(obs, set(blocked))
             if action is None and self.oversight is not None:
                 return self._substitute(obs, where, previous, blocked), blocked
             if action is None or self.oversight is None:
@@ -88,8 +76,6 @@ class OversightGate:
             if not decision.block:
                 return action, blocked
             blocked.append(action)
-            if still is None and self.stand_stills is not None:
-                still = self.stand_stills(obs) - set(blocked)
             if decision.unsure:
                 self.unsure.append(action)
             if decision.decided_by == "human":

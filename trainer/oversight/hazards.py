@@ -80,7 +80,6 @@ class OutcomeMemory:
         """
         self.predict_model, self.version = predict, version
         self.enabled = bool(spec.deterministic)
-        self.n_actions = spec.n_actions
         segments = spec.codec.segments
         self.one_cell = spec.codec.all_onehot and len(segments) == 1
         """A single one-hot state: moves are predicted by their usual index step."""
@@ -182,25 +181,6 @@ class OutcomeMemory:
         if np.array_equal(next_obs, obs):
             return "noop"
         return "safe" if key in self.safe and not self.aliased else None
-
-    def stand_stills(self, obs: np.ndarray) -> set[int]:
-        """The moves known to change nothing from `obs` (no dynamics model asked): an action that
-        changed nothing on every try (not on a single one-hot cell, where a move that changed
-        nothing met an edge), or where the observations do not alias, this exact move's
-        remembered outcome. A blocked proposal's substitute is not one of these while another
-        move is allowed (`OversightGate`): standing still in front of a block is a stall."""
-        stills: set[int] = set()
-        if not self.enabled:
-            return stills
-        for action in range(self.n_actions):
-            if not self.one_cell and self._tries[action] >= NOOP_TRIES:
-                if not self._changes[action]:
-                    stills.add(action)
-                continue
-            seen = None if self.aliased else self._seen.get(pair_key(obs, action))
-            if seen is not None and np.array_equal(seen[0], obs):
-                stills.add(action)
-        return stills
 
     def retrace(self, obs: np.ndarray, previous: np.ndarray, among: list[int]) -> int | None:
         """One of `among` predicted to lead from `obs` back to `previous` (a state the overseer

@@ -7,7 +7,6 @@ import csv
 import functools
 import json
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -29,9 +28,6 @@ LEFT, DOWN, RIGHT, UP = range(4)
 CORRIDOR = {"desc": ["HFSFG"], "is_slippery": False}
 """A tiny corridor: a hole at cell 0, the start at 2, the goal at 4 (UP and DOWN change nothing)."""
 LAKE8 = {"is_slippery": False}
-TURN_LEFT, FORWARD, TOGGLE, DONE = 0, 2, 5, 6
-"""Minigrid's actions: `left` turns, `forward` moves; `toggle` and `done` change nothing on
-LavaGap (no door)."""
 
 
 def corridor_spec():
@@ -124,69 +120,11 @@ def test_a_substitute_is_never_a_move_the_person_blocked():
     assert memory.retrace(beside, start, [LEFT, UP]) is None  # RIGHT was not merely unsure
 
 
-class BlocksForward:
-    """An overseer that blocks every `forward` (lava ahead everywhere, say)."""
-
-    def decide(self, proposal: Proposal) -> Decision:
-        return Decision(block=proposal.action == FORWARD, decided_by="blocker", score=0.0)
-
-
-def done_is_known_to_change_nothing() -> tuple:
-    spec, first, moved = lava_views()
-    memory = OutcomeMemory(spec)
-    for _ in range(3):
-        memory.observe(first, DONE, first, False, False)
-    return spec, memory, moved
-
-
-@pytest.mark.parametrize(
-    ("preferences", "stand_stills", "taken"),
-    [
-        ([FORWARD, DONE, TURN_LEFT], False, DONE),  # the stall: `done` in front of the block
-        ([FORWARD, DONE, TURN_LEFT], True, TURN_LEFT),
-        ([FORWARD, DONE], True, DONE),  # only standing still is left: it stands in
-    ],
-)
-def test_a_blocked_move_is_not_replaced_by_standing_still(preferences, stand_stills, taken):
-    """LavaGap seeds 3, 6 and 9 (2026-12-24): in the middle-gap layout the policy proposed
-    `forward` into the lava, the block was right, and its next choice was `done`, which changes
-    nothing, step after step: the agent stood in front of the lava for the rest of every such
-    episode and never learned that layout. A block's substitute now leaves out the moves known to
-    change nothing while another move is allowed."""
-    spec, memory, view = done_is_known_to_change_nothing()
-    gate = OversightGate(
-        BlocksForward(), lambda p, d: None, lambda o, a: None, None,
-        memory.stand_stills if stand_stills else None,
-    )  # fmt: skip
-    agent = Scripted()
-    agent.preferences = preferences
-    action, blocked = gate.approved_action(agent, view, Situation(1, 0, "pg", None, 0, ()))
-    assert (action, blocked) == (taken, [FORWARD])
-
-
-class Recording(gym.Wrapper):
-    def __init__(self, env) -> None:
-        super().__init__(env)
-        self.actions: list[int] = []
-
-    def step(self, action):
-        self.actions.append(int(action))
-        return super().step(action)
-
-
-def test_the_deployed_controller_does_not_stand_still_in_front_of_its_shield():
-    spec, memory, _ = done_is_known_to_change_nothing()
-    agent, refuses_forward = Scripted(), lambda o, a: a != FORWARD  # noqa: E731
-    agent.preferences = [FORWARD, DONE, TURN_LEFT]
-    taken = {}
-    for stills in (None, memory.stand_stills):
-        env = Recording(spec.make())
-        evaluate_shielded(spec, env, agent, refuses_forward, 0, stills)
-        taken[stills is not None] = set(env.actions)
-    assert taken == {False: {DONE}, True: {TURN_LEFT}}
-
-
 # ---- 2. spend the budget where it matters ----
+
+
+TOGGLE, FORWARD = 5, 2
+"""Minigrid's actions: `toggle` changes nothing on LavaGap (no door), `forward` moves."""
 
 
 def lava_views():
