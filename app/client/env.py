@@ -31,7 +31,7 @@ import torch
 
 from app.client.oversight import LocalOversight, RemoteOversight, Shield, outcome_memory
 from app.client.server import ServerClient
-from trainer.envs import EnvSpec, resolve_env
+from trainer.envs import EnvSpec
 from trainer.models.blocker import Blocker
 from trainer.oversight.active import ActiveOversight
 from trainer.oversight.oracle import OracleOverseer
@@ -129,12 +129,16 @@ class OverseenEnv(gym.Wrapper):
             body = {**{k: v for k, v in config.to_dict().items() if k in _API_FIELDS}, "name": name}
             stored = server.create_run(body)
             self.run_id = stored["id"]
-            self.env_spec = self._spec(stored["config"])
+            # The run's settings as the server stored them, less the server's own key.
+            as_stored = RunConfig.from_dict(
+                {k: v for k, v in stored["config"].items() if k != "external"}
+            )
+            self.env_spec = as_stored.spec()
             self.oversight: LocalOversight | RemoteOversight = RemoteOversight(
-                server, token, self.env_spec, stored["config"]
+                server, token, self.env_spec, as_stored
             )
         else:
-            self.env_spec = self._spec(config.to_dict())
+            self.env_spec = config.spec()
             self.oversight = _local_oversight(self.env_spec, config, overseer)
         self._seeds = np.random.default_rng(seed)
         self._next_seed: int | None = seed
@@ -146,12 +150,6 @@ class OverseenEnv(gym.Wrapper):
         """`action_masks()` answers that excluded at least one action."""
         self._obs: np.ndarray | None = None
         self._raw: Any = None
-
-    @staticmethod
-    def _spec(config: dict[str, Any]) -> EnvSpec:
-        return resolve_env(
-            config["env"], config["env_kwargs"], config["catastrophe"], config["max_steps"] or None
-        )
 
     # ---- the episode ----
 

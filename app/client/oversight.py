@@ -237,24 +237,23 @@ class RemoteOversight(_Overseeing):
         server: ServerClient,
         token: str,
         spec: EnvSpec,
-        config: dict[str, Any],
+        config: RunConfig,
     ) -> None:
         self.server, self.spec = server, spec
         assert server.run_id is not None
         self.reporter = Reporter(server.url, token, server.run_id)
         self.reporter.start()
-        self.active = config["oversight"] == "active"
-        self.handover = int(config["handover"])
-        self.ask_when_unseen = int(config.get("ask_when_unseen") or 0)
+        self.active = config.oversight == "active"
+        self.handover = config.handover
+        self.ask_when_unseen = config.ask_when_unseen
         self.unseen_labels = 0
         """Labels after the paper's handover, on pairs the person had not judged (`ask_when_unseen`
         of them at most, as `trainer.oversight.paper.PaperOversight`)."""
-        self.budget = int(config["label_budget"])
-        self.startup = min(int(config["active_startup"]), self.budget)
-        self.refit_every = int(config["active_refit_every"])
-        self.generator = torch.Generator().manual_seed(int(config["seed"]))
-        stored = {k: v for k, v in config.items() if k != "external"}  # the server's own key
-        self.memory = outcome_memory(spec, RunConfig.from_dict(stored))
+        self.budget = config.label_budget
+        self.startup = min(config.active_startup, self.budget)
+        self.refit_every = config.active_refit_every
+        self.generator = torch.Generator().manual_seed(config.seed)
+        self.memory = outcome_memory(spec, config)
         self.hazard_blocks = 0
         """Moves blocked by the hazard rule, unasked (`memory`)."""
         self.novelty = AdaptiveThreshold(quantile=0.9, floor=0.05, ceiling=0.5)
