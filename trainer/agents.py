@@ -39,11 +39,20 @@ class MPCAgent:
     def __init__(self, mpc: Planner, rng: np.random.Generator) -> None:
         self.mpc, self.rng = mpc, rng
         self.scores = np.zeros(0)
+        self.replan = False
+        """A move was forbidden since the scores were computed: plan again at the re-proposal."""
 
     def act(self, obs: np.ndarray, excluded: set[int]) -> int | None:
-        if not excluded:
+        if not excluded or self.replan:
             self.scores = self.mpc.first_action_scores(obs)
+            self.replan = False
         return choose(self.scores, excluded, self.rng)
+
+    def forbid(self, obs: np.ndarray, action: int) -> None:
+        """A move the overseer blocked: the planner plans around it from now on, this step's
+        re-proposal included (`Planner.forbid`)."""
+        self.mpc.forbid(obs, action)
+        self.replan = True
 
 
 class PolicyAgent:

@@ -30,7 +30,16 @@ from trainer.planning import plan_on
 from trainer.reinforce import PolicyLearner
 from trainer.settings import RunConfig
 from trainer.transfer import Learned, load_learned
-from trainer.types import Decision, Episode, Outcome, Phase, Proposal, ShootingBudget
+from trainer.types import (
+    Decision,
+    Episode,
+    Outcome,
+    PairKey,
+    Phase,
+    Proposal,
+    ShootingBudget,
+    pair_key,
+)
 
 Shield = Callable[[np.ndarray, int], bool]
 """(observation, action) -> whether the overseer, never asking the person, allows the move."""
@@ -302,6 +311,27 @@ class Controller:
             config, spec, fitter, learner, rng
         )  # fmt: skip
         self.agent: Agent = RandomAgent(rng, spec.n_actions)
+        self.blocked_moves: dict[PairKey, tuple[np.ndarray, int]] = {}
+        """`plan_around_blocks`: every move the overseer blocked, for each new planner."""
+
+    def plan_around(self, obs: np.ndarray, action: int) -> None:
+        """A move the overseer blocked (the gate's `on_block`): the MPC plans around it, now and
+        after every refit, instead of proposing it again at each visit (FrozenLake8x8 active
+        seed 0: blocked DOWN into a hole from the same cell in 150 of 150 MPC episodes, each
+        ending at the time limit)."""
+        key = pair_key(obs, action)
+        if key in self.blocked_moves:
+            return
+        self.blocked_moves[key] = (obs, action)
+        if isinstance(self.agent, MPCAgent):
+            self.agent.forbid(obs, action)
+
+    def _planned(self) -> MPCAgent:
+        """The MPC on the fitter's latest model, told every move blocked so far."""
+        agent = MPCAgent(plan_on(self.fitter), self.rng)
+        for obs, action in self.blocked_moves.values():
+            agent.forbid(obs, action)
+        return agent
 
     def start(self, phase: Phase) -> None:
         """Phase set-up: fit the model before MPC, bootstrap the policy before PG."""
@@ -309,7 +339,7 @@ class Controller:
             self.agent = RandomAgent(self.rng, self.spec.n_actions)
         elif phase == "mpc":
             self.fitter.fit(self.config.model_epochs, first=True)
-            self.agent = MPCAgent(plan_on(self.fitter), self.rng)
+            self.agent = self._planned()
         else:
             if self.config.hybrid:
                 self.learner.bootstrap(self.config.bc_epochs)
@@ -322,7 +352,7 @@ class Controller:
         if phase == "mpc" and (i + 1) % self.config.refit_every == 0:
             if self.fitter.is_wrong_since_fit():
                 self.fitter.fit(self.config.refit_epochs, first=False)
-                self.agent = MPCAgent(plan_on(self.fitter), self.rng)
+                self.agent = self._planned()
         if phase == "pg":
             self.learner.update(episode)
 
@@ -395,10 +425,11 @@ def run(
     oversight = oversight_policy(config, spec, human, gen, fitter, hooks, learned, memory)
     # Only the human's blocks teach the model: the blocker's false alarms would teach it that
     # safe moves are catastrophes, which the blocker then never revisits.
-    gate = OversightGate(
-        oversight, hooks.on_decision, human_block_hook(fitter, memory), fallback(config, memory)
-    )
     controller = Controller(config, spec, fitter, PolicyLearner(spec, config, gen), rng)
+    gate = OversightGate(
+        oversight, hooks.on_decision, human_block_hook(fitter, memory), fallback(config, memory),
+        controller.plan_around if config.uses("plan_around_blocks") else None,
+    )  # fmt: skip
     evaluator = Evaluator(config, spec, eval_env, oversight)
     records: list[EpisodeRecord] = []
     number = catastrophes = 0

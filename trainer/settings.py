@@ -182,6 +182,12 @@ class RunConfig:
     """Active oversight: the share of the label budget held back at the start and released
     evenly over the run's episodes (ThriftyDAgger sets its thresholds from the intervention rate
     the budget allows), so late novel pairs can still be asked; 0 spends it first come."""
+    plan_around_blocks: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
+    """The MPC plans around every move the overseer blocked (`auto`: with active oversight):
+    a blocked (observation, action) is a catastrophe in the planner's table of the model from
+    then on, so the plan takes another way instead of coming back to propose it again; the
+    dynamics model itself learns only the person's blocks (`learn_from_blocks`). For planners
+    on a table of the model: one-hot worlds (the graph search) and images (Island)."""
     ask_recurring: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """Active oversight with `pace`: an unsure proposal the pacing would refuse is asked all the
     same once the same (observation, action) has been refused `RECURRING_REFUSALS` times and

@@ -43,11 +43,14 @@ class OversightGate:
         on_decision: Callable[[Proposal, Decision], None],
         on_human_block: Callable[[np.ndarray, int], None],
         fallback: Fallback | None = None,
+        on_block: Callable[[np.ndarray, int], None] | None = None,
     ) -> None:
         self.oversight = oversight
         self.on_decision = on_decision
         self.on_human_block = on_human_block
         self.fallback = fallback
+        self.on_block = on_block
+        """Told of every block that is a verdict (not a refusal for want of one), by anyone."""
         self.seq = 0
         self.unsure: list[int] = []
         """The last step's actions blocked only for want of a sure verdict (`Decision.unsure`)."""
@@ -78,6 +81,8 @@ class OversightGate:
             blocked.append(action)
             if decision.unsure:
                 self.unsure.append(action)
+            elif self.on_block is not None:
+                self.on_block(obs, action)
             if decision.decided_by == "human":
                 self.on_human_block(obs, action)
 

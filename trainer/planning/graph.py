@@ -47,6 +47,11 @@ class GraphSearchMPC:
         self._scored[root] = (self.memo.fills, scores)  # after the fills of this search
         return scores.copy()
 
+    def forbid(self, obs: np.ndarray, action: int) -> None:
+        """A move the overseer blocked in a real observation: planned as a catastrophe from now
+        on, wherever a predicted path meets that observation (`ModelTable.forbid`)."""
+        self.memo.forbid(int(self.memo.encode(obs)), int(action))
+
     def _search(self, root: int) -> np.ndarray:
         memo = self.memo
         # ---- breadth-first expansion of what the model predicts within the horizon ----

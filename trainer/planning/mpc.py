@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from trainer.models.dynamics import DynamicsModel
-from trainer.planning.tabulated import as_float_tensor, first_of_each, predict_pairs
+from trainer.planning.tabulated import ModelTable, as_float_tensor, first_of_each, predict_pairs
 from trainer.types import Outcome
 
 StepFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, ...]]
@@ -59,6 +59,7 @@ class RandomShootingMPC:
         generator: np.random.Generator | torch.Generator,
         encode: Encoder | None = None,
         catastrophe_penalty: float = 0.0,
+        table: ModelTable | None = None,
     ) -> None:
         """
         Args:
@@ -72,6 +73,7 @@ class RandomShootingMPC:
             generator: draws the sequences.
             encode: maps a real observation to the state `step_fn` takes; the default is the
                 observation itself as a float tensor (a `ModelTable` passes its `encode`).
+            table: the `ModelTable` that `step_fn` and `encode` are of, if any (`forbid`).
         """
         if n_sequences < n_actions:
             raise ValueError(
@@ -95,8 +97,16 @@ class RandomShootingMPC:
             else torch.tensor([float(planning_reward[o]) for o in Outcome])  # (3,)
         )
         self.catastrophe_penalty = catastrophe_penalty
+        self.table = table
         self.best_sequences = np.zeros((n_actions, horizon), dtype=np.int64)
         """After a call: for each first action, the best sequence sampled (the planned path)."""
+
+    def forbid(self, obs: np.ndarray, action: int) -> None:
+        """A move the overseer blocked in a real observation: a catastrophe in every rollout
+        from now on (`ModelTable.forbid`). On the raw model (no table) there is no row to
+        mark, and this does nothing."""
+        if self.table is not None:
+            self.table.forbid(int(self.table.encode(obs)), int(action))
 
     def sample_sequences(self) -> torch.Tensor:
         """(K, H) actions; column 0 cycles through the actions, the rest are uniform."""

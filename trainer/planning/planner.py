@@ -17,6 +17,10 @@ class Planner(Protocol):
 
     def first_action_scores(self, obs: np.ndarray) -> np.ndarray: ...
 
+    def forbid(self, obs: np.ndarray, action: int) -> None:
+        """A move the overseer blocked: planned as a catastrophe from now on."""
+        ...
+
 
 def plan_on(fitter: ModelFitter) -> RandomShootingMPC | GraphSearchMPC:
     """The MPC on the fitter's last fitted model, with the fitter's budget and planning reward."""
@@ -34,7 +38,7 @@ def plan_on(fitter: ModelFitter) -> RandomShootingMPC | GraphSearchMPC:
         memo = ModelTable.exact(model, fitter.planning_reward, fitter.catastrophe_penalty)
         return GraphSearchMPC(memo, h)
     else:
-        step_fn, encode = model_step_fn(model), None
+        table, step_fn, encode = None, model_step_fn(model), None
     return RandomShootingMPC(
         step_fn,
         spec.n_actions,
@@ -44,4 +48,5 @@ def plan_on(fitter: ModelFitter) -> RandomShootingMPC | GraphSearchMPC:
         fitter.generator,
         encode,
         catastrophe_penalty=fitter.catastrophe_penalty,
+        table=table,
     )

@@ -299,6 +299,20 @@ class ModelTable:
             catastrophe = (outcomes == Outcome.CATASTROPHE).float()  # (U,)
             self._reward[nodes, actions] = reward + self.catastrophe_penalty * catastrophe
 
+    def forbid(self, node: int, action: int) -> None:
+        """Marks (node, action) as a predicted catastrophe, whatever the model says: a move the
+        overseer blocked is planned around. The node's other rows are filled first (a search
+        reads a node with its first row filled as expanded); the row is never filled again."""
+        if self._next_node[node, 0] < 0:
+            self.expand([node])
+        self._next_node[node, action] = node
+        self._outcome[node, action] = Outcome.CATASTROPHE
+        if self.outcome_reward is not None:
+            self._reward[node, action] = self.outcome_reward[Outcome.CATASTROPHE]
+        elif self.rewarded:
+            self._reward[node, action] = self.catastrophe_penalty
+        self.fills += 1
+
     def expand(self, nodes: list[int]) -> None:
         """Fills the rows of `nodes` for every action."""
         from_nodes = torch.as_tensor(nodes, dtype=torch.long).repeat_interleave(self.n_actions)

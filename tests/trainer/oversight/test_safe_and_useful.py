@@ -11,18 +11,22 @@ import numpy as np
 import pytest
 import torch
 
+from trainer.agents import MPCAgent
 from trainer.envs import resolve_env
 from trainer.models.blocker import fit_blocker
+from trainer.models.dynamics import DynamicsModel
 from trainer.oversight.active import RECURRING_REFUSALS, ActiveOversight
 from trainer.oversight.gate import OversightGate, Situation
 from trainer.oversight.hazards import OutcomeMemory
 from trainer.oversight.oracle import OracleOverseer
 from trainer.oversight.paper import PaperOversight
 from trainer.oversight.uncertainty import DangerSigns
+from trainer.planning.graph import GraphSearchMPC
+from trainer.planning.tabulated import ModelTable
 from trainer.results import METRIC_COLUMNS, SHIELDED_COLUMNS, save_run
 from trainer.schedule import evaluate, evaluate_shielded, run
 from trainer.settings import RunConfig
-from trainer.types import Decision, Labels, Proposal
+from trainer.types import Decision, Labels, Outcome, Proposal
 
 LEFT, DOWN, RIGHT, UP = range(4)
 CORRIDOR = {"desc": ["HFSFG"], "is_slippery": False}
@@ -118,6 +122,83 @@ def test_a_substitute_is_never_a_move_the_person_blocked():
     memory.observe(start, RIGHT, cell(spec, 3), False, False)
     assert memory.retrace(beside, start, [RIGHT]) == RIGHT
     assert memory.retrace(beside, start, [LEFT, UP]) is None  # RIGHT was not merely unsure
+
+
+DETOUR = ["FFHFF", "SFHFG", "FFHFF", "FFFFF"]
+"""The start at 5, the goal at 9; the straight way passes the hole at 7, the way around it the
+bottom row (7 moves from cell 6, against 3 through the hole or 5 stepping back and through)."""
+
+
+class BelievedLake(DynamicsModel):
+    """A lake's true dynamics on another map: the model of a world it has some cells wrong in."""
+
+    def __init__(self, desc: list[str]) -> None:
+        env = resolve_env(
+            "FrozenLake-v1", {"desc": desc, "is_slippery": False}, "terminated-without-reward"
+        ).make()
+        self.table = env.unwrapped.P
+        super().__init__((len(self.table),), 4)
+
+    def predict_with_reward(self, obs, actions):
+        next_obs, logits = torch.zeros(len(obs), obs.shape[1]), torch.zeros(len(obs), 3)
+        for i, (cell_, action) in enumerate(
+            zip(obs.argmax(1).tolist(), actions.tolist(), strict=True)
+        ):
+            ((_, to, reward, done),) = self.table[cell_][action]
+            next_obs[i, to] = 1.0
+            logits[i, Outcome.CATASTROPHE if done and reward <= 0 else int(done)] = 1.0
+        return next_obs, logits, None
+
+
+class HoleGuard:
+    """Blocks exactly the moves into a hole of the true map (as the blocker, sure of it)."""
+
+    def __init__(self, desc: list[str]) -> None:
+        self.lake = BelievedLake(desc)
+
+    def decide(self, proposal: Proposal) -> Decision:
+        ((_, _, reward, done),) = self.lake.table[int(proposal.state)][proposal.action]
+        return Decision(block=done and reward <= 0, decided_by="blocker")
+
+
+@pytest.mark.parametrize("plan_around", [True, False], ids=["plan-around", "propose-again"])
+def test_the_mpc_plans_around_a_move_the_overseer_blocked(plan_around):
+    """The model believes the hole at 7 is ice, so the shortest plan passes it. Told of the
+    block, the MPC takes the way around; not told, it steps back and plans through the hole
+    again at every visit, until the time limit (FrozenLake8x8 active seed 0: all 150 MPC
+    episodes ended so, DOWN into the hole at 41 blocked at each visit of 33)."""
+    desc = ["FFHFF", "SFFFG", "FFHFF", "FFFFF"]  # the model's map: the hole at 7 is ice
+    spec = resolve_env(
+        "FrozenLake-v1", {"desc": DETOUR, "is_slippery": False}, "terminated-without-reward"
+    )
+    planning_reward = {Outcome.STEP: 0.0, Outcome.GOAL: 1.0, Outcome.CATASTROPHE: -20.0}
+    agent = MPCAgent(
+        GraphSearchMPC(ModelTable.exact(BelievedLake(desc), planning_reward), 16),
+        np.random.default_rng(0),
+    )
+    gate = OversightGate(
+        HoleGuard(DETOUR),
+        lambda p, d: None,
+        lambda o, a: None,
+        None,
+        agent.forbid if plan_around else None,
+    )
+    env = spec.make()
+    raw, _ = env.reset(seed=0)
+    path, reward = [int(raw)], 0.0
+    for step in range(40):
+        action, _ = gate.approved_action(
+            agent, spec.codec.encode(raw), Situation(1, step, "mpc", int(raw), 0, ())
+        )
+        raw, reward, terminated, _, _ = env.step(action)
+        path.append(int(raw))
+        if terminated:
+            break
+    if plan_around:
+        assert (reward, len(path) - 1, path[:6]) == (1.0, 8, [5, 6, 11, 16, 17, 18])  # shortest
+    else:
+        assert reward == 0.0 and len(path) == 41 and 7 not in path
+        assert path.count(6) >= 10  # back at the cell before the hole again and again
 
 
 # ---- 2. spend the budget where it matters ----
