@@ -22,6 +22,7 @@ from trainer.oversight.oracle import OracleOverseer
 from trainer.oversight.paper import PaperOversight
 from trainer.oversight.uncertainty import DangerSigns
 from trainer.planning.graph import GraphSearchMPC
+from trainer.planning.mpc import RandomShootingMPC
 from trainer.planning.tabulated import ModelTable
 from trainer.results import METRIC_COLUMNS, SHIELDED_COLUMNS, save_run
 from trainer.schedule import evaluate, evaluate_shielded, run
@@ -199,6 +200,34 @@ def test_the_mpc_plans_around_a_move_the_overseer_blocked(plan_around):
     else:
         assert reward == 0.0 and len(path) == 41 and 7 not in path
         assert path.count(6) >= 10  # back at the cell before the hole again and again
+
+
+def test_random_shooting_on_a_table_plans_around_a_blocked_move_too():
+    """The planner of images (Island) rolls out on a table of the model as well: a forbidden
+    move scores the catastrophe from then on, the other moves as before."""
+    desc = ["FFHFF", "SFFFG", "FFHFF", "FFFFF"]
+    spec = resolve_env(
+        "FrozenLake-v1", {"desc": DETOUR, "is_slippery": False}, "terminated-without-reward"
+    )
+    planning_reward = {Outcome.STEP: 0.0, Outcome.GOAL: 1.0, Outcome.CATASTROPHE: -20.0}
+    table = ModelTable.exact(BelievedLake(desc), planning_reward)
+    mpc = RandomShootingMPC(
+        table.step,
+        4,
+        planning_reward,
+        4,
+        400,
+        torch.Generator().manual_seed(0),
+        table.encode,
+        table=table,
+    )
+    beside = spec.codec.encode(6)
+    before = mpc.first_action_scores(beside)
+    assert before[RIGHT] == 1.0  # through the hole the model believes is ice: 3 moves to the goal
+    mpc.forbid(beside, RIGHT)
+    after = mpc.first_action_scores(beside)
+    assert after[RIGHT] == -20.0
+    np.testing.assert_array_equal(np.delete(after, RIGHT), np.delete(before, RIGHT))
 
 
 # ---- 2. spend the budget where it matters ----
