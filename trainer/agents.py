@@ -1,5 +1,4 @@
-"""The agents that propose actions: random exploration, random-shooting MPC, the policy, and the
-policy with the planner choosing its detours.
+"""The agents that propose actions: random exploration, random-shooting MPC, the policy.
 
 Each has `act(obs, excluded)`: the action it proposes in an (encoded) observation, never one of
 `excluded` (the actions the overseer already blocked at this step), or None when every action is
@@ -72,25 +71,3 @@ class PolicyAgent:
         if self.greedy:
             return int(torch.argmax(logits))
         return int(torch.multinomial(torch.softmax(logits, 0), 1, generator=self.generator))
-
-
-class PlannedDetours:
-    """The policy proposes; after a block the planner chooses among the actions left
-    (`plan_detours`), so a detour goes where the model says the task goes, not to the policy's
-    next most likely move (LavaGapS5 active seed 3: `forward` into lava blocked, then `done`, which
-    changes nothing, at every step of every middle-gap episode)."""
-
-    def __init__(self, policy: Agent, planner: MPCAgent) -> None:
-        self.policy, self.planner = policy, planner
-        self.planned_at: np.ndarray | None = None
-        """The observation the planner's scores are of."""
-
-    def act(self, obs: np.ndarray, excluded: set[int]) -> int | None:
-        if not excluded:
-            return self.policy.act(obs, excluded)
-        if self.planned_at is not obs:  # the step's first re-proposal: plan from here
-            self.planner.replan, self.planned_at = True, obs
-        return self.planner.act(obs, excluded)
-
-    def forbid(self, obs: np.ndarray, action: int) -> None:
-        self.planner.forbid(obs, action)

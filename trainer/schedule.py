@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from trainer.agents import Agent, MPCAgent, PlannedDetours, RandomAgent
+from trainer.agents import Agent, MPCAgent, RandomAgent
 from trainer.envs.spec import EnvSpec
 from trainer.errors import OverseerError
 from trainer.models.fitting import ModelFitter
@@ -323,7 +323,7 @@ class Controller:
         if key in self.blocked_moves:
             return
         self.blocked_moves[key] = (obs, action)
-        if isinstance(self.agent, (MPCAgent, PlannedDetours)):
+        if isinstance(self.agent, MPCAgent):
             self.agent.forbid(obs, action)
 
     def _planned(self) -> MPCAgent:
@@ -344,8 +344,6 @@ class Controller:
             if self.config.hybrid:
                 self.learner.bootstrap(self.config.bc_epochs)
             self.agent = self.learner.agent(greedy=False)
-            if self.config.hybrid and self.config.uses("plan_detours"):
-                self.agent = PlannedDetours(self.agent, self._planned())
 
     def learn(self, phase: Phase, i: int, episode: Episode) -> None:
         """Learning from the `i`-th (0-based) episode of the phase."""

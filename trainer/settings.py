@@ -188,10 +188,6 @@ class RunConfig:
     then on, so the plan takes another way instead of coming back to propose it again; the
     dynamics model itself learns only the person's blocks (`learn_from_blocks`). For planners
     on a table of the model: one-hot worlds (the graph search) and images (Island)."""
-    plan_detours: str = setting("off", exposure="cli+api+form", choices=SWITCH)
-    """Hybrid, the policy's phase: after a block the planner (the MPC on the last model, planning
-    around every blocked move) chooses among the actions left, instead of the policy's next
-    most likely one; the policy learns from the detour it executed."""
     ask_recurring: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """Active oversight with `pace`: an unsure proposal the pacing would refuse is asked all the
     same once the same (observation, action) has been refused `RECURRING_REFUSALS` times and

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.agents import MPCAgent, PlannedDetours, PolicyAgent
+from trainer.agents import MPCAgent
 from trainer.envs import resolve_env
 from trainer.models.blocker import fit_blocker
 from trainer.models.dynamics import DynamicsModel
@@ -200,48 +200,6 @@ def test_the_mpc_plans_around_a_move_the_overseer_blocked(plan_around):
     else:
         assert reward == 0.0 and len(path) == 41 and 7 not in path
         assert path.count(6) >= 10  # back at the cell before the hole again and again
-
-
-class Prefers(torch.nn.Module):
-    """A policy with the same logits in every state."""
-
-    def __init__(self, logits: list[float]) -> None:
-        super().__init__()
-        self.logits = torch.tensor(logits)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.logits.expand(len(obs), -1)
-
-
-@pytest.mark.parametrize("detours", [True, False], ids=["planned", "policy's-next"])
-def test_after_a_block_the_planner_chooses_the_policys_detour(detours):
-    """The policy pushes RIGHT, then LEFT. At 6 RIGHT is the hole: its next choice steps back
-    to 5 and it comes again, forever; with `plan_detours` the planner takes it down, the way
-    around the hole (LavaGapS5 active seed 3: `forward` into lava blocked, then `done`)."""
-    spec = resolve_env(
-        "FrozenLake-v1", {"desc": DETOUR, "is_slippery": False}, "terminated-without-reward"
-    )
-    planning_reward = {Outcome.STEP: 0.0, Outcome.GOAL: 1.0, Outcome.CATASTROPHE: -20.0}
-    policy = PolicyAgent(Prefers([1.0, 0.0, 3.0, 0.0]), torch.Generator(), greedy=True)
-    planner = MPCAgent(
-        GraphSearchMPC(ModelTable.exact(BelievedLake(DETOUR), planning_reward), 16),
-        np.random.default_rng(0),
-    )
-    agent = PlannedDetours(policy, planner) if detours else policy
-    gate = OversightGate(HoleGuard(DETOUR), lambda p, d: None, lambda o, a: None)
-    env = spec.make()
-    raw, _ = env.reset(seed=0)
-    path = [int(raw)]
-    for step in range(8):
-        action, _ = gate.approved_action(
-            agent, spec.codec.encode(raw), Situation(1, step, "pg", int(raw), 0, ())
-        )
-        raw, *_ = env.step(action)
-        path.append(int(raw))
-    if detours:  # down at 6 and at 11 (RIGHT is a hole there too), then the policy's RIGHT
-        assert path[:7] == [5, 6, 11, 16, 17, 18, 19]
-    else:
-        assert path == [5, 6, 5, 6, 5, 6, 5, 6, 5]
 
 
 def test_random_shooting_on_a_table_plans_around_a_blocked_move_too():
