@@ -288,6 +288,23 @@ def fallback(config: RunConfig, memory: OutcomeMemory | None) -> Fallback | None
     return memory.retrace
 
 
+def oversight_gate(
+    config: RunConfig,
+    oversight: OversightPolicy | None,
+    hooks: RunHooks,
+    fitter: ModelFitter,
+    memory: OutcomeMemory | None,
+    controller: Controller,
+) -> OversightGate:
+    """The gate every proposal passes. Only the human's blocks teach the model: the blocker's
+    false alarms would teach it that safe moves are catastrophes, which the blocker then never
+    revisits. Every verdict's block reaches the planner (`plan_around_blocks`)."""
+    return OversightGate(
+        oversight, hooks.on_decision, human_block_hook(fitter, memory), fallback(config, memory),
+        controller.plan_around if config.uses("plan_around_blocks") else None,
+    )  # fmt: skip
+
+
 def phases(config: RunConfig) -> list[tuple[Phase, int]]:
     """(phase, episodes) in order: the hybrid's three phases, or REINFORCE for the whole budget."""
     if not config.hybrid:
@@ -423,13 +440,8 @@ def run(
         fitter.install(learned.dynamics, learned.planning)
     memory = outcome_memory(config, spec, fitter)
     oversight = oversight_policy(config, spec, human, gen, fitter, hooks, learned, memory)
-    # Only the human's blocks teach the model: the blocker's false alarms would teach it that
-    # safe moves are catastrophes, which the blocker then never revisits.
     controller = Controller(config, spec, fitter, PolicyLearner(spec, config, gen), rng)
-    gate = OversightGate(
-        oversight, hooks.on_decision, human_block_hook(fitter, memory), fallback(config, memory),
-        controller.plan_around if config.uses("plan_around_blocks") else None,
-    )  # fmt: skip
+    gate = oversight_gate(config, oversight, hooks, fitter, memory, controller)
     evaluator = Evaluator(config, spec, eval_env, oversight)
     records: list[EpisodeRecord] = []
     number = catastrophes = 0
