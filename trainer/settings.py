@@ -180,8 +180,16 @@ class RunConfig:
         0.5, exposure="cli+api+form", low=0.0, high=1.0, note="0: first come, first asked"
     )
     """Active oversight: the share of the label budget held back at the start and released
-    evenly over the run's episodes (ThriftyDAgger sets its thresholds from the intervention rate
+    evenly over `pace_episodes` (ThriftyDAgger sets its thresholds from the intervention rate
     the budget allows), so late novel pairs can still be asked; 0 spends it first come."""
+    pace_episodes: int = setting(
+        0, exposure="cli+api+form", low=0, high=1_000_000,
+        note="0: a Hybrid's random and MPC phases, a PG run's every episode",
+    )  # fmt: skip
+    """Active oversight: the episodes over which `pace` releases the held-back labels. By
+    default a Hybrid's random and MPC phases, where its model and planner learn the way:
+    released over the whole run, Island's MPC phase had 29 of 50 labels and reached the goal
+    in 0 of 150 episodes on 4 of 5 seeds."""
     plan_around_blocks: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """The MPC plans around every move the overseer blocked (`auto`: with active oversight):
     a blocked (observation, action) is a catastrophe in the planner's table of the model from
@@ -288,6 +296,12 @@ class RunConfig:
 
     def total_episodes(self) -> int:
         return self.random_episodes + self.mpc_episodes + self.pg_episodes
+
+    def pace_horizon(self) -> int:
+        """The episodes `pace` releases the held-back labels over (`pace_episodes`)."""
+        if self.pace_episodes:
+            return self.pace_episodes
+        return self.random_episodes + self.mpc_episodes if self.hybrid else self.total_episodes()
 
     def spec(self, *, optimum: bool = True) -> EnvSpec:
         """The env's spec (`resolve_env`, `optimum` as there); raises `EnvRefusedError` for an

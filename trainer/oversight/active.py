@@ -69,7 +69,7 @@ class ActiveOversight:
         skip_noops: allow a move predicted to change nothing unasked.
         pace: the share of the budget held back at episode 0, released evenly until
             `run_episodes` (0: first come, first asked).
-        run_episodes: the run's episodes (for `pace`).
+        run_episodes: the episodes `pace` releases the held-back labels over.
         ask_recurring: while `pace` holds the budget back, an unsure pair refused this many
             times already (the agent keeps meeting it) is asked all the same, while budget is
             left; 0: never.

@@ -25,8 +25,16 @@ from trainer.planning.graph import GraphSearchMPC
 from trainer.planning.mpc import RandomShootingMPC
 from trainer.planning.tabulated import ModelTable
 from trainer.results import METRIC_COLUMNS, SHIELDED_COLUMNS, save_run
-from trainer.schedule import evaluate, evaluate_shielded, run
+from trainer.schedule import (
+    RunHooks,
+    evaluate,
+    evaluate_shielded,
+    model_fitter,
+    oversight_policy,
+    run,
+)
 from trainer.settings import RunConfig
+from trainer.transfer import Learned
 from trainer.types import Decision, Labels, Outcome, Proposal
 
 LEFT, DOWN, RIGHT, UP = range(4)
@@ -312,6 +320,28 @@ def test_pacing_leaves_budget_for_late_novel_pairs(pace, early, late):
     decision = oversight.decide(proposal(lake8_spec(), 40, RIGHT, episode=100, seq=99))
     assert (decision.decided_by == "human") is late
     assert oversight.allowance(1) == (20 if pace == 0 else 10)
+
+
+@pytest.mark.parametrize(
+    ("condition", "pace_episodes", "by_episode_200"),
+    [("hybrid-blocker", 0, 150), ("pg-blocker", 0, 87), ("hybrid-blocker", 1200, 87)],
+)
+def test_a_hybrid_paces_its_labels_over_its_random_and_mpc_phases(
+    condition, pace_episodes, by_episode_200
+):
+    """By default the held-back half of the budget is all released when a Hybrid's MPC phase
+    ends (episode 200), where its planner learns the way; over the whole run (1200 episodes)
+    Island's MPC phase had 29 of its 50 labels then, and found the goal on 1 of 5 seeds."""
+    config = RunConfig(
+        env="FrozenLake8x8-v1", env_kwargs=LAKE8, catastrophe="terminated-without-reward",
+        condition=condition, oversight="active", label_budget=150, pace_episodes=pace_episodes,
+    )  # fmt: skip
+    spec, gen = config.spec(), torch.Generator().manual_seed(0)
+    fitter = model_fitter(config, spec, gen)
+    oversight = oversight_policy(config, spec, None, gen, fitter, RunHooks(), Learned())
+    assert isinstance(oversight, ActiveOversight)
+    assert oversight.allowance(0) == 75  # half held back at the start, whatever the horizon
+    assert oversight.allowance(200) == by_episode_200
 
 
 @pytest.mark.parametrize("ask_recurring", [0, 3])
