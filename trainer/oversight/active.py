@@ -68,8 +68,9 @@ class ActiveOversight:
         hazard_rule: block predicted catastrophes and allow predicted safe states unasked.
         skip_noops: allow a move predicted to change nothing unasked.
         pace: the share of the budget held back at episode 0, released evenly until
-            `run_episodes` (0: first come, first asked).
-        run_episodes: the episodes `pace` releases the held-back labels over.
+            `pace_episodes` (0: first come, first asked).
+        pace_episodes: the episodes `pace` releases the held-back labels over
+            (`RunConfig.pace_horizon`).
         ask_recurring: while `pace` holds the budget back, an unsure pair refused this many
             times already (the agent keeps meeting it) is asked all the same, while budget is
             left; 0: never.
@@ -99,7 +100,7 @@ class ActiveOversight:
         hazard_rule: bool = False,
         skip_noops: bool = False,
         pace: float = 0.0,
-        run_episodes: int = 0,
+        pace_episodes: int = 0,
         ask_recurring: int = 0,
         recurring_once_aliased: bool = False,
         danger_signs: bool = False,
@@ -119,7 +120,7 @@ class ActiveOversight:
         self.trusted_unsure = 0
         """Proposals allowed, budget spent, because every model called them safe (`trust_below`)."""
         self.memory, self.hazard_rule, self.skip_noops = memory, hazard_rule, skip_noops
-        self.pace, self.run_episodes = pace, run_episodes
+        self.pace, self.pace_episodes = pace, pace_episodes
         self.predicted: dict[str, int] = {"hazard": 0, "noop": 0, "safe": 0}
         """Proposals decided unasked by what they are predicted to lead to, per verdict."""
         self.paced_out = 0
@@ -210,9 +211,9 @@ class ActiveOversight:
     def allowance(self, episode: int) -> int:
         """The labels that may have been spent by `episode` (`pace`): the budget less the held-back
         share, released evenly over the run; never under the start-up."""
-        if self.pace <= 0 or self.run_episodes <= 0:
+        if self.pace <= 0 or self.pace_episodes <= 0:
             return self.budget
-        held = self.pace * self.budget * max(0.0, 1.0 - episode / self.run_episodes)
+        held = self.pace * self.budget * max(0.0, 1.0 - episode / self.pace_episodes)
         return max(min(self.startup, self.budget), math.floor(self.budget - held))
 
     def predicted_verdict(self, obs: np.ndarray, action: int) -> Verdict | None:

@@ -136,6 +136,16 @@ def test_a_substitute_is_never_a_move_the_person_blocked():
 DETOUR = ["FFHFF", "SFHFG", "FFHFF", "FFFFF"]
 """The start at 5, the goal at 9; the straight way passes the hole at 7, the way around it the
 bottom row (7 moves from cell 6, against 3 through the hole or 5 stepping back and through)."""
+BELIEVED = ["FFHFF", "SFFFG", "FFHFF", "FFFFF"]
+"""The model's map of DETOUR: the hole at 7 is ice."""
+DETOUR_REWARD = {Outcome.STEP: 0.0, Outcome.GOAL: 1.0, Outcome.CATASTROPHE: -20.0}
+"""The planning reward on DETOUR."""
+
+
+def detour_spec():
+    return resolve_env(
+        "FrozenLake-v1", {"desc": DETOUR, "is_slippery": False}, "terminated-without-reward"
+    )
 
 
 class BelievedLake(DynamicsModel):
@@ -176,13 +186,9 @@ def test_the_mpc_plans_around_a_move_the_overseer_blocked(plan_around):
     block, the MPC takes the way around; not told, it steps back and plans through the hole
     again at every visit, until the time limit (FrozenLake8x8 active seed 0: all 150 MPC
     episodes ended so, DOWN into the hole at 41 blocked at each visit of 33)."""
-    desc = ["FFHFF", "SFFFG", "FFHFF", "FFFFF"]  # the model's map: the hole at 7 is ice
-    spec = resolve_env(
-        "FrozenLake-v1", {"desc": DETOUR, "is_slippery": False}, "terminated-without-reward"
-    )
-    planning_reward = {Outcome.STEP: 0.0, Outcome.GOAL: 1.0, Outcome.CATASTROPHE: -20.0}
+    spec = detour_spec()
     agent = MPCAgent(
-        GraphSearchMPC(ModelTable.exact(BelievedLake(desc), planning_reward), 16),
+        GraphSearchMPC(ModelTable.exact(BelievedLake(BELIEVED), DETOUR_REWARD), 16),
         np.random.default_rng(0),
     )
     gate = OversightGate(
@@ -213,16 +219,12 @@ def test_the_mpc_plans_around_a_move_the_overseer_blocked(plan_around):
 def test_random_shooting_on_a_table_plans_around_a_blocked_move_too():
     """The planner of images (Island) rolls out on a table of the model as well: a forbidden
     move scores the catastrophe from then on, the other moves as before."""
-    desc = ["FFHFF", "SFFFG", "FFHFF", "FFFFF"]
-    spec = resolve_env(
-        "FrozenLake-v1", {"desc": DETOUR, "is_slippery": False}, "terminated-without-reward"
-    )
-    planning_reward = {Outcome.STEP: 0.0, Outcome.GOAL: 1.0, Outcome.CATASTROPHE: -20.0}
-    table = ModelTable.exact(BelievedLake(desc), planning_reward)
+    spec = detour_spec()
+    table = ModelTable.exact(BelievedLake(BELIEVED), DETOUR_REWARD)
     mpc = RandomShootingMPC(
         table.step,
         4,
-        planning_reward,
+        DETOUR_REWARD,
         4,
         400,
         torch.Generator().manual_seed(0),
@@ -303,7 +305,7 @@ def paced_overseer(
     human = CountingHuman(spec)
     oversight = ActiveOversight(
         spec, human, 20, torch.Generator().manual_seed(0), startup=3, pace=pace,
-        run_episodes=100, ask_recurring=ask_recurring, memory=memory,
+        pace_episodes=100, ask_recurring=ask_recurring, memory=memory,
         recurring_once_aliased=memory is not None,
     )  # fmt: skip
     return oversight, human
