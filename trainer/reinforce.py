@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
@@ -26,7 +27,6 @@ class PGSettings(Protocol):
     entropy_coef: float
     pushes_blocks: bool
     block_penalty: float
-    ranks_blocks: bool
     pg_grad_clip: float
 
 
@@ -41,8 +41,10 @@ def reinforce_update(
     blocked: list[tuple[np.ndarray, int]],
     baseline: float,
     scale: float = 50.0,
+    rank: bool = False,
 ) -> float:
     """One REINFORCE step on an episode; returns the updated running baseline of returns.
+    `rank`: the `rank_blocks` hinge (`_rank_loss`) joins the loss.
 
     An executed action was sampled from the policy renormalised over the actions not blocked at
     that step, so its log-probability is taken under that masked distribution. Under the unmasked
@@ -72,7 +74,7 @@ def reinforce_update(
         plogp = masked_log_probs.exp() * masked_log_probs.masked_fill(mask, 0.0)  # (T, A)
         entropy = -plogp.sum(-1).mean()
         loss = -(chosen * advantages).mean() - config.entropy_coef * entropy
-        if config.ranks_blocks:
+        if rank:
             loss = loss + _rank_loss(logits, mask)
         baseline = 0.9 * baseline + 0.1 * float(returns.mean())
     if config.pushes_blocks and blocked and config.block_penalty > 0:
@@ -115,8 +117,13 @@ class PolicyLearner:
     cloning, then one REINFORCE step per episode (the same for the hybrid's PG phase and the PG
     baselines)."""
 
-    def __init__(self, spec: EnvSpec, config: PGSettings, generator: torch.Generator) -> None:
-        self.spec, self.config, self.generator = spec, config, generator
+    def __init__(
+        self, spec: EnvSpec, config: PGSettings, generator: torch.Generator,
+        rank: Callable[[], bool] | None = None,
+    ) -> None:  # fmt: skip
+        """`rank`: asked before each update whether it holds the blocked actions below the
+        allowed ones (`rank_blocks`, `schedule.block_ranking`); None: never."""
+        self.spec, self.config, self.generator, self.rank = spec, config, generator, rank
         self.policy = make_policy(
             spec.model_family, spec.observation_shape, spec.n_actions, generator
         )
@@ -152,4 +159,5 @@ class PolicyLearner:
         self.baseline = reinforce_update(
             self.policy, self.optimizer, self.config, done.obs, done.actions, done.step_blocked,
             done.rewards, done.blocked, self.baseline, scale,
+            rank=self.rank is not None and self.rank(),
         )  # fmt: skip

@@ -288,6 +288,20 @@ def fallback(config: RunConfig, memory: OutcomeMemory | None) -> Fallback | None
     return memory.retrace
 
 
+def block_ranking(config: RunConfig, memory: OutcomeMemory | None) -> Callable[[], bool] | None:
+    """`rank_blocks`: whether REINFORCE's next update holds the blocked actions below the allowed
+    ones. `auto`: with active oversight, on a Hybrid, until the memory finds the observations
+    aliased. On an aliased view (Minigrid's egocentric ones) a block of a move in one state holds
+    the same move down in the states that look alike, where it was the way on (LavaGapS5: 18 of
+    the last 20 on 6/10 seeds with it, 7/10 without); a PG run's shielded controller lost seeds
+    with it (FrozenLake8x8: 2 of 10)."""
+    if config.rank_blocks == "on":
+        return lambda: True
+    if not config.uses("rank_blocks") or not config.hybrid:
+        return None
+    return lambda: memory is None or not memory.aliased
+
+
 def oversight_gate(
     config: RunConfig,
     oversight: OversightPolicy | None,
@@ -440,7 +454,8 @@ def run(
         fitter.install(learned.dynamics, learned.planning)
     memory = outcome_memory(config, spec, fitter)
     oversight = oversight_policy(config, spec, human, gen, fitter, hooks, learned, memory)
-    controller = Controller(config, spec, fitter, PolicyLearner(spec, config, gen), rng)
+    learner = PolicyLearner(spec, config, gen, block_ranking(config, memory))
+    controller = Controller(config, spec, fitter, learner, rng)
     gate = oversight_gate(config, oversight, hooks, fitter, memory, controller)
     evaluator = Evaluator(config, spec, eval_env, oversight)
     records: list[EpisodeRecord] = []

@@ -230,12 +230,14 @@ class RunConfig:
     instead of the blocker's guess from safe moves that differ in the one cell that mattered.
     With paper oversight (`on`), after the handover and for a transferred blocker, a move that
     shows a danger sign is blocked whatever the blocker says."""
-    rank_blocks: str = setting("off", exposure="cli+api+form", choices=SWITCH)
+    rank_blocks: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """With the action mask: at each step where the overseer blocked an action, REINFORCE also
     holds the blocked action's logit a small margin below the best allowed one (a hinge that
     pushes nothing once it holds), so the greedy policy alone does not propose what it was kept
-    from (`auto`: with active oversight). Off by default: it helped the policy alone on
-    FrozenLake8x8 and lowered the shielded controller's success on LavaGapS5 (RESULTS.md)."""
+    from. `auto`: with active oversight, on a Hybrid, while the observations are not found aliased
+    (`schedule.block_ranking`): it put the policy alone at the goal on GridWorld and FrozenLake8x8
+    Hybrid (10/10 each, against 1/10 and 9/10), cost FrozenLake8x8 PG's shielded controller two
+    seeds, and lowered LavaGapS5's, whose egocentric views are aliased (RESULTS.md)."""
     think_ms: float = setting(
         3600.0,
         exposure="cli",
@@ -288,11 +290,6 @@ class RunConfig:
     def pushes_blocks(self) -> bool:
         """Whether REINFORCE pushes a blocked action's probability down (`mask_blocks`)."""
         return self.learn_from_blocks and not self.uses("mask_blocks")
-
-    @property
-    def ranks_blocks(self) -> bool:
-        """Whether REINFORCE holds a blocked action below the allowed ones (`rank_blocks`)."""
-        return self.uses("rank_blocks")
 
     def total_episodes(self) -> int:
         return self.random_episodes + self.mpc_episodes + self.pg_episodes

@@ -27,6 +27,7 @@ from trainer.planning.tabulated import ModelTable
 from trainer.results import METRIC_COLUMNS, SHIELDED_COLUMNS, save_run
 from trainer.schedule import (
     RunHooks,
+    block_ranking,
     evaluate,
     evaluate_shielded,
     model_fitter,
@@ -443,6 +444,25 @@ def test_a_state_stood_in_decides_nothing_once_one_move_led_two_ways():
     assert memory.retrace(cell(spec, 1), cell(spec, 0), [LEFT]) is None
     memory.add_block(cell(spec, 18), RIGHT)  # a block's hazard state still speaks
     assert memory.verdict(cell(spec, 11), DOWN) == "hazard"
+
+
+def test_rank_blocks_auto_holds_a_hybrids_blocks_until_the_views_alias():
+    """`rank_blocks` auto: on a Hybrid under active oversight REINFORCE holds the blocked moves
+    below the allowed ones (GridWorld Hybrid, 10 seeds: the policy alone at the goal on 10/10,
+    1/10 without), until a move has led two ways; never for PG or the paper's oversight unless
+    asked for (`on`)."""
+    memory, spec = lake8_memory()
+    rank = block_ranking(RunConfig(oversight="active", condition="hybrid-blocker"), memory)
+    assert rank is not None and rank()
+    for condition, oversight in [("pg-blocker", "active"), ("hybrid-blocker", "paper")]:
+        assert block_ranking(RunConfig(oversight=oversight, condition=condition), memory) is None
+    off = RunConfig(oversight="active", condition="hybrid-blocker", rank_blocks="off")
+    assert block_ranking(off, memory) is None
+    memory.observe(cell(spec, 0), RIGHT, cell(spec, 8), False, False)  # RIGHT from 0 led to 1
+    assert memory.aliased and not rank()
+    on = RunConfig(oversight="paper", condition="pg-blocker", rank_blocks="on")
+    rank_on = block_ranking(on, memory)
+    assert rank_on is not None and rank_on()
 
 
 def test_lavagap_views_alias_and_then_no_move_is_allowed_as_into_a_safe_state():
