@@ -152,9 +152,7 @@ def test_rank_blocks_holds_a_blocked_action_below_the_allowed_ones(rank_blocks: 
 
     def step(optimizer: torch.optim.Optimizer) -> None:
         # Action 0 taken with 3 blocked; a zero advantage teaches nothing else.
-        _reinforce_update(
-            policy, optimizer, config, [OBS], [0], [[3]], [0.0], [], 0.0, rank=rank
-        )
+        _reinforce_update(policy, optimizer, config, [OBS], [0], [[3]], [0.0], [], 0.0, rank=rank)
 
     for _ in range(200):
         step(optimizer)
