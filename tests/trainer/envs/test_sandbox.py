@@ -24,6 +24,17 @@ def running(pid: int) -> bool:
     return stat.rpartition(")")[2].split()[0] != "Z"
 
 
+def ends_within(pid: int, seconds: float) -> bool:
+    """Whether the process is gone within `seconds`: SIGKILL is delivered when the process is
+    next scheduled, which on a loaded machine can come after `killpg` has returned."""
+    deadline = time.monotonic() + seconds
+    while running(pid):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
 def test_the_answer_comes_back_whatever_the_code_prints() -> None:
     assert call_limited("sandbox_targets:noisy_double", {"value": 21}, **LIMITS) == 42
 
@@ -49,7 +60,7 @@ def test_a_child_past_its_time_is_killed_with_what_it_started(tmp_path: Path) ->
         call_limited("subprocess:run", {"args": command}, timeout_s=2.0, memory_mb=256)
     assert caught.value.kind == "time"
     assert time.perf_counter() - start < 5
-    assert not running(int(pid_file.read_text()))
+    assert ends_within(int(pid_file.read_text()), 2.0)
 
 
 @pytest.mark.parametrize(
