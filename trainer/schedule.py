@@ -291,10 +291,9 @@ def fallback(config: RunConfig, memory: OutcomeMemory | None) -> Fallback | None
 def block_ranking(config: RunConfig, memory: OutcomeMemory | None) -> Callable[[], bool] | None:
     """`rank_blocks`: whether REINFORCE's next update holds the blocked actions below the allowed
     ones. `auto`: with active oversight, on a Hybrid, until the memory finds the observations
-    aliased. On an aliased view (Minigrid's egocentric ones) a block of a move in one state holds
-    the same move down in the states that look alike, where it was the way on (LavaGapS5: 18 of
-    the last 20 on 6/10 seeds with it, 7/10 without); a PG run's shielded controller lost seeds
-    with it (FrozenLake8x8: 2 of 10)."""
+    aliased: on an aliased view (Minigrid's egocentric ones) a block of a move in one state also
+    holds the move down in the states that look alike, where it may be the way on (the figures
+    are in `RunConfig.rank_blocks`)."""
     if config.rank_blocks == "on":
         return lambda: True
     if not config.uses("rank_blocks") or not config.hybrid:

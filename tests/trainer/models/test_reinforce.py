@@ -147,7 +147,7 @@ def test_rank_blocks_holds_a_blocked_action_below_the_allowed_ones(rank_blocks: 
     `BLOCK_MARGIN` below the best allowed action at the steps it was blocked, then pushes
     nothing."""
     policy, optimizer = favouring(3)
-    config = RunConfig(oversight="active", rank_blocks=rank_blocks, entropy_coef=0.0)
+    config = RunConfig(entropy_coef=0.0)
     rank = rank_blocks == "on"
 
     def step(optimizer: torch.optim.Optimizer) -> None:
