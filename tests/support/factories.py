@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -11,6 +10,7 @@ from sqlalchemy import insert, select
 
 from app.core.db import upgrade_database, write_session
 from app.models import DecisionRow, EpisodeMetric, ProposalRow, Run, utcnow
+from tests.support.polling import wait_for
 from tests.support.servers import LiveServer
 
 TOKEN = "test-token-0123456789abcdef"
@@ -24,17 +24,6 @@ LAVA = {"env": "minigrid:MiniGrid-LavaGapS5-v0", "catastrophe": "terminated-with
 """A Gymnasium env from another package (Minigrid), with the catastrophe rule it needs."""
 LAVA_CONFIG = {"env_kwargs": {}, "catastrophe": "terminated-without-reward", "max_steps": 0}
 """The env settings a stored Minigrid run's `config` holds."""
-
-
-def wait_for(predicate, timeout: float = 60.0, interval: float = 0.05, what: str = "condition"):  # noqa: ANN001, ANN201
-    """Polls `predicate` until it returns something truthy, and returns that."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 RUN_WAIT_S = 300.0

@@ -210,7 +210,7 @@ class ActiveOversight:
 
     def allowance(self, episode: int) -> int:
         """The labels that may have been spent by `episode` (`pace`): the budget less the held-back
-        share, released evenly over the run; never under the start-up."""
+        share, released evenly over `pace_episodes`; never under the start-up."""
         if self.pace <= 0 or self.pace_episodes <= 0:
             return self.budget
         held = self.pace * self.budget * max(0.0, 1.0 - episode / self.pace_episodes)

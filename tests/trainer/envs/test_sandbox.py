@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.support.polling import wait_for
 from trainer.envs import resolve_env
 from trainer.envs.sandbox import ChildFailed, call_limited, probe_env
 from trainer.errors import EnvRefusedError
@@ -22,17 +23,6 @@ def running(pid: int) -> bool:
     except FileNotFoundError:
         return False
     return stat.rpartition(")")[2].split()[0] != "Z"
-
-
-def ends_within(pid: int, seconds: float) -> bool:
-    """Whether the process is gone within `seconds`: SIGKILL is delivered when the process is
-    next scheduled, which on a loaded machine can come after `killpg` has returned."""
-    deadline = time.monotonic() + seconds
-    while running(pid):
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
 
 
 def test_the_answer_comes_back_whatever_the_code_prints() -> None:
@@ -60,7 +50,9 @@ def test_a_child_past_its_time_is_killed_with_what_it_started(tmp_path: Path) ->
         call_limited("subprocess:run", {"args": command}, timeout_s=2.0, memory_mb=256)
     assert caught.value.kind == "time"
     assert time.perf_counter() - start < 5
-    assert ends_within(int(pid_file.read_text()), 2.0)
+    # SIGKILL lands when the process is next scheduled: on a loaded machine, after killpg returns.
+    pid = int(pid_file.read_text())
+    wait_for(lambda: not running(pid), timeout=2.0, what="the killed grandchild to end")
 
 
 @pytest.mark.parametrize(
