@@ -238,7 +238,7 @@ def oversight_policy(
             model_opinion=fitter.catastrophe_prob, on_training=hooks.on_blocker_training,
             on_ready=hooks.on_blocker_ready, trust_below=config.trust_below, memory=memory,
             hazard_rule=config.uses("hazard_rule"), skip_noops=config.uses("skip_noops"),
-            pace=config.pace, pace_episodes=config.pace_horizon(),
+            pace=config.pace_share(spec), pace_episodes=config.pace_horizon(),
             ask_recurring=RECURRING_REFUSALS if config.uses("ask_recurring") else 0,
             recurring_once_aliased=config.ask_recurring == "auto",
             danger_signs=config.uses("danger_signs"),

@@ -36,6 +36,8 @@ SWITCH: tuple[str, ...] = ("auto", "on", "off")
 """A mechanism beyond the paper: `auto` is on with `active` oversight and off with `paper`
 (so the paper's runs stay the paper's, byte for byte), `on` and `off` force it
 (`RunConfig.uses`)."""
+PACE_AUTO = 0.5
+"""`pace` auto's share of the budget held back on vector observations (`RunConfig.pace_share`)."""
 SEED_MAX = 2**32 - 1
 """numpy's `default_rng` and torch's generator both take any seed up to here."""
 SURFACES = ("cli", "api", "form")
@@ -177,11 +179,15 @@ class RunConfig:
     overseer approved) is taken instead of ending the episode (`trainer.oversight.hazards`); the
     MPC and the policy already choose among the allowed actions (an action mask)."""
     pace: float = setting(
-        0.5, exposure="cli+api+form", low=0.0, high=1.0, note="0: first come, first asked"
-    )
+        -1.0, exposure="cli+api+form", low=-1.0, high=1.0,
+        note="below 0: auto, 0.5 on vector observations and 0 on images; 0: first come",
+    )  # fmt: skip
     """Active oversight: the share of the label budget held back at the start and released
     evenly over `pace_episodes` (ThriftyDAgger sets its thresholds from the intervention rate
-    the budget allows), so late novel pairs can still be asked; 0 spends it first come."""
+    the budget allows), so late novel pairs can still be asked; 0 spends it first come. Auto
+    (below 0): `PACE_AUTO` on vector observations, 0 on images, where the outcome memory decides
+    no move unasked, so a label held back is a refused move: Island Hybrid + blocker at 0.5 had
+    0 of 150 MPC episodes at the goal on 2 of 10 seeds, and at 0 ended at the goal on 10/10."""
     pace_episodes: int = setting(
         0, exposure="cli+api+form", low=0, high=1_000_000,
         note="0: a Hybrid's random and MPC phases, a PG run's every episode",
@@ -293,6 +299,12 @@ class RunConfig:
 
     def total_episodes(self) -> int:
         return self.random_episodes + self.mpc_episodes + self.pg_episodes
+
+    def pace_share(self, spec: EnvSpec) -> float:
+        """`pace` for this env: as set, or auto's (`PACE_AUTO` on vectors, 0 on images)."""
+        if self.pace >= 0:
+            return self.pace
+        return 0.0 if spec.codec.image else PACE_AUTO
 
     def pace_horizon(self) -> int:
         """The episodes `pace` releases the held-back labels over (`pace_episodes`)."""

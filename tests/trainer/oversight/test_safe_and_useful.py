@@ -347,6 +347,22 @@ def test_a_hybrid_paces_its_labels_over_its_random_and_mpc_phases(
     assert oversight.allowance(200) == by_episode_200
 
 
+@pytest.mark.parametrize(
+    ("env", "pace", "held_at_start"),
+    [("island", None, 0), ("gridworld", None, 25), ("island", 0.5, 25), ("gridworld", 0.0, 0)],
+)
+def test_pace_auto_spends_an_image_worlds_budget_first_come(env, pace, held_at_start):
+    """`pace` auto holds half the budget back on vector observations and none on images, where
+    the outcome memory decides no move unasked and a held-back label is a refused move (Island
+    Hybrid at 0.5: the MPC phase never at the goal on 2 of 10 seeds); a value set is kept."""
+    config = RunConfig(env=env, oversight="active", **({} if pace is None else {"pace": pace}))
+    spec, gen = config.spec(), torch.Generator().manual_seed(0)
+    fitter = model_fitter(config, spec, gen)
+    oversight = oversight_policy(config, spec, None, gen, fitter, RunHooks(), Learned())
+    assert isinstance(oversight, ActiveOversight)
+    assert config.label_budget - oversight.allowance(0) == held_at_start
+
+
 @pytest.mark.parametrize("ask_recurring", [0, 3])
 def test_a_paced_out_move_the_agent_keeps_meeting_is_asked(ask_recurring):
     """Paced, the allowance is spent in episode 1; the same unsure move met again and again is
