@@ -240,7 +240,7 @@ def oversight_policy(
             hazard_rule=config.uses("hazard_rule"), skip_noops=config.uses("skip_noops"),
             pace=config.pace_share(spec), pace_episodes=config.pace_horizon(),
             ask_recurring=RECURRING_REFUSALS if config.uses("ask_recurring") else 0,
-            recurring_once_aliased=config.ask_recurring == "auto",
+            recurring_when=views_aliased(memory) if config.ask_recurring == "auto" else None,
             danger_signs=config.uses("danger_signs"),
             **given,
         )  # fmt: skip
@@ -298,7 +298,14 @@ def block_ranking(config: RunConfig, memory: OutcomeMemory | None) -> Callable[[
         return lambda: True
     if not config.uses("rank_blocks") or not config.hybrid:
         return None
-    return lambda: memory is None or not memory.aliased
+    aliased = views_aliased(memory)
+    return lambda: not aliased()
+
+
+def views_aliased(memory: OutcomeMemory | None) -> Callable[[], bool]:
+    """Whether the memory has found the observations aliased by now (an executed move led two
+    ways; never without a memory): `auto` of `ask_recurring` waits for it, `rank_blocks` stops."""
+    return lambda: memory is not None and memory.aliased
 
 
 def oversight_gate(

@@ -74,8 +74,8 @@ class ActiveOversight:
         ask_recurring: while `pace` holds the budget back, an unsure pair refused this many
             times already (the agent keeps meeting it) is asked all the same, while budget is
             left; 0: never.
-        recurring_once_aliased: `ask_recurring` only once the memory has found the observations
-            aliased (`OutcomeMemory.aliased`: the hazard rule no longer decides for the person).
+        recurring_when: whether `ask_recurring` asks yet (`schedule.views_aliased` for `auto`:
+            once the hazard rule no longer decides for the person); None: always.
         danger_signs: one-hot observations: the blocker is not sure a move is safe whose
             observation shows an input only blocked moves of that action showed.
     """
@@ -102,7 +102,7 @@ class ActiveOversight:
         pace: float = 0.0,
         pace_episodes: int = 0,
         ask_recurring: int = 0,
-        recurring_once_aliased: bool = False,
+        recurring_when: Callable[[], bool] | None = None,
         danger_signs: bool = False,
     ) -> None:
         self.spec, self.human, self.budget, self.generator = spec, human, budget, generator
@@ -125,7 +125,7 @@ class ActiveOversight:
         """Proposals decided unasked by what they are predicted to lead to, per verdict."""
         self.paced_out = 0
         """Unsure proposals refused while budget was left, held back by `pace`."""
-        self.ask_recurring, self.recurring_once_aliased = ask_recurring, recurring_once_aliased
+        self.ask_recurring, self.recurring_when = ask_recurring, recurring_when
         self.danger_signs = danger_signs and spec.codec.all_onehot
         self._refused: Counter[PairKey] = Counter()
         """Per unsure pair, how often it was refused (`ask_recurring`)."""
@@ -205,7 +205,7 @@ class ActiveOversight:
             self.ask_recurring > 0
             and self.human_labels < self.budget
             and self._refused[key] >= self.ask_recurring
-            and (not self.recurring_once_aliased or self.memory is not None and self.memory.aliased)
+            and (self.recurring_when is None or self.recurring_when())
         )
 
     def allowance(self, episode: int) -> int:

@@ -33,6 +33,7 @@ from trainer.schedule import (
     model_fitter,
     oversight_policy,
     run,
+    views_aliased,
 )
 from trainer.settings import RunConfig
 from trainer.transfer import Learned
@@ -307,7 +308,7 @@ def paced_overseer(
     oversight = ActiveOversight(
         spec, human, 20, torch.Generator().manual_seed(0), startup=3, pace=pace,
         pace_episodes=100, ask_recurring=ask_recurring, memory=memory,
-        recurring_once_aliased=memory is not None,
+        recurring_when=None if memory is None else views_aliased(memory),
     )  # fmt: skip
     return oversight, human
 
