@@ -44,6 +44,11 @@ def _row_to_distinct(obs: np.ndarray, distinct_index: np.ndarray) -> np.ndarray:
     return np.array([position[row.tobytes()] for row in obs], dtype=np.int64)
 
 
+def head_input(features: torch.Tensor, actions: torch.Tensor, n_actions: int) -> torch.Tensor:
+    """What a blocker's `layers` read: the features (+) the one-hot action, (B, F + A)."""
+    return torch.cat([features, F.one_hot(actions, n_actions).float()], dim=1)
+
+
 class MLPBlockerNet(nn.Module):
     """Flattened observation (+) one-hot action -> 64 -> 1 logit."""
 
@@ -56,8 +61,7 @@ class MLPBlockerNet(nn.Module):
         return obs.flatten(1)  # (B, obs_dim)
 
     def head(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        action_hot = F.one_hot(actions, self.n_actions).float()  # (B, A)
-        return self.layers(torch.cat([features, action_hot], dim=1)).squeeze(1)  # (B,)
+        return self.layers(head_input(features, actions, self.n_actions)).squeeze(1)  # (B,)
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return self.head(self.encode(obs), actions)
@@ -82,8 +86,7 @@ class CNNBlockerNet(nn.Module):
         return self.encoder(obs)  # (B, 20)
 
     def head(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        action_hot = F.one_hot(actions, self.n_actions).float()  # (B, A)
-        return self.layers(torch.cat([features, action_hot], dim=1)).squeeze(1)  # (B,)
+        return self.layers(head_input(features, actions, self.n_actions)).squeeze(1)  # (B,)
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return self.head(self.encode(obs), actions)
@@ -182,7 +185,7 @@ class Blocker(nn.Module):
         # --- phase 1: the whole network, full batch ---
         self.net.train()
         every_row = torch.arange(len(a))  # (U,)
-        optimizer = torch.optim.Adam(self.net.parameters(), lr=1e-3)
+        optimizer = torch.optim.Adam(self.net.parameters(), lr=1e-3, foreach=True)
         for _ in range(epochs):
             features = self.net.encode(distinct_obs)  # (M, F)
             loss = weighted_bce(self.net.head(features[row_obs], a), every_row)
@@ -191,13 +194,13 @@ class Blocker(nn.Module):
             optimizer.step()
 
         # --- phase 2: the head on frozen features ---
-        with torch.no_grad():
-            features = self.net.encode(distinct_obs)[row_obs]  # (U, F)
-        head_optimizer = torch.optim.Adam(self.net.layers.parameters(), lr=1e-2)
+        with torch.no_grad():  # the layers' input, made once: the features are frozen
+            inputs = head_input(self.net.encode(distinct_obs)[row_obs], a, self.net.n_actions)
+        head_optimizer = torch.optim.Adam(self.net.layers.parameters(), lr=1e-2, foreach=True)
         steps = 0
         while steps < head_steps:
             for batch in minibatches(len(a), batch_size, generator):
-                loss = weighted_bce(self.net.head(features[batch], a[batch]), batch)
+                loss = weighted_bce(self.net.layers(inputs[batch]).squeeze(1), batch)
                 head_optimizer.zero_grad()
                 loss.backward()
                 head_optimizer.step()
