@@ -102,17 +102,13 @@ def _rank_loss(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     blocked action's logit never gets a gradient of its own, and through the shared weights it can
     rise above the allowed ones (FrozenLake8x8 seed 1: DOWN into a hole at p 0.75 for the greedy
     policy alone); the old push (`learn_from_blocks`) drove it towards zero, and the same move down
-    in every view. A satisfied hinge pushes nothing, and an unsatisfied one pushes only the
-    blocked logit down (the best allowed one is the bar, not raised)."""
+    in every view. A satisfied hinge pushes nothing."""
     rows = mask.any(1)  # (T,)
     if not bool(rows.any()):
         return torch.zeros(())
     picked, blocked = logits[rows], mask[rows]  # (S, A)
     top_blocked = picked.masked_fill(~blocked, -math.inf).max(1).values  # (S,)
-    # The bar, not a target: the hinge lowers the blocked logit only. With its gradient the best
-    # allowed logit rose at each block, whichever move it was (FrozenLake8x8 PG seed 8: UP at
-    # cell 18, back to where it came from, held up until the greedy policy looped).
-    top_allowed = picked.masked_fill(blocked, -math.inf).max(1).values.detach()  # (S,)
+    top_allowed = picked.masked_fill(blocked, -math.inf).max(1).values  # (S,)
     return F.relu(top_blocked - top_allowed + BLOCK_MARGIN).mean()
 
 

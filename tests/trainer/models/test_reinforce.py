@@ -166,27 +166,3 @@ def test_rank_blocks_holds_a_blocked_action_below_the_allowed_ones(rank_blocks: 
     held = [p.detach().clone() for p in policy.parameters()]
     step(torch.optim.SGD(policy.parameters(), lr=1.0))  # no momentum: moves only with a gradient
     assert all(torch.equal(a, b) for a, b in zip(held, policy.parameters(), strict=True))
-
-
-def test_rank_blocks_lowers_the_blocked_action_and_raises_no_allowed_one() -> None:
-    """An unsatisfied hinge pushes the blocked logit down and nothing up: with the best allowed
-    logit in its gradient, every block raised whichever allowed move led at that step
-    (FrozenLake8x8 PG seed 8: UP at cell 18, back where it came from, until the greedy policy
-    looped between two cells)."""
-    policy, _ = favouring(3)
-    config = RunConfig(entropy_coef=0.0)
-    last = [m for m in policy.modules() if isinstance(m, torch.nn.Linear)][-1]
-    with torch.no_grad():
-        leading = int(policy(torch.as_tensor(OBS)[None])[0][:3].argmax())
-    recorded: list[torch.Tensor] = []
-
-    class Recording(torch.optim.SGD):
-        def step(self, closure=None):  # noqa: ANN001, ANN201 - torch's signature
-            recorded.append(last.bias.grad.clone())
-            return super().step(closure)
-
-    optimizer = Recording(policy.parameters(), lr=0.0)
-    _reinforce_update(policy, optimizer, config, [OBS], [0], [[3]], [0.0], [], 0.0, rank=True)
-    (grad,) = recorded
-    assert float(grad[3]) > 0  # descent lowers the blocked logit
-    assert float(grad[leading]) == 0.0  # and does not raise the leading allowed one
