@@ -290,13 +290,13 @@ def fallback(config: RunConfig, memory: OutcomeMemory | None) -> Fallback | None
 
 def block_ranking(config: RunConfig, memory: OutcomeMemory | None) -> Callable[[], bool] | None:
     """`rank_blocks`: whether REINFORCE's next update holds the blocked actions below the allowed
-    ones. `auto`: with active oversight, on a Hybrid, until the memory finds the observations
-    aliased: on an aliased view (Minigrid's egocentric ones) a block of a move in one state also
-    holds the move down in the states that look alike, where it may be the way on (the figures
-    are in `RunConfig.rank_blocks`)."""
+    ones. `auto`: with active oversight, until the memory finds the observations aliased: on an
+    aliased view (Minigrid's egocentric ones) a block of a move in one state also holds the move
+    down in the states that look alike, where it may be the way on (the figures are in
+    `RunConfig.rank_blocks`)."""
     if config.rank_blocks == "on":
         return lambda: True
-    if not config.uses("rank_blocks") or not config.hybrid:
+    if not config.uses("rank_blocks"):
         return None
     aliased = views_aliased(memory)
     return lambda: not aliased()

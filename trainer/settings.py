@@ -240,10 +240,11 @@ class RunConfig:
     """With the action mask: at each step where the overseer blocked an action, REINFORCE also
     holds the blocked action's logit a small margin below the best allowed one (a hinge that
     pushes nothing once it holds), so the greedy policy alone does not propose what it was kept
-    from. `auto`: with active oversight, on a Hybrid, while the observations are not found aliased
-    (`schedule.block_ranking`): it put the policy alone at the goal on GridWorld and FrozenLake8x8
-    Hybrid (10/10 each, against 1/10 and 9/10), cost FrozenLake8x8 PG's shielded controller two
-    seeds, and lowered LavaGapS5's, whose egocentric views are aliased (RESULTS.md)."""
+    from. `auto`: with active oversight, while the observations are not found aliased
+    (`schedule.block_ranking`): it put the policy alone at the goal on GridWorld Hybrid and PG
+    (10/10 each, against 1/10 and 0/10), FrozenLake8x8 Hybrid and PG (10/10 and 9/10, against
+    9/10 and 3/10) and Island PG (10/10, against 4/10), and lowered LavaGapS5's shielded
+    controller, whose egocentric views are aliased (RESULTS.md)."""
     think_ms: float = setting(
         3600.0,
         exposure="cli",

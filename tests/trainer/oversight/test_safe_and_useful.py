@@ -463,20 +463,23 @@ def test_a_state_stood_in_decides_nothing_once_one_move_led_two_ways():
     assert memory.verdict(cell(spec, 11), DOWN) == "hazard"
 
 
-def test_rank_blocks_auto_holds_a_hybrids_blocks_until_the_views_alias():
-    """`rank_blocks` auto: on a Hybrid under active oversight REINFORCE holds the blocked moves
-    below the allowed ones (GridWorld Hybrid, 10 seeds: the policy alone at the goal on 10/10,
-    1/10 without), until a move has led two ways; never for PG or the paper's oversight unless
-    asked for (`on`)."""
+def test_rank_blocks_auto_holds_blocks_under_active_oversight_until_the_views_alias():
+    """`rank_blocks` auto: under active oversight REINFORCE holds the blocked moves below the
+    allowed ones, for a Hybrid and a PG run alike (GridWorld PG + blocker, 10 seeds: the policy
+    alone at the optimum on 10/10, 0/10 without), until a move has led two ways; never for the
+    paper's oversight unless asked for (`on`)."""
     memory, spec = lake8_memory()
-    rank = block_ranking(RunConfig(oversight="active", condition="hybrid-blocker"), memory)
-    assert rank is not None and rank()
-    for condition, oversight in [("pg-blocker", "active"), ("hybrid-blocker", "paper")]:
-        assert block_ranking(RunConfig(oversight=oversight, condition=condition), memory) is None
-    off = RunConfig(oversight="active", condition="hybrid-blocker", rank_blocks="off")
+    ranks = [
+        block_ranking(RunConfig(oversight="active", condition=condition), memory)
+        for condition in ("hybrid-blocker", "pg-blocker")
+    ]
+    assert all(rank is not None and rank() for rank in ranks)
+    paper = RunConfig(oversight="paper", condition="hybrid-blocker")
+    assert block_ranking(paper, memory) is None
+    off = RunConfig(oversight="active", condition="pg-blocker", rank_blocks="off")
     assert block_ranking(off, memory) is None
     memory.observe(cell(spec, 0), RIGHT, cell(spec, 8), False, False)  # RIGHT from 0 led to 1
-    assert memory.aliased and not rank()
+    assert memory.aliased and not any(rank() for rank in ranks if rank is not None)
     on = RunConfig(oversight="paper", condition="pg-blocker", rank_blocks="on")
     rank_on = block_ranking(on, memory)
     assert rank_on is not None and rank_on()
