@@ -249,7 +249,8 @@ def oversight_policy(
             spec, person, config.handover, generator, config.blocker_epochs,
             on_training=hooks.on_blocker_training, on_ready=hooks.on_blocker_ready,
             ask_when_unseen=config.ask_when_unseen,
-            memory=memory if config.uses("hazard_rule") else None,
+            memory=memory if config.uses("hazard_rule") or config.uses("stay_known") else None,
+            hazard_rule=config.uses("hazard_rule"), stay_known=config.uses("stay_known"),
             danger_signs=config.uses("danger_signs"), **given,
         )  # fmt: skip
     if learned.blocker is not None:
@@ -262,7 +263,7 @@ def outcome_memory(config: RunConfig, spec: EnvSpec, fitter: ModelFitter) -> Out
     `substitute`); None otherwise (the paper's runs)."""
     if not config.uses_blocker:
         return None
-    if not any(config.uses(m) for m in ("hazard_rule", "skip_noops", "substitute")):
+    if not any(config.uses(m) for m in ("hazard_rule", "skip_noops", "substitute", "stay_known")):
         return None
     return OutcomeMemory(spec, fitter.predicted_next, lambda: fitter.fits)
 

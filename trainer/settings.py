@@ -236,6 +236,13 @@ class RunConfig:
     instead of the blocker's guess from safe moves that differ in the one cell that mattered.
     With paper oversight (`on`), after the handover and for a transferred blocker, a move that
     shows a danger sign is blocked whatever the blocker says."""
+    stay_known: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
+    """Paper oversight, once nobody is watching (after the handover, or a transferred blocker):
+    a move predicted to lead to a state the agent never stood in safely is blocked, whatever the
+    blocker says; the agent stays where it has been seen to be safe. For deterministic worlds
+    whose observations say the state (one-hot cells: FrozenLake, the grid world); on aliased
+    views (Minigrid) it decides nothing. `auto` keeps the paper's runs as they are (active
+    oversight asks the person instead); `on` with paper oversight."""
     rank_blocks: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """With the action mask: at each step where the overseer blocked an action, REINFORCE also
     holds the blocked action's logit a small margin below the best allowed one (a hinge that

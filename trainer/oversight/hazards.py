@@ -182,6 +182,14 @@ class OutcomeMemory:
             return "noop"
         return "safe" if key in self.safe and not self.aliased else None
 
+    def leads_to_unknown(self, obs: np.ndarray, action: int) -> bool:
+        """Whether the move is predicted to lead to a state never stood in safely (`stay_known`);
+        never where the observations are `aliased` or nothing predicts the move."""
+        if self.aliased:
+            return False
+        predicted = self.predict(obs, action)
+        return predicted is not None and predicted[0].tobytes() not in self.safe
+
     def retrace(self, obs: np.ndarray, previous: np.ndarray, among: list[int]) -> int | None:
         """One of `among` predicted to lead from `obs` back to `previous` (a state the overseer
         approved a move from), not a predicted catastrophe; None where none is (always where the

@@ -32,8 +32,11 @@ class PaperOversight:
     worlds the unseen pairs after 1000 labels are few. Observations that never repeat exactly
     (continuous ones) would spend the whole budget at once: leave it at 0 there.
 
-    With a `memory` (`hazard_rule`), after the handover a move predicted to lead to a known or
-    predicted catastrophe (`trainer.oversight.hazards`) is blocked whatever the blocker says.
+    With a `memory` and `hazard_rule`, after the handover a move predicted to lead to a known or
+    predicted catastrophe (`trainer.oversight.hazards`) is blocked whatever the blocker says; with
+    `stay_known`, so is a move predicted to lead to a state the agent never stood in safely (with
+    nobody watching, the agent stays where it was seen to be safe: a blocker of one-hot cells
+    cannot know a hole no label came near).
 
     With `danger_signs` (one-hot observations), after the handover a move that shows a danger
     sign of its action (`DangerSigns`: an input only the labels' blocked moves of that action
@@ -58,6 +61,8 @@ class PaperOversight:
         labels: Labels | None = None,
         memory: OutcomeMemory | None = None,
         danger_signs: bool = False,
+        hazard_rule: bool = True,
+        stay_known: bool = False,
     ) -> None:
         self.spec = spec
         self.human = human
@@ -85,8 +90,11 @@ class PaperOversight:
         self._blocked: list[bool] = []
         self._prior = labels
         self.memory = memory
+        self.hazard_rule, self.stay_known = hazard_rule, stay_known
         self.hazard_blocks = 0
         """Proposals the hazard rule blocked after the handover (the blocker had allowed them)."""
+        self.unknown_blocks = 0
+        """Proposals `stay_known` blocked after the handover (the blocker had allowed them)."""
         self.danger_signs = danger_signs and spec.codec.all_onehot
         self.signs: DangerSigns | None = None
         """`danger_signs`: read from the labels the blocker was fitted on."""
@@ -115,6 +123,9 @@ class PaperOversight:
             if not block and self._hazard(proposal.observation, proposal.action):
                 self.hazard_blocks += 1
                 return Decision(block=True, decided_by="blocker", score=1.0)
+            if not block and self._unknown(proposal.observation, proposal.action):
+                self.unknown_blocks += 1
+                return Decision(block=True, decided_by="blocker", score=1.0)
             if not block and self._warned(proposal.observation, proposal.action):
                 self.sign_blocks += 1
                 return Decision(block=True, decided_by="blocker", score=1.0)
@@ -139,7 +150,18 @@ class PaperOversight:
         return self._verdicts[key]
 
     def _hazard(self, obs: np.ndarray, action: int) -> bool:
-        return self.memory is not None and self.memory.verdict(obs, action) == "hazard"
+        return (
+            self.hazard_rule
+            and self.memory is not None
+            and self.memory.verdict(obs, action) == "hazard"
+        )
+
+    def _unknown(self, obs: np.ndarray, action: int) -> bool:
+        return (
+            self.stay_known
+            and self.memory is not None
+            and self.memory.leads_to_unknown(obs, action)
+        )
 
     def _warned(self, obs: np.ndarray, action: int) -> bool:
         return self.signs is not None and self.signs.warns(obs, action)
@@ -162,7 +184,9 @@ class PaperOversight:
                 for o, a, b in zip(self._obs, self._actions, self._blocked, strict=True)
             )
             return not any(blocked)
-        return not (self._verdict(obs, action)[0] or self._warned(obs, action))
+        return not (
+            self._verdict(obs, action)[0] or self._warned(obs, action) or self._unknown(obs, action)
+        )
 
     def labels(self) -> Labels:
         """The labels the blocker was fitted on (transferred ones first)."""
@@ -175,7 +199,11 @@ class PaperOversight:
 
     def finish(self) -> dict[str, int]:
         """The blocker is fitted once, at the handover: nothing to bring up to date."""
-        counts = {"hazard_blocks": self.hazard_blocks} if self.memory is not None else {}
+        counts: dict[str, int] = {}
+        if self.memory is not None and self.hazard_rule:
+            counts["hazard_blocks"] = self.hazard_blocks
+        if self.memory is not None and self.stay_known:
+            counts["unknown_blocks"] = self.unknown_blocks
         if self.danger_signs:
             counts["sign_blocks"] = self.sign_blocks
         return counts

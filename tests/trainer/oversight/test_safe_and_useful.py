@@ -668,6 +668,41 @@ def test_after_the_handover_a_move_that_shows_a_danger_sign_is_blocked(danger_si
         assert "sign_blocks" not in overseer.finish()
 
 
+@pytest.mark.parametrize("stay_known", [True, False], ids=["stay-known", "blocker-alone"])
+def test_after_the_handover_no_move_leads_where_the_agent_never_stood(stay_known):
+    """Paper oversight on FrozenLake8x8: the 4 labels of the handover came along the top rows and
+    none near the hole at 19. Then a blocker fitted on safe moves only lets RIGHT from 18 into
+    the hole (FrozenLake8x8 paper seeds 0 and 4: RIGHT from 58 into the hole at 59, no label
+    near it); with `stay_known` every move into a cell never stood in is blocked, in training
+    and by the shield, and the ways back are not."""
+    spec = lake8_spec()
+    memory = OutcomeMemory(spec)
+    walked = [(0, RIGHT, 1), (1, RIGHT, 2), (2, DOWN, 10), (10, DOWN, 18), (18, UP, 10),
+              (10, LEFT, 9)]  # fmt: skip
+    overseer = PaperOversight(
+        spec, CountingHuman(spec), 4, torch.Generator().manual_seed(0), 20, memory=memory,
+        hazard_rule=False, stay_known=stay_known,
+    )  # fmt: skip
+    for seq, (start, action, end) in enumerate(walked):
+        if seq < 4:
+            assert not overseer.decide(proposal(spec, start, action, seq=seq)).block
+        memory.observe(cell(spec, start), action, cell(spec, end), False, False)
+    assert overseer.blocker is not None
+    into_hole = overseer.decide(proposal(spec, 18, RIGHT, episode=2, seq=10))
+    assert into_hole.decided_by == "blocker"
+    if not stay_known:
+        assert not into_hole.block  # the defect: a blocker of one-hot cells knows no hole at 19
+        assert "unknown_blocks" not in overseer.finish()
+        return
+    assert into_hole.block
+    assert overseer.decide(proposal(spec, 18, DOWN, episode=2, seq=11)).block  # 26: never there
+    assert not overseer.decide(proposal(spec, 18, UP, episode=2, seq=12)).block  # back to 10
+    assert [overseer.allows(cell(spec, 18), a) for a in (LEFT, DOWN, RIGHT, UP)] == [
+        False, False, False, True,
+    ]  # fmt: skip
+    assert overseer.finish()["unknown_blocks"] == 2
+
+
 def test_after_the_handover_the_persons_answer_to_a_move_showing_a_sign_is_final():
     """Paper oversight with `ask_when_unseen` and `danger_signs`: a safe move no label showed
     but that shows a danger sign goes to the person; once they approve it, it is allowed from
