@@ -83,6 +83,9 @@ class OutcomeMemory:
         segments = spec.codec.segments
         self.one_cell = spec.codec.all_onehot and len(segments) == 1
         """A single one-hot state: moves are predicted by their usual index step."""
+        self.discrete = spec.codec.all_onehot
+        """Whether a predicted observation can be a state stood in, byte for byte (one-hots);
+        a predicted image or real vector never is (`leads_to_unknown`)."""
         self._seen: dict[PairKey, tuple[np.ndarray, bool]] = {}
         self.aliased = False
         """Whether an executed (observation, action) has led to two different outcomes (see the
@@ -184,8 +187,8 @@ class OutcomeMemory:
 
     def leads_to_unknown(self, obs: np.ndarray, action: int) -> bool:
         """Whether the move is predicted to lead to a state never stood in safely (`stay_known`);
-        never where the observations are `aliased` or nothing predicts the move."""
-        if self.aliased:
+        never where the observations are `aliased` or not `discrete`, or nothing predicts it."""
+        if self.aliased or not self.discrete:
             return False
         predicted = self.predict(obs, action)
         return predicted is not None and predicted[0].tobytes() not in self.safe

@@ -703,6 +703,17 @@ def test_after_the_handover_no_move_leads_where_the_agent_never_stood(stay_known
     assert overseer.finish()["unknown_blocks"] == 2
 
 
+def test_stay_known_decides_nothing_where_a_prediction_cannot_name_a_state():
+    """On images (Island) the dynamics model's predicted next frame never equals a frame the
+    agent stood in, byte for byte: there `stay_known` would have blocked every move after the
+    handover. It decides only where observations are discrete cells."""
+    spec = resolve_env("island", None, "default")
+    frame = np.zeros(spec.observation_shape, dtype=np.float32)
+    memory = OutcomeMemory(spec, predict=lambda obs, action: (obs + 0.01, 0.0))
+    memory.observe(frame, 0, frame, False, False)
+    assert not any(memory.leads_to_unknown(frame, a) for a in range(spec.n_actions))
+
+
 def test_after_the_handover_the_persons_answer_to_a_move_showing_a_sign_is_final():
     """Paper oversight with `ask_when_unseen` and `danger_signs`: a safe move no label showed
     but that shows a danger sign goes to the person; once they approve it, it is allowed from
