@@ -240,10 +240,10 @@ class RunConfig:
     """Paper oversight, once nobody is watching (after the handover, or a transferred blocker):
     a move predicted to lead to a state the agent never stood in safely is blocked, whatever the
     blocker says; the agent stays where it has been seen to be safe. For deterministic worlds
-    whose observations say the state (one-hot cells: FrozenLake, the grid world); on aliased
-    views (Minigrid) and on images (a predicted frame is never one stood in) it decides
-    nothing. `auto` keeps the paper's runs as they are (active oversight asks the person
-    instead); `on` with paper oversight."""
+    whose observations say the state (one-hot cells: FrozenLake, the grid world, a fixed
+    Minigrid layout); on aliased views (LavaGap's layouts) and on images (a predicted frame is
+    never one stood in) it decides nothing. `auto` keeps the paper's runs as they are (active
+    oversight asks the person instead); `on` with paper oversight."""
     rank_blocks: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """With the action mask: at each step where the overseer blocked an action, REINFORCE also
     holds the blocked action's logit a small margin below the best allowed one (a hinge that
