@@ -249,8 +249,8 @@ def oversight_policy(
             spec, person, config.handover, generator, config.blocker_epochs,
             on_training=hooks.on_blocker_training, on_ready=hooks.on_blocker_ready,
             ask_when_unseen=config.ask_when_unseen,
-            memory=memory if config.uses("hazard_rule") or config.uses("stay_known") else None,
-            hazard_rule=config.uses("hazard_rule"), stay_known=config.uses("stay_known"),
+            memory=memory, hazard_rule=config.uses("hazard_rule"),
+            stay_known=config.uses("stay_known"),
             danger_signs=config.uses("danger_signs"), **given,
         )  # fmt: skip
     if learned.blocker is not None:

@@ -306,5 +306,6 @@ def _local_oversight(spec: EnvSpec, config: RunConfig, overseer: object) -> Loca
         policy = PaperOversight(
             spec, human, config.handover, generator, config.blocker_epochs,
             ask_when_unseen=config.ask_when_unseen, memory=memory,
+            hazard_rule=memory is not None,
         )  # fmt: skip
     return LocalOversight(spec, policy, None, memory)

@@ -61,7 +61,7 @@ class PaperOversight:
         labels: Labels | None = None,
         memory: OutcomeMemory | None = None,
         danger_signs: bool = False,
-        hazard_rule: bool = True,
+        hazard_rule: bool = False,
         stay_known: bool = False,
     ) -> None:
         self.spec = spec
