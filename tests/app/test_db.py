@@ -122,13 +122,18 @@ def _commit_rows(sqlite_url: str, n: int) -> None:
 
 def _rows_in_the_file(sqlite_url: str) -> int:
     """Rows of `wal_probe` in the database file itself, the write-ahead log unread: what a
-    checkpoint has copied there."""
+    checkpoint has copied there; -1 while a checkpoint is copying pages in (an immutable read
+    takes no lock, so it can see the file half written: "database disk image is malformed",
+    once in a full suite under load)."""
     path = sqlite_url.removeprefix("sqlite:///")
     with closing(sqlite3.connect(f"file:{path}?immutable=1", uri=True)) as file_only:
-        found = file_only.execute("SELECT name FROM sqlite_master WHERE name = 'wal_probe'")
-        if found.fetchone() is None:
-            return 0
-        return file_only.execute("SELECT count(*) FROM wal_probe").fetchone()[0]
+        try:
+            found = file_only.execute("SELECT name FROM sqlite_master WHERE name = 'wal_probe'")
+            if found.fetchone() is None:
+                return 0
+            return file_only.execute("SELECT count(*) FROM wal_probe").fetchone()[0]
+        except sqlite3.DatabaseError:
+            return -1
 
 
 def test_a_commit_never_runs_a_checkpoint_the_checkpointer_thread_does(sqlite_url: str) -> None:
