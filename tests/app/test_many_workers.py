@@ -60,20 +60,29 @@ def test_killed_workers_lose_nothing_and_no_run_has_two_holders(server: LiveServ
 def test_one_worker_command_drives_n_runs_at_once(server: LiveServer) -> None:
     """`overseer worker --concurrency 2`: two runs held at once by two workers of one command;
     SIGTERM stops both, and their runs go back to the queue at once (no lease to wait out)."""
-    command = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "worker", "--concurrency", "2"],
-        env=server.env(), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+    log = server.tmp / "worker_command.log"
+    with log.open("w") as out:
+        command = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "worker", "--concurrency", "2"],
+            env=server.env(), cwd=REPO, stdout=subprocess.DEVNULL, stderr=out,
+        )  # fmt: skip
     try:
         with server.client() as admin:
             body = {"env": "gridworld", "condition": "hybrid-blocker", "handover": 50, **SHORT}
             ids = [admin.post("/api/runs", json={**body, "seed": s}).json()["id"] for s in (0, 1)]
+            seen: list[tuple[str, str | None]] = []
 
             def both_waiting() -> list[dict] | None:
                 runs = [admin.get(f"/api/runs/{i}").json() for i in ids]
+                seen[:] = [(r["status"], r["worker_id"]) for r in runs]
                 return runs if all(r["status"] == "waiting_for_human" for r in runs) else None
 
-            runs = wait_for(both_waiting, timeout=120, what="both runs waiting for a person")
+            # The workers run at nice 10 (`WORKER_NICE`): beside two busy processes of normal
+            # priority a run took 96-134 s of wall to its first proposal, on 4 s of CPU.
+            try:
+                runs = wait_for(both_waiting, timeout=300, what="both runs waiting for a person")
+            except AssertionError as exc:  # what the runs and the command said, for the reader
+                raise AssertionError(f"{exc}; runs {seen}; the log:\n{log.read_text()}") from None
             assert len({run["worker_id"] for run in runs}) == 2
             command.send_signal(signal.SIGTERM)
             assert command.wait(30) == 0
