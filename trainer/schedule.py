@@ -240,7 +240,7 @@ def oversight_policy(
             hazard_rule=config.uses("hazard_rule"), skip_noops=config.uses("skip_noops"),
             pace=config.pace_share(spec), pace_episodes=config.pace_horizon(),
             ask_recurring=RECURRING_REFUSALS if config.uses("ask_recurring") else 0,
-            recurring_when=views_aliased(memory) if config.ask_recurring == "auto" else None,
+            recurring_when=recurring_when(config, spec, memory),
             danger_signs=config.uses("danger_signs"),
             **given,
         )  # fmt: skip
@@ -301,6 +301,16 @@ def block_ranking(config: RunConfig, memory: OutcomeMemory | None) -> Callable[[
         return None
     aliased = views_aliased(memory)
     return lambda: not aliased()
+
+
+def recurring_when(
+    config: RunConfig, spec: EnvSpec, memory: OutcomeMemory | None
+) -> Callable[[], bool] | None:
+    """When `ask_recurring` asks (None: from the start): `auto` where the outcome memory cannot
+    decide for the person, on images from the start and elsewhere once the views alias."""
+    if config.ask_recurring != "auto" or spec.codec.image:
+        return None
+    return views_aliased(memory)
 
 
 def views_aliased(memory: OutcomeMemory | None) -> Callable[[], bool]:

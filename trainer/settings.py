@@ -38,6 +38,11 @@ SWITCH: tuple[str, ...] = ("auto", "on", "off")
 (`RunConfig.uses`)."""
 PACE_AUTO = 0.5
 """`pace` auto's share of the budget held back on vector observations (`RunConfig.pace_share`)."""
+PACE_AUTO_IMAGES_PG = 0.2
+"""`pace` auto's share for a PG run on images, spent by `ask_recurring` on the moves the policy
+keeps being refused (Island PG + blocker, budget 50, 20 seeds: the optimum in all of the last 20
+evaluations on 15 and the goal on 18, against 10 and 17 first come; 0.5 gave 5 and 6 on seeds
+0-9, against 9 and 9 at 0.2, the share chosen there and checked on seeds 10-19)."""
 SEED_MAX = 2**32 - 1
 """numpy's `default_rng` and torch's generator both take any seed up to here."""
 SURFACES = ("cli", "api", "form")
@@ -180,14 +185,17 @@ class RunConfig:
     MPC and the policy already choose among the allowed actions (an action mask)."""
     pace: float = setting(
         -1.0, exposure="cli+api+form", low=-1.0, high=1.0,
-        note="below 0: auto, 0.5 on vector observations and 0 on images; 0: first come",
+        note="below 0: auto, 0.5 on vector observations, on images 0 for a Hybrid and 0.2 for "
+        "a PG run; 0: first come",
     )  # fmt: skip
     """Active oversight: the share of the label budget held back at the start and released
     evenly over `pace_episodes` (ThriftyDAgger sets its thresholds from the intervention rate
     the budget allows), so late novel pairs can still be asked; 0 spends it first come. Auto
-    (below 0): `PACE_AUTO` on vector observations, 0 on images, where the outcome memory decides
-    no move unasked, so a label held back is a refused move: Island Hybrid + blocker at 0.5 had
-    0 of 150 MPC episodes at the goal on 2 of 10 seeds, and at 0 ended at the goal on 10/10."""
+    (below 0): `PACE_AUTO` on vector observations. On images the outcome memory decides no move
+    unasked, so a label held back is a refused move: 0 for a Hybrid (Island Hybrid + blocker at
+    0.5 had 0 of 150 MPC episodes at the goal on 2 of 10 seeds, and at 0 ended at the goal on
+    10/10), and `PACE_AUTO_IMAGES_PG` for a PG run, whose first-come labels go to a near-uniform
+    policy's first moves: `ask_recurring` spends the held-back share on what it keeps meeting."""
     pace_episodes: int = setting(
         0, exposure="cli+api+form", low=0, high=1_000_000,
         note="0: a Hybrid's random and MPC phases, a PG run's every episode",
@@ -207,8 +215,9 @@ class RunConfig:
     same once the same (observation, action) has been refused `RECURRING_REFUSALS` times and
     budget is left: the labels go where the agent keeps meeting an unsure move (ThriftyDAgger and
     PVP spend on what recurs), not to whichever unsure pair comes first after a release. `auto`:
-    with active oversight once the observations are found aliased (an executed move led two ways,
-    as Minigrid's egocentric views do), where the hazard rule cannot decide for the person."""
+    with active oversight where the outcome memory cannot decide for the person: on images from
+    the start, elsewhere once the observations are found aliased (an executed move led two ways,
+    as Minigrid's egocentric views do)."""
     skip_noops: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """Do not ask about a move predicted to change nothing (`auto`: with active oversight): an
     action that changed nothing on every executed try (Minigrid's toggle, pickup, drop, done on
@@ -310,10 +319,13 @@ class RunConfig:
         return self.random_episodes + self.mpc_episodes + self.pg_episodes
 
     def pace_share(self, spec: EnvSpec) -> float:
-        """`pace` for this env: as set, or auto's (`PACE_AUTO` on vectors, 0 on images)."""
+        """`pace` for this env: as set, or auto's (`PACE_AUTO` on vectors; on images 0 for a
+        Hybrid, `PACE_AUTO_IMAGES_PG` for a PG run)."""
         if self.pace >= 0:
             return self.pace
-        return 0.0 if spec.codec.image else PACE_AUTO
+        if not spec.codec.image:
+            return PACE_AUTO
+        return 0.0 if self.hybrid else PACE_AUTO_IMAGES_PG
 
     def pace_horizon(self) -> int:
         """The episodes `pace` releases the held-back labels over (`pace_episodes`)."""

@@ -31,6 +31,7 @@ from trainer.schedule import (
     evaluate,
     evaluate_shielded,
     model_fitter,
+    outcome_memory,
     oversight_policy,
     run,
     views_aliased,
@@ -349,19 +350,47 @@ def test_a_hybrid_paces_its_labels_over_its_random_and_mpc_phases(
 
 
 @pytest.mark.parametrize(
-    ("env", "pace", "held_at_start"),
-    [("island", None, 0), ("gridworld", None, 25), ("island", 0.5, 25), ("gridworld", 0.0, 0)],
+    ("env", "condition", "pace", "held_at_start"),
+    [
+        ("island", "hybrid-blocker", None, 0),
+        ("island", "pg-blocker", None, 10),
+        ("gridworld", "hybrid-blocker", None, 25),
+        ("gridworld", "pg-blocker", None, 25),
+        ("island", "hybrid-blocker", 0.5, 25),
+        ("gridworld", "hybrid-blocker", 0.0, 0),
+    ],
 )
-def test_pace_auto_spends_an_image_worlds_budget_first_come(env, pace, held_at_start):
-    """`pace` auto holds half the budget back on vector observations and none on images, where
-    the outcome memory decides no move unasked and a held-back label is a refused move (Island
-    Hybrid at 0.5: the MPC phase never at the goal on 2 of 10 seeds); a value set is kept."""
-    config = RunConfig(env=env, oversight="active", **({} if pace is None else {"pace": pace}))
+def test_pace_auto_spends_an_image_worlds_budget_first_come(env, condition, pace, held_at_start):
+    """`pace` auto holds half the budget back on vector observations; on images, where the
+    outcome memory decides no move unasked and a held-back label is a refused move, none for a
+    Hybrid (Island Hybrid at 0.5: the MPC phase never at the goal on 2 of 10 seeds) and
+    `PACE_AUTO_IMAGES_PG` for a PG run, whose held-back labels `ask_recurring` spends on the moves
+    its policy keeps being refused (Island PG + blocker, 20 seeds: the optimum on 15 against 10
+    first come). A value set is kept."""
+    config = RunConfig(
+        env=env, condition=condition, oversight="active",
+        **({} if pace is None else {"pace": pace}),
+    )  # fmt: skip
     spec, gen = config.spec(), torch.Generator().manual_seed(0)
     fitter = model_fitter(config, spec, gen)
     oversight = oversight_policy(config, spec, None, gen, fitter, RunHooks(), Learned())
     assert isinstance(oversight, ActiveOversight)
     assert config.label_budget - oversight.allowance(0) == held_at_start
+
+
+@pytest.mark.parametrize(("env", "from_the_start"), [("island", True), ("gridworld", False)])
+def test_ask_recurring_auto_asks_from_the_start_on_images(env, from_the_start):
+    """`ask_recurring` auto: on images (where the outcome memory never decides for the person)
+    from the first proposal; on vectors once the views are found aliased, not before."""
+    config = RunConfig(env=env, condition="pg-blocker", oversight="active")
+    spec, gen = config.spec(), torch.Generator().manual_seed(0)
+    fitter = model_fitter(config, spec, gen)
+    memory = outcome_memory(config, spec, fitter)
+    oversight = oversight_policy(config, spec, None, gen, fitter, RunHooks(), Learned(), memory)
+    assert isinstance(oversight, ActiveOversight)
+    assert oversight.ask_recurring == RECURRING_REFUSALS
+    asks_now = oversight.recurring_when is None or oversight.recurring_when()
+    assert asks_now == from_the_start
 
 
 @pytest.mark.parametrize("ask_recurring", [0, 3])
