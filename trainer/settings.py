@@ -185,8 +185,8 @@ class RunConfig:
     MPC and the policy already choose among the allowed actions (an action mask)."""
     pace: float = setting(
         -1.0, exposure="cli+api+form", low=-1.0, high=1.0,
-        note="below 0: auto, 0.5 on vector observations, on images 0 for a Hybrid and 0.2 for "
-        "a PG run; 0: first come",
+        note=f"below 0: auto, {PACE_AUTO} on vector observations, on images 0 for a Hybrid and "
+        f"{PACE_AUTO_IMAGES_PG} for a PG run; 0: first come",
     )  # fmt: skip
     """Active oversight: the share of the label budget held back at the start and released
     evenly over `pace_episodes` (ThriftyDAgger sets its thresholds from the intervention rate
