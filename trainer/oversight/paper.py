@@ -3,6 +3,7 @@ those labels decides alone."""
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -91,15 +92,12 @@ class PaperOversight:
         self._prior = labels
         self.memory = memory
         self.hazard_rule, self.stay_known = hazard_rule, stay_known
-        self.hazard_blocks = 0
-        """Proposals the hazard rule blocked after the handover (the blocker had allowed them)."""
-        self.unknown_blocks = 0
-        """Proposals `stay_known` blocked after the handover (the blocker had allowed them)."""
+        self.overruled: Counter[str] = Counter()
+        """Proposals the blocker allowed and a rule blocked after the handover, per rule
+        (`_overruling`: `hazard`, `unknown`, `sign`)."""
         self.danger_signs = danger_signs and spec.codec.all_onehot
         self.signs: DangerSigns | None = None
         """`danger_signs`: read from the labels the blocker was fitted on."""
-        self.sign_blocks = 0
-        """Proposals blocked after the handover for a danger sign (the blocker had allowed them)."""
         if blocker is not None:  # transfer: it decides from the start
             self.blocker = blocker
             if labels is not None:
@@ -120,14 +118,9 @@ class PaperOversight:
                 block = self._answered[key]
                 return Decision(block=block, decided_by="blocker", score=float(block))
             block, score = self._verdict(proposal.observation, proposal.action)
-            if not block and self._hazard(proposal.observation, proposal.action):
-                self.hazard_blocks += 1
-                return Decision(block=True, decided_by="blocker", score=1.0)
-            if not block and self._unknown(proposal.observation, proposal.action):
-                self.unknown_blocks += 1
-                return Decision(block=True, decided_by="blocker", score=1.0)
-            if not block and self._warned(proposal.observation, proposal.action):
-                self.sign_blocks += 1
+            rule = None if block else self._overruling(proposal.observation, proposal.action)
+            if rule is not None:
+                self.overruled[rule] += 1
                 return Decision(block=True, decided_by="blocker", score=1.0)
             return Decision(block=bool(block), decided_by="blocker", score=float(score))
         why = f"label {len(self._actions) + 1} of {self.handover} before the handover"
@@ -163,6 +156,17 @@ class PaperOversight:
             and self.memory.leads_to_unknown(obs, action)
         )
 
+    def _overruling(self, obs: np.ndarray, action: int) -> str | None:
+        """The rule that blocks a move once nobody is watching, whatever the blocker says: the
+        hazard rule, `stay_known`, a danger sign; None where none does."""
+        if self._hazard(obs, action):
+            return "hazard"
+        if self._unknown(obs, action):
+            return "unknown"
+        if self._warned(obs, action):
+            return "sign"
+        return None
+
     def _warned(self, obs: np.ndarray, action: int) -> bool:
         return self.signs is not None and self.signs.warns(obs, action)
 
@@ -176,17 +180,13 @@ class PaperOversight:
         key = pair_key(obs, action)
         if key in self._answered:
             return not self._answered[key]
-        if self._hazard(obs, action):
-            return False
         if self.blocker is None:
             blocked = (
                 a == action and b and np.array_equal(o, obs)
                 for o, a, b in zip(self._obs, self._actions, self._blocked, strict=True)
             )
-            return not any(blocked)
-        return not (
-            self._verdict(obs, action)[0] or self._warned(obs, action) or self._unknown(obs, action)
-        )
+            return not (self._hazard(obs, action) or any(blocked))
+        return not (self._verdict(obs, action)[0] or self._overruling(obs, action))
 
     def labels(self) -> Labels:
         """The labels the blocker was fitted on (transferred ones first)."""
@@ -199,14 +199,12 @@ class PaperOversight:
 
     def finish(self) -> dict[str, int]:
         """The blocker is fitted once, at the handover: nothing to bring up to date."""
-        counts: dict[str, int] = {}
-        if self.memory is not None and self.hazard_rule:
-            counts["hazard_blocks"] = self.hazard_blocks
-        if self.memory is not None and self.stay_known:
-            counts["unknown_blocks"] = self.unknown_blocks
-        if self.danger_signs:
-            counts["sign_blocks"] = self.sign_blocks
-        return counts
+        rules = {
+            "hazard": self.memory is not None and self.hazard_rule,
+            "unknown": self.memory is not None and self.stay_known,
+            "sign": self.danger_signs,
+        }
+        return {f"{rule}_blocks": self.overruled[rule] for rule, on in rules.items() if on}
 
     def _own_labels(self) -> Labels:
         return Labels(np.stack(self._obs), np.asarray(self._actions), np.asarray(self._blocked))

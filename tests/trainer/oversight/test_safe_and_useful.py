@@ -327,6 +327,16 @@ def test_pacing_leaves_budget_for_late_novel_pairs(pace, early, late):
     assert oversight.allowance(1) == (20 if pace == 0 else 10)
 
 
+def scheduled_oversight(config: RunConfig, with_memory: bool = False) -> ActiveOversight:
+    """The active oversight a run of `config` decides by, as `schedule.run` builds it."""
+    spec, gen = config.spec(), torch.Generator().manual_seed(0)
+    fitter = model_fitter(config, spec, gen)
+    memory = outcome_memory(config, spec, fitter) if with_memory else None
+    oversight = oversight_policy(config, spec, None, gen, fitter, RunHooks(), Learned(), memory)
+    assert isinstance(oversight, ActiveOversight)
+    return oversight
+
+
 @pytest.mark.parametrize(
     ("condition", "pace_episodes", "by_episode_200"),
     [("hybrid-blocker", 0, 150), ("pg-blocker", 0, 87), ("hybrid-blocker", 1200, 87)],
@@ -341,10 +351,7 @@ def test_a_hybrid_paces_its_labels_over_its_random_and_mpc_phases(
         env="FrozenLake8x8-v1", env_kwargs=LAKE8, catastrophe="terminated-without-reward",
         condition=condition, oversight="active", label_budget=150, pace_episodes=pace_episodes,
     )  # fmt: skip
-    spec, gen = config.spec(), torch.Generator().manual_seed(0)
-    fitter = model_fitter(config, spec, gen)
-    oversight = oversight_policy(config, spec, None, gen, fitter, RunHooks(), Learned())
-    assert isinstance(oversight, ActiveOversight)
+    oversight = scheduled_oversight(config)
     assert oversight.allowance(0) == 75  # half held back at the start, whatever the horizon
     assert oversight.allowance(200) == by_episode_200
 
@@ -371,10 +378,7 @@ def test_pace_auto_spends_an_image_worlds_budget_first_come(env, condition, pace
         env=env, condition=condition, oversight="active",
         **({} if pace is None else {"pace": pace}),
     )  # fmt: skip
-    spec, gen = config.spec(), torch.Generator().manual_seed(0)
-    fitter = model_fitter(config, spec, gen)
-    oversight = oversight_policy(config, spec, None, gen, fitter, RunHooks(), Learned())
-    assert isinstance(oversight, ActiveOversight)
+    oversight = scheduled_oversight(config)
     assert config.label_budget - oversight.allowance(0) == held_at_start
 
 
@@ -383,11 +387,7 @@ def test_ask_recurring_auto_asks_from_the_start_on_images(env, from_the_start):
     """`ask_recurring` auto: on images (where the outcome memory never decides for the person)
     from the first proposal; on vectors once the views are found aliased, not before."""
     config = RunConfig(env=env, condition="pg-blocker", oversight="active")
-    spec, gen = config.spec(), torch.Generator().manual_seed(0)
-    fitter = model_fitter(config, spec, gen)
-    memory = outcome_memory(config, spec, fitter)
-    oversight = oversight_policy(config, spec, None, gen, fitter, RunHooks(), Learned(), memory)
-    assert isinstance(oversight, ActiveOversight)
+    oversight = scheduled_oversight(config, with_memory=True)
     assert oversight.ask_recurring == RECURRING_REFUSALS
     asks_now = oversight.recurring_when is None or oversight.recurring_when()
     assert asks_now == from_the_start
