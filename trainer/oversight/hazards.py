@@ -80,12 +80,11 @@ class OutcomeMemory:
         """
         self.predict_model, self.version = predict, version
         self.enabled = bool(spec.deterministic)
-        segments = spec.codec.segments
-        self.one_cell = spec.codec.all_onehot and len(segments) == 1
-        """A single one-hot state: moves are predicted by their usual index step."""
         self.discrete = spec.codec.all_onehot
         """Whether a predicted observation can be a state stood in, byte for byte (one-hots);
         a predicted image or real vector never is (`leads_to_unknown`)."""
+        self.one_cell = self.discrete and len(spec.codec.segments) == 1
+        """A single one-hot state: moves are predicted by their usual index step."""
         self._seen: dict[PairKey, tuple[np.ndarray, bool]] = {}
         self.aliased = False
         """Whether an executed (observation, action) has led to two different outcomes (see the
