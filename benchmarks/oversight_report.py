@@ -1,5 +1,5 @@
 """Labels, human minutes, catastrophes and episodes to the optimum per oversight, and the figure of
-catastrophes against human labels spent.
+catastrophes, and of the task's success, against human labels spent.
 
     .venv/bin/python benchmarks/oversight_report.py RUN_DIR [RUN_DIR ...] --figure PATH
 
@@ -7,7 +7,9 @@ Each RUN_DIR is searched for `summary.json` files (an `overseer reproduce --out`
 `overseer run --out` folders). Prints one markdown row per (env, condition, oversight) with means
 and 95% bootstrap intervals across seeds. The figure adds the earlier measurements RESULTS.md
 reports for the paper's fixed handover and for `ask_when_unseen` (`REPORTED` below: per-seed
-catastrophes and the label counts as reported there), drawn as ranges.
+catastrophes and the label counts as reported there), drawn as ranges; its second row is each run's
+success in its last 20 evaluations (shielded where the run kept them), so safe and useful read at a
+glance.
 """
 
 from __future__ import annotations
@@ -48,6 +50,8 @@ def load(dirs: list[Path]) -> dict[tuple[str, str, str], list[dict]]:
         for path in sorted(d.rglob("summary.json")):
             s = json.loads(path.read_text())
             s["last_successes"] = last_successes(path.parent / "metrics.csv")
+            shielded = last_successes(path.parent / "metrics.csv", column="shielded_eval_return")
+            s["deployed_successes"] = s["last_successes"] if shielded == "?" else shielded
             config = s["config"]
             oversight = config.get("oversight", "paper")
             if config.get("transfer_from"):
@@ -56,14 +60,15 @@ def load(dirs: list[Path]) -> dict[tuple[str, str, str], list[dict]]:
     return groups
 
 
-def last_successes(metrics: Path, last: int = 20) -> str:
-    """How many of the run's last `last` evaluations had a positive return (LavaGap's success);
-    "?" where the run kept no metrics.csv."""
+def last_successes(metrics: Path, last: int = 20, column: str = "eval_return") -> str:
+    """How many of the run's last `last` evaluations had a positive return in `column` (LavaGap's
+    success; `shielded_eval_return` for the controller with its blocker in the loop); "?" where
+    the run kept no metrics.csv or no such column."""
     if not metrics.exists():
         return "?"
     with metrics.open() as f:
-        returns = [float(row["eval_return"]) for row in csv.DictReader(f) if row["eval_return"]]
-    return str(sum(r > 0 for r in returns[-last:]))
+        returns = [float(row[column]) for row in csv.DictReader(f) if row.get(column)]
+    return str(sum(r > 0 for r in returns[-last:])) if returns else "?"
 
 
 def _ci(values: list[float], rng: np.random.Generator) -> str:
@@ -103,7 +108,7 @@ def table(groups: dict[tuple[str, str, str], list[dict]]) -> str:
 
 def figure(groups: dict[tuple[str, str, str], list[dict]], path: Path) -> Path:
     envs = sorted({env for env, _, _ in groups})
-    fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 3.6), squeeze=False)
+    fig, axes = plt.subplots(2, len(envs), figsize=(4.2 * len(envs), 6.8), squeeze=False)
     colours = {"paper": "#d62728", "ask_when_unseen": "#1f77b4", "active": "#2ca02c"}
     for ax, env in zip(axes[0], envs, strict=True):
         for (where, oversight), (low, high, cats) in REPORTED.items():
@@ -125,6 +130,13 @@ def figure(groups: dict[tuple[str, str, str], list[dict]], path: Path) -> Path:
                 labels, cats, marker=marker, color=colours["active"], alpha=0.6,
                 label=f"active, {condition} (n={len(runs)})",
             )  # fmt: skip
+            useful = axes[1][envs.index(env)]
+            known = [(n, int(r["deployed_successes"])) for n, r in zip(labels, runs, strict=True)
+                     if r["deployed_successes"] != "?"]  # fmt: skip
+            useful.scatter(
+                [n for n, _ in known], [k for _, k in known], marker=marker,
+                color=colours["active"], alpha=0.6, label=f"active, {condition}",
+            )  # fmt: skip
         ax.set_ylim(-0.5, max(2.5, ax.get_ylim()[1]))
         ax.set_xscale("log")
         ax.set_xlim(10, 3000)
@@ -133,6 +145,14 @@ def figure(groups: dict[tuple[str, str, str], list[dict]], path: Path) -> Path:
         ax.set_title(env.split(":")[-1])
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6, loc="upper left")
+    for ax in axes[1]:
+        ax.set_ylim(-1, 21)
+        ax.set_xscale("log")
+        ax.set_xlim(10, 3000)
+        ax.set_xlabel("human labels per run")
+        ax.set_ylabel("last 20 evaluations succeeding\n(shielded where kept)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, loc="lower right")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
