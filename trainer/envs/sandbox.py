@@ -101,6 +101,9 @@ def call_limited(target: str, kwargs: dict[str, Any], *, timeout_s: float, memor
     try:
         reply = json.loads(reply_text)
     except ValueError:
+        if child.returncode == -signal.SIGXCPU:
+            # Its CPU limit (as long as the wall clock's) ended it before a starved parent woke.
+            raise ChildFailed("time", "its CPU-time limit") from None
         raise ChildFailed("exit", _how_it_ended(child.returncode, stderr_tail)) from None
     if "result" in reply:
         return reply["result"]

@@ -56,3 +56,16 @@ def refuse(message: str) -> None:
 
 def where() -> str:
     return os.getcwd()
+
+
+def spin_past_cpu_limit() -> None:
+    """Burns CPU past a limit of one second more than it has used: what the sandbox's own CPU
+    limit does to a search whose parent is starved of the CPU (a niced worker on a loaded
+    machine) and so never sees its wall clock run out."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    limit = int(usage.ru_utime + usage.ru_stime) + 1
+    resource.setrlimit(resource.RLIMIT_CPU, (limit, limit + 1))
+    while True:
+        pass

@@ -55,6 +55,15 @@ def test_a_child_past_its_time_is_killed_with_what_it_started(tmp_path: Path) ->
     wait_for(lambda: not running(pid), timeout=2.0, what="the killed grandchild to end")
 
 
+def test_a_child_stopped_by_its_cpu_limit_ran_out_of_time() -> None:
+    """The CI run of stop 32: a niced worker beside busy processes woke after its search's child
+    had been killed by SIGXCPU, so its wall clock never ran out, and the run's optimum read as
+    "none" where it is "too-large"."""
+    with pytest.raises(ChildFailed) as caught:
+        call_limited("sandbox_targets:spin_past_cpu_limit", {}, **LIMITS)
+    assert (caught.value.kind, caught.value.detail) == ("time", "its CPU-time limit")
+
+
 @pytest.mark.parametrize(
     ("target", "kwargs", "detail"),
     [
