@@ -22,6 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from trainer.experiments.report import markdown_table  # noqa: E402
 from trainer.settings import RunConfig  # noqa: E402
 
 
@@ -73,10 +74,7 @@ def main() -> None:
     parser.add_argument("folders", nargs="+", type=Path)
     args = parser.parse_args()
     rows = [row for folder in args.folders for row in layouts(folder)]
-    print("| " + " | ".join(rows[0]) + " |")
-    print("|" + "---|" * len(rows[0]))
-    for row in rows:
-        print("| " + " | ".join(str(v) for v in row.values()) + " |")
+    print(markdown_table(list(rows[0]), [[str(v) for v in row.values()] for row in rows], 2))
 
 
 if __name__ == "__main__":
