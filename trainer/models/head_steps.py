@@ -2,10 +2,11 @@
 
 A blocker fit spends its time in the head phase (`Blocker.fit`'s phase 2): 300 steps of a
 68 -> 64 -> 1 MLP for FrozenLake8x8, 1000 of a 24 -> 24 -> 1 head for Island, on a few hundred
-rows. At that size a step is almost all overhead: the autograd engine's graph and the optimizer's
-`step` wrapper took about 0.8 ms of a step whose arithmetic is a dozen small kernels. An active run
-refits its blocker and its ensemble of 4 about 35 times (FrozenLake8x8, budget 150: 11 of the run's
-33 s went on fits), so this was most of what made active oversight slower than the paper's.
+rows. At that size a step is almost all overhead, the autograd engine's graph and the optimizer's
+`step` wrapper around a dozen small kernels: 0.48 ms a step through them (a 300-step fit of 150
+FrozenLake labels in 0.145 s), 0.18 ms by hand (0.054 s). An active run refits its blocker and its
+ensemble of 4 about 35 times (FrozenLake8x8, budget 150: 5.1-6.3 s of its 15-22 s went on fits),
+most of what made active oversight slower than the paper's.
 
 `HeadSteps.step` runs the same kernels in the same order as autograd's backward of
 `Blocker.fit`'s weighted cross-entropy and `torch.optim.Adam(foreach=True)` (torch 2.13's
