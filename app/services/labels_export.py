@@ -59,7 +59,12 @@ async def labels_csv_bytes(
         if child.returncode is None:
             with contextlib.suppress(ProcessLookupError):
                 child.kill()
-            await child.wait()
+        # What it wrote and nobody read is dropped to the pipe's end: asyncio's `wait()` also
+        # waits for its pipes to close, and a reader paused by a slow client (its buffer past
+        # the limit) never reads the end (the full suite hung there for good once).
+        while await child.stdout.read(PIECE_BYTES):
+            pass
+        await child.wait()
 
 
 def _write_labels() -> None:

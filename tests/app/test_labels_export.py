@@ -64,7 +64,11 @@ def test_a_client_that_goes_away_ends_its_child(db_url: str) -> None:
         piece = await anext(export)
         running = export_children()
         limits = [address_space_limit(pid) for pid in running]
-        await export.aclose()  # what the server does when its client disconnects
+        # A slow client: the child fills the pipe and the reader's buffer past its limit, so the
+        # reader pauses (the full suite of stop 33 hung here for good: asyncio's wait() also
+        # waits for the pipe's end, which a paused reader never reads).
+        await asyncio.sleep(1.0)
+        await asyncio.wait_for(export.aclose(), 30)  # what the server does when its client goes
         return piece, running, limits
 
     piece, running, limits = asyncio.run(first_piece_then_leave())
