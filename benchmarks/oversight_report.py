@@ -49,9 +49,9 @@ def load(dirs: list[Path]) -> dict[tuple[str, str, str], list[dict]]:
     for d in dirs:
         for path in sorted(d.rglob("summary.json")):
             s = json.loads(path.read_text())
-            s["last_successes"] = last_successes(path.parent / "metrics.csv")
-            shielded = last_successes(path.parent / "metrics.csv", column="shielded_eval_return")
-            s["deployed_successes"] = s["last_successes"] if shielded == "?" else shielded
+            alone, shielded = last_successes(path.parent / "metrics.csv")
+            s["last_successes"] = alone
+            s["deployed_successes"] = alone if shielded == "?" else shielded
             config = s["config"]
             oversight = config.get("oversight", "paper")
             if config.get("transfer_from"):
@@ -60,15 +60,23 @@ def load(dirs: list[Path]) -> dict[tuple[str, str, str], list[dict]]:
     return groups
 
 
-def last_successes(metrics: Path, last: int = 20, column: str = "eval_return") -> str:
-    """How many of the run's last `last` evaluations had a positive return in `column` (LavaGap's
-    success; `shielded_eval_return` for the controller with its blocker in the loop); "?" where
-    the run kept no metrics.csv or no such column."""
+EVAL_COLUMNS = ("eval_return", "shielded_eval_return")
+"""The controller alone, and with its blocker in the loop (where the run kept it)."""
+
+
+def last_successes(metrics: Path, last: int = 20) -> tuple[str, ...]:
+    """For each of `EVAL_COLUMNS`, how many of the run's last `last` evaluations had a positive
+    return (LavaGap's success), from one read of metrics.csv; "?" where the run kept no
+    metrics.csv or no such column."""
     if not metrics.exists():
-        return "?"
+        return ("?",) * len(EVAL_COLUMNS)
     with metrics.open() as f:
-        returns = [float(row[column]) for row in csv.DictReader(f) if row.get(column)]
-    return str(sum(r > 0 for r in returns[-last:])) if returns else "?"
+        rows = list(csv.DictReader(f))
+    counts = []
+    for column in EVAL_COLUMNS:
+        returns = [float(row[column]) for row in rows if row.get(column)]
+        counts.append(str(sum(r > 0 for r in returns[-last:])) if returns else "?")
+    return tuple(counts)
 
 
 def _ci(values: list[float], rng: np.random.Generator) -> str:

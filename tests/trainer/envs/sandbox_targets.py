@@ -59,13 +59,11 @@ def where() -> str:
 
 
 def spin_past_cpu_limit() -> None:
-    """Burns CPU past a limit of one second more than it has used: what the sandbox's own CPU
-    limit does to a search whose parent is starved of the CPU (a niced worker on a loaded
-    machine) and so never sees its wall clock run out."""
-    import resource
+    """Burns CPU past the sandbox's own CPU limit, lowered to its least (one second more than
+    used): what that limit does to a search whose parent is starved of the CPU (a niced worker on
+    a loaded machine) and so never sees its wall clock run out."""
+    from trainer.envs.sandbox import _limit_cpu
 
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    limit = int(usage.ru_utime + usage.ru_stime) + 1
-    resource.setrlimit(resource.RLIMIT_CPU, (limit, limit + 1))
+    _limit_cpu(0.0)
     while True:
         pass

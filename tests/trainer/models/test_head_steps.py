@@ -38,8 +38,10 @@ def batch_data(rows: int, n_in: int, seed: int) -> tuple[torch.Tensor, torch.Ten
 def train(layers: nn.Sequential, data: tuple, steps: int, by_hand: bool) -> list[torch.Tensor]:
     x, y, w = data
     generator = torch.Generator().manual_seed(7)
-    head = HeadSteps(layers, lr=1e-2)
-    optimizer = torch.optim.Adam(layers.parameters(), lr=1e-2, foreach=True)
+    if by_hand:
+        head = HeadSteps(layers, lr=1e-2)
+    else:
+        optimizer = torch.optim.Adam(layers.parameters(), lr=1e-2, foreach=True)
     done = 0
     while done < steps:
         for rows in minibatches(len(y), 256, generator):
