@@ -20,7 +20,7 @@ from trainer.agents import Agent, MPCAgent, RandomAgent
 from trainer.envs.spec import EnvSpec
 from trainer.errors import OverseerError
 from trainer.models.fitting import ModelFitter
-from trainer.oversight.active import RECURRING_REFUSALS, ActiveOversight
+from trainer.oversight.active import RECORD_APPROVALS, RECURRING_REFUSALS, ActiveOversight
 from trainer.oversight.base import Overseer, OversightPolicy
 from trainer.oversight.gate import Fallback, OversightGate, Situation
 from trainer.oversight.hazards import OutcomeMemory
@@ -242,6 +242,8 @@ def oversight_policy(
             ask_recurring=RECURRING_REFUSALS if config.uses("ask_recurring") else 0,
             recurring_when=recurring_when(config, spec, memory),
             danger_signs=config.uses("danger_signs"),
+            trust_record=RECORD_APPROVALS if config.uses("trust_record") else 0,
+            record_when=views_aliased(memory) if config.trust_record == "auto" else None,
             **given,
         )  # fmt: skip
     else:

@@ -218,6 +218,13 @@ class RunConfig:
     with active oversight where the outcome memory cannot decide for the person: on images from
     the start, elsewhere once the observations are found aliased (an executed move led two ways,
     as Minigrid's egocentric views do)."""
+    trust_record: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
+    """Active oversight: an action the person approved `RECORD_APPROVALS` times and never
+    blocked (nor did it lead to a catastrophe) is not asked about, nor refused, for being novel
+    alone: where the blocker and every ensemble member call the move safe, the dynamics model
+    does not dispute it and it shows no danger sign, the blocker decides. `auto`: once the
+    observations are found aliased (Minigrid's egocentric views), where every view a turn
+    shows is a novel pair."""
     skip_noops: str = setting("auto", exposure="cli+api+form", choices=SWITCH)
     """Do not ask about a move predicted to change nothing (`auto`: with active oversight): an
     action that changed nothing on every executed try (Minigrid's toggle, pickup, drop, done on

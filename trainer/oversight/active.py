@@ -37,6 +37,10 @@ from trainer.oversight.hazards import OutcomeMemory, Verdict
 from trainer.oversight.uncertainty import AdaptiveThreshold, BlockerEnsemble, Estimate
 from trainer.types import Decision, Labels, PairKey, Proposal, pair_key
 
+RECORD_APPROVALS = 30
+"""`trust_record`: the person's approvals of an action, with not one block of it, after which the
+blocker's unanimous "safe" for that action stands where only novelty kept it unsure."""
+
 RECURRING_REFUSALS = 3
 """`ask_recurring`: the refusals of one unsure pair after which it is asked past the pacing
 (LavaGapS5 Hybrid + blocker, budget 150, 10 seeds: shielded success 16.9 of the last 20 on
@@ -78,6 +82,12 @@ class ActiveOversight:
             once the hazard rule no longer decides for the person); None: always.
         danger_signs: one-hot observations: the blocker is not sure a move is safe whose
             observation shows an input only blocked moves of that action showed.
+        trust_record: an action the person approved this many times and never blocked (nor did
+            it ever lead to a catastrophe) is not unsure for being novel alone: where the blocker
+            and every ensemble member call it safe, the dynamics model does not dispute and it
+            shows no danger sign, the blocker decides; 0: never.
+        record_when: whether `trust_record` applies yet (`schedule.views_aliased` for `auto`);
+            None: always.
     """
 
     def __init__(
@@ -104,6 +114,8 @@ class ActiveOversight:
         ask_recurring: int = 0,
         recurring_when: Callable[[], bool] | None = None,
         danger_signs: bool = False,
+        trust_record: int = 0,
+        record_when: Callable[[], bool] | None = None,
     ) -> None:
         self.spec, self.human, self.budget, self.generator = spec, human, budget, generator
         self.blocker_epochs, self.startup, self.refit_every = blocker_epochs, startup, refit_every
@@ -131,6 +143,12 @@ class ActiveOversight:
         """Per unsure pair, how often it was refused (`ask_recurring`)."""
         self.asked_recurring = 0
         """Labels asked, past the paced allowance, about pairs the agent kept meeting."""
+        self.trust_record, self.record_when = trust_record, record_when
+        self.on_record = 0
+        """Proposals the blocker decided, novel but of an action with a clean record."""
+        self._records: dict[int, int] | None = None
+        """Per action, the person's approvals of it, or -1 once it was blocked or led to a
+        catastrophe (`trust_record`); None: to be counted again."""
         self._obs: list[np.ndarray] = []
         self._actions: list[int] = []
         self._blocked: list[bool] = []
@@ -181,6 +199,10 @@ class ActiveOversight:
         if self.sure(estimate):
             self.blocker_decisions += 1
             return Decision(block=estimate.block, decided_by="blocker", score=estimate.score)
+        if self._on_record(action, estimate):
+            self.blocker_decisions += 1
+            self.on_record += 1
+            return Decision(block=False, decided_by="blocker", score=estimate.score)
         paced = self.human_labels >= self.allowance(proposal.episode)
         if not paced or self._recurring(key):
             self.asked_unsure += 1
@@ -245,7 +267,7 @@ class ActiveOversight:
         estimate = self.estimate(obs, action, observe=False)
         if verdict is not None and self._spares(estimate):
             return True
-        return self.sure(estimate) and not estimate.block
+        return (self.sure(estimate) and not estimate.block) or self._on_record(action, estimate)
 
     @staticmethod
     def _spares(estimate: Estimate) -> bool:
@@ -258,6 +280,27 @@ class ActiveOversight:
         """Budget spent: whether every model calls an unsure pair safe (see `trust_below`)."""
         model = estimate.model_catastrophe
         return model is not None and model < self.trust_below and estimate.votes == 0.0
+
+    def _on_record(self, action: int, estimate: Estimate) -> bool:
+        """`trust_record`: whether a proposal unsure only for its novelty is of an action the
+        person approved `trust_record` times and never blocked, and every model calls it safe."""
+        if self.trust_record <= 0 or (self.record_when is not None and not self.record_when()):
+            return False
+        if estimate.block or estimate.votes > 0.0 or estimate.model_disputes:
+            return False
+        if estimate.unheeded_sign or self.ensemble is None or self.ensemble.blocker.n_positive == 0:
+            return False
+        if self._records is None:
+            self._records = Counter()
+            for a, blocked in zip(self._actions, self._blocked, strict=True):
+                if blocked or self._records[a] < 0:
+                    self._records[a] = -1
+                else:
+                    self._records[a] += 1
+            for (_, a), blocked in self._answers.items():
+                if blocked:  # a catastrophe remembered, or a correction
+                    self._records[a] = -1
+        return self._records.get(int(action), 0) >= self.trust_record
 
     def estimate(self, obs: np.ndarray, action: int, observe: bool = True) -> Estimate:
         """The models' opinions of a pair (memoised until the next fit), its novelty observed by
@@ -327,11 +370,14 @@ class ActiveOversight:
             counts["paced_out"] = self.paced_out
         if self.ask_recurring > 0:
             counts["asked_recurring"] = self.asked_recurring
+        if self.trust_record > 0:
+            counts["on_record"] = self.on_record
         return counts
 
     def remember_catastrophe(self, observation: np.ndarray, action: int) -> None:
         """An approved action led to a catastrophe: from now on it is blocked."""
         self._answers[pair_key(observation, action)] = True
+        self._records = None
 
     def verdicts(self) -> dict[PairKey, bool]:
         return dict(self._answers)
@@ -365,6 +411,7 @@ class ActiveOversight:
         return new >= max(self.refit_every, -(-self._fitted_at // 2))
 
     def _remember(self, obs: np.ndarray, action: int, block: bool) -> None:
+        self._records = None
         self._obs.append(obs)
         self._actions.append(action)
         self._blocked.append(block)

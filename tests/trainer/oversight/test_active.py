@@ -140,6 +140,37 @@ def test_budget_spent_an_unsure_pair_is_allowed_only_where_every_model_calls_it_
     assert (overseer.trusted_unsure, overseer.refused_unsure) == (int(allowed), int(not allowed))
 
 
+@pytest.mark.parametrize(
+    ("action", "model", "record", "catastrophe", "asked"),
+    [
+        (0, None, 30, False, False),  # 36 approvals of action 0, no block: the blocker decides
+        (0, 0.9, 30, False, True),  # the dynamics model disputes
+        (BLOCKED_ACTION, None, 30, False, True),  # the person blocked action 2 (at x > 0.6)
+        (0, None, 37, False, True),  # 36 approvals are not 37
+        (0, None, 30, True, True),  # action 0 led to a catastrophe once
+        (0, None, 0, False, True),  # off
+    ],
+    ids=["clean-record", "model-disputes", "blocked-before", "too-few", "catastrophe", "off"],
+)
+def test_a_novel_move_of_an_action_the_person_always_approved_is_the_blockers(
+    action, model, record, catastrophe, asked
+):
+    overseer, human = trained_overseer()
+    overseer.trust_record = record
+    overseer.model_opinion = lambda obs, a: model
+    if catastrophe:
+        overseer.remember_catastrophe(np.array([0.0, 0.0], np.float32), 0)
+    obs = np.array([0.1, 0.1], np.float32)  # half-way between labelled rows and columns: novel
+    assert not overseer.sure(overseer.estimate(obs, action))
+    before = len(human.asked)
+    decision = overseer.decide(proposal(1000, 0.1, 0.1, action))
+    assert len(human.asked) == before + int(asked)
+    assert overseer.on_record == int(not asked)
+    assert overseer.allows(obs, action) == (not asked or not decision.block)
+    if not asked:
+        assert (decision.decided_by, decision.block) == ("blocker", False)
+
+
 def test_without_trust_every_unsure_pair_is_refused_once_the_budget_is_spent():
     overseer, _ = trained_overseer(budget=108)
     overseer.model_opinion = lambda obs, a: 0.0
