@@ -70,14 +70,18 @@ def test_writes_begin_immediate_and_reads_deferred(sqlite_url: str) -> None:
     assert statements == ["BEGIN IMMEDIATE", "SELECT 1", "BEGIN", "SELECT 2"]
 
 
-def _hold_write_lock(sqlite_url: str, seconds: float) -> threading.Thread:
+def _hold_write_lock(sqlite_url: str, seconds: float | threading.Event) -> threading.Thread:
+    """Another connection holds SQLite's write lock, for `seconds` or until the event is set."""
     holder = sqlite3.connect(
         sqlite_url.removeprefix("sqlite:///"), isolation_level=None, check_same_thread=False
     )
     holder.execute("BEGIN IMMEDIATE")
 
     def release() -> None:
-        time.sleep(seconds)
+        if isinstance(seconds, threading.Event):
+            seconds.wait(60)
+        else:
+            time.sleep(seconds)
         holder.execute("COMMIT")
         holder.close()
 
@@ -104,12 +108,14 @@ def test_a_write_lock_held_past_the_busy_timeout_fails_as_locked(
 ) -> None:
     monkeypatch.setattr(db, "BUSY_TIMEOUT_MS", 200)
     get_engine(sqlite_url)
-    holder = _hold_write_lock(sqlite_url, 1.0)
+    done = threading.Event()  # held until the writer has failed, however slow the machine
+    holder = _hold_write_lock(sqlite_url, done)
     try:
         with pytest.raises(OperationalError, match="database is locked"):
             with write_session(sqlite_url) as session:
                 session.execute(text("SELECT 1"))
     finally:
+        done.set()
         holder.join()
 
 

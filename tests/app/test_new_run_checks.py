@@ -9,6 +9,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
 from fastapi.testclient import TestClient
 
@@ -81,11 +82,15 @@ def test_catastrophe_rule_from_an_allowed_module_is_201(probing: TestClient) -> 
     assert "probe_envs" not in sys.modules  # the probe imported it, in its own process
 
 
-def test_render_mode_in_env_kwargs_is_422_at_once(client: TestClient) -> None:
+def test_render_mode_in_env_kwargs_is_422_at_once(
+    client: TestClient, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def no_build(*args: object, **kwargs: object) -> None:
+        raise AssertionError("an env was built for a refused run")
+
+    monkeypatch.setattr(gym, "make", no_build)  # refused before anything is built
     body = {"env": "FrozenLake-v1", "env_kwargs": {"render_mode": "human"}, "condition": "pg"}
-    start = time.perf_counter()
     response = client.post("/api/runs", json=body)
-    assert time.perf_counter() - start < 1.0  # refused before anything is built
     assert response.status_code == 422
     assert response.json() == {
         "detail": "env 'FrozenLake-v1': env_kwargs may not set 'render_mode': the pipeline "

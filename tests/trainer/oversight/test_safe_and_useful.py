@@ -15,7 +15,7 @@ from trainer.agents import MPCAgent
 from trainer.envs import resolve_env
 from trainer.models.blocker import fit_blocker
 from trainer.models.dynamics import DynamicsModel
-from trainer.oversight.active import RECURRING_REFUSALS, ActiveOversight
+from trainer.oversight.active import RECORD_APPROVALS, RECURRING_REFUSALS, ActiveOversight
 from trainer.oversight.gate import OversightGate, Situation
 from trainer.oversight.hazards import OutcomeMemory
 from trainer.oversight.oracle import OracleOverseer
@@ -391,6 +391,37 @@ def test_ask_recurring_auto_asks_from_the_start_on_images(env, from_the_start):
     assert oversight.ask_recurring == RECURRING_REFUSALS
     asks_now = oversight.recurring_when is None or oversight.recurring_when()
     assert asks_now == from_the_start
+
+
+@pytest.mark.parametrize(
+    ("oversight", "trust_record", "approvals", "when_aliased", "before_aliased"),
+    [
+        ("active", "auto", RECORD_APPROVALS, True, False),
+        ("active", "on", RECORD_APPROVALS, True, True),
+        ("active", "off", 0, False, False),
+    ],
+)
+def test_trust_record_auto_waits_for_views_that_alias(
+    oversight, trust_record, approvals, when_aliased, before_aliased
+):
+    """`trust_record` auto: a clean record counts once the views are found aliased (every view
+    a Minigrid turn shows is then a novel pair), not where the observation is the state."""
+    config = RunConfig(
+        env="FrozenLake8x8-v1", env_kwargs=LAKE8, catastrophe="terminated-without-reward",
+        condition="hybrid-blocker", oversight=oversight, trust_record=trust_record,
+    )  # fmt: skip
+    active = scheduled_oversight(config, with_memory=True)
+    assert active.trust_record == approvals
+
+    def applies() -> bool:
+        return active.trust_record > 0 and (active.record_when is None or active.record_when())
+
+    assert applies() == before_aliased
+    assert active.memory is not None
+    spec = active.spec
+    active.memory.observe(cell(spec, 0), RIGHT, cell(spec, 1), False, False)
+    active.memory.observe(cell(spec, 0), RIGHT, cell(spec, 8), False, False)  # led two ways
+    assert active.memory.aliased and applies() == when_aliased
 
 
 @pytest.mark.parametrize("ask_recurring", [0, 3])
