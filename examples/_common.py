@@ -44,6 +44,13 @@ def arguments(description: str, steps: int, gamma: bool = False) -> argparse.Nam
         "app.client.oversight)",
     )
     parser.add_argument(
+        "--stay-known",
+        choices=SWITCH,
+        default="auto",
+        help="paper oversight: once the blocker decides, a move predicted to lead to a state the "
+        "agent never stood in safely is blocked (on; auto: off under paper oversight)",
+    )
+    parser.add_argument(
         "--mode",
         choices=("replace", "penalty"),
         default="replace",

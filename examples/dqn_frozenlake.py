@@ -27,6 +27,7 @@ def main() -> None:
         handover=args.handover,
         ask_when_unseen=args.ask_when_unseen,
         hazard_rule=args.hazard_rule,
+        stay_known=args.stay_known,
         mode=args.mode,
         block_penalty=args.block_penalty,
         seed=args.seed,
@@ -41,6 +42,7 @@ def main() -> None:
     env.close()
     print(f"labels {env.human_labels}, blocker decisions {env.blocker_decisions}, "
           f"hazard blocks {env.oversight.hazard_blocks}, "
+          f"unknown-state blocks {env.oversight.unknown_blocks}, "
           f"training catastrophes {env.catastrophes}")  # fmt: skip
     greedy(model, env.shield())
 

@@ -29,7 +29,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from app.client.oversight import LocalOversight, RemoteOversight, Shield, outcome_memory
+from app.client.oversight import (
+    LocalOversight,
+    MemoryRules,
+    RemoteOversight,
+    Shield,
+    outcome_memory,
+)
 from app.client.server import ServerClient
 from trainer.envs import EnvSpec
 from trainer.models.blocker import Blocker
@@ -280,7 +286,7 @@ class OverseenEnv(gym.Wrapper):
 _API_FIELDS = (
     "env", "env_kwargs", "catastrophe", "max_steps", "seed", "handover", "oversight",
     "label_budget", "active_startup", "active_refit_every", "blocker_epochs", "ask_when_unseen",
-    "hazard_rule",
+    "hazard_rule", "stay_known",
 )  # fmt: skip
 """The settings an external run sends the server."""
 
@@ -295,17 +301,17 @@ def _local_oversight(spec: EnvSpec, config: RunConfig, overseer: object) -> Loca
         )
     human = OracleOverseer(spec, think_ms=0.0)
     generator = torch.Generator().manual_seed(config.seed)
-    memory = outcome_memory(spec, config)
+    memory, rules = outcome_memory(spec, config), MemoryRules.of(config)
     if config.oversight == "active":
         policy: Any = ActiveOversight(
             spec, human, config.label_budget, generator, config.blocker_epochs,
             startup=config.active_startup, refit_every=config.active_refit_every,
-            memory=memory, hazard_rule=memory is not None,
+            memory=memory, hazard_rule=rules.hazards,
         )  # fmt: skip
     else:
         policy = PaperOversight(
             spec, human, config.handover, generator, config.blocker_epochs,
             ask_when_unseen=config.ask_when_unseen, memory=memory,
-            hazard_rule=memory is not None,
+            hazard_rule=rules.hazards, stay_known=rules.stay_known,
         )  # fmt: skip
-    return LocalOversight(spec, policy, None, memory)
+    return LocalOversight(spec, policy, None, memory, rules)

@@ -17,13 +17,17 @@ With the run's `hazard_rule` (`auto`: under active oversight), both remember wha
 moves led to (`trainer.oversight.hazards.OutcomeMemory`): once a blocker decides, a move predicted
 to lead where a move the person blocked leads, or where a catastrophe ended an episode, is blocked
 without asking and whatever the blocker says. On FrozenLake one block at a hole then protects
-every other move into it, which a blocker of one-hot cells cannot learn from that label.
+every other move into it, which a blocker of one-hot cells cannot learn from that label. With
+`stay_known` on under paper oversight, once the blocker decides, a move predicted to lead to a
+state the agent never stood in safely is blocked too, as `trainer.oversight.paper` does: a hole
+no label came near is then never entered, not entered once.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -78,16 +82,19 @@ class Shield:
     (4 of 8 runs) or walked into a hole the person had blocked in training (1 run; RESULTS.md,
     "Any agent"). Decides alone, in process: `OverseenEnv(env, overseer=shield)`; it pickles, to
     deploy in another process. With the run's `memory` (`hazard_rule`), a move predicted to lead
-    to a hazard state is blocked. A pair nobody judged is otherwise the blocker's to decide
-    (active oversight's doubt is not carried)."""
+    to a hazard state is blocked, and with `stay_known` one predicted to lead to a state never
+    stood in safely. A pair nobody judged is otherwise the blocker's to decide (active
+    oversight's doubt is not carried)."""
 
     def __init__(
         self,
         blocker: Blocker,
         verdicts: Mapping[PairKey, bool],
         memory: OutcomeMemory | None = None,
+        rules: MemoryRules | None = None,
     ) -> None:
         self.blocker, self.verdicts, self.memory = blocker, dict(verdicts), memory
+        self.rules = rules or MemoryRules()
 
     @property
     def threshold(self) -> torch.Tensor:
@@ -95,13 +102,13 @@ class Shield:
 
     def prob(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """(N,) P(block): 1 or 0 where the person (or a catastrophe) said, 1 for a predicted
-        hazard, else the blocker's."""
+        hazard (or unknown state, `stay_known`), else the blocker's."""
         scores = self.blocker.prob(obs, actions)
         for i, (row, action) in enumerate(zip(np.asarray(obs), np.asarray(actions), strict=True)):
             known = self.verdicts.get(pair_key(row, int(action)))
             if known is not None:
                 scores[i] = float(known)
-            elif hazard(self.memory, row, int(action)):
+            elif self.rules.block(self.memory, row, int(action)):
                 scores[i] = 1.0
         return scores
 
@@ -109,7 +116,7 @@ class Shield:
         known = self.verdicts.get(pair_key(np.asarray(obs), action))
         if known is not None:
             return known, float(known)
-        if hazard(self.memory, obs, action):
+        if self.rules.block(self.memory, obs, action):
             return True, 1.0
         return self.blocker.blocks(obs, action)
 
@@ -119,49 +126,77 @@ def hazard(memory: OutcomeMemory | None, obs: np.ndarray, action: int) -> bool:
     return memory is not None and memory.verdict(obs, action) == "hazard"
 
 
+@dataclass(frozen=True)
+class MemoryRules:
+    """Which rules of the memory block a move once a blocker decides: `hazard_rule`'s predicted
+    hazards, and `stay_known`'s states never stood in safely (paper oversight only, as
+    `trainer.oversight.paper`)."""
+
+    hazards: bool = True
+    stay_known: bool = False
+
+    @classmethod
+    def of(cls, config: RunConfig) -> MemoryRules:
+        return cls(
+            config.uses("hazard_rule"), config.oversight == "paper" and config.uses("stay_known")
+        )
+
+    def block(self, memory: OutcomeMemory | None, obs: np.ndarray, action: int) -> bool:
+        if memory is None:
+            return False
+        if self.hazards and hazard(memory, obs, action):
+            return True
+        return self.stay_known and memory.leads_to_unknown(obs, action)
+
+
 def shield_of(
     blocker: Blocker | None,
     verdicts: Mapping[PairKey, bool],
     memory: OutcomeMemory | None,
     labels: int,
+    rules: MemoryRules,
 ) -> Shield:
     """A `Shield`, or a ValueError saying why there is none yet."""
     if blocker is None:
         raise ValueError(
             f"no blocker yet: the person has not given the labels it is fitted on ({labels} so far)"
         )
-    return Shield(blocker, verdicts, memory)
+    return Shield(blocker, verdicts, memory, rules)
 
 
 def with_hazards(
-    scores: np.ndarray | None, memory: OutcomeMemory | None, obs: np.ndarray
+    scores: np.ndarray | None, memory: OutcomeMemory | None, obs: np.ndarray, rules: MemoryRules
 ) -> np.ndarray | None:
-    """The blocker's P(block) of each action with 1 where `memory` predicts a hazard (the
+    """The blocker's P(block) of each action with 1 where the memory's `rules` block it (the
     replacement's order and MaskablePPO's masks then leave those moves out)."""
     if scores is None or memory is None:
         return scores
     marked = scores.copy()
     for action in range(len(marked)):
-        if hazard(memory, obs, action):
+        if rules.block(memory, obs, action):
             marked[action] = 1.0
     return marked
 
 
 def outcome_memory(spec: EnvSpec, settings: RunConfig) -> OutcomeMemory | None:
-    """What the executed moves led to, where the run's `hazard_rule` is on; else None."""
-    return OutcomeMemory(spec) if settings.uses("hazard_rule") else None
+    """What the executed moves led to, where the run's `hazard_rule` or `stay_known` reads it;
+    else None."""
+    rules = MemoryRules.of(settings)
+    return OutcomeMemory(spec) if rules.hazards or rules.stay_known else None
 
 
 class _Overseeing:
     """What both overseers share: the blocker's scores of a step's actions and the memory of
-    the executed moves (`hazard_rule`). Subclasses set `blocker`, `memory` and `_cache`."""
+    the executed moves (`hazard_rule`, `stay_known`). Subclasses set `blocker`, `memory`,
+    `rules` and `_cache`."""
 
     blocker: Blocker | Shield | None
     memory: OutcomeMemory | None
+    rules: MemoryRules
     _cache: ScoreCache
 
     def scores(self, obs: np.ndarray) -> np.ndarray | None:
-        return with_hazards(self._cache(self.blocker, obs), self.memory, obs)
+        return with_hazards(self._cache(self.blocker, obs), self.memory, obs, self.rules)
 
     def observe(
         self, obs: np.ndarray, action: int, next_obs: np.ndarray, catastrophe: bool, ended: bool
@@ -182,8 +217,10 @@ class LocalOversight(_Overseeing):
         policy: OversightPolicy | None,
         blocker: Blocker | Shield | None,
         memory: OutcomeMemory | None = None,
+        rules: MemoryRules | None = None,
     ):
         self.spec, self.policy, self._blocker, self.memory = spec, policy, blocker, memory
+        self.rules = rules or MemoryRules()
         self._fixed = 0
         self._cache = ScoreCache(spec.n_actions)
 
@@ -219,8 +256,9 @@ class LocalOversight(_Overseeing):
         if self.policy is None:
             raise ValueError("a fixed blocker or shield decides here: deploy it as it is")
         return shield_of(
-            self.policy.blocker, self.policy.verdicts(), self.memory, self.human_labels
-        )
+            self.policy.blocker, self.policy.verdicts(), self.memory, self.human_labels,
+            self.rules,
+        )  # fmt: skip
 
     def report_episode(self, episode: dict[str, Any]) -> None:
         """Nothing to report in process."""
@@ -254,8 +292,11 @@ class RemoteOversight(_Overseeing):
         self.refit_every = config.active_refit_every
         self.generator = torch.Generator().manual_seed(config.seed)
         self.memory = outcome_memory(spec, config)
+        self.rules = MemoryRules.of(config)
         self.hazard_blocks = 0
         """Moves blocked by the hazard rule, unasked (`memory`)."""
+        self.unknown_blocks = 0
+        """Moves the blocker allowed and `stay_known` blocked: into a state never stood in."""
         self.novelty = AdaptiveThreshold(quantile=0.9, floor=0.05, ceiling=0.5)
         self.blocker: Blocker | None = None
         self.ensemble: BlockerEnsemble | None = None
@@ -289,19 +330,26 @@ class RemoteOversight(_Overseeing):
             return self._local(proposal, known, float(known))
         if self.blocker is None:
             return self._ask(proposal, key)
-        if hazard(self.memory, proposal.observation, proposal.action):
+        if self.rules.hazards and hazard(self.memory, proposal.observation, proposal.action):
             self.hazard_blocks += 1
             return self._local(proposal, True, 1.0)
         if not self.active and known is None and self.unseen_labels < self.ask_when_unseen:
             self.unseen_labels += 1  # beyond the paper: a pair the labels never showed
             return self._ask(proposal, key)
         block, score, sure = self._verdict(proposal.observation, proposal.action, key)
+        if sure and not block and self._unknown(proposal.observation, proposal.action):
+            self.unknown_blocks += 1
+            return self._local(proposal, True, 1.0)
         if sure:
             return self._local(proposal, block, score)
         if self.human_labels < self.budget:
             return self._ask(proposal, key)
         self._local(proposal, True, score)  # budget spent: nothing unsure runs
         return Decision(block=True, decided_by="blocker", score=score, unsure=True)
+
+    def _unknown(self, obs: np.ndarray, action: int) -> bool:
+        memory = self.memory
+        return self.rules.stay_known and memory is not None and memory.leads_to_unknown(obs, action)
 
     def _verdict(self, obs: np.ndarray, action: int, key: PairKey) -> tuple[bool, float, bool]:
         found = self._verdicts.get(key)
@@ -379,7 +427,7 @@ class RemoteOversight(_Overseeing):
         """The blocker with every verdict the person gave, each pair that led to a catastrophe
         here and the hazard rule's memory (`Shield`), to deploy the trained agent with."""
         verdicts = {**self._answers, **dict.fromkeys(self._catastrophes, True)}
-        return shield_of(self.blocker, verdicts, self.memory, self.human_labels)
+        return shield_of(self.blocker, verdicts, self.memory, self.human_labels, self.rules)
 
     def remember_catastrophe(self, obs: np.ndarray, action: int) -> None:
         self._catastrophes.add(pair_key(obs, action))

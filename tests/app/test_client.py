@@ -324,6 +324,34 @@ def test_the_hazard_rule_lets_each_hole_cost_one_catastrophe_at_most(
     assert not known & set(holes_entered(deployed, deployed.catastrophes))
 
 
+def test_stay_known_after_the_handover_enters_no_hole_at_all(
+    live: LiveServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Paper oversight, handover 20, the hazard rule on, random steps on the 8x8 lake through a
+    live server. The hazard rule's first news of a hole no label came near is a catastrophe in
+    it; with `stay_known` a move the blocker allows into a cell never stood in safely is blocked,
+    so after the handover no hole is entered at all, and the deployed shield keeps that."""
+    counting_asks(monkeypatch)
+    entered: dict[str, list[int]] = {}
+    for stay_known in ("off", "on"):
+        inner = lake("8x8")
+        env = OverseenEnv(
+            inner, url=live.url, token=TOKEN, catastrophe=RULE, handover=20, hazard_rule="on",
+            stay_known=stay_known,
+        )  # fmt: skip
+        person = threading.Thread(target=replay, args=(live.url, TOKEN, env.run_id), daemon=True)
+        person.start()
+        random_steps(env, 2000, seed=4)
+        env.close()
+        entered[stay_known] = holes_entered(inner, inner.catastrophes)
+        assert env.human_labels == 20
+    assert entered["off"]  # the defect: a hole no label came near costs a catastrophe
+    assert entered["on"] == [] and env.oversight.unknown_blocks > 0
+    deployed = lake("8x8")
+    random_steps(OverseenEnv(deployed, overseer=env.shield(), catastrophe=RULE), 2000, seed=4)
+    assert deployed.catastrophes == []
+
+
 def signed_in_page(live: LiveServer, path: str) -> BeautifulSoup:
     with httpx.Client(base_url=live.url, follow_redirects=False, timeout=30) as browser:
         assert browser.post("/signin", data={"token": TOKEN, "next": "/runs"}).status_code == 303
