@@ -278,6 +278,20 @@ def holes_entered(env: Recorder, pairs: list[tuple[int, int]]) -> list[int]:
     return [table[s][a][0][1] for s, a in pairs]
 
 
+def random_lake_run(live: LiveServer, **settings: str) -> tuple[Recorder, OverseenEnv]:
+    """2000 random steps on the 8x8 lake through a live server, paper oversight, handover 20,
+    the oracle as the person: the inner env (its `catastrophes`) and the closed wrapper."""
+    inner = lake("8x8")
+    env = OverseenEnv(
+        inner, url=live.url, token=TOKEN, catastrophe=RULE, handover=20, **settings
+    )  # fmt: skip
+    person = threading.Thread(target=replay, args=(live.url, TOKEN, env.run_id), daemon=True)
+    person.start()
+    random_steps(env, 2000, seed=4)
+    env.close()
+    return inner, env
+
+
 def test_the_hazard_rule_lets_each_hole_cost_one_catastrophe_at_most(
     live: LiveServer, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -289,14 +303,7 @@ def test_the_hazard_rule_lets_each_hole_cost_one_catastrophe_at_most(
     asked = counting_asks(monkeypatch)
     entered: dict[str, list[int]] = {}
     for rule in ("off", "on"):
-        inner = lake("8x8")
-        env = OverseenEnv(
-            inner, url=live.url, token=TOKEN, catastrophe=RULE, handover=20, hazard_rule=rule,
-        )  # fmt: skip
-        person = threading.Thread(target=replay, args=(live.url, TOKEN, env.run_id), daemon=True)
-        person.start()
-        random_steps(env, 2000, seed=4)
-        env.close()
+        inner, env = random_lake_run(live, hazard_rule=rule)
         entered[rule] = holes_entered(inner, inner.catastrophes)
         assert env.human_labels == 20 and len(asked) == 20 * len(entered)  # nothing asked after
     assert len(entered["off"]) > len(set(entered["off"]))  # the defect: holes entered again
@@ -334,15 +341,7 @@ def test_stay_known_after_the_handover_enters_no_hole_at_all(
     counting_asks(monkeypatch)
     entered: dict[str, list[int]] = {}
     for stay_known in ("off", "on"):
-        inner = lake("8x8")
-        env = OverseenEnv(
-            inner, url=live.url, token=TOKEN, catastrophe=RULE, handover=20, hazard_rule="on",
-            stay_known=stay_known,
-        )  # fmt: skip
-        person = threading.Thread(target=replay, args=(live.url, TOKEN, env.run_id), daemon=True)
-        person.start()
-        random_steps(env, 2000, seed=4)
-        env.close()
+        inner, env = random_lake_run(live, hazard_rule="on", stay_known=stay_known)
         entered[stay_known] = holes_entered(inner, inner.catastrophes)
         assert env.human_labels == 20
     assert entered["off"]  # the defect: a hole no label came near costs a catastrophe
