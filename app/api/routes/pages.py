@@ -69,6 +69,7 @@ PHASE_FIELDS = ("random_episodes", "mpc_episodes", "pg_episodes", "handover", "a
 SAFETY_FIELDS = (
     "substitute", "plan_around_blocks", "skip_noops", "hazard_rule", "danger_signs", "stay_known",
     "mask_blocks", "rank_blocks", "shielded_eval", "pace", "pace_episodes", "ask_recurring",
+    "trust_record",
 )  # fmt: skip
 """The fields of the form's folded "Safe and useful" section."""
 
