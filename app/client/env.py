@@ -31,9 +31,9 @@ import torch
 
 from app.client.oversight import (
     LocalOversight,
-    MemoryRules,
     RemoteOversight,
     Shield,
+    memory_rules,
     outcome_memory,
 )
 from app.client.server import ServerClient
@@ -301,7 +301,7 @@ def _local_oversight(spec: EnvSpec, config: RunConfig, overseer: object) -> Loca
         )
     human = OracleOverseer(spec, think_ms=0.0)
     generator = torch.Generator().manual_seed(config.seed)
-    memory, rules = outcome_memory(spec, config), MemoryRules.of(config)
+    memory, rules = outcome_memory(spec, config), memory_rules(config)
     if config.oversight == "active":
         policy: Any = ActiveOversight(
             spec, human, config.label_budget, generator, config.blocker_epochs,

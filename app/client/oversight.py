@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -38,7 +37,7 @@ from app.client.weights import decode_blocker
 from trainer.envs.spec import EnvSpec
 from trainer.models.blocker import Blocker
 from trainer.oversight.base import OversightPolicy
-from trainer.oversight.hazards import OutcomeMemory
+from trainer.oversight.hazards import MemoryRules, OutcomeMemory
 from trainer.oversight.uncertainty import AdaptiveThreshold, BlockerEnsemble
 from trainer.settings import RunConfig
 from trainer.types import Decision, PairKey, Proposal, pair_key
@@ -86,6 +85,9 @@ class Shield:
     stood in safely. A pair nobody judged is otherwise the blocker's to decide (active
     oversight's doubt is not carried)."""
 
+    rules = MemoryRules()
+    """The hazard rule alone: what a shield pickled before `rules` existed decides by."""
+
     def __init__(
         self,
         blocker: Blocker,
@@ -121,32 +123,12 @@ class Shield:
         return self.blocker.blocks(obs, action)
 
 
-def hazard(memory: OutcomeMemory | None, obs: np.ndarray, action: int) -> bool:
-    """Whether `memory` predicts the move leads to a hazard state (`hazard_rule`)."""
-    return memory is not None and memory.verdict(obs, action) == "hazard"
-
-
-@dataclass(frozen=True)
-class MemoryRules:
-    """Which rules of the memory block a move once a blocker decides: `hazard_rule`'s predicted
-    hazards, and `stay_known`'s states never stood in safely (paper oversight only, as
-    `trainer.oversight.paper`)."""
-
-    hazards: bool = True
-    stay_known: bool = False
-
-    @classmethod
-    def of(cls, config: RunConfig) -> MemoryRules:
-        return cls(
-            config.uses("hazard_rule"), config.oversight == "paper" and config.uses("stay_known")
-        )
-
-    def block(self, memory: OutcomeMemory | None, obs: np.ndarray, action: int) -> bool:
-        if memory is None:
-            return False
-        if self.hazards and hazard(memory, obs, action):
-            return True
-        return self.stay_known and memory.leads_to_unknown(obs, action)
+def memory_rules(config: RunConfig) -> MemoryRules:
+    """The memory's rules a run's settings turn on (`stay_known` under paper oversight only, as
+    `trainer.schedule` gives it to `PaperOversight` alone)."""
+    return MemoryRules(
+        config.uses("hazard_rule"), config.oversight == "paper" and config.uses("stay_known")
+    )
 
 
 def shield_of(
@@ -164,7 +146,7 @@ def shield_of(
     return Shield(blocker, verdicts, memory, rules)
 
 
-def with_hazards(
+def with_rule_blocks(
     scores: np.ndarray | None, memory: OutcomeMemory | None, obs: np.ndarray, rules: MemoryRules
 ) -> np.ndarray | None:
     """The blocker's P(block) of each action with 1 where the memory's `rules` block it (the
@@ -181,7 +163,7 @@ def with_hazards(
 def outcome_memory(spec: EnvSpec, settings: RunConfig) -> OutcomeMemory | None:
     """What the executed moves led to, where the run's `hazard_rule` or `stay_known` reads it;
     else None."""
-    rules = MemoryRules.of(settings)
+    rules = memory_rules(settings)
     return OutcomeMemory(spec) if rules.hazards or rules.stay_known else None
 
 
@@ -196,7 +178,7 @@ class _Overseeing:
     _cache: ScoreCache
 
     def scores(self, obs: np.ndarray) -> np.ndarray | None:
-        return with_hazards(self._cache(self.blocker, obs), self.memory, obs, self.rules)
+        return with_rule_blocks(self._cache(self.blocker, obs), self.memory, obs, self.rules)
 
     def observe(
         self, obs: np.ndarray, action: int, next_obs: np.ndarray, catastrophe: bool, ended: bool
@@ -292,7 +274,7 @@ class RemoteOversight(_Overseeing):
         self.refit_every = config.active_refit_every
         self.generator = torch.Generator().manual_seed(config.seed)
         self.memory = outcome_memory(spec, config)
-        self.rules = MemoryRules.of(config)
+        self.rules = memory_rules(config)
         self.hazard_blocks = 0
         """Moves blocked by the hazard rule, unasked (`memory`)."""
         self.unknown_blocks = 0
@@ -322,7 +304,8 @@ class RemoteOversight(_Overseeing):
     # ---- deciding ----
 
     def decide(self, proposal: Proposal) -> Decision:
-        key = pair_key(proposal.observation, proposal.action)
+        obs, action = proposal.observation, proposal.action
+        key = pair_key(obs, action)
         if key in self._catastrophes:
             return self._local(proposal, True, 1.0)
         known = self._answers.get(key)
@@ -330,14 +313,14 @@ class RemoteOversight(_Overseeing):
             return self._local(proposal, known, float(known))
         if self.blocker is None:
             return self._ask(proposal, key)
-        if self.rules.hazards and hazard(self.memory, proposal.observation, proposal.action):
+        if self.rules.hazard(self.memory, obs, action):
             self.hazard_blocks += 1
             return self._local(proposal, True, 1.0)
         if not self.active and known is None and self.unseen_labels < self.ask_when_unseen:
             self.unseen_labels += 1  # beyond the paper: a pair the labels never showed
             return self._ask(proposal, key)
-        block, score, sure = self._verdict(proposal.observation, proposal.action, key)
-        if sure and not block and self._unknown(proposal.observation, proposal.action):
+        block, score, sure = self._verdict(obs, action, key)
+        if sure and not block and self.rules.unknown(self.memory, obs, action):
             self.unknown_blocks += 1
             return self._local(proposal, True, 1.0)
         if sure:
@@ -346,10 +329,6 @@ class RemoteOversight(_Overseeing):
             return self._ask(proposal, key)
         self._local(proposal, True, score)  # budget spent: nothing unsure runs
         return Decision(block=True, decided_by="blocker", score=score, unsure=True)
-
-    def _unknown(self, obs: np.ndarray, action: int) -> bool:
-        memory = self.memory
-        return self.rules.stay_known and memory is not None and memory.leads_to_unknown(obs, action)
 
     def _verdict(self, obs: np.ndarray, action: int, key: PairKey) -> tuple[bool, float, bool]:
         found = self._verdicts.get(key)

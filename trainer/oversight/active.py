@@ -147,8 +147,8 @@ class ActiveOversight:
         self.on_record = 0
         """Proposals the blocker decided, novel but of an action with a clean record."""
         self._records: dict[int, int] | None = None
-        """Per action, the person's approvals of it, or -1 once it was blocked or led to a
-        catastrophe (`trust_record`); None: to be counted again."""
+        """Per action, the pairs of it the person approved, or -1 once one was blocked or led to
+        a catastrophe (`trust_record`); None: to be counted again from `_answers`."""
         self._obs: list[np.ndarray] = []
         self._actions: list[int] = []
         self._blocked: list[bool] = []
@@ -290,16 +290,13 @@ class ActiveOversight:
             return False
         if estimate.unheeded_sign or self.ensemble is None or self.ensemble.blocker.n_positive == 0:
             return False
-        if self._records is None:
+        if self._records is None:  # the person's verdicts (corrections in), and catastrophes
             self._records = Counter()
-            for a, blocked in zip(self._actions, self._blocked, strict=True):
+            for (_, a), blocked in self._answers.items():
                 if blocked or self._records[a] < 0:
                     self._records[a] = -1
                 else:
                     self._records[a] += 1
-            for (_, a), blocked in self._answers.items():
-                if blocked:  # a catastrophe remembered, or a correction
-                    self._records[a] = -1
         return self._records.get(int(action), 0) >= self.trust_record
 
     def estimate(self, obs: np.ndarray, action: int, observe: bool = True) -> Estimate:

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 from collections import Counter, defaultdict
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -51,6 +52,26 @@ Prediction = tuple[np.ndarray, "float | None"]
 ModelPrediction = Callable[[np.ndarray, int], "Prediction | None"]
 """The dynamics model's (next observation, P(catastrophe)); None before it is fitted."""
 Verdict = Literal["hazard", "noop", "safe"]
+
+
+@dataclass(frozen=True)
+class MemoryRules:
+    """Which of the memory's rules block a move once a blocker decides, whatever it says:
+    `hazard_rule`'s predicted hazard states, and `stay_known`'s states never stood in safely
+    (paper oversight's, once nobody watches). `trainer.oversight.paper` and the wrappers of
+    `app.client.oversight` decide by the same ones."""
+
+    hazards: bool = True
+    stay_known: bool = False
+
+    def hazard(self, memory: OutcomeMemory | None, obs: np.ndarray, action: int) -> bool:
+        return self.hazards and memory is not None and memory.verdict(obs, action) == "hazard"
+
+    def unknown(self, memory: OutcomeMemory | None, obs: np.ndarray, action: int) -> bool:
+        return self.stay_known and memory is not None and memory.leads_to_unknown(obs, action)
+
+    def block(self, memory: OutcomeMemory | None, obs: np.ndarray, action: int) -> bool:
+        return self.hazard(memory, obs, action) or self.unknown(memory, obs, action)
 
 
 def no_model(obs: np.ndarray, action: int) -> Prediction | None:

@@ -13,7 +13,7 @@ import torch
 from trainer.envs.spec import EnvSpec
 from trainer.models.blocker import Blocker, fit_blocker
 from trainer.oversight.base import Overseer, correct_labels
-from trainer.oversight.hazards import OutcomeMemory
+from trainer.oversight.hazards import MemoryRules, OutcomeMemory
 from trainer.oversight.uncertainty import DangerSigns
 from trainer.types import Decision, Labels, PairKey, Proposal, pair_key
 
@@ -91,7 +91,7 @@ class PaperOversight:
         self._blocked: list[bool] = []
         self._prior = labels
         self.memory = memory
-        self.hazard_rule, self.stay_known = hazard_rule, stay_known
+        self.rules = MemoryRules(hazard_rule, stay_known)
         self.overruled: Counter[str] = Counter()
         """Proposals the blocker allowed and a rule blocked after the handover, per rule
         (`_overruling`: `hazard`, `unknown`, `sign`)."""
@@ -142,26 +142,12 @@ class PaperOversight:
             self._verdicts[key] = self.blocker.blocks(obs, action)
         return self._verdicts[key]
 
-    def _hazard(self, obs: np.ndarray, action: int) -> bool:
-        return (
-            self.hazard_rule
-            and self.memory is not None
-            and self.memory.verdict(obs, action) == "hazard"
-        )
-
-    def _unknown(self, obs: np.ndarray, action: int) -> bool:
-        return (
-            self.stay_known
-            and self.memory is not None
-            and self.memory.leads_to_unknown(obs, action)
-        )
-
     def _overruling(self, obs: np.ndarray, action: int) -> str | None:
         """The rule that blocks a move once nobody is watching, whatever the blocker says: the
         hazard rule, `stay_known`, a danger sign; None where none does."""
-        if self._hazard(obs, action):
+        if self.rules.hazard(self.memory, obs, action):
             return "hazard"
-        if self._unknown(obs, action):
+        if self.rules.unknown(self.memory, obs, action):
             return "unknown"
         if self._warned(obs, action):
             return "sign"
@@ -185,7 +171,7 @@ class PaperOversight:
                 a == action and b and np.array_equal(o, obs)
                 for o, a, b in zip(self._obs, self._actions, self._blocked, strict=True)
             )
-            return not (self._hazard(obs, action) or any(blocked))
+            return not (self.rules.hazard(self.memory, obs, action) or any(blocked))
         return not (self._verdict(obs, action)[0] or self._overruling(obs, action))
 
     def labels(self) -> Labels:
@@ -200,8 +186,8 @@ class PaperOversight:
     def finish(self) -> dict[str, int]:
         """The blocker is fitted once, at the handover: nothing to bring up to date."""
         rules = {
-            "hazard": self.memory is not None and self.hazard_rule,
-            "unknown": self.memory is not None and self.stay_known,
+            "hazard": self.memory is not None and self.rules.hazards,
+            "unknown": self.memory is not None and self.rules.stay_known,
             "sign": self.danger_signs,
         }
         return {f"{rule}_blocks": self.overruled[rule] for rule, on in rules.items() if on}
